@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Set up a virtual environment from scratch (if missing) and run the test suite.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/install.sh
+.venv/bin/ruff check src tests benchmarks
+.venv/bin/python -m pytest -q "$@"

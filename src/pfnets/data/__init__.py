@@ -1,0 +1,1 @@
+"""Trajectory datasets: generation, HDF5 files, the PyTorch reader."""

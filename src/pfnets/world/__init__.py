@@ -1,0 +1,1 @@
+"""Simulated houses: floor plans, furniture, maps, pybullet scenes, sensors, motion."""

@@ -1,0 +1,301 @@
+"""The data model of a simulated house: rooms, walls, doors, furniture, surfaces.
+
+Convention: metres, world frame with x right and y up (plots use
+origin='lower'), z up from the floor at z = 0. Every footprint is an
+axis-aligned rectangle ``Rect(x0, y0, x1, y1)`` with ``x0 < x1`` and
+``y0 < y1``. A room's ``rect`` is its free floor between the wall faces; a wall
+is a solid box standing on the floor, already cut where a door opens; a door is
+the opening's footprint through the wall's thickness. Furniture is not part of
+the map: the robot's sensors see it, the 2-D map does not.
+
+This module only describes a house; ``floorplan`` and ``furniture`` generate
+one, ``maps`` rasterizes it and ``scene`` builds it in pybullet. A plan
+round-trips through JSON (``to_json`` / ``from_json``) so that dataset files can
+store it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+__all__ = [
+    "ROOM_CATEGORIES",
+    "TEXTURES",
+    "Rect",
+    "Surface",
+    "Room",
+    "Wall",
+    "Door",
+    "Box3",
+    "Furniture",
+    "FloorPlan",
+]
+
+#: The 8 room categories, in map-channel order (channel 2 + index in the map).
+ROOM_CATEGORIES: tuple[str, ...] = (
+    "living_room",
+    "kitchen",
+    "bedroom",
+    "bathroom",
+    "dining_room",
+    "office",
+    "hallway",
+    "storage",
+)
+
+#: Procedural texture patterns that ``scene`` knows how to draw.
+TEXTURES: tuple[str, ...] = ("plain", "noise", "stripes", "checker", "planks", "tiles")
+
+
+@dataclass(frozen=True)
+class Rect:
+    """An axis-aligned rectangle [x0, x1] x [y0, y1], metres."""
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+
+    def __post_init__(self) -> None:
+        if not (self.x0 < self.x1 and self.y0 < self.y1):
+            raise ValueError(f"Rect needs x0 < x1 and y0 < y1, got {self}")
+
+    @property
+    def width(self) -> float:
+        """Extent along x, metres."""
+        return self.x1 - self.x0
+
+    @property
+    def height(self) -> float:
+        """Extent along y, metres."""
+        return self.y1 - self.y0
+
+    @property
+    def area(self) -> float:
+        """Area, square metres."""
+        return self.width * self.height
+
+    @property
+    def center(self) -> tuple[float, float]:
+        """Centre (x, y), metres."""
+        return (0.5 * (self.x0 + self.x1), 0.5 * (self.y0 + self.y1))
+
+    def contains(self, x: float, y: float, margin: float = 0.0) -> bool:
+        """Whether (x, y) lies inside the rectangle shrunk by ``margin`` on every side."""
+        return (
+            self.x0 + margin <= x <= self.x1 - margin and self.y0 + margin <= y <= self.y1 - margin
+        )
+
+    def intersects(self, other: Rect, margin: float = 0.0) -> bool:
+        """Whether the interiors overlap once ``self`` is grown by ``margin`` on every side."""
+        return (
+            self.x0 - margin < other.x1
+            and other.x0 < self.x1 + margin
+            and self.y0 - margin < other.y1
+            and other.y0 < self.y1 + margin
+        )
+
+    def expanded(self, margin: float) -> Rect:
+        """The rectangle grown by ``margin`` (negative shrinks) on every side."""
+        return Rect(self.x0 - margin, self.y0 - margin, self.x1 + margin, self.y1 + margin)
+
+
+@dataclass(frozen=True)
+class Surface:
+    """How a surface looks: base colour (r, g, b in [0, 1]) times a procedural texture.
+
+    ``texture`` is one of :data:`TEXTURES`; ``texture_seed`` makes the pattern's
+    randomness (noise, plank offsets) reproducible; ``scale`` is the pattern's
+    period in metres.
+    """
+
+    color: tuple[float, float, float]
+    texture: str = "plain"
+    texture_seed: int = 0
+    scale: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.texture not in TEXTURES:
+            raise ValueError(f"Surface.texture must be one of {TEXTURES}, got {self.texture!r}")
+
+
+@dataclass(frozen=True)
+class Room:
+    """A room: its free floor ``rect``, a category from :data:`ROOM_CATEGORIES`, its floor look."""
+
+    id: int
+    category: str
+    rect: Rect
+    floor: Surface
+
+    def __post_init__(self) -> None:
+        if self.category not in ROOM_CATEGORIES:
+            raise ValueError(f"Room.category must be one of {ROOM_CATEGORIES}, got {self.category!r}")
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A solid wall box on the floor, ``height`` metres tall; ``exterior`` for the outer shell."""
+
+    rect: Rect
+    height: float
+    surface: Surface
+    exterior: bool = False
+
+
+@dataclass(frozen=True)
+class Door:
+    """An opening through a wall connecting rooms ``rooms[0]`` and ``rooms[1]``.
+
+    ``rect`` spans the wall's thickness; ``width`` is the clear opening, metres.
+    """
+
+    rect: Rect
+    rooms: tuple[int, int]
+
+    @property
+    def width(self) -> float:
+        """Clear opening along the wall, metres."""
+        return max(self.rect.width, self.rect.height)
+
+
+@dataclass(frozen=True)
+class Box3:
+    """A solid box [x0, x1] x [y0, y1] x [z0, z1], metres, with its colour (r, g, b in [0, 1])."""
+
+    x0: float
+    y0: float
+    z0: float
+    x1: float
+    y1: float
+    z1: float
+    color: tuple[float, float, float]
+
+    @property
+    def footprint(self) -> Rect:
+        """The box's footprint on the floor."""
+        return Rect(self.x0, self.y0, self.x1, self.y1)
+
+
+@dataclass(frozen=True)
+class Furniture:
+    """A piece of furniture made of one or more boxes (a table: a top and four legs).
+
+    ``footprint`` bounds every part on the floor: the robot treats it as solid.
+    """
+
+    kind: str
+    room: int
+    parts: tuple[Box3, ...]
+
+    @property
+    def footprint(self) -> Rect:
+        """Bounding rectangle of every part, metres."""
+        return Rect(
+            min(p.x0 for p in self.parts),
+            min(p.y0 for p in self.parts),
+            max(p.x1 for p in self.parts),
+            max(p.y1 for p in self.parts),
+        )
+
+    @property
+    def height(self) -> float:
+        """Top of the highest part, metres."""
+        return max(p.z1 for p in self.parts)
+
+
+@dataclass(frozen=True)
+class FloorPlan:
+    """A whole house. ``outline`` is the building's footprint as a union of rectangles.
+
+    ``bounds`` encloses everything, exterior walls included; ``seed`` is the seed
+    it was generated from.
+    """
+
+    outline: tuple[Rect, ...]
+    rooms: tuple[Room, ...]
+    walls: tuple[Wall, ...]
+    doors: tuple[Door, ...]
+    furniture: tuple[Furniture, ...] = ()
+    ceiling: Surface = field(default_factory=lambda: Surface((0.9, 0.9, 0.9)))
+    wall_height: float = 2.5
+    seed: int = 0
+
+    @property
+    def bounds(self) -> Rect:
+        """Bounding rectangle of the outline and every wall, metres."""
+        rects = list(self.outline) + [w.rect for w in self.walls]
+        return Rect(
+            min(r.x0 for r in rects),
+            min(r.y0 for r in rects),
+            max(r.x1 for r in rects),
+            max(r.y1 for r in rects),
+        )
+
+    @property
+    def building_area(self) -> float:
+        """Area of the building's outline, square metres (the outline's rectangles do not overlap)."""
+        return sum(r.area for r in self.outline)
+
+    @property
+    def mean_room_area(self) -> float:
+        """Mean free floor area of a room, square metres."""
+        return sum(r.rect.area for r in self.rooms) / max(len(self.rooms), 1)
+
+    def room(self, room_id: int) -> Room:
+        """The room with id ``room_id``."""
+        for r in self.rooms:
+            if r.id == room_id:
+                return r
+        raise KeyError(f"no room with id {room_id}")
+
+    def without_furniture(self) -> FloorPlan:
+        """The same house with every piece of furniture removed (for LIDAR-W)."""
+        return FloorPlan(
+            self.outline, self.rooms, self.walls, self.doors, (), self.ceiling,
+            self.wall_height, self.seed,
+        )
+
+    # -- serialization ---------------------------------------------------------------------
+    def to_json(self) -> str:
+        """A JSON string that :meth:`from_json` turns back into an equal plan."""
+        return json.dumps(asdict(self), separators=(",", ":"), sort_keys=True)
+
+    @staticmethod
+    def from_json(text: str) -> FloorPlan:
+        """Parse :meth:`to_json`'s output."""
+        d: dict[str, Any] = json.loads(text)
+
+        def surface(s: dict) -> Surface:
+            return Surface(tuple(s["color"]), s["texture"], s["texture_seed"], s["scale"])
+
+        def rect(r: dict) -> Rect:
+            return Rect(r["x0"], r["y0"], r["x1"], r["y1"])
+
+        return FloorPlan(
+            outline=tuple(rect(r) for r in d["outline"]),
+            rooms=tuple(
+                Room(r["id"], r["category"], rect(r["rect"]), surface(r["floor"])) for r in d["rooms"]
+            ),
+            walls=tuple(
+                Wall(rect(w["rect"]), w["height"], surface(w["surface"]), w["exterior"])
+                for w in d["walls"]
+            ),
+            doors=tuple(Door(rect(o["rect"]), tuple(o["rooms"])) for o in d["doors"]),
+            furniture=tuple(
+                Furniture(
+                    f["kind"],
+                    f["room"],
+                    tuple(
+                        Box3(p["x0"], p["y0"], p["z0"], p["x1"], p["y1"], p["z1"], tuple(p["color"]))
+                        for p in f["parts"]
+                    ),
+                )
+                for f in d["furniture"]
+            ),
+            ceiling=surface(d["ceiling"]),
+            wall_height=d["wall_height"],
+            seed=d["seed"],
+        )
