@@ -1,0 +1,181 @@
+"""The ``pfnets`` command: a thin layer over functions a user can import.
+
+Every subcommand parses its flags, calls one library function and prints its
+result (``--json`` for machines). Bad input ends with a one-line error naming
+the flag, file or key, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+__all__ = ["main", "build_parser"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as one line naming the flag (no usage dump), exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _nonnegative_int(flag: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag}: expected an integer, got {text!r}") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"{flag}: expected a count >= 0, got {value}")
+        return value
+
+    return parse
+
+
+def _positive_int(flag: str):
+    def parse(text: str) -> int:
+        value = _nonnegative_int(flag)(text)
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{flag}: expected a count >= 1, got {value}")
+        return value
+
+    return parse
+
+
+def _cmd_data_generate(args: argparse.Namespace) -> int:
+    from pfnets.config import apply_overrides
+    from pfnets.data.config import preset
+    from pfnets.data.generate import generate_dataset, parse_shard
+
+    config = apply_overrides(preset(args.preset), args.overrides)
+    summary = generate_dataset(
+        args.out,
+        config,
+        seed=args.seed,
+        workers=args.workers,
+        shard=parse_shard(args.shard),
+        progress=not args.quiet,
+    )
+    summary["preset"] = args.preset
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"wrote {summary['units']} house files ({summary['skipped']} already complete), "
+            f"{summary['steps']} steps in {summary['seconds']:.1f} s: "
+            f"{summary['steps_per_s']:.0f} steps/s, {summary['bytes_per_step']:.0f} bytes/step"
+        )
+    return 0
+
+
+def _cmd_data_stats(args: argparse.Namespace) -> int:
+    from pfnets.data.stats import dataset_stats, stats_markdown
+
+    stats = dataset_stats(args.dir)
+    print(json.dumps(stats) if args.json else stats_markdown(stats))
+    return 0
+
+
+def _cmd_data_show(args: argparse.Namespace) -> int:
+    from pfnets.data.dataset import TrajectoryDataset
+    from pfnets.viz import show_trajectory_item
+
+    probe = TrajectoryDataset(args.dir, args.split, sensors=(), room_ids=True)
+    if not 0 <= args.index < len(probe):
+        raise ValueError(f"--index: expected 0..{len(probe) - 1} for split {args.split}")
+    h = probe._index[args.index][0]
+    sensors = tuple(probe.attrs(h)["sensors"])
+    ds = TrajectoryDataset(args.dir, args.split, sensors=sensors, room_ids=True)
+    item = ds[args.index]
+    path = show_trajectory_item(
+        item,
+        ds.plan(h),
+        args.out,
+        title=f"{args.split} trajectory {args.index} ({ds.files[h].name})",
+    )
+    print(path)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from pfnets.bench import run_bench
+
+    result = run_bench(quick=args.quick, only=args.only)
+    print(json.dumps(result, indent=None if args.json else 1))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``pfnets`` command."""
+    parser = _Parser(
+        prog="pfnets",
+        description="Particle Filter Networks: simulated houses, training, evaluation.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    data = sub.add_parser("data", help="generate, summarize and draw trajectory datasets")
+    dsub = data.add_subparsers(dest="data_command", required=True)
+
+    gen = dsub.add_parser("generate", help="generate a dataset (train / valid / test splits)")
+    gen.add_argument("--preset", required=True, choices=("tiny", "small", "paper"))
+    gen.add_argument("--out", required=True, help="dataset directory")
+    gen.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
+    gen.add_argument("--workers", type=_positive_int("--workers"), default=1)
+    gen.add_argument("--shard", default="0/1", help="I/N: make only units I, I+N, I+2N, ...")
+    gen.add_argument("--json", action="store_true", help="end with a JSON summary")
+    gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    gen.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="key=value",
+        help="config overrides, e.g. train.houses=10 sensor.render_size=112",
+    )
+    gen.set_defaults(func=_cmd_data_generate)
+
+    stats = dsub.add_parser("stats", help="houses, rooms, trajectories, steps, areas per split")
+    stats.add_argument("dir")
+    stats.add_argument("--json", action="store_true")
+    stats.set_defaults(func=_cmd_data_stats)
+
+    show = dsub.add_parser("show", help="draw a house, a trajectory and its sensor frames")
+    show.add_argument("dir")
+    show.add_argument("--out", required=True, help="PNG file to write")
+    show.add_argument("--split", default="train", choices=("train", "valid", "test"))
+    show.add_argument("--index", type=_nonnegative_int("--index"), default=0)
+    show.set_defaults(func=_cmd_data_show)
+
+    bench = sub.add_parser("bench", help="benchmarks of this machine (timings, not tests)")
+    bench.add_argument("--json", action="store_true", help="one line of JSON")
+    bench.add_argument("--quick", action="store_true", help="fewer repetitions")
+    bench.add_argument(
+        "--only",
+        action="append",
+        choices=("generation", "filtering"),
+        help="run only these benchmarks (repeatable)",
+    )
+    bench.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pfnets`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from pfnets.config import ConfigError
+    from pfnets.data.files import DatasetError
+
+    try:
+        return args.func(args)
+    except (ConfigError, DatasetError, ValueError) as e:
+        print(f"pfnets: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("pfnets: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

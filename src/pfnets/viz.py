@@ -1,0 +1,142 @@
+"""Figures for people: a house with its maps, furniture, a trajectory and sensor frames.
+
+Plots use the map convention of DESIGN.md: ``origin='lower'``, x to the right,
+y up, extents in metres. Every figure is written atomically (temporary file,
+then rename).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan  # noqa: E402
+
+__all__ = ["save_figure", "show_trajectory_item", "ROOM_COLORS"]
+
+#: One colour per room category, in :data:`ROOM_CATEGORIES` order.
+ROOM_COLORS = plt.get_cmap("Set2")(np.arange(len(ROOM_CATEGORIES)))
+
+
+def save_figure(fig: plt.Figure, path: str | Path, dpi: int = 110) -> Path:
+    """Save ``fig`` to ``path`` (format from the suffix) atomically, then close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _extent(item: dict) -> list[float]:
+    h, w = item["map"].shape[-2:]
+    res = float(item["map_resolution"])
+    x0, y0 = (float(v) for v in item["map_origin"])
+    return [x0, x0 + w * res, y0, y0 + h * res]
+
+
+def _draw_plan(ax: plt.Axes, plan: FloorPlan, furniture: bool = True) -> None:
+    for d in plan.doors:
+        r = d.rect
+        ax.add_patch(Rectangle((r.x0, r.y0), r.width, r.height, color="tab:orange", lw=0))
+    if furniture:
+        for f in plan.furniture:
+            r = f.footprint
+            ax.add_patch(
+                Rectangle((r.x0, r.y0), r.width, r.height, fill=False, ec="tab:blue", lw=0.8)
+            )
+
+
+def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: str = "") -> Path:
+    """Draw a dataset item (see :class:`~pfnets.data.TrajectoryDataset`) to a PNG.
+
+    Top row: walls and doors with furniture outlines (blue, not on the map) and
+    the trajectory (red, start marked); room categories; room ids. Below: the
+    sensor frames present in ``item`` at four steps of the trajectory, with the
+    LIDAR (dots) and LIDAR-W (line) ranges per beam.
+    """
+    walls = item["map"][0].numpy()
+    extent = _extent(item)
+    poses = item["poses"].numpy()
+    sensors = [s for s in ("rgb", "depth", "lidar") if s in item]
+    steps = np.linspace(0, len(poses) - 1, 4).round().astype(int)
+    rows = 1 + len(sensors)
+    fig, axes = plt.subplots(rows, 4, figsize=(14, 3.4 * rows), squeeze=False)
+
+    ax = axes[0, 0]
+    ax.imshow(walls, origin="lower", extent=extent, cmap="gray_r", vmin=0, vmax=1)
+    _draw_plan(ax, plan)
+    ax.plot(poses[:, 0], poses[:, 1], "r-", lw=1)
+    ax.plot(poses[0, 0], poses[0, 1], "ro", ms=4)
+    for t in steps:
+        x, y, th = poses[t]
+        ax.arrow(x, y, 0.4 * np.cos(th), 0.4 * np.sin(th), color="r", width=0.03)
+    ax.set_title("walls, doors (orange), furniture (blue), path")
+
+    ax = axes[0, 1]
+    cats = np.full(walls.shape + (4,), 1.0)
+    for room in plan.rooms:
+        c = ROOM_CATEGORIES.index(room.category)
+        r = room.rect
+        ax.add_patch(Rectangle((r.x0, r.y0), r.width, r.height, color=ROOM_COLORS[c], lw=0))
+        ax.text(*r.center, room.category.replace("_", "\n"), ha="center", va="center", fontsize=6)
+    ax.imshow(cats, origin="lower", extent=extent, alpha=0.0)
+    ax.imshow(np.ma.masked_equal(walls, 0), origin="lower", extent=extent, cmap="gray_r")
+    ax.set_title("room categories")
+
+    ax = axes[0, 2]
+    if "room_ids" in item:
+        ids = item["room_ids"].numpy().astype(float)
+        ax.imshow(np.ma.masked_less(ids, 0), origin="lower", extent=extent, cmap="tab20")
+    for room in plan.rooms:
+        ax.text(*room.rect.center, str(room.id), ha="center", va="center", fontsize=7)
+    ax.set_xlim(extent[:2])
+    ax.set_ylim(extent[2:])
+    ax.set_title("room ids")
+
+    ax = axes[0, 3]
+    ax.axis("off")
+    text = [
+        title,
+        f"{len(plan.rooms)} rooms, {plan.building_area:.0f} m^2",
+        f"{len(plan.furniture)} pieces of furniture",
+        f"{len(poses)} steps",
+    ]
+    ax.text(0, 0.9, "\n".join(t for t in text if t), va="top", fontsize=10)
+
+    for r, name in enumerate(sensors, start=1):
+        for c, t in enumerate(steps):
+            ax = axes[r, c]
+            if name == "rgb":
+                ax.imshow(item["rgb"][t].permute(1, 2, 0).numpy())
+                ax.set_title(f"rgb, step {t}")
+            elif name == "depth":
+                im = ax.imshow(item["depth"][t, 0].numpy(), cmap="viridis")
+                fig.colorbar(im, ax=ax, fraction=0.046, label="m")
+                ax.set_title(f"depth, step {t}")
+            else:
+                ax.plot(item["lidar"][t].numpy(), "k.", ms=3, label="lidar")
+                if "lidar_w" in item:
+                    ax.plot(item["lidar_w"][t].numpy(), "g-", lw=1, label="lidar-w")
+                ax.set_xlabel("beam (left to right)")
+                ax.set_ylabel("range (m)")
+                ax.legend(fontsize=7)
+                ax.set_title(f"lidar, step {t}")
+            if name != "lidar":
+                ax.set_xticks([])
+                ax.set_yticks([])
+    for ax in axes[0, :3]:
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+    return save_figure(fig, path)

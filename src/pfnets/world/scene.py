@@ -1,0 +1,294 @@
+"""A floor plan built as a headless pybullet world, for rendering and ray casting.
+
+Convention: pybullet's world frame is the plan's (metres, x right, y up, z up
+from the floor). Each scene owns its own ``pybullet.DIRECT`` client, so scenes
+in one process never share state, and nothing needs a display or a GPU.
+
+Visual geometry and collision geometry are separate bodies:
+- visuals are triangle meshes with UV coordinates in metres divided by the
+  surface's pattern period, so a texture tiles at the same physical scale on a
+  1 m and a 10 m wall (pybullet's own box shape would stretch it per face);
+  every surface of the same look is merged into one mesh to keep the
+  renderer's per-object cost low;
+- collisions are boxes in two collision groups, walls (:data:`WALLS`) and
+  furniture (:data:`FURNITURE`), so one world answers both the LIDAR (all
+  obstacles) and LIDAR-W (walls only) ray casts.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections import defaultdict
+
+import numpy as np
+import pybullet
+from PIL import Image
+
+from pfnets.world.plan import Box3, FloorPlan, Rect, Surface
+
+__all__ = ["HouseScene", "WALLS", "FURNITURE", "texture_image"]
+
+#: Collision group bit of walls.
+WALLS = 1
+#: Collision group bit of furniture.
+FURNITURE = 2
+
+_TEXTURE_PIXELS = 64
+#: Largest piece of a rendered quad, metres (see :meth:`_Mesh.quad`).
+_TILE = 1.0
+
+
+def texture_image(surface: Surface, pixels: int = _TEXTURE_PIXELS) -> np.ndarray:
+    """The tileable texture of ``surface``: (pixels, pixels, 3) uint8, colour times pattern.
+
+    Patterns are drawn from ``surface.texture_seed`` alone, so the same surface
+    always gives the same bytes. One texture tile spans ``surface.scale`` metres.
+    """
+    rng = np.random.default_rng(surface.texture_seed)
+    n = pixels
+    v, u = np.mgrid[0:n, 0:n] / n  # tile coordinates in [0, 1)
+    kind = surface.texture
+    if kind == "plain":
+        shade = np.ones((n, n))
+    elif kind == "noise":
+        coarse = rng.uniform(-1, 1, (8, 8))
+        # Bilinear upsampling of a periodic coarse grid keeps the tile seamless.
+        shade = 0.85 + 0.12 * _periodic_upsample(coarse, n) + 0.03 * rng.uniform(-1, 1, (n, n))
+    elif kind == "stripes":
+        shade = np.where((u * 4) % 1.0 < 0.5, 1.0, 0.8)
+    elif kind == "checker":
+        shade = np.where(((u * 2).astype(int) + (v * 2).astype(int)) % 2 == 0, 1.0, 0.72)
+    elif kind == "planks":
+        rows = 4
+        plank = (v * rows).astype(int)
+        offsets = rng.uniform(0, 1, rows)
+        brightness = rng.uniform(0.78, 1.0, rows)
+        seam = ((u + offsets[plank]) % 1.0 < 0.02) | ((v * rows) % 1.0 < 0.04)
+        grain = 0.05 * np.sin(2 * np.pi * (u * 6 + rng.uniform(0, 1)) + 3 * v)
+        shade = np.where(seam, 0.55, brightness[plank] + grain)
+    elif kind == "tiles":
+        grout = ((u * 2) % 1.0 < 0.05) | ((v * 2) % 1.0 < 0.05)
+        shade = np.where(grout, 0.6, 1.0 - 0.05 * rng.uniform(0, 1, (n, n)))
+    else:  # Surface validates its texture name; this guards future additions.
+        raise ValueError(f"unknown texture {kind!r}")
+    rgb = np.clip(np.asarray(surface.color)[None, None, :] * shade[..., None], 0.0, 1.0)
+    return (rgb * 255 + 0.5).astype(np.uint8)
+
+
+def _periodic_upsample(coarse: np.ndarray, n: int) -> np.ndarray:
+    """Bilinear upsampling of a (m, m) grid to (n, n), wrapping around the edges."""
+    m = coarse.shape[0]
+    t = np.arange(n) * m / n
+    i0 = np.floor(t).astype(int)
+    f = t - i0
+    i1 = (i0 + 1) % m
+    rows = coarse[i0] * (1 - f)[:, None] + coarse[i1] * f[:, None]
+    return rows[:, i0] * (1 - f)[None, :] + rows[:, i1] * f[None, :]
+
+
+class _Mesh:
+    """Accumulates textured quads for one ``pybullet`` mesh."""
+
+    def __init__(self) -> None:
+        self.vertices: list[list[float]] = []
+        self.normals: list[list[float]] = []
+        self.uvs: list[list[float]] = []
+        self.indices: list[int] = []
+
+    def quad(self, corners: np.ndarray, normal: tuple[float, float, float], scale: float) -> None:
+        """Add a planar quad with ``corners`` (4, 3) in counter-clockwise order seen from
+        ``normal``'s side; UVs are the two in-plane coordinates in metres / ``scale``.
+
+        The quad is cut into pieces at most :data:`_TILE` metres on a side: the tiny
+        renderer does not clip triangles at the camera's near plane, so one long
+        triangle reaching behind the camera would project garbage, while small
+        pieces behind it are dropped whole.
+        """
+        axis = int(np.argmax(np.abs(normal)))
+        in_plane = [a for a in range(3) if a != axis]
+        nu = max(1, int(np.ceil(np.linalg.norm(corners[1] - corners[0]) / _TILE)))
+        nv = max(1, int(np.ceil(np.linalg.norm(corners[3] - corners[0]) / _TILE)))
+        du = (corners[1] - corners[0]) / nu
+        dv = (corners[3] - corners[0]) / nv
+        for i in range(nu):
+            for j in range(nv):
+                c0 = corners[0] + i * du + j * dv
+                base = len(self.vertices)
+                for c in (c0, c0 + du, c0 + du + dv, c0 + dv):
+                    self.vertices.append([float(x) for x in c])
+                    self.normals.append(list(normal))
+                    self.uvs.append([float(c[in_plane[0]] / scale), float(c[in_plane[1]] / scale)])
+                self.indices += [base, base + 1, base + 2, base, base + 2, base + 3]
+
+    def box(self, lo: np.ndarray, hi: np.ndarray, scale: float, bottom: bool = False) -> None:
+        """Add the faces of the box [lo, hi] (bottom face only when asked: floors hide it)."""
+        x0, y0, z0 = lo
+        x1, y1, z1 = hi
+        self.quad(
+            np.array([[x0, y0, z0], [x1, y0, z0], [x1, y0, z1], [x0, y0, z1]]), (0, -1, 0), scale
+        )
+        self.quad(
+            np.array([[x1, y1, z0], [x0, y1, z0], [x0, y1, z1], [x1, y1, z1]]), (0, 1, 0), scale
+        )
+        self.quad(
+            np.array([[x0, y1, z0], [x0, y0, z0], [x0, y0, z1], [x0, y1, z1]]), (-1, 0, 0), scale
+        )
+        self.quad(
+            np.array([[x1, y0, z0], [x1, y1, z0], [x1, y1, z1], [x1, y0, z1]]), (1, 0, 0), scale
+        )
+        self.quad(
+            np.array([[x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]]), (0, 0, 1), scale
+        )
+        if bottom:
+            self.quad(
+                np.array([[x0, y1, z0], [x1, y1, z0], [x1, y0, z0], [x0, y0, z0]]),
+                (0, 0, -1),
+                scale,
+            )
+
+
+class HouseScene:
+    """A floor plan as a pybullet world: textured walls, floors, ceiling and furniture.
+
+    Use as a context manager (or call :meth:`close`) to free the pybullet
+    client and the scene's temporary texture files.
+
+    Args:
+        plan: the house.
+        furniture: whether to build the furniture (False gives the walls-only house).
+    """
+
+    def __init__(self, plan: FloorPlan, furniture: bool = True) -> None:
+        self.plan = plan
+        self.client = pybullet.connect(pybullet.DIRECT)
+        self._texture_dir = tempfile.mkdtemp(prefix="pfnets-textures-")
+        self._textures: dict[Surface, int] = {}
+        try:
+            self._build(furniture)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- construction ----------------------------------------------------------------------
+    def _texture(self, surface: Surface) -> int:
+        if surface not in self._textures:
+            path = os.path.join(self._texture_dir, f"{len(self._textures)}.png")
+            Image.fromarray(texture_image(surface)).save(path)
+            self._textures[surface] = pybullet.loadTexture(path, physicsClientId=self.client)
+        return self._textures[surface]
+
+    def _add_body(
+        self,
+        mesh: _Mesh,
+        surface: Surface,
+        boxes: list[tuple[np.ndarray, np.ndarray]] = (),
+        group: int = 0,
+    ) -> None:
+        """One static body: ``mesh`` textured with ``surface``, colliding as ``boxes``.
+
+        Visual and collision shapes share the body on purpose: pybullet draws a
+        body without a visual shape from its collision shape, which would paint
+        untextured boxes over the textured ones.
+        """
+        visual = pybullet.createVisualShape(
+            pybullet.GEOM_MESH,
+            vertices=mesh.vertices,
+            indices=mesh.indices,
+            uvs=mesh.uvs,
+            normals=mesh.normals,
+            physicsClientId=self.client,
+        )
+        collision = -1
+        if boxes:
+            collision = pybullet.createCollisionShapeArray(
+                shapeTypes=[pybullet.GEOM_BOX] * len(boxes),
+                halfExtents=[((hi - lo) / 2).tolist() for lo, hi in boxes],
+                collisionFramePositions=[((hi + lo) / 2).tolist() for lo, hi in boxes],
+                physicsClientId=self.client,
+            )
+        body = pybullet.createMultiBody(
+            baseMass=0,
+            baseCollisionShapeIndex=collision,
+            baseVisualShapeIndex=visual,
+            physicsClientId=self.client,
+        )
+        pybullet.changeVisualShape(
+            body, -1, textureUniqueId=self._texture(surface), physicsClientId=self.client
+        )
+        if boxes:
+            pybullet.setCollisionFilterGroupMask(
+                body, -1, group, 0xFFFF, physicsClientId=self.client
+            )
+
+    def _build(self, furniture: bool) -> None:
+        plan = self.plan
+        meshes: dict[Surface, _Mesh] = defaultdict(_Mesh)
+        boxes: dict[Surface, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
+        for wall in plan.walls:
+            lo = np.array([wall.rect.x0, wall.rect.y0, 0.0])
+            hi = np.array([wall.rect.x1, wall.rect.y1, wall.height])
+            meshes[wall.surface].box(lo, hi, wall.surface.scale)
+            boxes[wall.surface].append((lo, hi))
+        for surface, mesh in meshes.items():
+            self._add_body(mesh, surface, boxes[surface], WALLS)
+
+        meshes = defaultdict(_Mesh)
+        rooms = {room.id: room for room in plan.rooms}
+        floors = [(room.rect, room.floor) for room in plan.rooms]
+        floors += [(door.rect, rooms[door.rooms[0]].floor) for door in plan.doors]
+        for rect, surface in floors:
+            meshes[surface].quad(_horizontal(rect, 0.0, up=True), (0, 0, 1), surface.scale)
+        meshes[plan.ceiling].quad(
+            _horizontal(plan.bounds, plan.wall_height, up=False), (0, 0, -1), plan.ceiling.scale
+        )
+        for surface, mesh in meshes.items():
+            self._add_body(mesh, surface)
+
+        if furniture:
+            meshes = defaultdict(_Mesh)
+            boxes = defaultdict(list)
+            for item in plan.furniture:
+                for part in item.parts:
+                    lo, hi = _box_bounds(part)
+                    # Furniture takes a faint noise texture of its colour: pybullet's
+                    # untextured meshes ignore their colour in the tiny renderer.
+                    surface = Surface(part.color, "noise", 0, 0.5)
+                    meshes[surface].box(lo, hi, surface.scale, bottom=part.z0 > 0.0)
+                    boxes[surface].append((lo, hi))
+            for surface, mesh in meshes.items():
+                self._add_body(mesh, surface, boxes[surface], FURNITURE)
+
+    # -- lifetime --------------------------------------------------------------------------
+    def close(self) -> None:
+        """Disconnect the pybullet client and delete the scene's texture files."""
+        if self.client >= 0:
+            pybullet.disconnect(physicsClientId=self.client)
+            self.client = -1
+        shutil.rmtree(self._texture_dir, ignore_errors=True)
+
+    def __enter__(self) -> HouseScene:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        # A forgotten scene must not leak a pybullet client for the life of the process.
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _horizontal(rect: Rect, z: float, up: bool) -> np.ndarray:
+    """The 4 corners of ``rect`` at height z, counter-clockwise seen from above (up) or below."""
+    corners = np.array(
+        [[rect.x0, rect.y0, z], [rect.x1, rect.y0, z], [rect.x1, rect.y1, z], [rect.x0, rect.y1, z]]
+    )
+    return corners if up else corners[::-1].copy()
+
+
+def _box_bounds(part: Box3) -> tuple[np.ndarray, np.ndarray]:
+    return np.array([part.x0, part.y0, part.z0]), np.array([part.x1, part.y1, part.z1])

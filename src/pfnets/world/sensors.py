@@ -1,0 +1,179 @@
+"""The robot's sensors in a :class:`~pfnets.world.scene.HouseScene`: camera and LIDAR.
+
+Convention: a pose is (x, y, theta) in metres and radians (``pfnets.geometry``).
+The camera sits at the robot's centre, ``camera_height`` above the floor,
+looking along theta with a level optical axis; image row 0 is the top, column 0
+the left. Depth is planar depth (distance along the optical axis, as a depth
+camera reports it), in metres, clipped to ``depth_max``. LIDAR beams are cast
+horizontally from the robot's centre at ``lidar_height``; beam 0 is the
+leftmost (+fov/2 from the heading), beam n-1 the rightmost, matching image
+columns; a beam that hits nothing within ``lidar_max`` reads ``lidar_max``.
+LIDAR sees walls and furniture; LIDAR-W sees walls only (the same world cast
+with the walls' collision mask), i.e. the house as the map shows it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+
+from pfnets.world.scene import FURNITURE, WALLS, HouseScene
+
+__all__ = ["SensorConfig", "SensorFrame", "Sensors", "SENSOR_NAMES", "lidar_angles"]
+
+#: Sensor names a dataset can hold.
+SENSOR_NAMES: tuple[str, ...] = ("rgb", "depth", "lidar", "lidar_w")
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Camera and LIDAR parameters (metres, degrees where named ``_deg``)."""
+
+    image_size: int = 56
+    #: Render at this size, then average-pool down to ``image_size`` (anti-aliasing).
+    render_size: int = 56
+    fov_deg: float = 60.0
+    camera_height: float = 1.2
+    near: float = 0.05
+    depth_max: float = 10.0
+    lidar_beams: int = 54
+    lidar_fov_deg: float = 60.0
+    lidar_height: float = 0.3
+    lidar_max: float = 10.0
+    #: Light: ambient and diffuse coefficients of pybullet's tiny renderer.
+    light_ambient: float = 0.55
+    light_diffuse: float = 0.45
+
+    def __post_init__(self) -> None:
+        if self.render_size % self.image_size != 0:
+            raise ValueError(
+                f"SensorConfig.render_size must be a multiple of image_size={self.image_size}, "
+                f"got {self.render_size}"
+            )
+        if self.image_size <= 0 or self.lidar_beams <= 0:
+            raise ValueError("SensorConfig.image_size and lidar_beams must be positive")
+
+
+@dataclass
+class SensorFrame:
+    """One step's readings: rgb (S, S, 3) uint8, depth (S, S) float32 m, lidar and
+    lidar_w (n,) float32 m. Fields not asked for are None."""
+
+    rgb: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    lidar: np.ndarray | None = None
+    lidar_w: np.ndarray | None = None
+
+
+def lidar_angles(config: SensorConfig) -> np.ndarray:
+    """Beam directions relative to the heading, radians (n,), from +fov/2 down to -fov/2.
+
+    Beam i points at the centre of the i-th of n equal sectors.
+    """
+    fov = math.radians(config.lidar_fov_deg)
+    return fov / 2 - (np.arange(config.lidar_beams) + 0.5) * fov / config.lidar_beams
+
+
+class Sensors:
+    """Renders camera frames and casts LIDAR beams in one scene.
+
+    Args:
+        scene: the house world.
+        config: sensor parameters.
+        light_direction: direction towards the light (3,), for pybullet's shading;
+            vary it per house for appearance diversity.
+    """
+
+    def __init__(
+        self,
+        scene: HouseScene,
+        config: SensorConfig = SensorConfig(),
+        light_direction: tuple[float, float, float] = (0.4, 0.3, 1.0),
+    ) -> None:
+        self.scene = scene
+        self.config = config
+        self.light_direction = list(light_direction)
+        self._projection = pybullet.computeProjectionMatrixFOV(
+            fov=config.fov_deg, aspect=1.0, nearVal=config.near, farVal=config.depth_max
+        )
+        self._angles = lidar_angles(config)
+
+    def camera(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Render RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres at ``pose`` (3,)."""
+        c = self.config
+        x, y, theta = (float(v) for v in pose)
+        eye = [x, y, c.camera_height]
+        target = [x + math.cos(theta), y + math.sin(theta), c.camera_height]
+        view = pybullet.computeViewMatrix(eye, target, [0, 0, 1])
+        n = c.render_size
+        _, _, rgba, zbuf, _ = pybullet.getCameraImage(
+            n,
+            n,
+            viewMatrix=view,
+            projectionMatrix=self._projection,
+            renderer=pybullet.ER_TINY_RENDERER,
+            flags=pybullet.ER_NO_SEGMENTATION_MASK,
+            lightDirection=self.light_direction,
+            lightAmbientCoeff=c.light_ambient,
+            lightDiffuseCoeff=c.light_diffuse,
+            lightSpecularCoeff=0.0,
+            shadow=0,
+            physicsClientId=self.scene.client,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[:, :, :3]
+        zbuf = np.asarray(zbuf, dtype=np.float64).reshape(n, n)
+        # OpenGL depth buffer -> distance along the optical axis.
+        far, near = c.depth_max, c.near
+        depth = far * near / (far - (far - near) * zbuf)
+        depth = np.minimum(depth, c.depth_max).astype(np.float32)
+        if n != c.image_size:
+            f = n // c.image_size
+            rgb = _pool(rgb.astype(np.float32), f).round().astype(np.uint8)
+            depth = _pool(depth, f).astype(np.float32)
+        return rgb, depth
+
+    def lidar(self, pose: np.ndarray, walls_only: bool = False) -> np.ndarray:
+        """Ranges (n,) float32 metres at ``pose`` (3,); ``walls_only`` gives LIDAR-W."""
+        c = self.config
+        x, y, theta = (float(v) for v in pose)
+        angles = theta + self._angles
+        starts = np.empty((len(angles), 3))
+        starts[:] = (x, y, c.lidar_height)
+        ends = starts.copy()
+        ends[:, 0] += c.lidar_max * np.cos(angles)
+        ends[:, 1] += c.lidar_max * np.sin(angles)
+        hits = pybullet.rayTestBatch(
+            starts.tolist(),
+            ends.tolist(),
+            collisionFilterMask=WALLS if walls_only else WALLS | FURNITURE,
+            physicsClientId=self.scene.client,
+        )
+        fractions = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits])
+        return (fractions * c.lidar_max).astype(np.float32)
+
+    def read(self, pose: np.ndarray, sensors: tuple[str, ...] = SENSOR_NAMES) -> SensorFrame:
+        """Every sensor named in ``sensors`` (from :data:`SENSOR_NAMES`) at ``pose`` (3,)."""
+        unknown = set(sensors) - set(SENSOR_NAMES)
+        if unknown:
+            raise ValueError(
+                f"unknown sensor(s) {sorted(unknown)}; expected some of {SENSOR_NAMES}"
+            )
+        frame = SensorFrame()
+        if "rgb" in sensors or "depth" in sensors:
+            rgb, depth = self.camera(pose)
+            frame.rgb = rgb if "rgb" in sensors else None
+            frame.depth = depth if "depth" in sensors else None
+        if "lidar" in sensors:
+            frame.lidar = self.lidar(pose)
+        if "lidar_w" in sensors:
+            frame.lidar_w = self.lidar(pose, walls_only=True)
+        return frame
+
+
+def _pool(image: np.ndarray, f: int) -> np.ndarray:
+    """Average-pool the first two axes of ``image`` by an integer factor ``f``."""
+    h, w = image.shape[:2]
+    return image.reshape(h // f, f, w // f, f, *image.shape[2:]).mean(axis=(1, 3))
