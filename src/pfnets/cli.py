@@ -100,6 +100,16 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from pfnets.data.stats import stats_markdown
+    from pfnets.demo import run_demo
+
+    result = run_demo(args.out, seed=args.seed)
+    print(stats_markdown(result["stats"]))
+    print(f"figure: {result['figure']}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from pfnets.bench import run_bench
 
@@ -146,6 +156,11 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--split", default="train", choices=("train", "valid", "test"))
     show.add_argument("--index", type=_nonnegative_int("--index"), default=0)
     show.set_defaults(func=_cmd_data_show)
+
+    demo = sub.add_parser("demo", help="the main demo, on a house generated on the spot")
+    demo.add_argument("--out", default="demo", help="output directory")
+    demo.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
+    demo.set_defaults(func=_cmd_demo)
 
     bench = sub.add_parser("bench", help="benchmarks of this machine (timings, not tests)")
     bench.add_argument("--json", action="store_true", help="one line of JSON")

@@ -132,7 +132,9 @@ class Room:
 
     def __post_init__(self) -> None:
         if self.category not in ROOM_CATEGORIES:
-            raise ValueError(f"Room.category must be one of {ROOM_CATEGORIES}, got {self.category!r}")
+            raise ValueError(
+                f"Room.category must be one of {ROOM_CATEGORIES}, got {self.category!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -236,7 +238,7 @@ class FloorPlan:
 
     @property
     def building_area(self) -> float:
-        """Area of the building's outline, square metres (the outline's rectangles do not overlap)."""
+        """Area of the building's outline, square metres (its rectangles do not overlap)."""
         return sum(r.area for r in self.outline)
 
     @property
@@ -277,7 +279,8 @@ class FloorPlan:
         return FloorPlan(
             outline=tuple(rect(r) for r in d["outline"]),
             rooms=tuple(
-                Room(r["id"], r["category"], rect(r["rect"]), surface(r["floor"])) for r in d["rooms"]
+                Room(r["id"], r["category"], rect(r["rect"]), surface(r["floor"]))
+                for r in d["rooms"]
             ),
             walls=tuple(
                 Wall(rect(w["rect"]), w["height"], surface(w["surface"]), w["exterior"])
@@ -289,7 +292,9 @@ class FloorPlan:
                     f["kind"],
                     f["room"],
                     tuple(
-                        Box3(p["x0"], p["y0"], p["z0"], p["x1"], p["y1"], p["z1"], tuple(p["color"]))
+                        Box3(
+                            p["x0"], p["y0"], p["z0"], p["x1"], p["y1"], p["z1"], tuple(p["color"])
+                        )
                         for p in f["parts"]
                     ),
                 )

@@ -1,40 +1,12 @@
-"""Benchmarks (``pfnets bench``): timings of this machine, reported, never asserted.
-
-Each benchmark returns a JSON-able dict; :func:`run_bench` adds the machine,
-the torch version and the thread count so that figures can be compared.
-"""
+"""Dataset generation throughput (``pfnets bench --only generation``)."""
 
 from __future__ import annotations
 
-import os
-import platform
 import tempfile
 import time
 from dataclasses import replace
 
-__all__ = ["machine_info", "bench_generation", "run_bench"]
-
-
-def machine_info() -> dict:
-    """CPU model, core count, Python, torch version and torch's thread count."""
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "torch_threads": torch.get_num_threads(),
-    }
+__all__ = ["bench_generation"]
 
 
 def bench_generation(
@@ -69,16 +41,3 @@ def bench_generation(
         "bytes_per_step": summary["bytes_per_step"],
         "sensors": list(config.sensors),
     }
-
-
-def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
-    """Run the benchmarks named in ``only`` (default: all) and return their figures."""
-    names = only or ["generation", "filtering"]
-    out: dict = {"machine": machine_info()}
-    if "generation" in names:
-        out["generation"] = bench_generation(houses=2 if quick else 4)
-    if "filtering" in names:
-        from pfnets.filtering.bench import bench_filtering
-
-        out["filtering"] = bench_filtering(quick=quick)
-    return out

@@ -1,0 +1,62 @@
+"""Initial beliefs of the tracking and room tasks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pfnets.data.beliefs import initial_particles, room_of
+from pfnets.world.floorplan import generate_house, room_graph
+from pfnets.world.maps import FreeSpace
+
+
+@pytest.fixture(scope="module")
+def house():
+    plan = generate_house(11)
+    return plan, FreeSpace.from_plan(plan, robot_radius=0.2, resolution=0.05)
+
+
+def test_tracking_belief_has_the_papers_spread():
+    rng = np.random.default_rng(0)
+    pose = np.array([1.0, 2.0, 3.0])
+    draws = np.stack([initial_particles("tracking", pose, 20, rng) for _ in range(3000)])
+    centres = draws.mean(axis=1)
+    # particle - truth = (centre - truth) + (particle - centre): variance 2 S per axis.
+    dev = draws - pose
+    dev[..., 2] = (dev[..., 2] + math.pi) % (2 * math.pi) - math.pi
+    assert dev[..., 0].std() == pytest.approx(math.sqrt(2) * 0.3, rel=0.05)
+    assert dev[..., 2].std() == pytest.approx(math.sqrt(2) * math.radians(30), rel=0.05)
+    # the centres scatter with sd 0.3 m (plus the mean of 20 particles: 0.3 / sqrt(20))
+    assert centres[:, 1].std() == pytest.approx(0.3 * math.sqrt(1 + 1 / 20), rel=0.05)
+    assert np.all(draws[..., 2] >= -math.pi) and np.all(draws[..., 2] < math.pi)
+
+
+def test_room_beliefs_cover_the_right_rooms(house):
+    plan, free = house
+    rng = np.random.default_rng(1)
+    room = max(plan.rooms, key=lambda r: r.rect.area)
+    pose = np.array([*room.rect.center, 0.0])
+    assert room_of(plan, pose[:2]) == room.id
+    one = initial_particles("one-room", pose, 500, rng, plan, free)
+    assert all(room.rect.contains(x, y) for x, y in one[:, :2])
+    assert np.all(free.is_free(one[:, :2]))
+    assert one[:, 2].std() == pytest.approx(2 * math.pi / math.sqrt(12), rel=0.1)
+    two = initial_particles("two-rooms", pose, 2000, rng, plan, free)
+    ids = {room_of(plan, p) for p in two[:, :2]}
+    assert len(ids) == 2 and room.id in ids
+    assert (ids - {room.id}) <= room_graph(plan)[room.id]
+    every = initial_particles("all-rooms", pose, 5000, rng, plan, free)
+    assert len({room_of(plan, p) for p in every[:, :2]}) == len(plan.rooms)
+
+
+def test_bad_task_and_counts(house):
+    plan, free = house
+    rng = np.random.default_rng(2)
+    with pytest.raises(ValueError, match="--task"):
+        initial_particles("kidnapped", np.zeros(3), 10, rng)
+    with pytest.raises(ValueError, match="--particles"):
+        initial_particles("tracking", np.zeros(3), 0, rng)
+    with pytest.raises(ValueError, match="floor plan"):
+        initial_particles("one-room", np.zeros(3), 10, rng)
