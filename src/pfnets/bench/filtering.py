@@ -1,9 +1,9 @@
 """Benchmarks of ``pfnets.filtering``: resampling and one filter step at K = 100,000.
 
 Run ``pfnets bench --only filtering`` (or ``python -m pfnets.bench.filtering
-[--quick]``); it prints JSON. :func:`run_benchmarks` returns the same dictionary. Times are wall-clock medians over repeated calls after
-a warm-up, on the CPU with torch's current thread count; "ns_per_particle" divides
-by B * K.
+[--quick]``); it prints JSON. :func:`run_benchmarks` returns the same dictionary.
+Times are wall-clock medians over repeated calls after a warm-up, on the CPU
+with torch's current thread count; "ns_per_particle" divides by B * K.
 """
 
 from __future__ import annotations
