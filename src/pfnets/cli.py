@@ -100,13 +100,58 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from pfnets.config import apply_overrides, load_yaml
+    from pfnets.train import TrainConfig, train
+
+    config = load_yaml(TrainConfig, args.config) if args.config else TrainConfig()
+    config = apply_overrides(config, args.overrides)
+    if args.data:
+        config = apply_overrides(config, [f"data={args.data}"])
+    summary = train(config, args.out, resume=args.resume, progress=not args.quiet)
+    print(
+        json.dumps(summary)
+        if args.json
+        else f"trained to epoch {summary['epoch']} ({summary['global_step']} steps, "
+        f"{summary['elapsed_s']:.0f} s); model: {args.out}/model.pt"
+    )
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from pfnets.evaluate import evaluate, metrics_markdown, task_config
+
+    config = task_config(
+        args.task,
+        particles=args.particles,
+        steps=args.steps,
+        seed=args.seed,
+        batch_size=args.batch_size,
+        max_trajectories=args.max_trajectories,
+        split=args.split,
+        device=args.device,
+    )
+    out = args.out or f"runs/eval-{args.task}"
+    metrics = evaluate(args.model, args.data, config, out=out, progress=not args.quiet)
+    print(json.dumps(metrics) if args.json else metrics_markdown(metrics) + f"\nreport: {out}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from pfnets.data.stats import stats_markdown
     from pfnets.demo import run_demo
 
-    result = run_demo(args.out, seed=args.seed)
-    print(stats_markdown(result["stats"]))
-    print(f"figure: {result['figure']}")
+    m = run_demo(args.out, seed=args.seed, model=args.model, particles=args.particles)
+    errors = m["error_per_step_cm"]
+    print("step  error (cm)  Odometry-NF (cm)")
+    for t, (e, o) in enumerate(zip(errors, m["odometry_nf"]["error_per_step_cm"], strict=True)):
+        print(f"{t:4d}  {e:10.1f}  {o:16.1f}")
+    verdict = "succeeded" if m["success_rate"] == 1.0 else "did not succeed"
+    print(
+        f"PF-net {verdict}: error below 1 m at every one of the last "
+        f"{m['success_window']} steps is the paper's criterion; final error {errors[-1]:.0f} cm"
+    )
+    for name, path in m["figures"].items():
+        print(f"{name}: {path}")
     return 0
 
 
@@ -157,9 +202,44 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--index", type=_nonnegative_int("--index"), default=0)
     show.set_defaults(func=_cmd_data_show)
 
-    demo = sub.add_parser("demo", help="the main demo, on a house generated on the spot")
+    tr = sub.add_parser("train", help="train PF-net end to end (the paper's recipe by default)")
+    tr.add_argument("--config", help="YAML file of TrainConfig values (see configs/)")
+    tr.add_argument("--data", help="dataset directory (overrides the config's data)")
+    tr.add_argument("--out", default="runs/train", help="run directory (checkpoints, logs)")
+    tr.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    tr.add_argument("--json", action="store_true")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="key=value",
+        help="config overrides, e.g. epochs=2 model.sensor=depth batch_size=8",
+    )
+    tr.set_defaults(func=_cmd_train)
+
+    ev = sub.add_parser("evaluate", help="evaluate a model and Odometry-NF (paper's protocol)")
+    ev.add_argument("--model", required=True, help="a model file, or a shipped name: rgb, depth")
+    ev.add_argument("--data", required=True, help="dataset directory")
+    ev.add_argument(
+        "--task", required=True, choices=("tracking", "one-room", "two-rooms", "all-rooms")
+    )
+    ev.add_argument("--particles", type=_positive_int("--particles"))
+    ev.add_argument("--steps", type=_positive_int("--steps"), help="steps per trajectory")
+    ev.add_argument("--max-trajectories", type=_positive_int("--max-trajectories"))
+    ev.add_argument("--batch-size", type=_positive_int("--batch-size"))
+    ev.add_argument("--split", default="test", choices=("train", "valid", "test"))
+    ev.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
+    ev.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    ev.add_argument("--out", help="report directory (default runs/eval-TASK)")
+    ev.add_argument("--json", action="store_true")
+    ev.add_argument("--quiet", action="store_true")
+    ev.set_defaults(func=_cmd_evaluate)
+
+    demo = sub.add_parser("demo", help="PF-net localizing a robot in a house generated on the spot")
     demo.add_argument("--out", default="demo", help="output directory")
     demo.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
+    demo.add_argument("--model", default="rgb", help="a model file or a shipped name")
+    demo.add_argument("--particles", type=_positive_int("--particles"), default=1000)
     demo.set_defaults(func=_cmd_demo)
 
     bench = sub.add_parser("bench", help="benchmarks of this machine (timings, not tests)")

@@ -1,34 +1,65 @@
-"""``pfnets demo``: what the project does, on a house generated on the spot."""
+"""``pfnets demo``: PF-net localizing a robot in a house it has never seen.
+
+A house is generated on the spot (its seed is never used by a dataset preset),
+the robot drives a 100-step random trajectory, and the shipped RGB model
+localizes it from a belief uniform over the robot's room (one-room task,
+K = 1,000, the paper's settings), beside Odometry-NF.
+"""
 
 from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "DEMO_SEED_OFFSET"]
+
+#: Demo houses use dataset seeds from here on, far from any preset's default seed.
+DEMO_SEED_OFFSET = 1_000_003
 
 
-def run_demo(out: str | Path = "demo", seed: int = 0) -> dict:
-    """Generate one unseen house with a 100-step trajectory and draw it with every sensor.
+def run_demo(
+    out: str | Path = "demo",
+    seed: int = 0,
+    model: str = "rgb",
+    particles: int = 1000,
+    steps: int = 100,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Generate an unseen house, localize in it, and write the figures.
 
-    Writes ``out/dataset-seed<S>/`` (the house file) and ``out/house.png``; returns the
-    dataset summary and the figure's path.
+    Writes ``out/dataset-seed<S>/`` (the house), ``out/house.png`` (the house, the
+    trajectory and every sensor), ``out/localization.png`` (as the paper's
+    Figure 5), ``out/localization.gif`` (the particles step by step) and
+    ``out/metrics.json``. Returns the metrics with the figures' paths.
     """
     from pfnets.data.config import SplitConfig, preset
     from pfnets.data.dataset import TrajectoryDataset
     from pfnets.data.generate import generate_dataset
-    from pfnets.data.stats import dataset_stats
-    from pfnets.viz import show_trajectory_item
+    from pfnets.evaluate import evaluate, task_config
+    from pfnets.viz import animate_localization, plot_localization, show_trajectory_item
 
     out = Path(out)
     config = replace(
         preset("tiny"),
         train=SplitConfig(0, 0, 1),
         valid=SplitConfig(0, 0, 1),
-        test=SplitConfig(1, 1, 100),
+        test=SplitConfig(1, 1, steps),
     )
     root = out / f"dataset-seed{seed}"
-    generate_dataset(root, config, seed=seed, progress=True)
+    generate_dataset(root, config, seed=DEMO_SEED_OFFSET + seed, progress=progress)
     ds = TrajectoryDataset(root, "test", sensors=config.sensors, room_ids=True)
-    figure = show_trajectory_item(ds[0], ds.plan(0), out / "house.png", title="pfnets demo")
-    return {"figure": str(figure), "stats": dataset_stats(root)}
+    house = show_trajectory_item(ds[0], ds.plan(0), out / "house.png", title="pfnets demo house")
+    examples: dict[str, Any] = {}
+    metrics = evaluate(
+        model, root, task_config("one-room", particles=particles, steps=steps, seed=seed),
+        out=None, progress=progress, example=examples,
+    )
+    figure = plot_localization(examples, out / "localization.png",
+                               title=f"one-room localization, {model} PF-net, K = {particles}")
+    gif = animate_localization(examples, out / "localization.gif", every=2)
+    from pfnets.evaluate import write_report
+
+    write_report(metrics, examples, out)
+    metrics["figures"] = {"house": str(house), "localization": str(figure), "gif": str(gif)}
+    return metrics

@@ -19,7 +19,15 @@ from matplotlib.patches import Rectangle  # noqa: E402
 
 from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan  # noqa: E402
 
-__all__ = ["save_figure", "show_trajectory_item", "ROOM_COLORS"]
+__all__ = [
+    "save_figure",
+    "show_trajectory_item",
+    "plot_error_over_time",
+    "plot_localization",
+    "animate_localization",
+    "plot_learning_curve",
+    "ROOM_COLORS",
+]
 
 #: One colour per room category, in :data:`ROOM_CATEGORIES` order.
 ROOM_COLORS = plt.get_cmap("Set2")(np.arange(len(ROOM_CATEGORIES)))
@@ -139,4 +147,99 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
     for ax in axes[0, :3]:
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
+    return save_figure(fig, path)
+
+
+def plot_error_over_time(metrics: dict, path: str | Path) -> Path:
+    """Mean position error per step of PF-net and Odometry-NF (``metrics`` of ``evaluate``)."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for name, m, style in (
+        ("PF-net", metrics, "g-"),
+        ("Odometry-NF", metrics["odometry_nf"], "k--"),
+    ):
+        ax.plot(np.asarray(m["error_per_step_cm"]) / 100, style, label=name)
+    ax.axhline(1.0, color="r", lw=0.8, ls=":", label="1 m (success threshold)")
+    ax.set_xlabel("step")
+    ax.set_ylabel("mean position error (m)")
+    ax.set_title(
+        f"{metrics['task']}, K = {metrics['particles']}, {metrics['trajectories']} trajectories"
+    )
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def _localization_axes(ax: plt.Axes, example: dict, t: int, zoom: bool = False) -> None:
+    batch = example["batch"]
+    walls = batch["map"][0, 0].numpy()
+    extent = _extent({k: v[0] for k, v in batch.items()})
+    ax.imshow(walls, origin="lower", extent=extent, cmap="gray_r", vmin=0, vmax=1.5)
+    poses = batch["poses"][0].numpy()
+    est = example["estimates"].numpy()
+    particles = example["particles"][t].numpy()
+    ax.scatter(particles[:, 0], particles[:, 1], s=1.5, c="k", lw=0, alpha=0.6)
+    ax.plot(poses[: t + 1, 0], poses[: t + 1, 1], "r-", lw=1.5)
+    ax.plot(est[: t + 1, 0], est[: t + 1, 1], "g-", lw=1.2)
+    ax.plot(*poses[t, :2], "ro", ms=4)
+    ax.plot(*est[t, :2], "go", ms=4)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    err = float(np.hypot(*(est[t, :2] - poses[t, :2])))
+    ax.set_title(f"step {t}: error {100 * err:.0f} cm", fontsize=9)
+
+
+def plot_localization(example: dict, path: str | Path, title: str = "") -> Path:
+    """The paper's Figure 5: true path (red), particles (black), estimate (green) over time."""
+    steps = len(example["estimates"])
+    shown = sorted({0, min(steps - 1, 2), steps // 4, steps // 2, steps - 1})
+    fig, axes = plt.subplots(1, len(shown), figsize=(3.2 * len(shown), 3.4), squeeze=False)
+    for ax, t in zip(axes[0], shown, strict=True):
+        _localization_axes(ax, example, t)
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, path)
+
+
+def animate_localization(example: dict, path: str | Path, fps: int = 8, every: int = 1) -> Path:
+    """An animated GIF of the particles, true path and estimate, one frame per step."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    steps = list(range(0, len(example["estimates"]), every))
+    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+
+    def frame(i: int) -> None:
+        ax.clear()
+        _localization_axes(ax, example, steps[i])
+
+    anim = FuncAnimation(fig, frame, frames=len(steps))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    try:
+        anim.save(tmp, writer=PillowWriter(fps=fps), dpi=80)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def plot_learning_curve(rows: list[dict], path: str | Path, title: str = "") -> Path:
+    """Training loss and RMSE per batch (``log.csv`` rows of ``pfnets train``), with a
+    moving average over 10 batches."""
+    loss = np.array([r["loss"] for r in rows], dtype=float)
+    rmse = np.array([r["rmse_cm"] for r in rows], dtype=float)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    for ax, values, label in ((axes[0], loss, "loss (eq. 10)"), (axes[1], rmse, "RMSE (cm)")):
+        ax.plot(values, ".", color="0.6", ms=3, label="per batch")
+        if len(values) >= 10:
+            smooth = np.convolve(values, np.ones(10) / 10, mode="valid")
+            ax.plot(np.arange(9, len(values)), smooth, "b-", label="mean of 10")
+        ax.set_xlabel("training batch (24 trajectories, 6 BPTT segments)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    if title:
+        fig.suptitle(title)
     return save_figure(fig, path)

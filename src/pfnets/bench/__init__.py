@@ -3,7 +3,11 @@
 Each benchmark returns a JSON-able dict; :func:`run_bench` adds the machine,
 the torch version and the thread count so that figures can be compared.
 Modules: :mod:`~pfnets.bench.generation` (dataset generation),
-:mod:`~pfnets.bench.filtering` (resampling and filter steps at K = 100,000).
+:mod:`~pfnets.bench.filtering` (resampling and filter steps at K = 100,000), and
+PF-net's speed from :mod:`pfnets.localization.speed`: ``ms_per_particle_step``
+keyed by K (RGB, one observation update plus transition) and
+``train_iteration_s`` (batch 24, K = 30, 4 steps, forward and backward), both at
+the top level of the result.
 """
 
 from __future__ import annotations
@@ -12,13 +16,21 @@ from pfnets.bench.common import machine_info, time_call
 
 __all__ = ["machine_info", "time_call", "run_bench", "BENCHMARKS"]
 
-BENCHMARKS: tuple[str, ...] = ("generation", "filtering")
+BENCHMARKS: tuple[str, ...] = ("pfnet", "generation", "filtering")
 
 
 def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
     """Run the benchmarks named in ``only`` (default: all) and return their figures."""
     names = only or list(BENCHMARKS)
     out: dict = {"machine": machine_info()}
+    if "pfnet" in names:
+        from pfnets.localization.speed import bench_observation, bench_train_iteration
+
+        obs = bench_observation(repeats=3 if quick else 5)
+        train = bench_train_iteration(repeats=1 if quick else 3)
+        out["ms_per_particle_step"] = obs["ms_per_particle_step"]
+        out["train_iteration_s"] = train["train_iteration_s"]
+        out["pfnet"] = {"observation": obs, "train_iteration": train}
     if "generation" in names:
         from pfnets.bench.generation import bench_generation
 

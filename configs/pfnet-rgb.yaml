@@ -1,0 +1,20 @@
+# PF-net with an RGB camera and a walls-only map: the paper's training recipe.
+# pfnets train --config configs/pfnet-rgb.yaml --data data/small --out runs/rgb
+model:
+  sensor: rgb
+  map_mode: walls
+data: data/small
+epochs: 12
+batch_size: 24
+particles: 30
+bptt_steps: 4
+lr: 1.0e-4
+lr_decay: 0.5
+lr_decay_epochs: 4
+rmsprop_decay: 0.9
+l2: 4.0e-6
+beta: 0.36
+loss: mse
+soft_resampling_alpha: null   # no resampling in training
+init_sigma_xy: 0.3
+init_sigma_theta_deg: 30.0

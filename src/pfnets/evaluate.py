@@ -1,0 +1,333 @@
+"""Evaluate PF-net and Odometry-NF with the paper's protocol (``pfnets evaluate``).
+
+Tasks (REFERENCE.md, "Evaluation"): ``tracking`` (Gaussian initial belief,
+K = 300, no resampling, no transition noise, the first 24 steps) and the room
+tasks ``one-room``, ``two-rooms``, ``all-rooms`` (uniform over the rooms' free
+space, K = 1,000 (3,000 for all rooms), systematic resampling every step,
+sigma_t = 4 cm, sigma_r = 5 deg, 100 steps). Odometry-NF, the belief moved by
+odometry alone, runs on the same trajectories from the same initial particles,
+so every result has it beside PF-net.
+
+Outputs in ``--out``: ``metrics.json`` (machines), ``metrics.md`` (people),
+``error_over_time.png`` and ``examples.png`` (true path red, particles black,
+estimate green, as the paper's Figure 5).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from pfnets.config import to_dict
+from pfnets.data.beliefs import TASKS, initial_particles
+from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
+from pfnets.filtering import Belief, ParticleFilter, resampling
+from pfnets.localization import PFNet, PFNetTransition
+from pfnets.metrics import localization_metrics
+from pfnets.train import batch_observations, load_model, resolve_device, shifted_controls
+from pfnets.world.maps import FreeSpace
+
+__all__ = [
+    "EvalConfig",
+    "TASK_DEFAULTS",
+    "task_config",
+    "resolve_model",
+    "SHIPPED_MODELS",
+    "evaluate",
+    "filter_trajectories",
+]
+
+#: Names usable wherever a model path is.
+SHIPPED_MODELS: tuple[str, ...] = ("rgb", "depth")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """How to evaluate; :func:`task_config` fills in the paper's defaults per task."""
+
+    task: str = "tracking"
+    particles: int = 300
+    #: Steps of each trajectory to filter (None: all).
+    steps: int | None = 24
+    #: Systematic resampling every step when True.
+    resample: bool = False
+    sigma_t: float = 0.0
+    sigma_r_deg: float = 0.0
+    batch_size: int = 8
+    seed: int = 0
+    #: Evaluate only the first trajectories of the split (None: all).
+    max_trajectories: int | None = None
+    split: str = "test"
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"--task: expected one of {list(TASKS)}, got {self.task!r}")
+        if self.particles < 1:
+            raise ValueError(f"--particles: expected a positive count, got {self.particles}")
+        if self.steps is not None and self.steps < 1:
+            raise ValueError(f"--steps: expected a positive count, got {self.steps}")
+        if self.batch_size < 1:
+            raise ValueError(f"--batch-size: expected a positive count, got {self.batch_size}")
+
+
+TASK_DEFAULTS: dict[str, dict[str, Any]] = {
+    "tracking": {
+        "particles": 300,
+        "steps": 24,
+        "resample": False,
+        "sigma_t": 0.0,
+        "sigma_r_deg": 0.0,
+    },
+    "one-room": {
+        "particles": 1000,
+        "steps": 100,
+        "resample": True,
+        "sigma_t": 0.04,
+        "sigma_r_deg": 5.0,
+    },
+    "two-rooms": {
+        "particles": 1000,
+        "steps": 100,
+        "resample": True,
+        "sigma_t": 0.04,
+        "sigma_r_deg": 5.0,
+    },
+    "all-rooms": {
+        "particles": 3000,
+        "steps": 100,
+        "resample": True,
+        "sigma_t": 0.04,
+        "sigma_r_deg": 5.0,
+    },
+}
+
+
+def task_config(task: str, **overrides: Any) -> EvalConfig:
+    """The paper's settings for ``task``, with explicit (non-None) overrides."""
+    if task not in TASK_DEFAULTS:
+        raise ValueError(f"--task: expected one of {list(TASKS)}, got {task!r}")
+    values = {**TASK_DEFAULTS[task], **{k: v for k, v in overrides.items() if v is not None}}
+    return EvalConfig(task=task, **values)
+
+
+def resolve_model(name_or_path: str | Path) -> Path:
+    """A shipped model name (``rgb``, ``depth``) or a file path -> the model file."""
+    text = str(name_or_path)
+    if text in SHIPPED_MODELS:
+        path = Path(str(resources.files("pfnets") / "models" / f"{text}.pt"))
+        if not path.exists():
+            raise ValueError(f"--model: the shipped model {text!r} is missing at {path}")
+        return path
+    path = Path(text)
+    if not path.exists():
+        raise ValueError(
+            f"--model: {text!r} is neither a shipped model {list(SHIPPED_MODELS)} nor a file"
+        )
+    return path
+
+
+def _generator(device: torch.device, seed: int, index: int) -> torch.Generator:
+    g = torch.Generator(device=device)
+    g.manual_seed(int(np.random.SeedSequence([seed, index, 99]).generate_state(1)[0]))
+    return g
+
+
+@torch.no_grad()
+def filter_trajectories(
+    net: PFNet | None,
+    batch: dict[str, Tensor],
+    states: Tensor,
+    config: EvalConfig,
+    generator: torch.Generator,
+    return_beliefs: bool = False,
+) -> tuple[Tensor, list[Belief] | None]:
+    """Run PF-net (or Odometry-NF when ``net`` is None) over one batch.
+
+    ``states`` (B, K, 3) is the initial belief. Returns estimates (B, T, 3) and,
+    when asked, the belief after every step.
+    """
+    transition = PFNetTransition(
+        config.sigma_t, math.radians(config.sigma_r_deg), generator=generator
+    ).to(states.device)
+    controls = shifted_controls(batch["odometry"])
+    if net is None:
+        # Odometry-NF: no observation, so weights stay uniform and resampling is moot.
+        pf = ParticleFilter(
+            transition, lambda s, o: s.new_zeros(s.shape[:2]), resampler=None, angular=(2,)
+        )
+        observations = None
+    else:
+        bound = net.observation.bind(
+            batch["map"], batch["map_size"], batch["map_resolution"], batch["map_origin"]
+        )
+        pf = ParticleFilter(
+            transition,
+            bound,
+            resampler=resampling.Systematic() if config.resample else None,
+            resample_every=1 if config.resample else None,
+            angular=(2,),
+            on_degenerate="uniform",
+        )
+        observations = batch_observations(batch, net.config)
+    out = pf.run(
+        Belief(states), controls, observations, generator=generator, return_beliefs=return_beliefs
+    )
+    return out.estimates, out.beliefs
+
+
+def _trim(batch: dict[str, Tensor], steps: int | None) -> dict[str, Tensor]:
+    if steps is None:
+        return batch
+    keys = {"poses", "odometry", "rgb", "depth", "lidar", "lidar_w"}
+    return {k: (v[:, :steps] if k in keys else v) for k, v in batch.items()}
+
+
+def evaluate(
+    model: str | Path | PFNet,
+    data: str | Path,
+    config: EvalConfig,
+    out: str | Path | None = None,
+    progress: bool = True,
+    example: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Evaluate ``model`` (a path, a shipped name, or a PFNet) and Odometry-NF on ``data``.
+
+    ``example``, when given, is filled with the first trajectory's batch, particles
+    per step and estimates (what the Figure 5 plots draw).
+
+    Returns the metrics dict that ``metrics.json`` holds: ``task``, ``particles``,
+    ``trajectories``, ``rmse_cm``, ``mean_rmse_cm``, ``success_rate``, per-step
+    errors, the same under ``odometry_nf``, and the settings.
+    """
+    from tqdm import tqdm
+
+    device = resolve_device(config.device)
+    model_name = str(model) if not isinstance(model, PFNet) else "(in memory)"
+    net = load_model(resolve_model(model), device)[0] if not isinstance(model, PFNet) else model
+    net = net.to(device).eval()
+    ds = TrajectoryDataset(
+        data,
+        config.split,
+        sensors=net.config.dataset_sensors,
+        map_channels=net.config.dataset_map_channels,
+    )
+    n = len(ds) if config.max_trajectories is None else min(len(ds), config.max_trajectories)
+    if n < 1:
+        raise ValueError(f"{data}: no trajectories to evaluate in split {config.split}")
+    needs_rooms = config.task != "tracking"
+    frees: dict[int, FreeSpace] = {}
+    plans: dict[int, Any] = {}
+    est_pf, est_odo, truth = [], [], []
+    example = {} if example is None else example
+    start = time.perf_counter()
+    filter_seconds = 0.0
+    bar = tqdm(
+        total=n, disable=not progress, desc=f"{config.task} K={config.particles}", unit="traj"
+    )
+    for first in range(0, n, config.batch_size):
+        indices = list(range(first, min(first + config.batch_size, n)))
+        batch = _trim(collate_trajectories([ds[i] for i in indices]), config.steps)
+        batch = {k: v.to(device) for k, v in batch.items()}
+        init = []
+        for row, i in enumerate(indices):
+            h = int(batch["house"][row])
+            if needs_rooms and h not in frees:
+                plans[h] = ds.plan(h)
+                frees[h] = FreeSpace.from_plan(plans[h], robot_radius=0.2, resolution=0.05)
+            rng = np.random.default_rng([config.seed, i])
+            init.append(
+                initial_particles(
+                    config.task,
+                    batch["poses"][row, 0].double().cpu().numpy(),
+                    config.particles,
+                    rng,
+                    plans.get(h),
+                    frees.get(h),
+                )
+            )
+        states = torch.as_tensor(np.stack(init), dtype=torch.float32, device=device)
+        gen = _generator(device, config.seed, first)
+        tick = time.perf_counter()
+        estimates, beliefs = filter_trajectories(
+            net, batch, states, config, gen, return_beliefs=first == 0
+        )
+        filter_seconds += time.perf_counter() - tick
+        odo, _ = filter_trajectories(
+            None, batch, states, config, _generator(device, config.seed, first)
+        )
+        if first == 0:
+            example.update({
+                "batch": {k: v[:1].cpu() for k, v in batch.items()},
+                "particles": torch.stack([b.states[0] for b in beliefs]).cpu(),
+                "estimates": estimates[0].cpu(),
+                "odometry_nf": odo[0].cpu(),
+                "plan": ds.plan(int(batch["house"][0])),
+            })
+        est_pf.append(estimates.cpu().double().numpy())
+        est_odo.append(odo.cpu().double().numpy())
+        truth.append(batch["poses"].cpu().double().numpy())
+        bar.update(len(indices))
+    bar.close()
+    poses = np.concatenate(truth)
+    metrics = localization_metrics(np.concatenate(est_pf), poses)
+    steps = poses.shape[1]
+    metrics.update(
+        {
+            "task": config.task,
+            "particles": config.particles,
+            "model": model_name,
+            "model_config": to_dict(net.config),
+            "data": str(data),
+            "split": config.split,
+            "config": to_dict(config),
+            "seconds": round(time.perf_counter() - start, 2),
+            "ms_per_particle_step": round(
+                1000 * filter_seconds / (n * steps * config.particles), 5
+            ),
+            "odometry_nf": localization_metrics(np.concatenate(est_odo), poses),
+        }
+    )
+    if out is not None:
+        write_report(metrics, example, Path(out))
+    return metrics
+
+
+def metrics_markdown(metrics: dict[str, Any]) -> str:
+    """The headline numbers of PF-net and Odometry-NF as a Markdown table."""
+    head = (
+        f"{metrics['task']}, K = {metrics['particles']}, {metrics['trajectories']} "
+        f"trajectories of {metrics['steps']} steps ({metrics['split']} split)"
+    )
+    rows = [("PF-net", metrics), ("Odometry-NF", metrics["odometry_nf"])]
+    lines = [head, "", "| method | RMSE (cm) | mean RMSE (cm) | success (%) |", "|---|---|---|---|"]
+    for name, m in rows:
+        lines.append(
+            f"| {name} | {m['rmse_cm']:.1f} | {m['mean_rmse_cm']:.1f} | "
+            f"{100 * m['success_rate']:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_report(metrics: dict[str, Any], example: dict[str, Any], out: Path) -> None:
+    """``metrics.json``, ``metrics.md``, ``error_over_time.png`` and ``examples.png``."""
+    from pfnets.data.files import atomic_write_text
+    from pfnets.viz import plot_error_over_time, plot_localization
+
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1) + "\n")
+    atomic_write_text(out / "metrics.md", metrics_markdown(metrics))
+    plot_error_over_time(metrics, out / "error_over_time.png")
+    if example:
+        plot_localization(
+            example, out / "examples.png", title=f"{metrics['task']}, K = {metrics['particles']}"
+        )

@@ -1,0 +1,548 @@
+"""PF-net for localization: the transition model and the observation model (paper section 4).
+
+Transition (paper eq. 2, REFERENCE.md "Filter"), per particle, odometry
+u = (dx, dy, dtheta) in the robot frame::
+
+    theta' = theta + N(0, sigma_r)
+    (x, y) += R(theta') (dx, dy) + N(0, sigma_t^2 I)
+    theta  = wrap(theta' + dtheta)
+
+Observation (REFERENCE.md "Observation model"): the log-likelihood
+``log f(o | s)`` of a 56 x 56 observation image o for a particle s is a network
+of the particle's local map (:mod:`~pfnets.localization.local_maps`) and of o::
+
+    map branch    local map 28x28xC_m -> convs 24@3, 16@5, 8@7, 8@7 d2, 8@7 d3 -> LN, ReLU
+                  -> maxpool 3/2 'same' -> convs 4@3, 4@5 -> LN, ReLU        -> 14x14x8
+    obs branch    image 56x56xC_o -> convs 128@3, 128@5, 64@5 d2, 64@5 d4 -> maxpool 3/2
+                  -> LN, ReLU -> conv 16@3 -> maxpool 3/2 -> LN, ReLU        -> 14x14x16
+    joint         concat 14x14x24 -> locally connected 8@3 'valid' (12x12x8) and
+                  8@5 on the input padded by 1 (12x12x8), ReLU -> concat 12x12x16
+                  -> maxpool 3/2 'valid' -> 5x5x16 -> dense 1 (linear)        -> log f
+
+Exact speed-ups (DESIGN.md, performance notes), all without loops over particles:
+
+- the observation branch runs once per batch element and step, not per particle;
+- the locally-connected layers are linear in their input, so the part of their
+  sum over the 16 observation channels is computed once per batch element and
+  broadcast over the K particles; only the 8 map channels are per particle. The
+  two layers run as one: the 3x3 'valid' window is the centre of the 5x5 window
+  on the input padded by 1, so a zero-padded 3x3 kernel beside the 5x5 kernel
+  gives both outputs from one im2col and one batched matmul;
+- all local maps come from one ``grid_sample`` call per batch.
+
+Other levers, exact up to float rounding (tested): channels-last memory for the
+per-particle map branch (oneDNN's fast layout; ~3x), parallel convolutions of
+equal dilation merged into one (~10 %), and cache blocking: the per-particle part
+runs on blocks of ``chunk_size`` particles (no loop over single particles), so its
+~0.3 MB of intermediates per particle stay in cache (~2.5x). ``bf16=True`` is an
+opt-in inference fast path (bfloat16 autocast, ~2x; not the faithful path).
+
+LayerNorm: each sample normalized over (H, W, C), with a scale and shift per
+element: that is the "about 1.7 million parameters" of REFERENCE.md (TF1's
+``tf.contrib.layers.layer_norm`` would learn one per channel, ~1.03 M in all).
+Initialization as TF1's variance scaling (truncated normal, std sqrt(1/fan_in)).
+
+Binding: a map batch is prepared (scaled, filtered) once by :meth:`PFNetObservation.bind`,
+which returns a :class:`BoundObservation`, a plain ``observation(states, observation)
+-> log_likelihood`` model for :class:`~pfnets.filtering.ParticleFilter`.
+Shapes: B batch, K particles; poses (x m, y m, theta rad) in the world frame.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from pfnets.filtering import ParticleFilter, Resampler, Systematic
+from pfnets.filtering.belief import check_shape
+from pfnets.geometry import wrap_angle
+from pfnets.localization.layers import (
+    LayerNorm2d,
+    LocallyConnected2d,
+    ParallelConv,
+    as_channels_last,
+    init_kernel,
+    max_pool_same,
+)
+from pfnets.localization.local_maps import LOCAL_MAP_CELL, PreparedMap, local_maps, prepare_map
+from pfnets.localization.observations import check_sensor, encode_observation, sensor_channels
+
+__all__ = [
+    "MAP_MODES",
+    "PFNetConfig",
+    "PFNetTransition",
+    "PFNetObservation",
+    "BoundObservation",
+    "PFNet",
+    "build_pfnet",
+    "map_channel_count",
+]
+
+MAP_MODES: dict[str, tuple[str, ...]] = {
+    "walls": ("walls",),
+    "walls+doors": ("walls", "doors"),
+    "walls+rooms": ("walls", "rooms"),
+    "walls+doors+rooms": ("walls", "doors", "rooms"),
+}
+"""Map mode -> the dataset's ``map_channels`` (``TrajectoryDataset(map_channels=...)``)."""
+
+_ROOM_CATEGORIES = 8
+_LOCAL_SIZE = 28  # local map cells (paper), giving 14x14 map features
+_FEATURES = 14  # side of the map and observation feature grids
+
+
+def map_channel_count(mode: str) -> int:
+    """Channels of a map mode: walls 1, walls+doors 2, walls+rooms 9, walls+doors+rooms 10."""
+    if mode not in MAP_MODES:
+        raise ValueError(f"unknown map mode {mode!r}; expected one of {list(MAP_MODES)}")
+    return sum(_ROOM_CATEGORIES if c == "rooms" else 1 for c in MAP_MODES[mode])
+
+
+@dataclass(frozen=True)
+class PFNetConfig:
+    """PF-net's settings; the defaults are the paper's training setting for RGB.
+
+    Attributes:
+        sensor: one of ``rgb``, ``depth``, ``rgbd``, ``lidar``, ``lidar_w``.
+        map_mode: ``walls``, ``walls+doors``, ``walls+rooms`` or ``walls+doors+rooms``.
+        sigma_t: transition noise std on x and y, metres (paper: 0 to train and track,
+            0.04 for global localization).
+        sigma_r: transition noise std on theta, radians (paper: 0, or 5 degrees).
+        learn_sigmas: make sigma_t, sigma_r trainable (softplus-parameterized; both > 0).
+        depth_max: metres mapped to +1 by the depth scaling (the sensor's range).
+        lidar_fov_deg, lidar_max: the LIDAR's field of view (degrees) and max range (m).
+        merge_convs: in the map branch, run parallel convolutions of equal dilation as
+            one convolution with zero-padded kernels (faster, equal up to rounding).
+        channels_last: run both branches in channels-last memory (faster, equal up to
+            rounding).
+        chunk_size: particles per block of the per-particle computation (cache
+            blocking; None: all at once). Results do not depend on it.
+        bf16: run the per-particle convolutions and matmuls under bfloat16 autocast
+            (AMX on this CPU): an opt-in inference fast path, not the faithful float32
+            one (log-likelihoods differ by ~1e-2; see the tests for the bound).
+    """
+
+    sensor: str = "rgb"
+    map_mode: str = "walls"
+    sigma_t: float = 0.0
+    sigma_r: float = 0.0
+    learn_sigmas: bool = False
+    depth_max: float = 10.0
+    lidar_fov_deg: float = 60.0
+    lidar_max: float = 10.0
+    merge_convs: bool = True
+    channels_last: bool = True
+    chunk_size: int | None = 64
+    bf16: bool = False
+
+    def __post_init__(self) -> None:
+        check_sensor(self.sensor)
+        map_channel_count(self.map_mode)
+        if self.sigma_t < 0 or self.sigma_r < 0:
+            raise ValueError(
+                f"sigmas must be >= 0, got sigma_t={self.sigma_t}, sigma_r={self.sigma_r}"
+            )
+        if self.learn_sigmas and (self.sigma_t <= 0 or self.sigma_r <= 0):
+            raise ValueError(
+                "learn_sigmas needs initial sigma_t > 0 and sigma_r > 0 (softplus cannot "
+                f"reach 0), got sigma_t={self.sigma_t}, sigma_r={self.sigma_r}"
+            )
+        if self.chunk_size is not None and self.chunk_size < 1:
+            raise ValueError(f"chunk_size must be None or >= 1, got {self.chunk_size}")
+        if self.depth_max <= 0 or self.lidar_max <= 0 or not 0 < self.lidar_fov_deg <= 360:
+            raise ValueError("depth_max and lidar_max must be > 0 and lidar_fov_deg in (0, 360]")
+
+    @property
+    def observation_channels(self) -> int:
+        """Channels of the observation image (rgb 3, depth 1, rgbd 4, lidar 1)."""
+        return sensor_channels(self.sensor)
+
+    @property
+    def map_channels(self) -> int:
+        """Channels of the map (walls 1, +doors 2, +rooms 9, all 10)."""
+        return map_channel_count(self.map_mode)
+
+    @property
+    def dataset_map_channels(self) -> tuple[str, ...]:
+        """The ``map_channels`` argument of ``TrajectoryDataset`` for this map mode."""
+        return MAP_MODES[self.map_mode]
+
+    @property
+    def dataset_sensors(self) -> tuple[str, ...]:
+        """The ``sensors`` argument of ``TrajectoryDataset`` for this sensor."""
+        return ("rgb", "depth") if self.sensor == "rgbd" else (self.sensor,)
+
+
+def _inverse_softplus(x: float) -> float:
+    return x + math.log(-math.expm1(-x))
+
+
+def _drop_fixed_sigmas(state_dict: dict[str, Any], prefix: str, *_: Any) -> None:
+    """Ignore ``raw_sigmas`` in checkpoints of fixed-sigma models (saved before it stopped
+    being persistent): the configured sigmas win."""
+    state_dict.pop(prefix + "raw_sigmas", None)
+
+
+class PFNetTransition(nn.Module):
+    """The paper's odometry motion model: ``transition(states (B, K, 3), control (B, 3))``.
+
+    Noise order as the authors' code: heading noise first, then the odometry
+    translation rotated by the *noisy* heading plus isotropic position noise, then
+    the odometry rotation; theta wrapped to [-pi, pi). Reparameterized
+    (``s + sigma * eps``), so gradients reach learned sigmas. With both sigmas 0 and
+    not learned, it is the exact composition ``pfnets.geometry.compose(s, u)``.
+
+    Args:
+        sigma_t: std of the x and y noise, metres.
+        sigma_r: std of the heading noise, radians.
+        learn_sigmas: trainable sigmas, ``sigma = softplus(raw)``.
+        generator: the random source of the noise (None: torch's global one).
+    """
+
+    def __init__(
+        self,
+        sigma_t: float = 0.0,
+        sigma_r: float = 0.0,
+        learn_sigmas: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        if sigma_t < 0 or sigma_r < 0:
+            raise ValueError(f"sigmas must be >= 0, got sigma_t={sigma_t}, sigma_r={sigma_r}")
+        self.learn_sigmas = learn_sigmas
+        self.generator = generator
+        if learn_sigmas:
+            if sigma_t <= 0 or sigma_r <= 0:
+                raise ValueError(
+                    f"learn_sigmas needs sigma_t > 0 and sigma_r > 0, got {sigma_t}, {sigma_r}"
+                )
+            raw = [_inverse_softplus(sigma_t), _inverse_softplus(sigma_r)]
+            self.raw_sigmas = nn.Parameter(torch.tensor(raw, dtype=torch.float32))
+        else:
+            # Not persistent: a checkpoint trained with sigma = 0 must not overwrite the
+            # sigmas configured for evaluation (the paper localizes with 4 cm, 5 deg).
+            self.register_buffer("raw_sigmas", torch.tensor([sigma_t, sigma_r]), persistent=False)
+            self._register_load_state_dict_pre_hook(_drop_fixed_sigmas)
+
+    @property
+    def sigmas(self) -> Tensor:
+        """(sigma_t m, sigma_r rad), shape (2,)."""
+        return F.softplus(self.raw_sigmas) if self.learn_sigmas else self.raw_sigmas
+
+    def extra_repr(self) -> str:
+        sigma_t, sigma_r = self.sigmas.tolist()
+        return f"sigma_t={sigma_t:.4g} m, sigma_r={sigma_r:.4g} rad, learn={self.learn_sigmas}"
+
+    def forward(self, states: Tensor, control: Tensor) -> Tensor:
+        """states (B, K, 3), control (B, 3) robot-frame odometry -> new states (B, K, 3)."""
+        check_shape("states", states, (None, None, 3), "(B, K, 3)")
+        check_shape("control (odometry)", control, (states.shape[0], 3), "(B, 3)")
+        control = control.to(states.dtype)[:, None, :]  # (B, 1, 3)
+        x, y, theta = states.unbind(-1)
+        dx, dy, dtheta = control.unbind(-1)
+        noisy = self.learn_sigmas or bool((self.raw_sigmas != 0).any())
+        if noisy:
+            sigma_t, sigma_r = self.sigmas.to(states.dtype).unbind()
+            eps = torch.randn(
+                states.shape, generator=self.generator, dtype=states.dtype, device=states.device
+            )
+            theta = theta + sigma_r * eps[..., 2]
+        cos, sin = torch.cos(theta), torch.sin(theta)
+        x = x + dx * cos - dy * sin
+        y = y + dx * sin + dy * cos
+        if noisy:
+            x = x + sigma_t * eps[..., 0]
+            y = y + sigma_t * eps[..., 1]
+        return torch.stack([x, y, wrap_angle(theta + dtheta)], -1)
+
+
+class _MapBranch(nn.Module):
+    """Local map (N, C, 28, 28) -> map features (N, 8, 14, 14)."""
+
+    def __init__(self, channels: int, merge: bool) -> None:
+        super().__init__()
+        specs1 = [(24, 3, 1), (16, 5, 1), (8, 7, 1), (8, 7, 2), (8, 7, 3)]
+        self.conv1 = ParallelConv(channels, specs1, merge)
+        self.norm1 = LayerNorm2d(64, 28, 28)
+        self.conv2 = ParallelConv(64, [(4, 3, 1), (4, 5, 1)], merge)
+        self.norm2 = LayerNorm2d(8, 14, 14)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = max_pool_same(self.norm1(self.conv1(x)))
+        return self.norm2(self.conv2(x))
+
+
+class _ObservationBranch(nn.Module):
+    """Observation image (B, C, 56, 56) -> observation features (B, 16, 14, 14)."""
+
+    def __init__(self, channels: int, merge: bool) -> None:
+        super().__init__()
+        specs1 = [(128, 3, 1), (128, 5, 1), (64, 5, 2), (64, 5, 4)]
+        self.conv1 = ParallelConv(channels, specs1, merge)
+        self.norm1 = LayerNorm2d(384, 28, 28)
+        self.conv2 = ParallelConv(384, [(16, 3, 1)], merge)
+        self.norm2 = LayerNorm2d(16, 14, 14)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.norm1(max_pool_same(self.conv1(x)))
+        return self.norm2(max_pool_same(self.conv2(x)))
+
+
+class PFNetObservation(nn.Module):
+    """PF-net's observation model: log f(o | s) for K particles on a map (see the module).
+
+    Call as ``model(states (B, K, 3), observation, prepared) -> (B, K)`` with a map
+    from :meth:`prepare_map`, or bind the map once: ``model.bind(...)(states, obs)``.
+    ``observation``: the sensor's tensor or a dict with the dataset's keys (see
+    :mod:`pfnets.localization.observations`). Parameters (rgb, walls): ~1.7 M.
+    """
+
+    def __init__(self, config: PFNetConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = config or PFNetConfig()
+        self.map_branch = _MapBranch(config.map_channels, config.merge_convs)
+        # Merging does not pay on the observation branch (3 input channels; measured).
+        self.observation_branch = _ObservationBranch(config.observation_channels, merge=False)
+        grid = (_FEATURES, _FEATURES)
+        # The two joint layers on the concatenated 8 map + 16 observation channels.
+        self.joint3 = LocallyConnected2d(24, 8, grid, 3)
+        self.joint5 = LocallyConnected2d(24, 8, (_FEATURES + 2, _FEATURES + 2), 5)
+        self.dense = nn.Linear(5 * 5 * 16, 1)
+        init_kernel(self.dense.weight, 5 * 5 * 16)
+        nn.init.zeros_(self.dense.bias)
+
+    def extra_repr(self) -> str:
+        return f"sensor={self.config.sensor!r}, map_mode={self.config.map_mode!r}"
+
+    def kernels(self) -> list[nn.Parameter]:
+        """The convolution, locally-connected and dense weights (what the paper's L2 covers)."""
+        out: list[nn.Parameter] = []
+        for branch in (self.map_branch, self.observation_branch):
+            for conv in (branch.conv1, branch.conv2):
+                out.extend(conv.weights)
+        return [*out, self.joint3.weight, self.joint5.weight, self.dense.weight]
+
+    # ----------------------------------------------------------------------------- maps
+    def prepare_map(
+        self, map: Tensor, map_size: Tensor, map_resolution: Tensor, map_origin: Tensor
+    ) -> PreparedMap:
+        """Check, scale and filter a map batch once (:func:`~.local_maps.prepare_map`)."""
+        check_shape("map", map, (None, None, None, None), "(B, C, H, W)")
+        if map.shape[1] != self.config.map_channels:
+            raise ValueError(
+                f"expected map (B, {self.config.map_channels}, H, W) for map mode "
+                f"{self.config.map_mode}, got {tuple(map.shape)}"
+            )
+        return prepare_map(map, map_size, map_resolution, map_origin, LOCAL_MAP_CELL)
+
+    def bind(
+        self, map: Tensor, map_size: Tensor, map_resolution: Tensor, map_origin: Tensor
+    ) -> BoundObservation:
+        """This model with a map batch attached: ``bound(states, observation) -> (B, K)``.
+
+        ``map`` (B, C, H, W) in {0, 1}, ``map_size`` (B, 2) int (valid H, W),
+        ``map_resolution`` (B,) m/pixel, ``map_origin`` (B, 2) m, as a batch of the
+        dataset gives them. The map is prepared here, once.
+        """
+        return BoundObservation(self, self.prepare_map(map, map_size, map_resolution, map_origin))
+
+    # ------------------------------------------------------------------------- branches
+    def encode(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """The sensor reading as the (B, C, 56, 56) image in [-1, 1] (checked)."""
+        c = self.config
+        return encode_observation(
+            c.sensor,
+            observation,
+            depth_max=c.depth_max,
+            lidar_fov=math.radians(c.lidar_fov_deg),
+            lidar_max=c.lidar_max,
+        )
+
+    def observation_features(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """(B, 16, 14, 14): the observation branch, once per batch element."""
+        image = self.encode(observation).to(self.dense.weight.dtype)
+        if self.config.channels_last:
+            image = as_channels_last(image)
+        return self.observation_branch(image)
+
+    def local_maps(self, prepared: PreparedMap, states: Tensor) -> Tensor:
+        """(B*K, C, 28, 28) local maps, particle-major, in the map branch's memory format."""
+        batch, particles = states.shape[:2]
+        stacked = local_maps(prepared, states, _LOCAL_SIZE, stacked=True)  # (B, C, K*28, 28)
+        stacked = stacked.to(self.dense.weight.dtype)
+        channels = stacked.shape[1]
+        size = _LOCAL_SIZE
+        if channels == 1:  # (B, 1, K*28, 28) is already (B*K, 1, 28, 28) in both formats
+            return stacked.reshape(batch * particles, 1, size, size)
+        maps = stacked.reshape(batch, channels, particles, size, size)
+        if self.config.channels_last:
+            maps = maps.permute(0, 2, 3, 4, 1).reshape(batch * particles, size, size, channels)
+            return maps.permute(0, 3, 1, 2)
+        return maps.transpose(1, 2).reshape(batch * particles, channels, size, size)
+
+    def map_features(self, local_maps: Tensor) -> Tensor:
+        """(N, C, 28, 28) local maps -> (N, 8, 14, 14) map features (the map branch)."""
+        if self.config.channels_last:
+            local_maps = as_channels_last(local_maps)
+        return self.map_branch(local_maps)
+
+    def _joint_weights(self, channels: slice) -> tuple[Tensor, Tensor]:
+        """Both joint layers as one 5x5 layer on ``channels`` of the padded input.
+
+        Returns the weight (P, c*25, 16) (3x3 kernel zero-padded to 5x5, outputs
+        0..7 from the 3x3 layer, 8..15 from the 5x5 one) and the bias (P, 16).
+        """
+        w3 = F.pad(self.joint3.weight[:, channels], (0, 0, 1, 1, 1, 1))
+        weight = torch.cat([w3, self.joint5.weight[:, channels]], -1)
+        bias = torch.cat([self.joint3.bias, self.joint5.bias], -1)
+        return weight.reshape(weight.shape[0], -1, 16), bias
+
+    def observation_half(self, observation_features: Tensor) -> Tensor:
+        """(P=144, B, 16): the joint layers' sum over the 16 observation channels, plus bias.
+
+        Computed once per batch element; every particle of the element shares it.
+        """
+        weight, bias = self._joint_weights(slice(8, 24))
+        cols = LocallyConnected2d.patches(F.pad(observation_features, (1, 1, 1, 1)), 5)
+        return torch.baddbmm(bias[:, None, :], cols, weight)
+
+    def head(self, map_features: Tensor, observation_half: Tensor, map_weight: Tensor) -> Tensor:
+        """The rest of the joint part for N particles: (N, 8, 14, 14), (P, N, 16) -> (N,).
+
+        ``observation_half`` holds each particle's row of :meth:`observation_half`;
+        ``map_weight`` is the map channels' joint weight (P, 200, 16).
+        """
+        n = map_features.shape[0]
+        cols = LocallyConnected2d.patches(F.pad(map_features, (1, 1, 1, 1)), 5)  # (P, N, 200)
+        out = torch.bmm(cols, map_weight).add_(observation_half).relu_()  # (P, N, 16)
+        # (P, N, 16) -> (N, 16, 12, 12) for pooling; then flatten as (h, w, c).
+        side = math.isqrt(out.shape[0])
+        out = out.view(side, side, n, 16).permute(2, 3, 0, 1)
+        pooled = F.max_pool2d(out, 3, 2)  # 'valid': (N, 16, 5, 5)
+        return self.dense(pooled.permute(0, 2, 3, 1).reshape(n, -1)).view(n)
+
+    def joint(self, local_maps: Tensor, observation_features: Tensor) -> Tensor:
+        """Local maps (B*K, C, 28, 28), observation features (B, 16, 14, 14) -> (B, K).
+
+        The per-particle part (map branch and the map half of the joint layers) runs
+        in blocks of ``config.chunk_size`` particles: intermediates of ~0.3 MB per
+        particle then stay in cache instead of streaming through memory, and the
+        result does not depend on the block size (each particle is independent).
+        """
+        batch = observation_features.shape[0]
+        total = local_maps.shape[0]
+        particles = total // batch
+        obs_half = self.observation_half(observation_features)  # (P, B, 16)
+        map_weight, _ = self._joint_weights(slice(0, 8))
+        element = torch.arange(total, device=local_maps.device) // particles
+        chunk = self.config.chunk_size or total
+        # Opt-in inference fast path: the per-particle convolutions and matmuls in bf16.
+        # (Not ``autocast(enabled=False)`` otherwise: that would switch off a caller's AMP.)
+        fast = (
+            torch.autocast(local_maps.device.type, torch.bfloat16)
+            if self.config.bf16
+            else contextlib.nullcontext()
+        )
+        with fast:
+            out = [
+                self.head(
+                    self.map_features(local_maps[i : i + chunk]),
+                    obs_half.index_select(1, element[i : i + chunk]),
+                    map_weight,
+                ).to(obs_half.dtype)
+                for i in range(0, total, chunk)
+            ]
+        return (out[0] if len(out) == 1 else torch.cat(out)).view(batch, particles)
+
+    # -------------------------------------------------------------------------- forward
+    def forward(
+        self, states: Tensor, observation: Tensor | Mapping[str, Tensor], prepared: PreparedMap
+    ) -> Tensor:
+        """Log-likelihoods (B, K) of ``observation`` for particles ``states`` (B, K, 3)."""
+        check_shape("states", states, (prepared.batch_size, None, 3), "(B, K, 3)")
+        if prepared.channels != self.config.map_channels:
+            raise ValueError(
+                f"expected a map with {self.config.map_channels} channels for map mode "
+                f"{self.config.map_mode}, got {prepared.channels}"
+            )
+        obs = self.observation_features(observation)
+        if obs.shape[0] != states.shape[0]:
+            raise ValueError(
+                f"observation batch {obs.shape[0]} does not match states batch {states.shape[0]}"
+            )
+        return self.joint(self.local_maps(prepared, states), obs)
+
+
+class BoundObservation(nn.Module):
+    """A :class:`PFNetObservation` with a prepared map batch: ``(states, observation) -> (B, K)``.
+
+    The :class:`~pfnets.filtering.ObservationModel` to give a ParticleFilter. The
+    model is a submodule (its parameters are this module's); the prepared map is a
+    plain attribute, not state: bind again for the next map batch.
+    """
+
+    def __init__(self, model: PFNetObservation, prepared: PreparedMap) -> None:
+        super().__init__()
+        self.model = model
+        self.prepared = prepared
+
+    def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""
+        return self.model(states, observation, self.prepared)
+
+
+class PFNet(nn.Module):
+    """PF-net's two models, ``transition`` and ``observation``, built from one config.
+
+    ``generator`` is the transition noise's random source (None: torch's global one).
+    ``state_dict()`` holds both models' parameters (``transition.*``, ``observation.*``).
+    """
+
+    def __init__(
+        self, config: PFNetConfig | None = None, generator: torch.Generator | None = None
+    ) -> None:
+        super().__init__()
+        self.config = config = config or PFNetConfig()
+        self.transition = PFNetTransition(
+            config.sigma_t, config.sigma_r, config.learn_sigmas, generator
+        )
+        self.observation = PFNetObservation(config)
+
+    def particle_filter(
+        self,
+        map: Tensor,
+        map_size: Tensor,
+        map_resolution: Tensor,
+        map_origin: Tensor,
+        *,
+        resampler: Resampler | None = Systematic(),  # noqa: B008 (immutable)
+        **filter_kwargs: Any,
+    ) -> ParticleFilter:
+        """A ParticleFilter on this map batch (theta, dim 2, averaged as an angle).
+
+        ``filter_kwargs`` go to :class:`~pfnets.filtering.ParticleFilter`
+        (``resample_every``, ``resample_ess``, ``on_degenerate``); ``resampler=None``
+        never resamples (the paper's training setting).
+        """
+        bound = self.observation.bind(map, map_size, map_resolution, map_origin)
+        return ParticleFilter(
+            self.transition, bound, resampler=resampler, angular=(2,), **filter_kwargs
+        )
+
+
+def build_pfnet(
+    config: PFNetConfig | None = None,
+    *,
+    generator: torch.Generator | None = None,
+    **overrides: Any,
+) -> PFNet:
+    """PF-net from a config, with field overrides: ``build_pfnet(sensor="depth")``."""
+    config = config or PFNetConfig()
+    return PFNet(replace(config, **overrides) if overrides else config, generator)

@@ -1,0 +1,249 @@
+"""Timings of PF-net on this machine: reported, never asserted.
+
+- :func:`bench_observation`: milliseconds per particle per filter step, for one
+  observation-model evaluation (local maps, map branch, joint layers; the
+  observation branch once) plus one transition, B = 1, on a realistic map.
+- :func:`bench_train_iteration`: seconds for one training iteration of the
+  paper's setting (batch 24, K = 30, a 4-step BPTT segment): bind the maps, run
+  the filter (no resampling), the weighted-mean loss, backward, one RMSProp step.
+
+Each figure is the median of ``repeats`` timed runs after warm-up runs (the
+minimum is reported too: on a shared machine it is the better estimate of what
+the code costs). Random inputs with fixed seeds; the network is untrained, which
+does not change its cost.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import replace
+from typing import Any
+
+import torch
+
+from pfnets.filtering import Belief
+from pfnets.filtering.losses import pose_mse
+from pfnets.localization.pfnet import PFNet, PFNetConfig
+
+__all__ = [
+    "bench_observation",
+    "bench_train_iteration",
+    "random_map",
+    "random_observation",
+]
+
+
+def random_map(batch: int, side: int, channels: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
+    """A batch of ``side`` x ``side`` maps at 2 cm: a grid of 10 cm walls 3 m apart, plus clutter.
+
+    Returns the dataset's map keys: ``map`` (B, C, side, side), ``map_size``,
+    ``map_resolution``, ``map_origin`` (0, 0).
+    """
+    g = torch.Generator().manual_seed(seed)
+    m = (torch.rand(batch, channels, side, side, generator=g) < 0.002).float()
+    m[:, 0, ::150, :] = 1
+    for offset in range(5):  # walls 5 pixels (10 cm) thick
+        m[:, 0, offset::150, :] = 1
+        m[:, 0, :, offset::150] = 1
+    return {
+        "map": m,
+        "map_size": torch.tensor([[side, side]] * batch),
+        "map_resolution": torch.full((batch,), 0.02),
+        "map_origin": torch.zeros(batch, 2),
+    }
+
+
+def random_observation(
+    sensor: str, batch: int, steps: int | None = None, seed: int = 0
+) -> dict[str, torch.Tensor]:
+    """Random readings of ``sensor`` with the dataset's keys; (B, ...) or (B, T, ...)."""
+    g = torch.Generator().manual_seed(seed)
+    lead = (batch,) if steps is None else (batch, steps)
+    out: dict[str, torch.Tensor] = {}
+    if sensor in ("rgb", "rgbd"):
+        out["rgb"] = torch.randint(0, 256, (*lead, 3, 56, 56), generator=g, dtype=torch.uint8)
+    if sensor in ("depth", "rgbd"):
+        out["depth"] = torch.rand(*lead, 1, 56, 56, generator=g) * 10.0
+    if sensor in ("lidar", "lidar_w"):
+        out[sensor] = 0.5 + torch.rand(*lead, 54, generator=g) * 9.5
+    return out
+
+
+@contextmanager
+def _threads(threads: int | None) -> Iterator[None]:
+    """Run with ``threads`` intra-op threads (None: leave torch's setting), then restore."""
+    before = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _time(fn: Callable[[], Any], repeats: int, warmup: int) -> tuple[float, float]:
+    """(median, min) seconds of ``fn()`` over ``repeats`` runs after ``warmup`` runs."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), min(times)
+
+
+def _uniform_states(batch: int, particles: int, extent: float, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    scale = torch.tensor([extent, extent, 2 * math.pi])
+    return torch.rand(batch, particles, 3, generator=g) * scale - torch.tensor([0, 0, math.pi])
+
+
+def bench_observation(
+    ks: Sequence[int] = (300, 1000, 3000),
+    sensor: str = "rgb",
+    map_side: int = 800,
+    repeats: int = 5,
+    warmup: int = 2,
+    config: PFNetConfig | None = None,
+    seed: int = 0,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Milliseconds per particle per step of the observation model plus the transition.
+
+    B = 1, a ``map_side``-pixel square map at 2 cm (800: 16 m x 16 m), particles
+    uniform over it, ``torch.inference_mode``. Returns ``ms_per_particle_step``
+    (median) and ``ms_per_particle_step_min`` keyed by K, ``transition_ms`` per
+    step, the settings and the thread count (``threads``: set it for the run).
+    """
+    with _threads(threads):
+        return _bench_observation(ks, sensor, map_side, repeats, warmup, config, seed)
+
+
+def _bench_observation(
+    ks: Sequence[int],
+    sensor: str,
+    map_side: int,
+    repeats: int,
+    warmup: int,
+    config: PFNetConfig | None,
+    seed: int,
+) -> dict[str, Any]:
+
+    config = replace(config or PFNetConfig(), sensor=sensor, sigma_t=0.04, sigma_r=0.087)
+    torch.manual_seed(seed)
+    net = PFNet(config).eval()
+    maps = random_map(1, map_side, config.map_channels, seed)
+    observation = random_observation(sensor, 1, seed=seed)
+    control = torch.tensor([[0.3, 0.0, 0.1]])
+    median: dict[int, float] = {}
+    best: dict[int, float] = {}
+    transition: dict[int, float] = {}
+    with torch.inference_mode():
+        bound = net.observation.bind(**maps)
+        for k in ks:
+            states = _uniform_states(1, k, map_side * 0.02, seed)
+
+            def step(states: torch.Tensor = states) -> torch.Tensor:
+                return bound(net.transition(states, control), observation)
+
+            med, low = _time(step, repeats, warmup)
+            median[k], best[k] = 1e3 * med / k, 1e3 * low / k
+            transition[k] = 1e3 * _time(lambda s=states: net.transition(s, control), 5, 1)[0]
+    return {
+        "sensor": sensor,
+        "map_mode": config.map_mode,
+        "map_pixels": [map_side, map_side],
+        "batch": 1,
+        "ms_per_particle_step": {k: round(v, 4) for k, v in median.items()},
+        "ms_per_particle_step_min": {k: round(v, 4) for k, v in best.items()},
+        "transition_ms": {k: round(v, 3) for k, v in transition.items()},
+        "chunk_size": config.chunk_size,
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+def bench_train_iteration(
+    batch: int = 24,
+    particles: int = 30,
+    steps: int = 4,
+    sensor: str = "rgb",
+    map_side: int = 500,
+    repeats: int = 3,
+    warmup: int = 1,
+    config: PFNetConfig | None = None,
+    seed: int = 0,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Seconds per training iteration: bind, ``steps`` filter steps, loss, backward, RMSProp.
+
+    The paper's setting: ``batch`` trajectories of ``map_side``-pixel maps (500: 10 m x
+    10 m), K = ``particles``, no resampling, zero transition noise, loss eq. 10
+    (beta 0.36) averaged over batch and steps. ``threads``: set for the run.
+    """
+    with _threads(threads):
+        return _bench_train_iteration(
+            batch, particles, steps, sensor, map_side, repeats, warmup, config, seed
+        )
+
+
+def _bench_train_iteration(
+    batch: int,
+    particles: int,
+    steps: int,
+    sensor: str,
+    map_side: int,
+    repeats: int,
+    warmup: int,
+    config: PFNetConfig | None,
+    seed: int,
+) -> dict[str, Any]:
+
+    config = replace(config or PFNetConfig(), sensor=sensor)
+    torch.manual_seed(seed)
+    net = PFNet(config).train()
+    optimizer = torch.optim.RMSprop(net.parameters(), lr=1e-4, alpha=0.9)
+    maps = random_map(batch, map_side, config.map_channels, seed)
+    observations = random_observation(sensor, batch, steps, seed)
+    extent = map_side * 0.02
+    poses = _uniform_states(batch, steps, extent, seed)
+    controls = torch.zeros(batch, steps, 3)
+    controls[..., 0] = 0.3
+    start = _uniform_states(batch, 1, extent, seed + 1)
+    init = start + 0.3 * torch.randn(
+        batch, particles, 3, generator=torch.Generator().manual_seed(1)
+    )
+
+    def iteration() -> None:
+        pf = net.particle_filter(**maps, resampler=None)
+        losses: list[torch.Tensor] = []
+        pf.run(
+            Belief(init),
+            controls,
+            observations,
+            callbacks=[
+                lambda r: losses.append(
+                    pose_mse(r.weighted.states, r.weighted.log_weights, poses[:, r.t])
+                )
+            ],
+        )
+        loss = torch.stack(losses).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    med, low = _time(iteration, repeats, warmup)
+    return {
+        "sensor": sensor,
+        "batch": batch,
+        "particles": particles,
+        "steps": steps,
+        "map_pixels": [map_side, map_side],
+        "train_iteration_s": round(med, 3),
+        "train_iteration_s_min": round(low, 3),
+        "torch_threads": torch.get_num_threads(),
+    }

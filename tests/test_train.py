@@ -1,0 +1,107 @@
+"""Training end to end at tiny scale: it learns, it resumes exactly, it fails clearly."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from pfnets.data.config import SplitConfig, preset
+from pfnets.data.generate import generate_dataset
+from pfnets.evaluate import evaluate, task_config
+from pfnets.localization import PFNetConfig
+from pfnets.train import TrainConfig, load_model, save_model, shifted_controls, train
+
+
+@pytest.fixture(scope="module")
+def train_data(tmp_path_factory):
+    """Two houses, 8 depth trajectories of 8 steps each (train = valid = test houses)."""
+    root = tmp_path_factory.mktemp("train-data")
+    config = replace(
+        preset("tiny"),
+        sensors=("depth",),
+        train=SplitConfig(2, 8, 8),
+        valid=SplitConfig(1, 4, 8),
+        test=SplitConfig(1, 2, 8),
+    )
+    generate_dataset(root, config, seed=21, progress=False)
+    return root
+
+
+def tiny_config(root, **changes) -> TrainConfig:
+    base = TrainConfig(
+        model=PFNetConfig(sensor="depth"),
+        data=str(root),
+        epochs=2,
+        batch_size=4,
+        particles=8,
+        bptt_steps=4,
+        lr=1e-3,
+        workers=0,
+        seed=3,
+    )
+    return replace(base, **changes)
+
+
+def test_shifted_controls_line_up_with_steps():
+    odo = torch.arange(12.0).reshape(1, 4, 3)
+    controls = shifted_controls(odo)
+    assert torch.equal(controls[0, 0], torch.zeros(3))
+    assert torch.equal(controls[0, 1:], odo[0, :3])
+
+
+def test_training_lowers_the_loss_and_beats_odometry(train_data, tmp_path):
+    config = tiny_config(train_data, epochs=12, lr=2e-3)
+    summary = train(config, tmp_path / "run", progress=False)
+    assert summary["finished"] and summary["epoch"] == 12
+    losses = [e["train_loss"] for e in summary["epochs"]]
+    assert sum(losses[-3:]) / 3 < 0.8 * sum(losses[:3]) / 3
+    for name in ("checkpoint.pt", "model.pt", "log.csv", "epochs.csv", "config.json"):
+        assert (tmp_path / "run" / name).exists()
+    # On its own training trajectories, with the training belief, PF-net beats odometry.
+    m = evaluate(tmp_path / "run" / "model.pt", train_data,
+                 task_config("tracking", particles=30, steps=8, split="train"), progress=False)
+    assert m["rmse_cm"] < m["odometry_nf"]["rmse_cm"]
+
+
+def test_resume_gives_the_same_weights(train_data, tmp_path):
+    config = tiny_config(train_data, epochs=2)
+    train(config, tmp_path / "whole", progress=False)
+    # Interrupted after 1 batch (a checkpoint is written), then resumed twice.
+    first = train(replace(config, stop_after_batches=1), tmp_path / "parts", progress=False)
+    assert not first["finished"] and first["position"] == 1
+    second = train(replace(config, stop_after_batches=2), tmp_path / "parts", resume=True,
+                   progress=False)
+    assert not second["finished"]
+    last = train(config, tmp_path / "parts", resume=True, progress=False)
+    assert last["finished"]
+    a = torch.load(tmp_path / "whole" / "model.pt", weights_only=True)["state_dict"]
+    b = torch.load(tmp_path / "parts" / "model.pt", weights_only=True)["state_dict"]
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_bad_models_and_configs(train_data, tmp_path):
+    with pytest.raises(ValueError, match="not a readable model file"):
+        (tmp_path / "junk.pt").write_bytes(b"not a model")
+        load_model(tmp_path / "junk.pt")
+    with pytest.raises(ValueError, match="model file not found"):
+        load_model(tmp_path / "missing.pt")
+    torch.save({"format": "something else"}, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="not a pfnets model"):
+        load_model(tmp_path / "foreign.pt")
+    # Weights of an RGB model under a depth config: a one-line error naming the file.
+    from pfnets.localization import build_pfnet
+
+    save_model(tmp_path / "rgb.pt", build_pfnet(PFNetConfig(sensor="rgb")))
+    blob = torch.load(tmp_path / "rgb.pt", weights_only=True)
+    blob["config"]["sensor"] = "depth"
+    torch.save(blob, tmp_path / "mixed.pt")
+    with pytest.raises(ValueError, match=r"mixed\.pt: weights do not match"):
+        load_model(tmp_path / "mixed.pt")
+    with pytest.raises(ValueError, match="--resume"):
+        train(tiny_config(train_data), tmp_path / "fresh", resume=True, progress=False)
+    with pytest.raises(ValueError, match="soft_resampling_alpha"):
+        TrainConfig(soft_resampling_alpha=1.5)
