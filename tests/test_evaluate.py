@@ -1,0 +1,114 @@
+"""Evaluation and the demo, end to end at tiny scale with an untrained model."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from pfnets.cli import main
+from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
+from pfnets.demo import run_demo
+from pfnets.evaluate import evaluate, filter_trajectories, resolve_model, task_config
+from pfnets.geometry import compose
+from pfnets.localization import PFNetConfig, build_pfnet
+from pfnets.train import save_model
+
+
+@pytest.fixture(scope="module")
+def depth_model(tmp_path_factory):
+    path = tmp_path_factory.mktemp("model") / "depth.pt"
+    return save_model(path, build_pfnet(PFNetConfig(sensor="depth")))
+
+
+def test_task_defaults_are_the_papers():
+    t = task_config("tracking")
+    assert (t.particles, t.steps, t.resample, t.sigma_t) == (300, 24, False, 0.0)
+    r = task_config("one-room")
+    assert (r.particles, r.steps, r.resample, r.sigma_t, r.sigma_r_deg) == (
+        1000,
+        100,
+        True,
+        0.04,
+        5.0,
+    )
+    assert task_config("all-rooms", particles=500).particles == 500
+    with pytest.raises(ValueError, match="--task"):
+        task_config("kidnapped")
+
+
+def test_evaluate_reports_both_methods(tiny_dataset, depth_model, tmp_path):
+    m = evaluate(
+        depth_model,
+        tiny_dataset,
+        task_config("one-room", particles=20, steps=8),
+        out=tmp_path,
+        progress=False,
+    )
+    for key in ("task", "particles", "trajectories", "rmse_cm", "mean_rmse_cm", "success_rate"):
+        assert key in m and key in m["odometry_nf"] or key in ("task", "particles")
+    assert m["trajectories"] == 2 and 0.0 <= m["success_rate"] <= 1.0
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["odometry_nf"]["rmse_cm"] == pytest.approx(m["odometry_nf"]["rmse_cm"])
+    for name in ("metrics.md", "error_over_time.png", "examples.png"):
+        assert (tmp_path / name).stat().st_size > 0
+
+
+def test_odometry_nf_moves_particles_by_the_shifted_odometry(tiny_dataset):
+    # Odometry-NF without noise: particle k at step t is compose(...compose(s_k, u_0)..., u_{t-1}).
+    ds = TrajectoryDataset(tiny_dataset, "test", sensors=())
+    batch = collate_trajectories([ds[0]])
+    states = torch.randn(1, 5, 3, generator=torch.Generator().manual_seed(0))
+    config = task_config("tracking", steps=None)
+    _, beliefs = filter_trajectories(
+        None, batch, states, config, torch.Generator(), return_beliefs=True
+    )
+    expected = states[0].double()
+    odo = batch["odometry"][0].double()
+    for t, belief in enumerate(beliefs):
+        if t > 0:
+            expected = compose(expected, odo[t - 1].expand_as(expected))
+        assert torch.allclose(belief.states[0].double(), expected, atol=1e-4)
+
+
+def test_demo_writes_figures(depth_model, tmp_path):
+    m = run_demo(tmp_path, seed=1, model=str(depth_model), particles=30, steps=12, progress=False)
+    assert len(m["error_per_step_cm"]) == 12
+    for path in m["figures"].values():
+        assert (tmp_path / path.split("/")[-1]).stat().st_size > 0
+    assert (tmp_path / "localization.gif").read_bytes()[:3] == b"GIF"
+
+
+def test_cli_errors_name_the_flag(tiny_dataset, tmp_path, capsys):
+    def run(*argv):
+        try:
+            return main(list(argv))
+        except SystemExit as e:
+            return e.code
+
+    assert (
+        run("evaluate", "--model", "nope", "--data", str(tiny_dataset), "--task", "tracking") == 2
+    )
+    assert "--model" in capsys.readouterr().err
+    assert run("evaluate", "--model", "rgb", "--data", str(tiny_dataset), "--task", "global") == 2
+    assert "--task" in capsys.readouterr().err
+    assert (
+        run(
+            "evaluate",
+            "--model",
+            "rgb",
+            "--data",
+            str(tiny_dataset),
+            "--task",
+            "tracking",
+            "--particles",
+            "0",
+        )
+        == 2
+    )
+    assert "--particles" in capsys.readouterr().err
+    assert run("train", "--out", str(tmp_path), "epochs=0") == 2
+    assert "epochs" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="neither a shipped model"):
+        resolve_model(tmp_path / "missing.pt")
