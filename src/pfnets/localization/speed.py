@@ -16,8 +16,6 @@ does not change its cost.
 from __future__ import annotations
 
 import math
-import statistics
-import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
@@ -25,6 +23,7 @@ from typing import Any
 
 import torch
 
+from pfnets.bench.common import time_call
 from pfnets.filtering import Belief
 from pfnets.filtering.losses import pose_mse
 from pfnets.localization.pfnet import PFNet, PFNetConfig
@@ -87,14 +86,8 @@ def _threads(threads: int | None) -> Iterator[None]:
 
 def _time(fn: Callable[[], Any], repeats: int, warmup: int) -> tuple[float, float]:
     """(median, min) seconds of ``fn()`` over ``repeats`` runs after ``warmup`` runs."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), min(times)
+    timing = time_call(fn, repeats, warmup)
+    return timing["median_s"], timing["min_s"]
 
 
 def _uniform_states(batch: int, particles: int, extent: float, seed: int) -> torch.Tensor:
