@@ -114,3 +114,13 @@ def test_textures_are_deterministic_and_tinted(texture):
     a, b = texture_image(s), texture_image(s)
     assert a.shape == (64, 64, 3) and np.array_equal(a, b)
     assert a[..., 0].mean() > 2 * a[..., 1].mean()  # the colour tints the pattern
+
+
+def test_walls_beyond_the_depth_range_still_render(make_room):
+    # A 30 m hall: the far wall is 29.5 m away, beyond depth_max = 10 m.
+    with HouseScene(make_room(30.0, 4.0, furniture=False)) as scene:
+        rgb, depth = Sensors(scene).camera(np.array([0.5, 2.0, 0.0]))
+    assert depth[28, 28] == pytest.approx(10.0)
+    # Not the renderer's white background: the wall's tiles colour (0.7, 0.5, 0.5), lit.
+    r, g, b = rgb[27:29, 27:29].reshape(-1, 3).mean(0)
+    assert r > g + 10 and r < 250

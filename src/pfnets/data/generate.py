@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the same config and seed would give different bytes.
-GENERATOR_VERSION = f"pfnets-{pfnets.__version__}/gen1"
+GENERATOR_VERSION = f"pfnets-{pfnets.__version__}/gen2"
 MANIFEST = "dataset.json"
 
 

@@ -24,6 +24,9 @@ from pfnets.world.scene import FURNITURE, WALLS, HouseScene
 
 __all__ = ["SensorConfig", "SensorFrame", "Sensors", "SENSOR_NAMES", "lidar_angles"]
 
+#: Far clipping plane of the renderer, metres (beyond any house).
+_RENDER_FAR = 100.0
+
 #: Sensor names a dataset can hold.
 SENSOR_NAMES: tuple[str, ...] = ("rgb", "depth", "lidar", "lidar_w")
 
@@ -96,8 +99,11 @@ class Sensors:
         self.scene = scene
         self.config = config
         self.light_direction = list(light_direction)
+        # The far plane lies well beyond the depth range: a far plane at depth_max would
+        # also cut the RGB image, showing the background through distant walls.
+        self._far = max(_RENDER_FAR, 2.0 * config.depth_max)
         self._projection = pybullet.computeProjectionMatrixFOV(
-            fov=config.fov_deg, aspect=1.0, nearVal=config.near, farVal=config.depth_max
+            fov=config.fov_deg, aspect=1.0, nearVal=config.near, farVal=self._far
         )
         self._angles = lidar_angles(config)
 
@@ -126,7 +132,7 @@ class Sensors:
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[:, :, :3]
         zbuf = np.asarray(zbuf, dtype=np.float64).reshape(n, n)
         # OpenGL depth buffer -> distance along the optical axis.
-        far, near = c.depth_max, c.near
+        far, near = self._far, c.near
         depth = far * near / (far - (far - near) * zbuf)
         depth = np.minimum(depth, c.depth_max).astype(np.float32)
         if n != c.image_size:
