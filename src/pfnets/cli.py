@@ -35,6 +35,19 @@ def _nonnegative_int(flag: str):
     return parse
 
 
+def _nonnegative_float(flag: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag}: expected a number, got {text!r}") from None
+        if not value >= 0:
+            raise argparse.ArgumentTypeError(f"{flag}: expected a value >= 0, got {value}")
+        return value
+
+    return parse
+
+
 def _positive_int(flag: str):
     def parse(text: str) -> int:
         value = _nonnegative_int(flag)(text)
@@ -227,6 +240,22 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--steps", type=_positive_int("--steps"), help="steps per trajectory")
     ev.add_argument("--max-trajectories", type=_positive_int("--max-trajectories"))
     ev.add_argument("--batch-size", type=_positive_int("--batch-size"))
+    ev.add_argument(
+        "--resample",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="systematic resampling every step (default: per task)",
+    )
+    ev.add_argument(
+        "--sigma-t",
+        type=_nonnegative_float("--sigma-t"),
+        help="transition noise on x, y, metres (default: per task)",
+    )
+    ev.add_argument(
+        "--sigma-r-deg",
+        type=_nonnegative_float("--sigma-r-deg"),
+        help="transition noise on the heading, degrees (default: per task)",
+    )
     ev.add_argument("--split", default="test", choices=("train", "valid", "test"))
     ev.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
     ev.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
