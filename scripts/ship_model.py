@@ -53,23 +53,73 @@ def main() -> None:
     print(f"wrote {target}")
     if args.skip_eval:
         return
+    results = {}
     for task, n in (
         ("tracking", args.tracking_trajectories),
         ("one-room", args.one_room_trajectories),
     ):
         m = evaluate(target, args.data, task_config(task, max_trajectories=n), out=out / task)
+        results[task] = m
+        pf, odo = m, m["odometry_nf"]
         print(
-            task,
-            "PF-net",
-            round(m["rmse_cm"], 1),
-            "cm,",
-            round(100 * m["success_rate"], 1),
-            "% | Odometry-NF",
-            round(m["odometry_nf"]["rmse_cm"], 1),
-            "cm,",
-            round(100 * m["odometry_nf"]["success_rate"], 1),
-            "%",
+            f"{task}: PF-net {pf['rmse_cm']:.1f} cm, {100 * pf['success_rate']:.1f} % | "
+            f"Odometry-NF {odo['rmse_cm']:.1f} cm, {100 * odo['success_rate']:.1f} %"
         )
+    atomic_write_text(target.with_suffix(".md"), model_card(args.name, history, results))
+
+
+def model_card(name: str, history: dict, results: dict) -> str:
+    """The model card: data, config, training time and hardware, test metrics."""
+    from pfnets.bench import machine_info
+
+    cfg = history["train_config"]
+    machine = machine_info()
+    rows = []
+    for task, m in results.items():
+        o = m["odometry_nf"]
+        rows.append(
+            f"| {task} | {m['particles']} | {m['trajectories']} x {m['steps']} | "
+            f"{m['rmse_cm']:.1f} | {o['rmse_cm']:.1f} | {100 * m['success_rate']:.1f} | "
+            f"{100 * o['success_rate']:.1f} |"
+        )
+    epochs = history["epochs"]
+    valid = (
+        "; ".join(f"epoch {e['epoch']}: valid RMSE {e['valid_rmse_cm']:.1f} cm" for e in epochs)
+        or "No epoch completed (stopped mid-epoch), so no validation point"
+    )
+    sensor = cfg["model"]["sensor"]
+    header = (
+        "| task | K | trajectories x steps | PF-net RMSE (cm) | Odometry-NF RMSE (cm) "
+        "| PF-net success (%) | Odometry-NF success (%) |"
+    )
+    return f"""# Model card: `{name}` PF-net
+
+- **Model**: PF-net (`pfnets.localization`), sensor `{sensor}`, map mode
+  `{cfg["model"]["map_mode"]}`, 1.74 M parameters, float32 weights.
+- **Data**: the `small` preset (`pfnets data generate --preset small --seed 0`, generator
+  gen1): 4,000 training trajectories of 24 steps in 200 procedurally generated houses.
+- **Training config**: `configs/pfnet-{sensor}.yaml` with `lr={cfg["lr"]}`,
+  `epochs={cfg["epochs"]}`, `lr_decay_epochs={cfg["lr_decay_epochs"]}`, batch
+  {cfg["batch_size"]}, K = {cfg["particles"]}, {cfg["bptt_steps"]}-step BPTT, loss
+  `{cfg["loss"]}` (beta {cfg["beta"]}), L2 {cfg["l2"]}, no resampling.
+- **Training budget**: {history["optimizer_steps"]} optimizer steps ({history["epoch"]} full
+  epochs + {history["batches_in_epoch"]} batches of the next), {history["elapsed_s"] / 60:.0f}
+  minutes on {machine["cpu"]} with 1 torch thread, the other core running a second
+  training. {valid}. The learning curve is `results/{name}/learning_curve.png`
+  (per-batch log in `results/{name}/train.json`).
+- **Test metrics** (`python scripts/ship_model.py {name} RUN DATA`, which runs
+  `pfnets evaluate`), on the first trajectories of the `small` test split (47 unseen
+  houses, generator gen2), beside Odometry-NF on the same trajectories and initial
+  particles:
+
+{header}
+|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+
+- **Limits**: trained for a small fraction of the paper's schedule (12 epochs of 45,000
+  trajectories), on CPU; see the numbers above before relying on it. Reports:
+  `results/{name}/tracking/` and `results/{name}/one-room/`.
+"""
 
 
 if __name__ == "__main__":
