@@ -160,8 +160,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         print(f"{t:4d}  {e:10.1f}  {o:16.1f}")
     verdict = "succeeded" if m["success_rate"] == 1.0 else "did not succeed"
     print(
-        f"PF-net {verdict}: error below 1 m at every one of the last "
-        f"{m['success_window']} steps is the paper's criterion; final error {errors[-1]:.0f} cm"
+        f"PF-net {verdict} (the paper's criterion: error below 1 m at each of the last "
+        f"{m['success_window']} steps); final error {errors[-1]:.0f} cm"
     )
     for name, path in m["figures"].items():
         print(f"{name}: {path}")

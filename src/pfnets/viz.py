@@ -182,6 +182,8 @@ def _localization_axes(ax: plt.Axes, example: dict, t: int, zoom: bool = False) 
     ax.plot(est[: t + 1, 0], est[: t + 1, 1], "g-", lw=1.2)
     ax.plot(*poses[t, :2], "ro", ms=4)
     ax.plot(*est[t, :2], "go", ms=4)
+    ax.set_xlim(extent[:2])  # particles outside the map must not rescale the panel
+    ax.set_ylim(extent[2:])
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
