@@ -93,13 +93,11 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
     ax.set_title("walls, doors (orange), furniture (blue), path")
 
     ax = axes[0, 1]
-    cats = np.full(walls.shape + (4,), 1.0)
     for room in plan.rooms:
         c = ROOM_CATEGORIES.index(room.category)
         r = room.rect
         ax.add_patch(Rectangle((r.x0, r.y0), r.width, r.height, color=ROOM_COLORS[c], lw=0))
         ax.text(*r.center, room.category.replace("_", "\n"), ha="center", va="center", fontsize=6)
-    ax.imshow(cats, origin="lower", extent=extent, alpha=0.0)
     ax.imshow(np.ma.masked_equal(walls, 0), origin="lower", extent=extent, cmap="gray_r")
     ax.set_title("room categories")
 
