@@ -33,7 +33,13 @@ from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.filtering import Belief, ParticleFilter, resampling
 from pfnets.localization import PFNet, PFNetTransition
 from pfnets.metrics import localization_metrics
-from pfnets.train import batch_observations, load_model, resolve_device, shifted_controls
+from pfnets.train import (
+    batch_observations,
+    load_model,
+    resolve_device,
+    seeded_generator,
+    shifted_controls,
+)
 from pfnets.world.maps import FreeSpace
 
 __all__ = [
@@ -134,12 +140,6 @@ def resolve_model(name_or_path: str | Path) -> Path:
             f"--model: {text!r} is neither a shipped model {list(SHIPPED_MODELS)} nor a file"
         )
     return path
-
-
-def _generator(device: torch.device, seed: int, index: int) -> torch.Generator:
-    g = torch.Generator(device=device)
-    g.manual_seed(int(np.random.SeedSequence([seed, index, 99]).generate_state(1)[0]))
-    return g
 
 
 @torch.no_grad()
@@ -256,23 +256,25 @@ def evaluate(
                 )
             )
         states = torch.as_tensor(np.stack(init), dtype=torch.float32, device=device)
-        gen = _generator(device, config.seed, first)
+        gen = seeded_generator(device, config.seed, first, 99)
         tick = time.perf_counter()
         estimates, beliefs = filter_trajectories(
             net, batch, states, config, gen, return_beliefs=first == 0
         )
         filter_seconds += time.perf_counter() - tick
         odo, _ = filter_trajectories(
-            None, batch, states, config, _generator(device, config.seed, first)
+            None, batch, states, config, seeded_generator(device, config.seed, first, 99)
         )
         if first == 0:
-            example.update({
-                "batch": {k: v[:1].cpu() for k, v in batch.items()},
-                "particles": torch.stack([b.states[0] for b in beliefs]).cpu(),
-                "estimates": estimates[0].cpu(),
-                "odometry_nf": odo[0].cpu(),
-                "plan": ds.plan(int(batch["house"][0])),
-            })
+            example.update(
+                {
+                    "batch": {k: v[:1].cpu() for k, v in batch.items()},
+                    "particles": torch.stack([b.states[0] for b in beliefs]).cpu(),
+                    "estimates": estimates[0].cpu(),
+                    "odometry_nf": odo[0].cpu(),
+                    "plan": ds.plan(int(batch["house"][0])),
+                }
+            )
         est_pf.append(estimates.cpu().double().numpy())
         est_odo.append(odo.cpu().double().numpy())
         truth.append(batch["poses"].cpu().double().numpy())

@@ -48,6 +48,7 @@ __all__ = [
     "shifted_controls",
     "batch_observations",
     "resolve_device",
+    "seeded_generator",
 ]
 
 MODEL_FORMAT = "pfnets.model"
@@ -124,7 +125,8 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _generator(device: torch.device, *key: int) -> torch.Generator:
+def seeded_generator(device: torch.device, *key: int) -> torch.Generator:
+    """A torch Generator on ``device`` seeded from the integer ``key`` alone (via SeedSequence)."""
     g = torch.Generator(device=device)
     g.manual_seed(int(np.random.SeedSequence(list(key)).generate_state(1)[0]))
     return g
@@ -455,7 +457,7 @@ def train(
         for batch in bar:
             tick = time.perf_counter()
             batch = _to(batch, device)
-            gen = _generator(device, config.seed, epoch, position)
+            gen = seeded_generator(device, config.seed, epoch, position)
             with torch.autocast(
                 device.type, torch.bfloat16, enabled=config.amp and device.type == "cuda"
             ):
@@ -546,7 +548,7 @@ def evaluate_loss(
         if max_batches is not None and i >= max_batches:
             break
         batch = _to(batch, device)
-        stats = run_batch(net, batch, config, _generator(device, config.seed, 10**6, i))
+        stats = run_batch(net, batch, config, seeded_generator(device, config.seed, 10**6, i))
         b = batch["poses"].shape[0]
         loss += stats["loss"] * b
         sq += (stats["rmse_cm"] / 100) ** 2 * b
