@@ -81,6 +81,19 @@ def test_resume_gives_the_same_weights(train_data, tmp_path):
     assert a.keys() == b.keys()
     for key in a:
         assert torch.equal(a[key], b[key]), key
+    # A finished 1-epoch run extended with `--resume epochs=2` is the 2-epoch run.
+    short = train(replace(config, epochs=1), tmp_path / "extended", progress=False)
+    assert short["finished"] and short["epoch"] == 1
+    extended = train(config, tmp_path / "extended", resume=True, progress=False,
+                     resume_overrides=["epochs=2"])
+    assert extended["finished"] and extended["epoch"] == 2
+    c = torch.load(tmp_path / "extended" / "model.pt", weights_only=True)["state_dict"]
+    for key in a:
+        assert torch.equal(a[key], c[key]), key
+    # Anything that would change what a batch computes cannot change on resume.
+    with pytest.raises(ValueError, match="--resume: 'lr' cannot change"):
+        train(config, tmp_path / "extended", resume=True, progress=False,
+              resume_overrides=["lr=0.1"])
 
 
 def test_bad_models_and_configs(train_data, tmp_path):

@@ -121,7 +121,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
     config = apply_overrides(config, args.overrides)
     if args.data:
         config = apply_overrides(config, [f"data={args.data}"])
-    summary = train(config, args.out, resume=args.resume, progress=not args.quiet)
+    summary = train(
+        config,
+        args.out,
+        resume=args.resume,
+        progress=not args.quiet,
+        resume_overrides=args.overrides if args.resume else (),
+    )
     print(
         json.dumps(summary)
         if args.json

@@ -23,7 +23,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 import pfnets
-from pfnets.config import from_dict, to_dict
+from pfnets.config import apply_overrides, from_dict, to_dict
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.filtering import Belief, losses, resampling
 from pfnets.geometry import wrap_angle
@@ -331,17 +331,49 @@ def _summary_writer(out: Path, purge_step: int | None):
     return SummaryWriter(str(out / "tensorboard"), purge_step=purge_step)
 
 
+#: Settings that may change when a run is resumed: they decide how long it runs and
+#: how it is logged, not what one batch computes, so the run stays the same run.
+#: (``epochs=N`` extends a finished run; the lr schedule continues as configured.)
+RESUMABLE_KEYS = (
+    "epochs",
+    "max_minutes",
+    "stop_after_batches",
+    "checkpoint_minutes",
+    "max_valid_batches",
+    "workers",
+)
+
+
+def _resumed_config(saved: TrainConfig, config: TrainConfig, overrides: Sequence[str]) -> TrainConfig:
+    """The saved run's config with this process's stopping limits and the ``key=value``
+    overrides of :data:`RESUMABLE_KEYS`; any other override is an error."""
+    for item in overrides:
+        key = item.split("=", 1)[0].strip()
+        if key not in RESUMABLE_KEYS:
+            raise ValueError(
+                f"--resume: {key!r} cannot change when a run is resumed (the checkpoint's "
+                f"value is kept); these can: {', '.join(RESUMABLE_KEYS)}"
+            )
+    resumed = replace(
+        saved, stop_after_batches=config.stop_after_batches, max_minutes=config.max_minutes
+    )
+    return apply_overrides(resumed, overrides)
+
+
 def train(
     config: TrainConfig,
     out: str | Path,
     resume: bool = False,
     progress: bool = True,
+    resume_overrides: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Train PF-net; writes ``out/checkpoint.pt``, ``out/model.pt``, ``out/log.csv``,
     ``out/epochs.csv``, ``out/config.json`` and TensorBoard events. Returns a summary.
 
-    With ``resume`` the run continues from ``out/checkpoint.pt`` (its config wins
-    except for the stopping limits ``stop_after_batches`` / ``max_minutes``).
+    With ``resume`` the run continues from ``out/checkpoint.pt``: its config wins
+    except for the stopping limits ``stop_after_batches`` / ``max_minutes`` of
+    ``config`` and the ``key=value`` items of ``resume_overrides``, which may name
+    only :data:`RESUMABLE_KEYS` (e.g. ``epochs=6`` to extend a finished run).
     """
     from tqdm import tqdm
 
@@ -356,9 +388,7 @@ def train(
         if state.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{ckpt_path}: not a pfnets training checkpoint")
         saved = from_dict(TrainConfig, state["config"])
-        config = replace(
-            saved, stop_after_batches=config.stop_after_batches, max_minutes=config.max_minutes
-        )
+        config = _resumed_config(saved, config, resume_overrides)
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
     net = build_pfnet(config.model).to(device)
