@@ -51,8 +51,10 @@ def two_rooms(dx: float = 0.0, dy: float = 0.0, t: float = 0.10) -> FloorPlan:
     table = Furniture("table", 1, (Box3(top.x0, top.y0, 0.0, top.x1, top.y1, 0.75, GREY.color),))
     return FloorPlan(
         outline=(r(0.0, 0.0, 6.0, 3.0),),
-        rooms=(Room(0, "kitchen", r(0.2, 0.2, 3.0, 2.8), GREY),
-               Room(1, "bedroom", r(m, 0.2, 5.8, 2.8), GREY)),  # fmt: skip
+        rooms=(
+            Room(0, "kitchen", r(0.2, 0.2, 3.0, 2.8), GREY),
+            Room(1, "bedroom", r(m, 0.2, 5.8, 2.8), GREY),
+        ),  # fmt: skip
         walls=tuple(Wall(w, 2.5, GREY, exterior=i < 4) for i, w in enumerate(walls)),
         doors=(Door(r(3.0, 1.0, m, 1.8), (0, 1)),),
         furniture=(table,),

@@ -44,9 +44,7 @@ def test_heading_error_wraps():
     poses[..., 2] = math.pi - 0.05
     est = np.zeros((1, 2, 3))
     est[..., 2] = -math.pi + 0.05
-    assert localization_metrics(est, poses)["heading_rmse_deg"] == pytest.approx(
-        math.degrees(0.1)
-    )
+    assert localization_metrics(est, poses)["heading_rmse_deg"] == pytest.approx(math.degrees(0.1))
 
 
 def test_bad_shapes():

@@ -60,8 +60,12 @@ def test_training_lowers_the_loss_and_beats_odometry(train_data, tmp_path):
     for name in ("checkpoint.pt", "model.pt", "log.csv", "epochs.csv", "config.json"):
         assert (tmp_path / "run" / name).exists()
     # On its own training trajectories, with the training belief, PF-net beats odometry.
-    m = evaluate(tmp_path / "run" / "model.pt", train_data,
-                 task_config("tracking", particles=30, steps=8, split="train"), progress=False)
+    m = evaluate(
+        tmp_path / "run" / "model.pt",
+        train_data,
+        task_config("tracking", particles=30, steps=8, split="train"),
+        progress=False,
+    )
     assert m["rmse_cm"] < m["odometry_nf"]["rmse_cm"]
 
 
@@ -71,8 +75,9 @@ def test_resume_gives_the_same_weights(train_data, tmp_path):
     # Interrupted after 1 batch (a checkpoint is written), then resumed twice.
     first = train(replace(config, stop_after_batches=1), tmp_path / "parts", progress=False)
     assert not first["finished"] and first["position"] == 1
-    second = train(replace(config, stop_after_batches=2), tmp_path / "parts", resume=True,
-                   progress=False)
+    second = train(
+        replace(config, stop_after_batches=2), tmp_path / "parts", resume=True, progress=False
+    )
     assert not second["finished"]
     last = train(config, tmp_path / "parts", resume=True, progress=False)
     assert last["finished"]
@@ -84,16 +89,18 @@ def test_resume_gives_the_same_weights(train_data, tmp_path):
     # A finished 1-epoch run extended with `--resume epochs=2` is the 2-epoch run.
     short = train(replace(config, epochs=1), tmp_path / "extended", progress=False)
     assert short["finished"] and short["epoch"] == 1
-    extended = train(config, tmp_path / "extended", resume=True, progress=False,
-                     resume_overrides=["epochs=2"])
+    extended = train(
+        config, tmp_path / "extended", resume=True, progress=False, resume_overrides=["epochs=2"]
+    )
     assert extended["finished"] and extended["epoch"] == 2
     c = torch.load(tmp_path / "extended" / "model.pt", weights_only=True)["state_dict"]
     for key in a:
         assert torch.equal(a[key], c[key]), key
     # Anything that would change what a batch computes cannot change on resume.
     with pytest.raises(ValueError, match="--resume: 'lr' cannot change"):
-        train(config, tmp_path / "extended", resume=True, progress=False,
-              resume_overrides=["lr=0.1"])
+        train(
+            config, tmp_path / "extended", resume=True, progress=False, resume_overrides=["lr=0.1"]
+        )
 
 
 def test_bad_models_and_configs(train_data, tmp_path):

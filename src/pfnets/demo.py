@@ -52,11 +52,18 @@ def run_demo(
     house = show_trajectory_item(ds[0], ds.plan(0), out / "house.png", title="pfnets demo house")
     examples: dict[str, Any] = {}
     metrics = evaluate(
-        model, root, task_config("one-room", particles=particles, steps=steps, seed=seed),
-        out=None, progress=progress, example=examples,
+        model,
+        root,
+        task_config("one-room", particles=particles, steps=steps, seed=seed),
+        out=None,
+        progress=progress,
+        example=examples,
     )
-    figure = plot_localization(examples, out / "localization.png",
-                               title=f"one-room localization, {model} PF-net, K = {particles}")
+    figure = plot_localization(
+        examples,
+        out / "localization.png",
+        title=f"one-room localization, {model} PF-net, K = {particles}",
+    )
     gif = animate_localization(examples, out / "localization.gif", every=2)
     from pfnets.evaluate import write_report
 

@@ -344,7 +344,9 @@ RESUMABLE_KEYS = (
 )
 
 
-def _resumed_config(saved: TrainConfig, config: TrainConfig, overrides: Sequence[str]) -> TrainConfig:
+def _resumed_config(
+    saved: TrainConfig, config: TrainConfig, overrides: Sequence[str]
+) -> TrainConfig:
     """The saved run's config with this process's stopping limits and the ``key=value``
     overrides of :data:`RESUMABLE_KEYS`; any other override is an error."""
     for item in overrides:

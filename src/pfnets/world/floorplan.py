@@ -475,7 +475,7 @@ def _side_on_outline(cell: _IRect, side: int, outline: list[_IRect]) -> bool:
     lo, hi = (y0, y1) if vertical else (x0, x1)
     cuts = {lo, hi}
     for r in outline:
-        for c in ((r[1], r[3]) if vertical else (r[0], r[2])):
+        for c in (r[1], r[3]) if vertical else (r[0], r[2]):
             if lo < c < hi:
                 cuts.add(c)
     ticks = sorted(cuts)

@@ -256,8 +256,14 @@ class FloorPlan:
     def without_furniture(self) -> FloorPlan:
         """The same house with every piece of furniture removed (for LIDAR-W)."""
         return FloorPlan(
-            self.outline, self.rooms, self.walls, self.doors, (), self.ceiling,
-            self.wall_height, self.seed,
+            self.outline,
+            self.rooms,
+            self.walls,
+            self.doors,
+            (),
+            self.ceiling,
+            self.wall_height,
+            self.seed,
         )
 
     # -- serialization ---------------------------------------------------------------------
