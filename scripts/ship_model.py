@@ -108,9 +108,9 @@ def model_card(name: str, history: dict, results: dict) -> str:
   training. {valid}. The learning curve is `results/{name}/learning_curve.png`
   (per-batch log in `results/{name}/train.json`).
 - **Test metrics** (`python scripts/ship_model.py {name} RUN DATA`, which runs
-  `pfnets evaluate`), on the first trajectories of the `small` test split (47 unseen
-  houses, generator gen2), beside Odometry-NF on the same trajectories and initial
-  particles:
+  `pfnets evaluate`), on trajectories evenly spread over the `small` test split (47
+  unseen houses, generator gen2), beside Odometry-NF on the same trajectories and
+  initial particles:
 
 {header}
 |---|---|---|---|---|---|---|

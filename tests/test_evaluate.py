@@ -10,7 +10,13 @@ import torch
 from pfnets.cli import main
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.demo import run_demo
-from pfnets.evaluate import evaluate, filter_trajectories, resolve_model, task_config
+from pfnets.evaluate import (
+    evaluate,
+    filter_trajectories,
+    resolve_model,
+    spread_indices,
+    task_config,
+)
 from pfnets.geometry import compose
 from pfnets.localization import PFNetConfig, build_pfnet
 from pfnets.train import save_model
@@ -53,6 +59,15 @@ def test_evaluate_reports_both_methods(tiny_dataset, depth_model, tmp_path):
     assert saved["odometry_nf"]["rmse_cm"] == pytest.approx(m["odometry_nf"]["rmse_cm"])
     for name in ("metrics.md", "error_over_time.png", "examples.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_a_subsample_spreads_over_the_split():
+    # Trajectories are stored house after house: a subsample must reach the last house.
+    assert spread_indices(820, 5) == [0, 205, 410, 614, 819]
+    assert spread_indices(10, 1) == [0]
+    assert spread_indices(3, None) == spread_indices(3, 7) == [0, 1, 2]
+    picked = spread_indices(820, 100)
+    assert len(set(picked)) == 100 and picked == sorted(picked)
 
 
 def test_odometry_nf_moves_particles_by_the_shifted_odometry(tiny_dataset):

@@ -244,7 +244,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--particles", type=_positive_int("--particles"))
     ev.add_argument("--steps", type=_positive_int("--steps"), help="steps per trajectory")
-    ev.add_argument("--max-trajectories", type=_positive_int("--max-trajectories"))
+    ev.add_argument(
+        "--max-trajectories",
+        type=_positive_int("--max-trajectories"),
+        help="evaluate N trajectories evenly spread over the split (default: all)",
+    )
     ev.add_argument("--batch-size", type=_positive_int("--batch-size"))
     ev.add_argument(
         "--resample",

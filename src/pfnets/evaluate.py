@@ -50,6 +50,7 @@ __all__ = [
     "SHIPPED_MODELS",
     "evaluate",
     "filter_trajectories",
+    "spread_indices",
 ]
 
 #: Names usable wherever a model path is.
@@ -70,7 +71,8 @@ class EvalConfig:
     sigma_r_deg: float = 0.0
     batch_size: int = 8
     seed: int = 0
-    #: Evaluate only the first trajectories of the split (None: all).
+    #: Evaluate only this many trajectories, evenly spread over the split so that
+    #: every house is represented (None: all); see :func:`spread_indices`.
     max_trajectories: int | None = None
     split: str = "test"
     device: str = "auto"
@@ -140,6 +142,19 @@ def resolve_model(name_or_path: str | Path) -> Path:
             f"--model: {text!r} is neither a shipped model {list(SHIPPED_MODELS)} nor a file"
         )
     return path
+
+
+def spread_indices(total: int, n: int | None) -> list[int]:
+    """``n`` of ``range(total)`` evenly spread, first and last included (all when ``n`` is None).
+
+    The splits store a house's trajectories one after another, so the first ``n``
+    would come from the first few houses only.
+    """
+    if n is None or n >= total:
+        return list(range(total))
+    if n == 1:
+        return [0]
+    return [round(j * (total - 1) / (n - 1)) for j in range(n)]
 
 
 @torch.no_grad()
@@ -221,7 +236,8 @@ def evaluate(
         sensors=net.config.dataset_sensors,
         map_channels=net.config.dataset_map_channels,
     )
-    n = len(ds) if config.max_trajectories is None else min(len(ds), config.max_trajectories)
+    selected = spread_indices(len(ds), config.max_trajectories)
+    n = len(selected)
     if n < 1:
         raise ValueError(f"{data}: no trajectories to evaluate in split {config.split}")
     needs_rooms = config.task != "tracking"
@@ -235,7 +251,7 @@ def evaluate(
         total=n, disable=not progress, desc=f"{config.task} K={config.particles}", unit="traj"
     )
     for first in range(0, n, config.batch_size):
-        indices = list(range(first, min(first + config.batch_size, n)))
+        indices = selected[first : first + config.batch_size]
         batch = _trim(collate_trajectories([ds[i] for i in indices]), config.steps)
         batch = {k: v.to(device) for k, v in batch.items()}
         init = []
