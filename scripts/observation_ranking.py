@@ -22,7 +22,8 @@ from pathlib import Path
 import torch
 
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.evaluate import resolve_model
+from pfnets.evaluate import resolve_model, spread_indices
+from pfnets.geometry import wrap_angle
 from pfnets.train import batch_observations, load_model
 
 SHIFTS_M = (0.1, 0.25, 0.5, 1.0, 2.0)
@@ -47,9 +48,7 @@ def main() -> None:
         args.data, args.split, sensors=cfg.dataset_sensors, map_channels=cfg.dataset_map_channels
     )
     gen = torch.Generator().manual_seed(args.seed)
-    n = min(args.trajectories, len(ds))
-    # Evenly spread over the split, so every house is seen, not the first few.
-    picks = torch.linspace(0, len(ds) - 1, n).round().long().tolist()
+    picks = spread_indices(len(ds), args.trajectories)
     labels = [f"shift {s:g} m" for s in SHIFTS_M] + [f"turn {t:g} deg" for t in TURNS_DEG]
     wins = {k: 0.0 for k in labels}
     gaps = {k: 0.0 for k in labels}
@@ -75,7 +74,7 @@ def main() -> None:
                     d[:, 2] = sign * math.radians(a)
                     cands.append(true + d)
                 states = torch.cat(cands)[None]
-                states[..., 2] = torch.remainder(states[..., 2] + math.pi, 2 * math.pi) - math.pi
+                states[..., 2] = wrap_angle(states[..., 2])
                 ll = bound(states, {k: v[:, t] for k, v in obs.items()})[0]
                 for j, key in enumerate(labels):
                     block = ll[1 + j * DRAWS : 1 + (j + 1) * DRAWS]
