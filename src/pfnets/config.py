@@ -18,13 +18,11 @@ from typing import Any, TypeVar
 
 import yaml
 
+from pfnets.errors import ConfigError
+
 __all__ = ["ConfigError", "to_dict", "from_dict", "apply_overrides", "load_yaml", "to_json"]
 
 C = TypeVar("C")
-
-
-class ConfigError(ValueError):
-    """A bad config key or value; the message names the key and what was expected."""
 
 
 def to_dict(config: Any) -> dict[str, Any]:

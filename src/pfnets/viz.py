@@ -1,13 +1,12 @@
 """Figures for people: a house with its maps, furniture, a trajectory and sensor frames.
 
-Plots use the map convention of DESIGN.md: ``origin='lower'``, x to the right,
+Plots use the map convention of ``docs/conventions.md``: ``origin='lower'``, x to the right,
 y up, extents in metres. Every figure is written atomically (temporary file,
 then rename).
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib
@@ -17,6 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
+from pfnets.atomic import atomic_path  # noqa: E402
 from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan  # noqa: E402
 
 __all__ = [
@@ -36,14 +36,11 @@ ROOM_COLORS = plt.get_cmap("Set2")(np.arange(len(ROOM_CATEGORIES)))
 def save_figure(fig: plt.Figure, path: str | Path, dpi: int = 110) -> Path:
     """Save ``fig`` to ``path`` (format from the suffix) atomically, then close it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
     try:
-        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
     finally:
         plt.close(fig)
-        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -214,14 +211,11 @@ def animate_localization(example: dict, path: str | Path, fps: int = 8, every: i
 
     anim = FuncAnimation(fig, frame, frames=len(steps))
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
     try:
-        anim.save(tmp, writer=PillowWriter(fps=fps), dpi=80)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            anim.save(tmp, writer=PillowWriter(fps=fps), dpi=80)
     finally:
         plt.close(fig)
-        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -231,7 +225,7 @@ def plot_learning_curve(rows: list[dict], path: str | Path, title: str = "") -> 
     loss = np.array([r["loss"] for r in rows], dtype=float)
     rmse = np.array([r["rmse_cm"] for r in rows], dtype=float)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-    for ax, values, label in ((axes[0], loss, "loss (eq. 10)"), (axes[1], rmse, "RMSE (cm)")):
+    for ax, values, label in ((axes[0], loss, "loss (eq. 9)"), (axes[1], rmse, "RMSE (cm)")):
         ax.plot(values, ".", color="0.6", ms=3, label="per batch")
         if len(values) >= 10:
             smooth = np.convolve(values, np.ones(10) / 10, mode="valid")

@@ -15,29 +15,62 @@ Convention: poses (x, y, theta) in metres and radians; particle states
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
+import torch
 
+from pfnets.errors import ConfigError
 from pfnets.geometry import wrap_angle
 from pfnets.world.floorplan import room_graph
-from pfnets.world.maps import FreeSpace
+from pfnets.world.maps import FreeSpace, room_at
 from pfnets.world.plan import FloorPlan
 
-__all__ = ["TASKS", "room_of", "initial_particles"]
+__all__ = ["TASKS", "room_of", "tracking_states", "initial_particles"]
 
 TASKS: tuple[str, ...] = ("tracking", "one-room", "two-rooms", "all-rooms")
 
+Poses = TypeVar("Poses", np.ndarray, torch.Tensor)
+
 
 def room_of(plan: FloorPlan, xy: np.ndarray) -> int:
-    """Id of the room containing point ``xy`` (2,), or of the nearest room (e.g. in a door)."""
-    x, y = float(xy[0]), float(xy[1])
+    """Id of the room containing point ``xy`` (2,), or of the nearest room (e.g. in a door).
 
-    def distance(rect) -> float:
-        dx = max(rect.x0 - x, 0.0, x - rect.x1)
-        dy = max(rect.y0 - y, 0.0, y - rect.y1)
-        return math.hypot(dx, dy)
+    :func:`~pfnets.world.maps.room_at` with ``nearest=True``, for one point.
+    """
+    return int(room_at(plan, np.asarray(xy, np.float64)[None], nearest=True)[0])
 
-    return min(plan.rooms, key=lambda r: distance(r.rect)).id
+
+def tracking_states(
+    poses: Poses,
+    k: int,
+    normal: Callable[[tuple[int, ...]], Poses],
+    sigma_xy: float = 0.3,
+    sigma_theta_deg: float = 30.0,
+) -> Poses:
+    """K particles (B, K, 3) of the paper's tracking belief around true poses (B, 3).
+
+    Centre ~ N(pose, S), particles ~ N(centre, S), S = diag(sigma_xy, sigma_xy,
+    sigma_theta)^2 (metres, radians); headings wrapped to [-pi, pi). The one
+    sampler of this belief, for NumPy arrays (evaluation) and torch tensors
+    (training) alike: ``normal(shape)`` draws standard normals of the poses' kind
+    (``rng.standard_normal`` or ``lambda s: torch.randn(s, generator=g)``), once,
+    shape (B, K + 1, 3): the centre's noise first, then the particles'.
+    """
+    b = poses.shape[0]
+    noise = normal((b, k + 1, 3))
+    sigmas = [sigma_xy, sigma_xy, math.radians(sigma_theta_deg)]
+    if isinstance(poses, torch.Tensor):
+        scale = poses.new_tensor(sigmas)
+        centre = poses + scale * noise[:, 0]
+        states = centre[:, None] + scale * noise[:, 1:]
+        return torch.cat([states[..., :2], wrap_angle(states[..., 2:])], -1)
+    scale = np.array(sigmas)
+    centre = poses + scale * noise[:, 0]
+    states = centre[:, None] + scale * noise[:, 1:]
+    states[..., 2] = wrap_angle(states[..., 2])
+    return states
 
 
 def initial_particles(
@@ -56,27 +89,24 @@ def initial_particles(
     room tasks only.
     """
     if task not in TASKS:
-        raise ValueError(f"--task: expected one of {list(TASKS)}, got {task!r}")
+        raise ConfigError(f"task: expected one of {list(TASKS)}, got {task!r}")
     if k < 1:
-        raise ValueError(f"--particles: expected a positive count, got {k}")
+        raise ConfigError(f"particles: expected a positive count, got {k}")
     pose = np.asarray(pose, dtype=np.float64)
     if task == "tracking":
-        scale = np.array([sigma_xy, sigma_xy, math.radians(sigma_theta_deg)])
-        centre = pose + scale * rng.standard_normal(3)
-        states = centre + scale * rng.standard_normal((k, 3))
+        return tracking_states(pose[None], k, rng.standard_normal, sigma_xy, sigma_theta_deg)[0]
+    if plan is None or free is None:
+        raise ConfigError(f"task {task}: needs the floor plan and its free space")
+    room = room_of(plan, pose[:2])
+    if task == "one-room":
+        rooms = [room]
+    elif task == "two-rooms":
+        neighbours = sorted(room_graph(plan).get(room, set()))
+        others = neighbours or sorted(r.id for r in plan.rooms if r.id != room)
+        rooms = [room] + ([int(rng.choice(others))] if others else [])
     else:
-        if plan is None or free is None:
-            raise ValueError(f"task {task} needs the floor plan and its free space")
-        room = room_of(plan, pose[:2])
-        if task == "one-room":
-            rooms = [room]
-        elif task == "two-rooms":
-            neighbours = sorted(room_graph(plan).get(room, set()))
-            others = neighbours or sorted(r.id for r in plan.rooms if r.id != room)
-            rooms = [room] + ([int(rng.choice(others))] if others else [])
-        else:
-            rooms = [r.id for r in plan.rooms]
-        xy = free.sample(rng, k, room_id=rooms)
-        states = np.concatenate([xy, rng.uniform(-math.pi, math.pi, (k, 1))], axis=1)
+        rooms = [r.id for r in plan.rooms]
+    xy = free.sample(rng, k, room_id=rooms)
+    states = np.concatenate([xy, rng.uniform(-math.pi, math.pi, (k, 1))], axis=1)
     states[:, 2] = wrap_angle(states[:, 2])
     return states

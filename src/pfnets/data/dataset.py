@@ -21,13 +21,11 @@ from torch.utils.data import Dataset
 
 from pfnets.data.config import SPLITS
 from pfnets.data.files import DatasetError, open_house_file
-from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan
+from pfnets.world.maps import MAP_CHANNELS, map_channel_count, room_type_planes
+from pfnets.world.plan import FloorPlan
 from pfnets.world.sensors import SENSOR_NAMES
 
 __all__ = ["TrajectoryDataset", "MAP_CHANNELS", "collate_trajectories", "split_files"]
-
-#: Map channel names: "rooms" expands to the 8 room categories.
-MAP_CHANNELS: tuple[str, ...] = ("walls", "doors", "rooms")
 
 
 def split_files(root: str | Path, split: str) -> list[Path]:
@@ -112,7 +110,7 @@ class TrajectoryDataset(Dataset):
     @property
     def channels(self) -> int:
         """Number of map channels C (``rooms`` counts 8)."""
-        return sum(len(ROOM_CATEGORIES) if c == "rooms" else 1 for c in self.map_channels)
+        return map_channel_count(self.map_channels)
 
     def _file(self, h: int) -> h5py.File:
         if os.getpid() != self._pid:  # forked into a DataLoader worker: never reuse handles
@@ -129,15 +127,13 @@ class TrajectoryDataset(Dataset):
             return self._maps[h]
         f = self._file(h)
         try:
-            layers = []
-            for name in self.map_channels:
-                if name == "rooms":
-                    bits = f["map/room_types"][()]
-                    for i in range(len(ROOM_CATEGORIES)):
-                        layers.append((bits >> i) & 1)
-                else:
-                    layers.append(f[f"map/{name}"][()])
-            stacked = np.stack(layers).astype(np.float32)
+            layers = [
+                room_type_planes(f["map/room_types"][()])
+                if name == "rooms"
+                else f[f"map/{name}"][()][None]
+                for name in self.map_channels
+            ]
+            stacked = np.concatenate(layers).astype(np.float32)
             entry = {
                 "map": torch.from_numpy(stacked),
                 "map_size": torch.tensor(stacked.shape[-2:], dtype=torch.int64),

@@ -30,13 +30,15 @@ written whole.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
+
+from pfnets.atomic import atomic_path, atomic_write_text
+from pfnets.errors import DatasetError
 
 __all__ = [
     "FORMAT",
@@ -56,10 +58,6 @@ _COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 _MAP_KEYS = ("walls", "doors", "room_types", "room_ids")
 
 
-class DatasetError(ValueError):
-    """A dataset file that is missing, truncated, foreign or inconsistent; names the file."""
-
-
 @dataclass
 class HouseRecord:
     """Everything one house file holds, in memory (for writing)."""
@@ -75,27 +73,13 @@ def house_path(root: str | Path, split: str, index: int) -> Path:
     return Path(root) / split / f"house-{index:05d}.h5"
 
 
-def _temp_name(path: Path) -> Path:
-    return path.with_name(f"{path.name}.tmp-{os.getpid()}")
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file and a rename (never half-written)."""
-    path = Path(path)
-    tmp = _temp_name(path)
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_house_file(path: str | Path, record: HouseRecord) -> int:
     """Write ``record`` to ``path`` atomically; returns the bytes written.
 
     The bytes depend only on the record: no timestamps are stored.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temp_name(path)
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w", libver=("earliest", "v110")) as f:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION
@@ -114,10 +98,6 @@ def write_house_file(path: str | Path, record: HouseRecord) -> int:
                 chunks = (1, *value.shape[1:]) if value.shape[0] else None
                 f.create_dataset(key, data=value, chunks=chunks, track_times=False, **_COMPRESSION)
             f.attrs["complete"] = 1
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path.stat().st_size
 
 

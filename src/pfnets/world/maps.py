@@ -36,10 +36,33 @@ __all__ = [
     "room_at",
     "largest_component",
     "MAP_CHANNELS",
+    "map_channel_count",
+    "room_type_planes",
 ]
 
-#: Names accepted by :meth:`HouseMap.channels` and how many channels each gives.
+#: The map channel names, in the order of the stacked map, and how many channels each
+#: gives (``rooms``: one per :data:`~pfnets.world.plan.ROOM_CATEGORIES`, bit i of the
+#: ``room_types`` image). The one definition: datasets and models count from it.
 MAP_CHANNELS: dict[str, int] = {"walls": 1, "doors": 1, "rooms": len(ROOM_CATEGORIES)}
+
+
+def map_channel_count(names: Sequence[str]) -> int:
+    """Channels of the stacked map of ``names``: walls 1, doors 1, rooms 8 (e.g. all: 10)."""
+    bad = [n for n in names if n not in MAP_CHANNELS]
+    if bad or not names:
+        raise ValueError(
+            f"map channels: expected a non-empty subset of {list(MAP_CHANNELS)}, got {list(names)}"
+        )
+    return sum(MAP_CHANNELS[n] for n in names)
+
+
+def room_type_planes(room_types: np.ndarray) -> np.ndarray:
+    """The ``rooms`` channels of a ``room_types`` bitmask image (H, W): (8, H, W) uint8 0/1.
+
+    Plane i is bit i, i.e. category ``ROOM_CATEGORIES[i]``.
+    """
+    bits = np.arange(MAP_CHANNELS["rooms"], dtype=np.uint8)
+    return (np.asarray(room_types, np.uint8)[None] >> bits[:, None, None]) & 1
 
 
 @dataclass(frozen=True)
@@ -196,8 +219,7 @@ class HouseMap:
             elif name == "doors":
                 planes.append(self.doors[None])
             elif name == "rooms":
-                bits = np.arange(len(ROOM_CATEGORIES), dtype=np.uint8)
-                planes.append((self.room_types[None] >> bits[:, None, None]) & 1)
+                planes.append(room_type_planes(self.room_types))
             else:
                 raise ValueError(f"unknown map channel {name!r}; valid: {tuple(MAP_CHANNELS)}")
         if not planes:
@@ -255,10 +277,19 @@ def obstacle_grid(
     return grid, origin
 
 
-def room_at(plan_or_map: FloorPlan | HouseMap, xy: np.ndarray) -> np.ndarray:
-    """Room id at each point ``xy`` (..., 2) metres: (...) int, -1 outside every room."""
+def room_at(plan_or_map: FloorPlan | HouseMap, xy: np.ndarray, nearest: bool = False) -> np.ndarray:
+    """Room id at each point ``xy`` (..., 2) metres: (...) int64, -1 outside every room.
+
+    The one answer to "which room holds this point". With ``nearest`` (plans only) a
+    point outside every room (in a door, a wall) gets the room whose floor rectangle
+    is nearest instead of -1 (the first such room of the plan on a tie). A map
+    answers from its room-id raster (pixel convention of this module), a plan from
+    its rectangles (half-open ``[x0, x1)``).
+    """
     xy = np.asarray(xy, np.float64)
     if isinstance(plan_or_map, HouseMap):
+        if nearest:
+            raise ValueError("room_at(nearest=True) needs a FloorPlan, got a HouseMap")
         m = plan_or_map
         return _lookup(m.room_ids, xy, m.origin, m.resolution, -1).astype(np.int64)
     out = np.full(xy.shape[:-1], -1, np.int64)
@@ -266,6 +297,16 @@ def room_at(plan_or_map: FloorPlan | HouseMap, xy: np.ndarray) -> np.ndarray:
     for room in plan_or_map.rooms:
         r = room.rect
         out[(x >= r.x0) & (x < r.x1) & (y >= r.y0) & (y < r.y1)] = room.id
+    if nearest and (out < 0).any():
+        rooms = plan_or_map.rooms
+        lo = np.array([[r.rect.x0, r.rect.y0] for r in rooms])
+        hi = np.array([[r.rect.x1, r.rect.y1] for r in rooms])
+        outside = out < 0
+        p = xy[outside][:, None, :]  # (N, 1, 2) against (R, 2)
+        gap = np.maximum(np.maximum(lo - p, 0.0), p - hi)
+        distance = np.hypot(gap[..., 0], gap[..., 1])  # (N, R); argmin: first on ties
+        ids = np.array([r.id for r in rooms], np.int64)
+        out[outside] = ids[distance.argmin(axis=1)]
     return out
 
 
