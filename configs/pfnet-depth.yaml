@@ -14,7 +14,7 @@ lr_decay_epochs: 4
 rmsprop_decay: 0.9
 l2: 4.0e-6
 beta: 0.36
-loss: mse
+objectives: [pose_mse]        # paper eq. 9; e.g. [pose_mse, "mixture_nll:0.1"]
 soft_resampling_alpha: null   # no resampling in training
 init_sigma_xy: 0.3
 init_sigma_theta_deg: 30.0

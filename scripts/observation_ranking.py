@@ -21,10 +21,11 @@ from pathlib import Path
 
 import torch
 
+from pfnets.atomic import atomic_write_text
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.evaluate import resolve_model, spread_indices
 from pfnets.geometry import wrap_angle
-from pfnets.train import batch_observations, load_model
+from pfnets.localization import MapBatch, load_model
 
 SHIFTS_M = (0.1, 0.25, 0.5, 1.0, 2.0)
 TURNS_DEG = (10.0, 30.0, 90.0, 180.0)
@@ -43,9 +44,8 @@ def main() -> None:
     args = parser.parse_args()
 
     net, _ = load_model(resolve_model(args.model))
-    cfg = net.config
     ds = TrajectoryDataset(
-        args.data, args.split, sensors=cfg.dataset_sensors, map_channels=cfg.dataset_map_channels
+        args.data, args.split, sensors=net.sensors, map_channels=net.map_channels
     )
     gen = torch.Generator().manual_seed(args.seed)
     picks = spread_indices(len(ds), args.trajectories)
@@ -56,10 +56,8 @@ def main() -> None:
     with torch.no_grad():
         for i in picks:
             batch = collate_trajectories([ds[i]])
-            bound = net.observation.bind(
-                batch["map"], batch["map_size"], batch["map_resolution"], batch["map_origin"]
-            )
-            obs = batch_observations(batch, cfg)
+            bound = net.observation_model(MapBatch.from_batch(batch))
+            obs = net.observations(batch)
             steps = batch["poses"].shape[1]
             for t in torch.randperm(steps, generator=gen)[: args.steps_per_trajectory].tolist():
                 true = batch["poses"][0, t]
@@ -94,8 +92,7 @@ def main() -> None:
     for k in labels:
         print(f"| {k} | {result['ranking_accuracy'][k]:.3f} | {result['mean_loglik_gap'][k]:.3f} |")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1) + "\n")
+        atomic_write_text(args.json, json.dumps(result, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -15,11 +15,11 @@ import argparse
 import json
 from pathlib import Path
 
-import torch
-
-from pfnets.data.files import atomic_write_text
+from pfnets.atomic import atomic_write_text
 from pfnets.evaluate import evaluate, task_config
-from pfnets.train import load_model, save_model
+from pfnets.localization import load_model, save_model
+from pfnets.training import RunFiles
+from pfnets.training.checkpoints import legacy_config
 from pfnets.viz import plot_learning_curve
 
 
@@ -33,10 +33,11 @@ def main() -> None:
     parser.add_argument("--skip-eval", action="store_true")
     args = parser.parse_args()
 
-    ckpt = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=False)
-    net, _ = load_model(args.run / "checkpoint.pt")
+    files = RunFiles(args.run)
+    ckpt = files.read_checkpoint()
+    net, _ = load_model(files.checkpoint)
     history = {
-        "train_config": ckpt["config"],
+        "train_config": legacy_config(ckpt["config"]),
         "epoch": ckpt["epoch"],
         "batches_in_epoch": ckpt["position"],
         "optimizer_steps": ckpt["global_step"],
@@ -100,8 +101,8 @@ def model_card(name: str, history: dict, results: dict) -> str:
   gen1): 4,000 training trajectories of 24 steps in 200 procedurally generated houses.
 - **Training config**: `configs/pfnet-{sensor}.yaml` with `lr={cfg["lr"]}`,
   `epochs={cfg["epochs"]}`, `lr_decay_epochs={cfg["lr_decay_epochs"]}`, batch
-  {cfg["batch_size"]}, K = {cfg["particles"]}, {cfg["bptt_steps"]}-step BPTT, loss
-  `{cfg["loss"]}` (beta {cfg["beta"]}), L2 {cfg["l2"]}, no resampling.
+  {cfg["batch_size"]}, K = {cfg["particles"]}, {cfg["bptt_steps"]}-step BPTT, objectives
+  `{", ".join(cfg["objectives"])}` (beta {cfg["beta"]}), L2 {cfg["l2"]}, no resampling.
 - **Training budget**: {history["optimizer_steps"]} optimizer steps ({history["epoch"]} full
   epochs + {history["batches_in_epoch"]} batches of the next), {history["elapsed_s"] / 60:.0f}
   minutes on {machine["cpu"]} with 1 torch thread, the other core running a second

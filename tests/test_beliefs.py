@@ -54,9 +54,9 @@ def test_room_beliefs_cover_the_right_rooms(house):
 def test_bad_task_and_counts(house):
     plan, free = house
     rng = np.random.default_rng(2)
-    with pytest.raises(ValueError, match="--task"):
+    with pytest.raises(ValueError, match="^task: expected one of"):
         initial_particles("kidnapped", np.zeros(3), 10, rng)
-    with pytest.raises(ValueError, match="--particles"):
+    with pytest.raises(ValueError, match="^particles: expected a positive count"):
         initial_particles("tracking", np.zeros(3), 0, rng)
     with pytest.raises(ValueError, match="floor plan"):
         initial_particles("one-room", np.zeros(3), 10, rng)

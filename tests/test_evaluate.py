@@ -18,8 +18,7 @@ from pfnets.evaluate import (
     task_config,
 )
 from pfnets.geometry import compose
-from pfnets.localization import PFNetConfig, build_pfnet
-from pfnets.train import save_model
+from pfnets.localization import OdometryNF, PFNetConfig, build_pfnet, save_model
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +39,7 @@ def test_task_defaults_are_the_papers():
         5.0,
     )
     assert task_config("all-rooms", particles=500).particles == 500
-    with pytest.raises(ValueError, match="--task"):
+    with pytest.raises(ValueError, match="^task: expected one of"):
         task_config("kidnapped")
 
 
@@ -77,7 +76,7 @@ def test_odometry_nf_moves_particles_by_the_shifted_odometry(tiny_dataset):
     states = torch.randn(1, 5, 3, generator=torch.Generator().manual_seed(0))
     config = task_config("tracking", steps=None)
     _, beliefs = filter_trajectories(
-        None, batch, states, config, torch.Generator(), return_beliefs=True
+        OdometryNF(), batch, states, config, torch.Generator(), return_beliefs=True
     )
     expected = states[0].double()
     odo = batch["odometry"][0].double()

@@ -12,11 +12,18 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from pfnets.bench.pfnet import (
+    bench_observation,
+    bench_train_iteration,
+    random_map,
+    random_observation,
+)
 from pfnets.filtering import Belief, ParticleFilter
 from pfnets.geometry import compose, wrap_angle
 from pfnets.localization import (
     MAP_MODES,
     SENSORS,
+    FilterSettings,
     PFNetConfig,
     PFNetObservation,
     PFNetTransition,
@@ -34,12 +41,6 @@ from pfnets.localization.layers import (
     max_pool_same,
 )
 from pfnets.localization.local_maps import PreparedMap
-from pfnets.localization.speed import (
-    bench_observation,
-    bench_train_iteration,
-    random_map,
-    random_observation,
-)
 
 
 def model(seed: int = 0, **overrides) -> PFNetObservation:
@@ -123,7 +124,7 @@ def test_fast_path_equals_naive_per_particle(dtype):
     net = model(chunk_size=4).to(dtype)
     maps, states, obs = setup(batch=2, particles=5 if dtype == torch.float32 else 3)
     states = states.to(dtype)
-    bound = net.bind(**maps)
+    bound = net.bind(maps)
     fast = bound(states, obs)
     naive = naive_log_likelihood(net, bound.prepared, states, obs)
     assert fast.shape == states.shape[:2] and fast.dtype == dtype
@@ -137,11 +138,11 @@ def test_chunking_and_layouts_do_not_change_the_result():
     reference = model(
         map_mode="walls+doors", chunk_size=None, merge_convs=False, channels_last=False
     )
-    expected = reference.bind(**maps)(states, obs)
+    expected = reference.bind(maps)(states, obs)
     for overrides in [dict(chunk_size=3), dict(chunk_size=5, channels_last=False), dict()]:
         other = model(map_mode="walls+doors", **overrides)
         other.load_state_dict(reference.state_dict())
-        torch.testing.assert_close(other.bind(**maps)(states, obs), expected, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(other.bind(maps)(states, obs), expected, atol=1e-5, rtol=1e-5)
 
 
 def test_bf16_fast_path_within_tolerance():
@@ -150,7 +151,7 @@ def test_bf16_fast_path_within_tolerance():
     fast = model(bf16=True)
     fast.load_state_dict(exact.state_dict())
     with torch.no_grad():
-        ref, out = exact.bind(**maps)(states, obs), fast.bind(**maps)(states, obs)
+        ref, out = exact.bind(maps)(states, obs), fast.bind(maps)(states, obs)
     assert out.dtype == torch.float32
     spread = ref.max() - ref.min()
     assert (out - ref).abs().max() <= 0.02 * spread
@@ -160,7 +161,7 @@ def test_bf16_fast_path_within_tolerance():
 def test_permutation_equivariant_and_independent_of_k():
     net = model()
     maps, states, obs = setup(batch=2, particles=50)
-    bound = net.bind(**maps)
+    bound = net.bind(maps)
     with torch.no_grad():
         full = bound(states, obs)
         perm = torch.randperm(50, generator=torch.Generator().manual_seed(3))
@@ -184,8 +185,8 @@ def test_parameter_count_is_the_papers():
 def test_every_sensor_and_map_mode(sensor, mode):
     net = build_pfnet(sensor=sensor, map_mode=mode)
     maps, states, obs = setup(batch=2, particles=3, sensor=sensor, mode=mode)
-    assert maps["map"].shape[1] == net.config.map_channels == map_channel_count(mode)
-    out = net.observation.bind(**maps)(states, obs)
+    assert maps.map.shape[1] == net.config.map_channels == map_channel_count(mode)
+    out = net.observation.bind(maps)(states, obs)
     assert out.shape == (2, 3) and torch.isfinite(out).all()
     assert net.config.dataset_map_channels == MAP_MODES[mode]
     assert set(net.config.dataset_sensors) == set(obs)
@@ -197,7 +198,7 @@ def test_bound_model_in_a_particle_filter_trains():
     steps = 3
     obs = random_observation("rgb", 2, steps)
     controls = torch.tensor([0.3, 0.0, 0.1]).expand(2, steps, 3)
-    pf = net.particle_filter(**maps, resampler=None)
+    pf = net.particle_filter(maps, FilterSettings())
     assert isinstance(pf, ParticleFilter)
     assert {id(p) for p in net.parameters()} == {id(p) for p in pf.parameters()}
     states = torch.rand(2, 8, 3) * 5
@@ -208,7 +209,7 @@ def test_bound_model_in_a_particle_filter_trains():
     assert net.observation.map_branch.conv1.weights[0].grad.abs().sum() > 0
     assert net.transition.raw_sigmas.grad.abs().sum() > 0
     # The explicit form, with a bound model and the generic filter.
-    bound = net.observation.bind(**maps)
+    bound = net.observation.bind(maps)
     pf2 = ParticleFilter(net.transition, bound, resampler=None, angular=2)
     assert pf2.step(Belief(states), None, {"rgb": obs["rgb"][:, 0]}).states.shape == (2, 8, 3)
 
@@ -388,7 +389,7 @@ def test_bad_config(overrides, message):
 def test_bad_inputs_one_line_errors():
     net = build_pfnet()
     maps, states, obs = setup(batch=2, particles=3)
-    bound = net.observation.bind(**maps)
+    bound = net.observation.bind(maps)
     cases = [
         (
             lambda: bound(states, torch.zeros(2, 1, 56, 56, dtype=torch.uint8)),
@@ -404,7 +405,7 @@ def test_bad_inputs_one_line_errors():
         (lambda: bound(states[:1], obs), r"expected states of shape \(B, K, 3\) = \(2, \*, 3\)"),
         (lambda: bound(states, {"rgb": obs["rgb"][:1]}), "observation batch 1 does not match"),
         (
-            lambda: net.observation.bind(torch.zeros(2, 2, 50, 50), *list(maps.values())[1:]),
+            lambda: net.observation.bind(replace(maps, map=torch.zeros(2, 2, 50, 50))),
             r"expected map \(B, 1, H, W\) for map mode walls, got \(2, 2, 50, 50\)",
         ),
         (lambda: net.transition(states, torch.zeros(2, 2)), r"expected control \(odometry\)"),

@@ -10,8 +10,8 @@ import torch
 from pfnets.data.config import SplitConfig, preset
 from pfnets.data.generate import generate_dataset
 from pfnets.evaluate import evaluate, task_config
-from pfnets.localization import PFNetConfig
-from pfnets.train import TrainConfig, load_model, save_model, shifted_controls, train
+from pfnets.localization import PFNetConfig, load_model, save_model, shifted_controls
+from pfnets.training import TrainConfig, train
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +97,7 @@ def test_resume_gives_the_same_weights(train_data, tmp_path):
     for key in a:
         assert torch.equal(a[key], c[key]), key
     # Anything that would change what a batch computes cannot change on resume.
-    with pytest.raises(ValueError, match="--resume: 'lr' cannot change"):
+    with pytest.raises(ValueError, match="resume: 'lr' cannot change"):
         train(
             config, tmp_path / "extended", resume=True, progress=False, resume_overrides=["lr=0.1"]
         )
@@ -121,7 +121,70 @@ def test_bad_models_and_configs(train_data, tmp_path):
     torch.save(blob, tmp_path / "mixed.pt")
     with pytest.raises(ValueError, match=r"mixed\.pt: weights do not match"):
         load_model(tmp_path / "mixed.pt")
-    with pytest.raises(ValueError, match="--resume"):
+    with pytest.raises(ValueError, match="resume: no checkpoint"):
         train(tiny_config(train_data), tmp_path / "fresh", resume=True, progress=False)
     with pytest.raises(ValueError, match="soft_resampling_alpha"):
         TrainConfig(soft_resampling_alpha=1.5)
+
+
+def test_objectives_are_registered_and_weighted(train_data, tmp_path):
+    from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
+    from pfnets.localization import build_pfnet
+    from pfnets.runtime import seeded_generator
+    from pfnets.training import (
+        get_objective,
+        objective_names,
+        parse_objectives,
+        register_objective,
+        run_batch,
+    )
+
+    assert {"pose_mse", "mixture_nll"} <= set(objective_names())
+    assert parse_objectives(("pose_mse", "mixture_nll:0.5")) == [
+        ("pose_mse", 1.0),
+        ("mixture_nll", 0.5),
+    ]
+    for bad, message in [
+        (("poses",), r"unknown 'poses'; expected one of \["),
+        (("pose_mse:-1",), "weight must be a number > 0"),
+        (("pose_mse:x",), "expected name or name:weight"),
+        ((), "at least one"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            TrainConfig(objectives=bad)
+    ds = TrajectoryDataset(train_data, "train", sensors=("depth",))
+    batch = collate_trajectories([ds[i] for i in range(4)])
+    torch.manual_seed(0)
+    net = build_pfnet(PFNetConfig(sensor="depth"))
+
+    def loss(objectives):
+        config = tiny_config(train_data, objectives=objectives)
+        return run_batch(net, batch, config, seeded_generator("cpu", 5))["loss"]
+
+    mse, nll = loss(("pose_mse",)), loss(("mixture_nll",))
+    assert mse > 0 and nll != mse
+    assert loss(("pose_mse:2",)) == pytest.approx(2 * mse, rel=1e-6)
+    assert loss(("pose_mse", "mixture_nll:0.5")) == pytest.approx(mse + 0.5 * nll, rel=1e-5)
+
+    # A new objective is one registered function; the loop needs no edit.
+    @register_objective("test_weight_norm")
+    def weight_norm(segment):
+        return sum(w.square().sum() for w in segment.model.regularized_parameters())
+
+    assert get_objective("test_weight_norm") is weight_norm
+    expected = float(weight_norm(type("S", (), {"model": net})()).detach())
+    assert loss(("test_weight_norm",)) == pytest.approx(expected, rel=1e-5)
+    # Training with it runs end to end through the registry.
+    train(tiny_config(train_data, epochs=1, objectives=("pose_mse", "test_weight_norm:0.01"),
+                      max_batches=1, max_valid_batches=1), tmp_path / "objective-run",
+          progress=False)  # fmt: skip
+
+
+def test_legacy_loss_key_of_old_checkpoints():
+    from pfnets.training.checkpoints import legacy_config
+
+    assert legacy_config({"loss": "mixture", "lr": 1.0}) == {
+        "lr": 1.0,
+        "objectives": ["mixture_nll"],
+    }
+    assert legacy_config({"loss": "mse"})["objectives"] == ["pose_mse"]

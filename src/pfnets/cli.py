@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 __all__ = ["main", "build_parser"]
 
@@ -115,7 +116,7 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from pfnets.config import apply_overrides, load_yaml
-    from pfnets.train import TrainConfig, train
+    from pfnets.training import TrainConfig, train
 
     config = load_yaml(TrainConfig, args.config) if args.config else TrainConfig()
     config = apply_overrides(config, args.overrides)
@@ -149,6 +150,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         max_trajectories=args.max_trajectories,
         split=args.split,
         device=args.device,
+        resample=args.resample,
+        sigma_t=args.sigma_t,
+        sigma_r_deg=args.sigma_r_deg,
+        # Noise asked for by flag is applied even to a model that learned its own.
+        force_noise=args.sigma_t is not None or args.sigma_r_deg is not None or None,
     )
     out = args.out or f"runs/eval-{args.task}"
     metrics = evaluate(args.model, args.data, config, out=out, progress=not args.quiet)
@@ -182,14 +188,31 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``pfnets`` command."""
-    parser = _Parser(
-        prog="pfnets",
-        description="Particle Filter Networks: simulated houses, training, evaluation.",
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
+#: Library errors name the value ("particles: ..."); the command names the flag that
+#: set it. Value name -> flag, for the values that come from flags.
+_FLAGS: dict[str, str] = {
+    "task": "--task",
+    "particles": "--particles",
+    "steps": "--steps",
+    "batch_size": "--batch-size",
+    "model": "--model",
+    "resume": "--resume",
+    "device": "--device",
+    "sigma_t, sigma_r_deg": "--sigma-t, --sigma-r-deg",
+    "split": "--split",
+}
 
+
+def _with_flag(message: str) -> str:
+    """The first line of ``message``, its leading value name replaced by that value's flag."""
+    first = message.splitlines()[0] if message else message
+    name, sep, rest = first.partition(": ")
+    flag = _FLAGS.get(name)
+    return f"{flag}: {rest}" if sep and flag is not None else first
+
+
+def _add_data(sub: Any) -> None:
+    """The ``data`` subcommands: generate, stats, show."""
     data = sub.add_parser("data", help="generate, summarize and draw trajectory datasets")
     dsub = data.add_subparsers(dest="data_command", required=True)
 
@@ -221,6 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--index", type=_nonnegative_int("--index"), default=0)
     show.set_defaults(func=_cmd_data_show)
 
+
+def _add_train_and_evaluate(sub: Any) -> None:
+    """The ``train`` and ``evaluate`` subcommands."""
     tr = sub.add_parser("train", help="train PF-net end to end (the paper's recipe by default)")
     tr.add_argument("--config", help="YAML file of TrainConfig values (see configs/)")
     tr.add_argument("--data", help="dataset directory (overrides the config's data)")
@@ -274,6 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_cmd_evaluate)
 
+
+def _add_demo_and_bench(sub: Any) -> None:
+    """The ``demo`` and ``bench`` subcommands."""
     demo = sub.add_parser("demo", help="PF-net localizing a robot in a house generated on the spot")
     demo.add_argument("--out", default="demo", help="output directory")
     demo.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
@@ -284,13 +313,28 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks of this machine (timings, not tests)")
     bench.add_argument("--json", action="store_true", help="one line of JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions")
+    from pfnets.bench import BENCHMARKS
+
     bench.add_argument(
         "--only",
         action="append",
-        choices=("generation", "filtering"),
+        choices=BENCHMARKS,
         help="run only these benchmarks (repeatable)",
     )
     bench.set_defaults(func=_cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``pfnets`` command."""
+    parser = _Parser(
+        prog="pfnets",
+        description="Particle Filter Networks: simulated houses, training, evaluation.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    _add_data(sub)
+    _add_train_and_evaluate(sub)
+    _add_demo_and_bench(sub)
     return parser
 
 
@@ -298,13 +342,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pfnets`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from pfnets.config import ConfigError
-    from pfnets.data.files import DatasetError
-
     try:
         return args.func(args)
-    except (ConfigError, DatasetError, ValueError) as e:
-        print(f"pfnets: error: {e}", file=sys.stderr)
+    except ValueError as e:  # pfnets' errors (PfnetsError) and bad values from libraries
+        print(f"pfnets: error: {_with_flag(str(e))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("pfnets: interrupted", file=sys.stderr)

@@ -1,12 +1,15 @@
-"""Evaluate PF-net and Odometry-NF with the paper's protocol (``pfnets evaluate``).
+"""Evaluate a localization model and Odometry-NF with the paper's protocol (``pfnets evaluate``).
 
-Tasks (REFERENCE.md, "Evaluation"): ``tracking`` (Gaussian initial belief,
+Any :class:`~pfnets.localization.model.LocalizationModel` is evaluated through
+its own filter (``model.particle_filter``); this module never knows whether it
+is a network or a classical filter. The protocol is written out in
+``docs/evaluation.md``. Tasks: ``tracking`` (Gaussian initial belief,
 K = 300, no resampling, no transition noise, the first 24 steps) and the room
 tasks ``one-room``, ``two-rooms``, ``all-rooms`` (uniform over the rooms' free
 space, K = 1,000 (3,000 for all rooms), systematic resampling every step,
 sigma_t = 4 cm, sigma_r = 5 deg, 100 steps). Odometry-NF, the belief moved by
 odometry alone, runs on the same trajectories from the same initial particles,
-so every result has it beside PF-net.
+so every result has it beside the model.
 
 Outputs in ``--out``: ``metrics.json`` (machines), ``metrics.md`` (people),
 ``error_over_time.png`` and ``examples.png`` (true path red, particles black,
@@ -16,7 +19,6 @@ estimate green, as the paper's Figure 5).
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass
 from importlib import resources
@@ -27,19 +29,22 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from pfnets.atomic import atomic_write_text
 from pfnets.config import to_dict
 from pfnets.data.beliefs import TASKS, initial_particles
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.filtering import Belief, ParticleFilter, resampling
-from pfnets.localization import PFNet, PFNetTransition
-from pfnets.metrics import localization_metrics
-from pfnets.train import (
-    batch_observations,
+from pfnets.errors import ConfigError, ModelFileError
+from pfnets.filtering import Belief
+from pfnets.localization.model import (
+    FilterSettings,
+    LocalizationModel,
+    MapBatch,
     load_model,
-    resolve_device,
-    seeded_generator,
     shifted_controls,
 )
+from pfnets.localization.odometry import OdometryNF
+from pfnets.metrics import localization_metrics
+from pfnets.runtime import resolve_device, seeded_generator
 from pfnets.world.maps import FreeSpace
 
 __all__ = [
@@ -67,8 +72,12 @@ class EvalConfig:
     steps: int | None = 24
     #: Systematic resampling every step when True.
     resample: bool = False
+    #: The task's transition noise: metres on x and y, degrees on the heading.
     sigma_t: float = 0.0
     sigma_r_deg: float = 0.0
+    #: Apply sigma_t / sigma_r_deg even to a model that learned its own noise (by
+    #: default such a model keeps what it learned).
+    force_noise: bool = False
     batch_size: int = 8
     seed: int = 0
     #: Evaluate only this many trajectories, evenly spread over the split so that
@@ -79,13 +88,24 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
-            raise ValueError(f"--task: expected one of {list(TASKS)}, got {self.task!r}")
-        if self.particles < 1:
-            raise ValueError(f"--particles: expected a positive count, got {self.particles}")
+            raise ConfigError(f"task: expected one of {list(TASKS)}, got {self.task!r}")
+        for name in ("particles", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}: expected a positive count, got {getattr(self, name)}")
         if self.steps is not None and self.steps < 1:
-            raise ValueError(f"--steps: expected a positive count, got {self.steps}")
-        if self.batch_size < 1:
-            raise ValueError(f"--batch-size: expected a positive count, got {self.batch_size}")
+            raise ConfigError(f"steps: expected a positive count, got {self.steps}")
+        if not (self.sigma_t >= 0 and self.sigma_r_deg >= 0):
+            raise ConfigError(
+                f"sigma_t, sigma_r_deg: expected values >= 0, got {self.sigma_t}, "
+                f"{self.sigma_r_deg}"
+            )
+
+    @property
+    def filter_settings(self) -> FilterSettings:
+        """What the task asks of a model's filter (resampling, transition noise)."""
+        return FilterSettings.for_task(
+            self.resample, self.sigma_t, self.sigma_r_deg, self.force_noise
+        )
 
 
 TASK_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -121,9 +141,13 @@ TASK_DEFAULTS: dict[str, dict[str, Any]] = {
 
 
 def task_config(task: str, **overrides: Any) -> EvalConfig:
-    """The paper's settings for ``task``, with explicit (non-None) overrides."""
+    """The paper's settings for ``task``, with explicit (non-None) overrides.
+
+    ``resample``, ``sigma_t`` and ``sigma_r_deg`` override the task's filter
+    settings like any other field (``pfnets evaluate --no-resample --sigma-t 0``).
+    """
     if task not in TASK_DEFAULTS:
-        raise ValueError(f"--task: expected one of {list(TASKS)}, got {task!r}")
+        raise ConfigError(f"task: expected one of {list(TASKS)}, got {task!r}")
     values = {**TASK_DEFAULTS[task], **{k: v for k, v in overrides.items() if v is not None}}
     return EvalConfig(task=task, **values)
 
@@ -134,12 +158,12 @@ def resolve_model(name_or_path: str | Path) -> Path:
     if text in SHIPPED_MODELS:
         path = Path(str(resources.files("pfnets") / "models" / f"{text}.pt"))
         if not path.exists():
-            raise ValueError(f"--model: the shipped model {text!r} is missing at {path}")
+            raise ModelFileError(f"model: the shipped model {text!r} is missing at {path}")
         return path
     path = Path(text)
     if not path.exists():
-        raise ValueError(
-            f"--model: {text!r} is neither a shipped model {list(SHIPPED_MODELS)} nor a file"
+        raise ModelFileError(
+            f"model: {text!r} is neither a shipped model {list(SHIPPED_MODELS)} nor a file"
         )
     return path
 
@@ -159,43 +183,26 @@ def spread_indices(total: int, n: int | None) -> list[int]:
 
 @torch.no_grad()
 def filter_trajectories(
-    net: PFNet | None,
+    model: LocalizationModel,
     batch: dict[str, Tensor],
     states: Tensor,
     config: EvalConfig,
     generator: torch.Generator,
     return_beliefs: bool = False,
 ) -> tuple[Tensor, list[Belief] | None]:
-    """Run PF-net (or Odometry-NF when ``net`` is None) over one batch.
+    """Run ``model``'s own filter over one batch with the task's settings.
 
-    ``states`` (B, K, 3) is the initial belief. Returns estimates (B, T, 3) and,
-    when asked, the belief after every step.
+    ``states`` (B, K, 3) is the initial belief; ``generator`` draws the transition
+    noise and the resampling. Returns estimates (B, T, 3) and, when asked, the
+    belief after every step.
     """
-    transition = PFNetTransition(
-        config.sigma_t, math.radians(config.sigma_r_deg), generator=generator
-    ).to(states.device)
-    controls = shifted_controls(batch["odometry"])
-    if net is None:
-        # Odometry-NF: no observation, so weights stay uniform and resampling is moot.
-        pf = ParticleFilter(
-            transition, lambda s, o: s.new_zeros(s.shape[:2]), resampler=None, angular=(2,)
-        )
-        observations = None
-    else:
-        bound = net.observation.bind(
-            batch["map"], batch["map_size"], batch["map_resolution"], batch["map_origin"]
-        )
-        pf = ParticleFilter(
-            transition,
-            bound,
-            resampler=resampling.Systematic() if config.resample else None,
-            resample_every=1 if config.resample else None,
-            angular=(2,),
-            on_degenerate="uniform",
-        )
-        observations = batch_observations(batch, net.config)
+    pf = model.particle_filter(MapBatch.from_batch(batch), config.filter_settings, generator)
     out = pf.run(
-        Belief(states), controls, observations, generator=generator, return_beliefs=return_beliefs
+        Belief(states),
+        shifted_controls(batch["odometry"]),
+        model.observations(batch),
+        generator=generator,
+        return_beliefs=return_beliefs,
     )
     return out.estimates, out.beliefs
 
@@ -207,15 +214,52 @@ def _trim(batch: dict[str, Tensor], steps: int | None) -> dict[str, Tensor]:
     return {k: (v[:, :steps] if k in keys else v) for k, v in batch.items()}
 
 
+class _InitialBeliefs:
+    """The task's initial particles of dataset trajectories, seeded by (seed, index).
+
+    Room tasks need each house's plan and free space, built once per house.
+    """
+
+    def __init__(self, ds: TrajectoryDataset, config: EvalConfig) -> None:
+        self.ds, self.config = ds, config
+        self.frees: dict[int, FreeSpace] = {}
+        self.plans: dict[int, Any] = {}
+
+    def __call__(self, batch: dict[str, Tensor], indices: list[int]) -> Tensor:
+        """(B, K, 3) float32 particles for the trajectories ``indices`` of ``batch``."""
+        c = self.config
+        init = []
+        for row, i in enumerate(indices):
+            h = int(batch["house"][row])
+            if c.task != "tracking" and h not in self.frees:
+                self.plans[h] = self.ds.plan(h)
+                self.frees[h] = FreeSpace.from_plan(
+                    self.plans[h], robot_radius=0.2, resolution=0.05
+                )
+            pose = batch["poses"][row, 0].double().cpu().numpy()
+            rng = np.random.default_rng([c.seed, i])
+            init.append(
+                initial_particles(
+                    c.task, pose, c.particles, rng, self.plans.get(h), self.frees.get(h)
+                )
+            )
+        return torch.as_tensor(np.stack(init), dtype=torch.float32, device=batch["poses"].device)
+
+
+def _load(model: str | Path | LocalizationModel, device: torch.device) -> LocalizationModel:
+    net = model if isinstance(model, LocalizationModel) else load_model(resolve_model(model))[0]
+    return net.to(device).eval()
+
+
 def evaluate(
-    model: str | Path | PFNet,
+    model: str | Path | LocalizationModel,
     data: str | Path,
     config: EvalConfig,
     out: str | Path | None = None,
     progress: bool = True,
     example: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Evaluate ``model`` (a path, a shipped name, or a PFNet) and Odometry-NF on ``data``.
+    """Evaluate ``model`` (a path, a shipped name, or a model) and Odometry-NF on ``data``.
 
     ``example``, when given, is filled with the first trajectory's batch, particles
     per step and estimates (what the Figure 5 plots draw).
@@ -227,59 +271,30 @@ def evaluate(
     from tqdm import tqdm
 
     device = resolve_device(config.device)
-    model_name = str(model) if not isinstance(model, PFNet) else "(in memory)"
-    net = load_model(resolve_model(model), device)[0] if not isinstance(model, PFNet) else model
-    net = net.to(device).eval()
-    ds = TrajectoryDataset(
-        data,
-        config.split,
-        sensors=net.config.dataset_sensors,
-        map_channels=net.config.dataset_map_channels,
-    )
+    net, odometry_nf = _load(model, device), OdometryNF().to(device)
+    ds = TrajectoryDataset(data, config.split, sensors=net.sensors, map_channels=net.map_channels)
     selected = spread_indices(len(ds), config.max_trajectories)
-    n = len(selected)
-    if n < 1:
-        raise ValueError(f"{data}: no trajectories to evaluate in split {config.split}")
-    needs_rooms = config.task != "tracking"
-    frees: dict[int, FreeSpace] = {}
-    plans: dict[int, Any] = {}
+    if not selected:
+        raise ConfigError(f"{data}: no trajectories to evaluate in split {config.split}")
+    beliefs_of = _InitialBeliefs(ds, config)
     est_pf, est_odo, truth = [], [], []
     example = {} if example is None else example
-    start = time.perf_counter()
-    filter_seconds = 0.0
-    bar = tqdm(
-        total=n, disable=not progress, desc=f"{config.task} K={config.particles}", unit="traj"
-    )
-    for first in range(0, n, config.batch_size):
+    start, filter_seconds = time.perf_counter(), 0.0
+    desc = f"{config.task} K={config.particles}"
+    bar = tqdm(total=len(selected), disable=not progress, desc=desc, unit="traj")
+    for first in range(0, len(selected), config.batch_size):
         indices = selected[first : first + config.batch_size]
         batch = _trim(collate_trajectories([ds[i] for i in indices]), config.steps)
         batch = {k: v.to(device) for k, v in batch.items()}
-        init = []
-        for row, i in enumerate(indices):
-            h = int(batch["house"][row])
-            if needs_rooms and h not in frees:
-                plans[h] = ds.plan(h)
-                frees[h] = FreeSpace.from_plan(plans[h], robot_radius=0.2, resolution=0.05)
-            rng = np.random.default_rng([config.seed, i])
-            init.append(
-                initial_particles(
-                    config.task,
-                    batch["poses"][row, 0].double().cpu().numpy(),
-                    config.particles,
-                    rng,
-                    plans.get(h),
-                    frees.get(h),
-                )
-            )
-        states = torch.as_tensor(np.stack(init), dtype=torch.float32, device=device)
-        gen = seeded_generator(device, config.seed, first, 99)
+        states = beliefs_of(batch, indices)
         tick = time.perf_counter()
         estimates, beliefs = filter_trajectories(
-            net, batch, states, config, gen, return_beliefs=first == 0
-        )
+            net, batch, states, config, seeded_generator(device, config.seed, first, 99),
+            return_beliefs=first == 0,
+        )  # fmt: skip
         filter_seconds += time.perf_counter() - tick
         odo, _ = filter_trajectories(
-            None, batch, states, config, seeded_generator(device, config.seed, first, 99)
+            odometry_nf, batch, states, config, seeded_generator(device, config.seed, first, 99)
         )
         if first == 0:
             example.update(
@@ -298,20 +313,19 @@ def evaluate(
     bar.close()
     poses = np.concatenate(truth)
     metrics = localization_metrics(np.concatenate(est_pf), poses)
-    steps = poses.shape[1]
+    particle_steps = len(selected) * poses.shape[1] * config.particles
     metrics.update(
         {
             "task": config.task,
             "particles": config.particles,
-            "model": model_name,
+            "model": "(in memory)" if isinstance(model, LocalizationModel) else str(model),
+            "model_kind": net.kind,
             "model_config": to_dict(net.config),
             "data": str(data),
             "split": config.split,
             "config": to_dict(config),
             "seconds": round(time.perf_counter() - start, 2),
-            "ms_per_particle_step": round(
-                1000 * filter_seconds / (n * steps * config.particles), 5
-            ),
+            "ms_per_particle_step": round(1000 * filter_seconds / particle_steps, 5),
             "odometry_nf": localization_metrics(np.concatenate(est_odo), poses),
         }
     )
@@ -321,12 +335,13 @@ def evaluate(
 
 
 def metrics_markdown(metrics: dict[str, Any]) -> str:
-    """The headline numbers of PF-net and Odometry-NF as a Markdown table."""
+    """The headline numbers of the model and Odometry-NF as a Markdown table."""
     head = (
         f"{metrics['task']}, K = {metrics['particles']}, {metrics['trajectories']} "
         f"trajectories of {metrics['steps']} steps ({metrics['split']} split)"
     )
-    rows = [("PF-net", metrics), ("Odometry-NF", metrics["odometry_nf"])]
+    name = {"pfnet": "PF-net"}.get(metrics.get("model_kind", "pfnet"), metrics.get("model_kind"))
+    rows = [(name, metrics), ("Odometry-NF", metrics["odometry_nf"])]
     lines = [head, "", "| method | RMSE (cm) | mean RMSE (cm) | success (%) |", "|---|---|---|---|"]
     for name, m in rows:
         lines.append(
@@ -338,7 +353,6 @@ def metrics_markdown(metrics: dict[str, Any]) -> str:
 
 def write_report(metrics: dict[str, Any], example: dict[str, Any], out: Path) -> None:
     """``metrics.json``, ``metrics.md``, ``error_over_time.png`` and ``examples.png``."""
-    from pfnets.data.files import atomic_write_text
     from pfnets.viz import plot_error_over_time, plot_localization
 
     out.mkdir(parents=True, exist_ok=True)

@@ -2,12 +2,13 @@
 
 Each benchmark returns a JSON-able dict; :func:`run_bench` adds the machine,
 the torch version and the thread count so that figures can be compared.
-Modules: :mod:`~pfnets.bench.generation` (dataset generation),
+Modules (outside the model packages, which they only call):
+:mod:`~pfnets.bench.generation` (dataset generation),
 :mod:`~pfnets.bench.filtering` (resampling and filter steps at K = 100,000), and
-PF-net's speed from :mod:`pfnets.localization.speed`: ``ms_per_particle_step``
-keyed by K (RGB, one observation update plus transition) and
-``train_iteration_s`` (batch 24, K = 30, 4 steps, forward and backward), both at
-the top level of the result.
+:mod:`~pfnets.bench.pfnet`, PF-net's speed: ``ms_per_particle_step`` keyed by K
+(RGB, one observation update plus transition) and ``train_iteration_s`` (the
+real training step of ``pfnets train``: batch 24, K = 30, one 4-step BPTT
+segment, forward, backward and the update), both at the top level of the result.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
     names = only or list(BENCHMARKS)
     out: dict = {"machine": machine_info()}
     if "pfnet" in names:
-        from pfnets.localization.speed import bench_observation, bench_train_iteration
+        from pfnets.bench.pfnet import bench_observation, bench_train_iteration
 
         obs = bench_observation(repeats=3 if quick else 5)
         train = bench_train_iteration(repeats=1 if quick else 3)

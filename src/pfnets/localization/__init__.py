@@ -1,20 +1,24 @@
-"""``pfnets.localization``: map-based localization models, PF-net first.
+"""``pfnets.localization``: map-based localization models behind one interface.
 
+- :mod:`~pfnets.localization.model`: :class:`LocalizationModel`, the interface
+  every method implements (what it reads, how it builds its filter for a task,
+  how it is saved and loaded), :class:`MapBatch` (a batch of maps),
+  :class:`FilterSettings` (a task's resampling and transition noise), the
+  registry of model kinds and the model files.
+- :mod:`~pfnets.localization.pfnet`: PF-net, kind ``pfnet`` (transition and
+  observation models, config and builder).
+- :mod:`~pfnets.localization.odometry`: Odometry-NF, kind ``odometry-nf``.
 - :mod:`~pfnets.localization.local_maps`: the spatial transformer from a global
   map to one egocentric 28 x 28 local map per particle (its convention: particle
   at the bottom middle, facing up, row 0 furthest ahead, column 0 leftmost).
 - :mod:`~pfnets.localization.observations`: sensor readings as 56 x 56 images.
 - :mod:`~pfnets.localization.layers`: the network's layers in TF1 semantics.
-- :mod:`~pfnets.localization.pfnet`: the transition and observation models, the
-  config and the builder.
-- :mod:`~pfnets.localization.speed`: benchmarks of the observation model.
 
 Typical use, one batch of houses::
 
-    net = build_pfnet(PFNetConfig(sensor="rgb", map_mode="walls"))
-    pf = net.particle_filter(batch["map"], batch["map_size"], batch["map_resolution"],
-                             batch["map_origin"], resampler=None)
-    out = pf.run(Belief(states0), controls, {"rgb": batch["rgb"]})
+    model = build_pfnet(PFNetConfig(sensor="rgb", map_mode="walls"))
+    pf = model.particle_filter(MapBatch.from_batch(batch), FilterSettings())
+    out = pf.run(Belief(states0), shifted_controls(batch["odometry"]), model.observations(batch))
 """
 
 from pfnets.localization.local_maps import (
@@ -27,6 +31,17 @@ from pfnets.localization.local_maps import (
     local_maps,
     prepare_map,
 )
+from pfnets.localization.model import (
+    FilterSettings,
+    LocalizationModel,
+    MapBatch,
+    load_model,
+    model_class,
+    model_kinds,
+    register_model,
+    save_model,
+    shifted_controls,
+)
 from pfnets.localization.observations import (
     IMAGE_SIZE,
     SENSORS,
@@ -34,6 +49,7 @@ from pfnets.localization.observations import (
     lidar_image,
     sensor_channels,
 )
+from pfnets.localization.odometry import OdometryNF, OdometryNFConfig  # noqa: I001 (after pfnet)
 from pfnets.localization.pfnet import (
     MAP_MODES,
     BoundObservation,
@@ -41,11 +57,21 @@ from pfnets.localization.pfnet import (
     PFNetConfig,
     PFNetObservation,
     PFNetTransition,
+    SeededTransition,
     build_pfnet,
     map_channel_count,
 )
 
 __all__ = [
+    "FilterSettings",
+    "LocalizationModel",
+    "MapBatch",
+    "load_model",
+    "model_class",
+    "model_kinds",
+    "register_model",
+    "save_model",
+    "shifted_controls",
     "LOCAL_MAP_CELL",
     "LOCAL_MAP_SIZE",
     "LocalMaps",
@@ -65,6 +91,9 @@ __all__ = [
     "PFNetConfig",
     "PFNetObservation",
     "PFNetTransition",
+    "SeededTransition",
     "build_pfnet",
     "map_channel_count",
+    "OdometryNF",
+    "OdometryNFConfig",
 ]

@@ -7,7 +7,7 @@ layers compute, in PyTorch, channels-last friendly:
   the channel axis (the paper's multi-scale, multi-dilation convolutions).
 - :class:`LayerNorm2d`: layer normalization of each sample over (H, W, C) with
   an affine scale and shift per element (the (H, W, C)-shaped parameters give
-  the ~1.7 M parameters REFERENCE.md counts), followed by an optional ReLU.
+  the ~1.7 M parameters of ``docs/network.md``), followed by an optional ReLU.
 - :func:`max_pool_same`: TensorFlow's 3x3 stride-2 'same' max-pooling, which
   pads only after (bottom/right): ``ceil_mode`` pooling without padding computes
   exactly that (windows start at 0, 2, 4, ...), unlike PyTorch's symmetric

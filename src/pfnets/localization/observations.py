@@ -1,6 +1,6 @@
 """Sensor readings as PF-net's 56 x 56 observation images, scaled to [-1, 1].
 
-Sensors (REFERENCE.md, paper section 5):
+Sensors (paper section 5; encodings in ``docs/network.md``):
 
 - ``rgb``: (B, 3, 56, 56), values 0..255 (uint8 as the datasets store them, or
   float), scaled to ``x / 127.5 - 1``: 3 channels.

@@ -1,13 +1,16 @@
 """PF-net for localization: the transition model and the observation model (paper section 4).
 
-Transition (paper eq. 2, REFERENCE.md "Filter"), per particle, odometry
+The layers, conventions and our departures from the authors' code are written
+out in ``docs/network.md``; the summary:
+
+Transition (paper eq. 2), per particle, odometry
 u = (dx, dy, dtheta) in the robot frame::
 
     theta' = theta + N(0, sigma_r)
     (x, y) += R(theta') (dx, dy) + N(0, sigma_t^2 I)
     theta  = wrap(theta' + dtheta)
 
-Observation (REFERENCE.md "Observation model"): the log-likelihood
+Observation: the log-likelihood
 ``log f(o | s)`` of a 56 x 56 observation image o for a particle s is a network
 of the particle's local map (:mod:`~pfnets.localization.local_maps`) and of o::
 
@@ -19,7 +22,7 @@ of the particle's local map (:mod:`~pfnets.localization.local_maps`) and of o::
                   8@5 on the input padded by 1 (12x12x8), ReLU -> concat 12x12x16
                   -> maxpool 3/2 'valid' -> 5x5x16 -> dense 1 (linear)        -> log f
 
-Exact speed-ups (DESIGN.md, performance notes), all without loops over particles:
+Exact speed-ups (``docs/network.md``, performance notes), all without loops over particles:
 
 - the observation branch runs once per batch element and step, not per particle;
 - the locally-connected layers are linear in their input, so the part of their
@@ -38,13 +41,16 @@ runs on blocks of ``chunk_size`` particles (no loop over single particles), so i
 opt-in inference fast path (bfloat16 autocast, ~2x; not the faithful path).
 
 LayerNorm: each sample normalized over (H, W, C), with a scale and shift per
-element: that is the "about 1.7 million parameters" of REFERENCE.md (TF1's
+element: that is the authors' "about 1.7 million parameters" (TF1's
 ``tf.contrib.layers.layer_norm`` would learn one per channel, ~1.03 M in all).
 Initialization as TF1's variance scaling (truncated normal, std sqrt(1/fan_in)).
 
-Binding: a map batch is prepared (scaled, filtered) once by :meth:`PFNetObservation.bind`,
-which returns a :class:`BoundObservation`, a plain ``observation(states, observation)
--> log_likelihood`` model for :class:`~pfnets.filtering.ParticleFilter`.
+Binding: a map batch (:class:`~pfnets.localization.model.MapBatch`) is prepared
+(scaled, filtered) once by :meth:`PFNetObservation.bind`, which returns a
+:class:`BoundObservation`, a plain ``observation(states, observation) ->
+log_likelihood`` model for :class:`~pfnets.filtering.ParticleFilter`.
+:class:`PFNet` is the :class:`~pfnets.localization.model.LocalizationModel` of
+kind ``pfnet`` that joins both models.
 Shapes: B batch, K particles; poses (x m, y m, theta rad) in the world frame.
 """
 
@@ -60,7 +66,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from pfnets.filtering import ParticleFilter, Resampler, Systematic
 from pfnets.filtering.belief import check_shape
 from pfnets.geometry import wrap_angle
 from pfnets.localization.layers import (
@@ -72,7 +77,9 @@ from pfnets.localization.layers import (
     max_pool_same,
 )
 from pfnets.localization.local_maps import LOCAL_MAP_CELL, PreparedMap, local_maps, prepare_map
+from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
 from pfnets.localization.observations import check_sensor, encode_observation, sensor_channels
+from pfnets.world.maps import map_channel_count as _count_channels
 
 __all__ = [
     "MAP_MODES",
@@ -80,6 +87,7 @@ __all__ = [
     "PFNetTransition",
     "PFNetObservation",
     "BoundObservation",
+    "SeededTransition",
     "PFNet",
     "build_pfnet",
     "map_channel_count",
@@ -93,7 +101,6 @@ MAP_MODES: dict[str, tuple[str, ...]] = {
 }
 """Map mode -> the dataset's ``map_channels`` (``TrajectoryDataset(map_channels=...)``)."""
 
-_ROOM_CATEGORIES = 8
 _LOCAL_SIZE = 28  # local map cells (paper), giving 14x14 map features
 _FEATURES = 14  # side of the map and observation feature grids
 
@@ -102,7 +109,7 @@ def map_channel_count(mode: str) -> int:
     """Channels of a map mode: walls 1, walls+doors 2, walls+rooms 9, walls+doors+rooms 10."""
     if mode not in MAP_MODES:
         raise ValueError(f"unknown map mode {mode!r}; expected one of {list(MAP_MODES)}")
-    return sum(_ROOM_CATEGORIES if c == "rooms" else 1 for c in MAP_MODES[mode])
+    return _count_channels(MAP_MODES[mode])
 
 
 @dataclass(frozen=True)
@@ -240,8 +247,17 @@ class PFNetTransition(nn.Module):
         sigma_t, sigma_r = self.sigmas.tolist()
         return f"sigma_t={sigma_t:.4g} m, sigma_r={sigma_r:.4g} rad, learn={self.learn_sigmas}"
 
-    def forward(self, states: Tensor, control: Tensor) -> Tensor:
-        """states (B, K, 3), control (B, 3) robot-frame odometry -> new states (B, K, 3)."""
+    def seeded(self, generator: torch.Generator | None) -> SeededTransition:
+        """This model drawing its noise from ``generator`` (this module is not changed)."""
+        return SeededTransition(self, generator)
+
+    def forward(
+        self, states: Tensor, control: Tensor, generator: torch.Generator | None = None
+    ) -> Tensor:
+        """states (B, K, 3), control (B, 3) robot-frame odometry -> new states (B, K, 3).
+
+        ``generator`` (default: the one given at construction) draws the noise.
+        """
         check_shape("states", states, (None, None, 3), "(B, K, 3)")
         check_shape("control (odometry)", control, (states.shape[0], 3), "(B, 3)")
         control = control.to(states.dtype)[:, None, :]  # (B, 1, 3)
@@ -249,9 +265,12 @@ class PFNetTransition(nn.Module):
         dx, dy, dtheta = control.unbind(-1)
         noisy = self.learn_sigmas or bool((self.raw_sigmas != 0).any())
         if noisy:
-            sigma_t, sigma_r = self.sigmas.to(states.dtype).unbind()
+            sigma_t, sigma_r = self.sigmas.to(states.device, states.dtype).unbind()
             eps = torch.randn(
-                states.shape, generator=self.generator, dtype=states.dtype, device=states.device
+                states.shape,
+                generator=generator if generator is not None else self.generator,
+                dtype=states.dtype,
+                device=states.device,
             )
             theta = theta + sigma_r * eps[..., 2]
         cos, sin = torch.cos(theta), torch.sin(theta)
@@ -261,6 +280,24 @@ class PFNetTransition(nn.Module):
             x = x + sigma_t * eps[..., 0]
             y = y + sigma_t * eps[..., 1]
         return torch.stack([x, y, wrap_angle(theta + dtheta)], -1)
+
+
+class SeededTransition(nn.Module):
+    """A :class:`PFNetTransition` bound to a generator: ``(states, control) -> states``.
+
+    What a filter gets, so that a run's noise comes from its own generator without
+    setting (and forgetting to restore) an attribute of the shared model. The
+    transition is a submodule: its learned sigmas are this module's parameters.
+    """
+
+    def __init__(self, transition: PFNetTransition, generator: torch.Generator | None) -> None:
+        super().__init__()
+        self.transition = transition
+        self.generator = generator
+
+    def forward(self, states: Tensor, control: Tensor) -> Tensor:
+        """states (B, K, 3), control (B, 3) -> new states (B, K, 3)."""
+        return self.transition(states, control, generator=self.generator)
 
 
 class _MapBranch(nn.Module):
@@ -330,28 +367,23 @@ class PFNetObservation(nn.Module):
         return [*out, self.joint3.weight, self.joint5.weight, self.dense.weight]
 
     # ----------------------------------------------------------------------------- maps
-    def prepare_map(
-        self, map: Tensor, map_size: Tensor, map_resolution: Tensor, map_origin: Tensor
-    ) -> PreparedMap:
+    def prepare_map(self, maps: MapBatch) -> PreparedMap:
         """Check, scale and filter a map batch once (:func:`~.local_maps.prepare_map`)."""
-        check_shape("map", map, (None, None, None, None), "(B, C, H, W)")
-        if map.shape[1] != self.config.map_channels:
+        if maps.channels != self.config.map_channels:
             raise ValueError(
                 f"expected map (B, {self.config.map_channels}, H, W) for map mode "
-                f"{self.config.map_mode}, got {tuple(map.shape)}"
+                f"{self.config.map_mode}, got {tuple(maps.map.shape)}"
             )
-        return prepare_map(map, map_size, map_resolution, map_origin, LOCAL_MAP_CELL)
+        return prepare_map(maps.map, maps.size, maps.resolution, maps.origin, LOCAL_MAP_CELL)
 
-    def bind(
-        self, map: Tensor, map_size: Tensor, map_resolution: Tensor, map_origin: Tensor
-    ) -> BoundObservation:
+    def bind(self, maps: MapBatch) -> BoundObservation:
         """This model with a map batch attached: ``bound(states, observation) -> (B, K)``.
 
-        ``map`` (B, C, H, W) in {0, 1}, ``map_size`` (B, 2) int (valid H, W),
-        ``map_resolution`` (B,) m/pixel, ``map_origin`` (B, 2) m, as a batch of the
-        dataset gives them. The map is prepared here, once.
+        ``maps``: map (B, C, H, W) in {0, 1}, size (B, 2) int (valid H, W),
+        resolution (B,) m/pixel, origin (B, 2) m, e.g. ``MapBatch.from_batch(batch)``
+        of a dataset batch. The map is prepared here, once.
         """
-        return BoundObservation(self, self.prepare_map(map, map_size, map_resolution, map_origin))
+        return BoundObservation(self, self.prepare_map(maps))
 
     # ------------------------------------------------------------------------- branches
     def encode(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
@@ -498,12 +530,20 @@ class BoundObservation(nn.Module):
         return self.model(states, observation, self.prepared)
 
 
-class PFNet(nn.Module):
-    """PF-net's two models, ``transition`` and ``observation``, built from one config.
+@register_model
+class PFNet(LocalizationModel):
+    """PF-net, the :class:`~pfnets.localization.model.LocalizationModel` of kind ``pfnet``:
+    its two models, ``transition`` and ``observation``, built from one config.
 
-    ``generator`` is the transition noise's random source (None: torch's global one).
-    ``state_dict()`` holds both models' parameters (``transition.*``, ``observation.*``).
+    ``generator`` is the transition noise's default random source (None: torch's
+    global one); :meth:`particle_filter` takes a generator per run instead.
+    ``state_dict()`` holds both models' parameters (``transition.*``,
+    ``observation.*``).
     """
+
+    kind = "pfnet"
+    kind_version = 1
+    config_class = PFNetConfig
 
     def __init__(
         self, config: PFNetConfig | None = None, generator: torch.Generator | None = None
@@ -515,26 +555,41 @@ class PFNet(nn.Module):
         )
         self.observation = PFNetObservation(config)
 
-    def particle_filter(
-        self,
-        map: Tensor,
-        map_size: Tensor,
-        map_resolution: Tensor,
-        map_origin: Tensor,
-        *,
-        resampler: Resampler | None = Systematic(),  # noqa: B008 (immutable)
-        **filter_kwargs: Any,
-    ) -> ParticleFilter:
-        """A ParticleFilter on this map batch (theta, dim 2, averaged as an angle).
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """The dataset sensors of ``config.sensor`` (``rgbd``: rgb and depth)."""
+        return self.config.dataset_sensors
 
-        ``filter_kwargs`` go to :class:`~pfnets.filtering.ParticleFilter`
-        (``resample_every``, ``resample_ess``, ``on_degenerate``); ``resampler=None``
-        never resamples (the paper's training setting).
+    @property
+    def map_channels(self) -> tuple[str, ...]:
+        """The dataset map channels of ``config.map_mode``."""
+        return self.config.dataset_map_channels
+
+    def transition_model(
+        self, settings: FilterSettings, generator: torch.Generator | None = None
+    ) -> SeededTransition:
+        """The model's own transition, or one with the task's fixed noise.
+
+        The task's ``transition_noise`` replaces the configured sigmas (the paper
+        trains with 0 and localizes with 4 cm, 5 degrees), except that learned
+        sigmas are kept unless ``settings.force_noise``.
         """
-        bound = self.observation.bind(map, map_size, map_resolution, map_origin)
-        return ParticleFilter(
-            self.transition, bound, resampler=resampler, angular=(2,), **filter_kwargs
-        )
+        noise = settings.transition_noise
+        own = noise is None or (self.config.learn_sigmas and not settings.force_noise)
+        if own:
+            transition = self.transition
+        else:
+            device = self.transition.raw_sigmas.device
+            transition = PFNetTransition(*noise).to(device)
+        return transition.seeded(generator)
+
+    def observation_model(self, maps: MapBatch) -> BoundObservation:
+        """The observation model bound to ``maps`` (prepared once)."""
+        return self.observation.bind(maps)
+
+    def regularized_parameters(self) -> list[Tensor]:
+        """Every convolution, locally-connected and dense kernel (the paper's L2)."""
+        return list(self.observation.kernels())
 
 
 def build_pfnet(

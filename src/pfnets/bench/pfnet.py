@@ -4,8 +4,10 @@
   observation-model evaluation (local maps, map branch, joint layers; the
   observation branch once) plus one transition, B = 1, on a realistic map.
 - :func:`bench_train_iteration`: seconds for one training iteration of the
-  paper's setting (batch 24, K = 30, a 4-step BPTT segment): bind the maps, run
-  the filter (no resampling), the weighted-mean loss, backward, one RMSProp step.
+  paper's setting, timed on the real training step
+  (:func:`pfnets.training.run_batch`): batch 24, K = 30, one 4-step BPTT segment,
+  the tracking belief, the model's filter (no resampling), the configured
+  objectives plus the L2 penalty, backward and one RMSProp update.
 
 Each figure is the median of ``repeats`` timed runs after warm-up runs (the
 minimum is reported too: on a shared machine it is the better estimate of what
@@ -24,8 +26,7 @@ from typing import Any
 import torch
 
 from pfnets.bench.common import time_call
-from pfnets.filtering import Belief
-from pfnets.filtering.losses import pose_mse
+from pfnets.localization.model import FilterSettings, MapBatch
 from pfnets.localization.pfnet import PFNet, PFNetConfig
 
 __all__ = [
@@ -36,11 +37,10 @@ __all__ = [
 ]
 
 
-def random_map(batch: int, side: int, channels: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
+def random_map(batch: int, side: int, channels: int = 1, seed: int = 0) -> MapBatch:
     """A batch of ``side`` x ``side`` maps at 2 cm: a grid of 10 cm walls 3 m apart, plus clutter.
 
-    Returns the dataset's map keys: ``map`` (B, C, side, side), ``map_size``,
-    ``map_resolution``, ``map_origin`` (0, 0).
+    Map (B, C, side, side), origin (0, 0).
     """
     g = torch.Generator().manual_seed(seed)
     m = (torch.rand(batch, channels, side, side, generator=g) < 0.002).float()
@@ -48,12 +48,9 @@ def random_map(batch: int, side: int, channels: int = 1, seed: int = 0) -> dict[
     for offset in range(5):  # walls 5 pixels (10 cm) thick
         m[:, 0, offset::150, :] = 1
         m[:, 0, :, offset::150] = 1
-    return {
-        "map": m,
-        "map_size": torch.tensor([[side, side]] * batch),
-        "map_resolution": torch.full((batch,), 0.02),
-        "map_origin": torch.zeros(batch, 2),
-    }
+    return MapBatch(
+        m, torch.tensor([[side, side]] * batch), torch.full((batch,), 0.02), torch.zeros(batch, 2)
+    )
 
 
 def random_observation(
@@ -137,16 +134,17 @@ def _bench_observation(
     best: dict[int, float] = {}
     transition: dict[int, float] = {}
     with torch.inference_mode():
-        bound = net.observation.bind(**maps)
+        bound = net.observation_model(maps)
+        move = net.transition_model(FilterSettings())
         for k in ks:
             states = _uniform_states(1, k, map_side * 0.02, seed)
 
             def step(states: torch.Tensor = states) -> torch.Tensor:
-                return bound(net.transition(states, control), observation)
+                return bound(move(states, control), observation)
 
             med, low = _time(step, repeats, warmup)
             median[k], best[k] = 1e3 * med / k, 1e3 * low / k
-            transition[k] = 1e3 * _time(lambda s=states: net.transition(s, control), 5, 1)[0]
+            transition[k] = 1e3 * _time(lambda s=states: move(s, control), 5, 1)[0]
     return {
         "sensor": sensor,
         "map_mode": config.map_mode,
@@ -172,11 +170,13 @@ def bench_train_iteration(
     seed: int = 0,
     threads: int | None = None,
 ) -> dict[str, Any]:
-    """Seconds per training iteration: bind, ``steps`` filter steps, loss, backward, RMSProp.
+    """Seconds per training iteration of ``pfnets train``'s own step (see the module).
 
-    The paper's setting: ``batch`` trajectories of ``map_side``-pixel maps (500: 10 m x
-    10 m), K = ``particles``, no resampling, zero transition noise, loss eq. 10
-    (beta 0.36) averaged over batch and steps. ``threads``: set for the run.
+    ``batch`` trajectories of ``steps`` steps (one BPTT segment of ``steps``) on
+    ``map_side``-pixel maps (500: 10 m x 10 m), K = ``particles``, the paper's
+    recipe otherwise (:class:`~pfnets.training.TrainConfig` defaults: no
+    resampling, zero transition noise, loss eq. 9 plus L2). ``threads``: set for
+    the run.
     """
     with _threads(threads):
         return _bench_train_iteration(
@@ -195,39 +195,31 @@ def _bench_train_iteration(
     config: PFNetConfig | None,
     seed: int,
 ) -> dict[str, Any]:
+    from pfnets.runtime import seeded_generator
+    from pfnets.training import TrainConfig, build_model, optimizer_step, run_batch
 
-    config = replace(config or PFNetConfig(), sensor=sensor)
-    torch.manual_seed(seed)
-    net = PFNet(config).train()
-    optimizer = torch.optim.RMSprop(net.parameters(), lr=1e-4, alpha=0.9)
-    maps = random_map(batch, map_side, config.map_channels, seed)
-    observations = random_observation(sensor, batch, steps, seed)
-    extent = map_side * 0.02
-    poses = _uniform_states(batch, steps, extent, seed)
-    controls = torch.zeros(batch, steps, 3)
-    controls[..., 0] = 0.3
-    start = _uniform_states(batch, 1, extent, seed + 1)
-    init = start + 0.3 * torch.randn(
-        batch, particles, 3, generator=torch.Generator().manual_seed(1)
+    model_config = replace(config or PFNetConfig(), sensor=sensor)
+    train_config = TrainConfig(
+        model=model_config, batch_size=batch, particles=particles, bptt_steps=steps, seed=seed
     )
+    torch.manual_seed(seed)
+    net = build_model(train_config).train()
+    optimizer = torch.optim.RMSprop(
+        net.parameters(), lr=train_config.lr, alpha=train_config.rmsprop_decay, eps=1e-10
+    )
+    update = optimizer_step(net, optimizer, train_config.l2)
+    extent = map_side * 0.02
+    odometry = torch.zeros(batch, steps, 3)
+    odometry[..., 0] = 0.3
+    data = {
+        **random_map(batch, map_side, model_config.map_channels, seed).as_batch(),
+        **random_observation(sensor, batch, steps, seed),
+        "poses": _uniform_states(batch, steps, extent, seed),
+        "odometry": odometry,
+    }
 
     def iteration() -> None:
-        pf = net.particle_filter(**maps, resampler=None)
-        losses: list[torch.Tensor] = []
-        pf.run(
-            Belief(init),
-            controls,
-            observations,
-            callbacks=[
-                lambda r: losses.append(
-                    pose_mse(r.weighted.states, r.weighted.log_weights, poses[:, r.t])
-                )
-            ],
-        )
-        loss = torch.stack(losses).mean()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+        run_batch(net, data, train_config, seeded_generator("cpu", seed), step=update)
 
     med, low = _time(iteration, repeats, warmup)
     return {
@@ -235,6 +227,9 @@ def _bench_train_iteration(
         "batch": batch,
         "particles": particles,
         "steps": steps,
+        "bptt_steps": train_config.bptt_steps,
+        "objectives": list(train_config.objectives),
+        "l2": train_config.l2,
         "map_pixels": [map_side, map_side],
         "train_iteration_s": round(med, 3),
         "train_iteration_s_min": round(low, 3),

@@ -1,0 +1,74 @@
+"""Odometry-NF: the belief moved by odometry alone, the paper's calibration baseline.
+
+No sensor is read and every particle keeps its weight, so the estimate is the
+initial belief carried along the odometry by the paper's motion model (with the
+task's transition noise). It runs beside every method in every evaluation, on
+the same trajectories and from the same initial particles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from pfnets.filtering import ParticleFilter
+from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
+from pfnets.localization.pfnet import PFNetTransition, SeededTransition
+
+__all__ = ["OdometryNFConfig", "OdometryNF"]
+
+
+@dataclass(frozen=True)
+class OdometryNFConfig:
+    """Odometry-NF has no settings of its own: its noise is the task's."""
+
+
+def _no_observation(states: Tensor, observation: Any) -> Tensor:
+    return states.new_zeros(states.shape[:2])
+
+
+@register_model
+class OdometryNF(LocalizationModel):
+    """The localization model of kind ``odometry-nf``: odometry only, no filter update."""
+
+    kind = "odometry-nf"
+    kind_version = 1
+    config_class = OdometryNFConfig
+
+    def __init__(self, config: OdometryNFConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or OdometryNFConfig()
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """None: Odometry-NF reads no sensor."""
+        return ()
+
+    def transition_model(
+        self, settings: FilterSettings, generator: torch.Generator | None = None
+    ) -> SeededTransition:
+        """The paper's motion model with the task's noise (none when it sets none)."""
+        sigma_t, sigma_r = settings.transition_noise or (0.0, 0.0)
+        return PFNetTransition(sigma_t, sigma_r).seeded(generator)
+
+    def observation_model(self, maps: MapBatch) -> Any:
+        """A log-likelihood of 0 for every particle: the weights never change."""
+        return _no_observation
+
+    def particle_filter(
+        self,
+        maps: MapBatch,
+        settings: FilterSettings = FilterSettings(),  # noqa: B008 (immutable)
+        generator: torch.Generator | None = None,
+    ) -> ParticleFilter:
+        """The filter without resampling: with uniform weights it would only duplicate
+        particles (and spend random draws)."""
+        return ParticleFilter(
+            self.transition_model(settings, generator),
+            self.observation_model(maps),
+            resampler=None,
+            angular=self.angular,
+        )

@@ -1,0 +1,93 @@
+"""The training config: the paper's recipe by default (``docs/training.md``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pfnets.errors import ConfigError
+from pfnets.localization.pfnet import PFNetConfig
+from pfnets.runtime import DEVICES
+from pfnets.training.objectives import parse_objectives
+
+__all__ = ["TrainConfig", "RESUMABLE_KEYS"]
+
+#: Settings that may change when a run is resumed: they decide how long it runs and
+#: how it is logged, not what one batch computes, so the run stays the same run.
+#: (``epochs=N`` extends a finished run; the lr schedule continues as configured.)
+RESUMABLE_KEYS: tuple[str, ...] = (
+    "epochs",
+    "max_minutes",
+    "stop_after_batches",
+    "checkpoint_minutes",
+    "max_valid_batches",
+    "workers",
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings; the defaults are the paper's."""
+
+    model: PFNetConfig = field(default_factory=PFNetConfig)
+    #: Dataset directory (``pfnets data generate --out``); ``--data`` overrides it.
+    data: str = "data/small"
+    epochs: int = 12
+    batch_size: int = 24
+    particles: int = 30
+    #: Steps per truncated-BPTT segment (the paper: 4).
+    bptt_steps: int = 4
+    lr: float = 1e-4
+    lr_decay: float = 0.5
+    lr_decay_epochs: int = 4
+    rmsprop_decay: float = 0.9
+    #: L2 penalty 0.5 * l2 * sum(w^2) on the model's kernels.
+    l2: float = 4e-6
+    #: The objectives and their weights, ``name`` or ``name:weight``
+    #: (:mod:`pfnets.training.objectives`): ``pose_mse`` (paper eq. 9), ``mixture_nll``.
+    objectives: tuple[str, ...] = ("pose_mse",)
+    #: pose_mse: weight of the squared heading error (rad^2) against position (m^2).
+    beta: float = 0.36
+    #: mixture_nll: the mixture's bandwidths.
+    mixture_bandwidth_xy: float = 0.25
+    mixture_bandwidth_theta_deg: float = 15.0
+    #: Soft-resampling in training with this alpha (paper eqs. 7-8); None: never resample.
+    soft_resampling_alpha: float | None = None
+    #: The tracking belief of training: centre ~ N(truth, S), particles ~ N(centre, S).
+    init_sigma_xy: float = 0.3
+    init_sigma_theta_deg: float = 30.0
+    seed: int = 0
+    #: "auto" (CUDA when available), "cpu" or "cuda".
+    device: str = "auto"
+    #: bf16 autocast (CUDA only: on this CPU it is slower for training).
+    amp: bool = False
+    #: DataLoader worker processes.
+    workers: int = 1
+    checkpoint_minutes: float = 5.0
+    #: Also write TensorBoard events (needs the optional extra ``pfnets[tensorboard]``).
+    tensorboard: bool = False
+    #: Cap on training batches per epoch (None: all), for quick runs.
+    max_batches: int | None = None
+    #: Cap on validation batches (None: all).
+    max_valid_batches: int | None = None
+    #: Stop (with a checkpoint) after this many training batches in this process
+    #: (None: run to the end); the run can be continued with ``--resume``.
+    stop_after_batches: int | None = None
+    #: Stop (with a checkpoint) after this many minutes in this process (None: no limit).
+    max_minutes: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "particles", "bptt_steps", "lr_decay_epochs"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        parse_objectives(self.objectives)
+        if self.soft_resampling_alpha is not None and not 0 <= self.soft_resampling_alpha <= 1:
+            raise ConfigError(
+                f"soft_resampling_alpha must be in [0, 1], got {self.soft_resampling_alpha}"
+            )
+        if self.device not in DEVICES:
+            raise ConfigError(f"device must be one of {list(DEVICES)}, got {self.device!r}")
+        if self.lr <= 0 or self.l2 < 0 or self.workers < 0:
+            raise ConfigError(
+                f"lr must be > 0, l2 >= 0 and workers >= 0, got lr={self.lr}, l2={self.l2}, "
+                f"workers={self.workers}"
+            )
