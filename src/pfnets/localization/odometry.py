@@ -8,7 +8,7 @@ the same trajectories and from the same initial particles.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
@@ -66,9 +66,5 @@ class OdometryNF(LocalizationModel):
     ) -> ParticleFilter:
         """The filter without resampling: with uniform weights it would only duplicate
         particles (and spend random draws)."""
-        return ParticleFilter(
-            self.transition_model(settings, generator),
-            self.observation_model(maps),
-            resampler=None,
-            angular=self.angular,
-        )
+        still = replace(settings, resampler=None, resample_every=None)
+        return super().particle_filter(maps, still, generator)
