@@ -154,3 +154,23 @@ def test_config_is_validated() -> None:
         FurnitureConfig(robot_radius=-0.1)
     with pytest.raises(ValueError, match="attempts"):
         FurnitureConfig(attempts=0)
+
+
+def _build(seed: int) -> str | None:
+    try:
+        generate_house(seed)
+    except Exception as e:  # report every failure, not only the first
+        return f"seed {seed}: {e!r}"
+    return None
+
+
+def test_every_seed_builds_a_furnished_house():
+    # House 11 of `pfnets data generate --preset small --seed 31415` used to stop the whole
+    # command: a piece exactly as wide as its room drew x from an empty range by rounding.
+    import multiprocessing
+
+    assert _build(8930406842550937770) is None
+    seeds = np.random.default_rng(2026).integers(0, 2**63 - 1, size=2000, dtype=np.int64)
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        failures = [f for f in pool.map(_build, seeds.tolist(), chunksize=50) if f]
+    assert not failures, failures[:5]

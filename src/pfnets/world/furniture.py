@@ -454,8 +454,11 @@ def _propose(
         m = min(cfg.free_margin, 0.5 * (r.width - fw), 0.5 * (r.height - fd))
         if m < 0:
             return None
-        x = float(rng.uniform(r.x0 + m, r.x1 - m - fw))
-        y = float(rng.uniform(r.y0 + m, r.y1 - m - fd))
+        # When the piece fills the room exactly, rounding can put the upper bound a
+        # hair below the lower one: the piece then goes at the lower bound.
+        x0, y0 = r.x0 + m, r.y0 + m
+        x = float(rng.uniform(x0, max(r.x1 - m - fw, x0)))
+        y = float(rng.uniform(y0, max(r.y1 - m - fd, y0)))
         return Rect(x, y, x + fw, y + fd), facing
     if item.anchor not in anchors:
         return None
