@@ -45,12 +45,12 @@ def depth_batch(tiny_dataset):
 
 
 def test_registry_knows_the_kinds():
-    assert {"pfnet", "odometry-nf"} <= set(model_kinds())
+    assert {"pfnet", "odometry-nf", "beam", "likelihood-field"} <= set(model_kinds())
     assert model_class("pfnet") is PFNet and model_class("odometry-nf") is OdometryNF
     for kind in ("pfnet", "odometry-nf"):
         assert issubclass(model_class(kind), LocalizationModel)
-    with pytest.raises(ModelFileError, match=r"unknown model kind 'beam'; known kinds: \["):
-        model_class("beam")
+    with pytest.raises(ModelFileError, match=r"unknown model kind 'sonar-net'; known kinds: \["):
+        model_class("sonar-net")
 
 
 def test_model_files_carry_kind_and_version_and_round_trip(tmp_path):

@@ -140,6 +140,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from pfnets.evaluate import evaluate, metrics_markdown, task_config
+    from pfnets.localization.classical import CLASSICAL_KINDS, classical_model
 
     config = task_config(
         args.task,
@@ -156,8 +157,17 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         # Noise asked for by flag is applied even to a model that learned its own.
         force_noise=args.sigma_t is not None or args.sigma_r_deg is not None or None,
     )
+    model = args.model
+    if model in CLASSICAL_KINDS:
+        fields = {"sensor": args.sensor} if args.sensor else {}
+        model = classical_model(model, args.overrides, **fields)
+    elif args.sensor or args.overrides:
+        raise ValueError(
+            f"--sensor and key=value settings are for the classical models "
+            f"{list(CLASSICAL_KINDS)}; a trained model reads the sensor it was trained on"
+        )
     out = args.out or f"runs/eval-{args.task}"
-    metrics = evaluate(args.model, args.data, config, out=out, progress=not args.quiet)
+    metrics = evaluate(model, args.data, config, out=out, progress=not args.quiet)
     print(json.dumps(metrics) if args.json else metrics_markdown(metrics) + f"\nreport: {out}")
     return 0
 
@@ -263,7 +273,23 @@ def _add_train_and_evaluate(sub: Any) -> None:
     tr.set_defaults(func=_cmd_train)
 
     ev = sub.add_parser("evaluate", help="evaluate a model and Odometry-NF (paper's protocol)")
-    ev.add_argument("--model", required=True, help="a model file, or a shipped name: rgb, depth")
+    ev.add_argument(
+        "--model",
+        required=True,
+        help="a model file, a shipped name (rgb, depth), or a classical filter: beam, "
+        "likelihood-field",
+    )
+    ev.add_argument(
+        "--sensor",
+        choices=("lidar_w", "lidar"),
+        help="the scan a classical filter reads (default lidar_w)",
+    )
+    ev.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="key=value",
+        help="classical filter settings, e.g. sigma_hit=0.1 combine=amcl motion=amcl",
+    )
     ev.add_argument("--data", required=True, help="dataset directory")
     ev.add_argument(
         "--task", required=True, choices=("tracking", "one-room", "two-rooms", "all-rooms")

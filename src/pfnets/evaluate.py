@@ -300,7 +300,8 @@ def evaluate(
             example.update(
                 {
                     "batch": {k: v[:1].cpu() for k, v in batch.items()},
-                    "particles": torch.stack([b.states[0] for b in beliefs]).cpu(),
+                    # A list: the count may change between steps (KLD-sampling).
+                    "particles": [b.states[0].cpu() for b in beliefs],
                     "estimates": estimates[0].cpu(),
                     "odometry_nf": odo[0].cpu(),
                     "plan": ds.plan(int(batch["house"][0])),

@@ -4,7 +4,9 @@ Each benchmark returns a JSON-able dict; :func:`run_bench` adds the machine,
 the torch version and the thread count so that figures can be compared.
 Modules (outside the model packages, which they only call):
 :mod:`~pfnets.bench.generation` (dataset generation),
-:mod:`~pfnets.bench.filtering` (resampling and filter steps at K = 100,000), and
+:mod:`~pfnets.bench.filtering` (resampling and filter steps at K = 100,000),
+:mod:`~pfnets.bench.classical` (``beam_evals_per_s``, ``likelihood_field_evals_per_s``:
+particles x beams per second of the classical observation models), and
 :mod:`~pfnets.bench.pfnet`, PF-net's speed: ``ms_per_particle_step`` keyed by K
 (RGB, one observation update plus transition) and ``train_iteration_s`` (the
 real training step of ``pfnets train``: batch 24, K = 30, one 4-step BPTT
@@ -17,7 +19,7 @@ from pfnets.bench.common import machine_info, time_call
 
 __all__ = ["machine_info", "time_call", "run_bench", "BENCHMARKS"]
 
-BENCHMARKS: tuple[str, ...] = ("pfnet", "generation", "filtering")
+BENCHMARKS: tuple[str, ...] = ("pfnet", "classical", "generation", "filtering")
 
 
 def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
@@ -32,6 +34,13 @@ def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
         out["ms_per_particle_step"] = obs["ms_per_particle_step"]
         out["train_iteration_s"] = train["train_iteration_s"]
         out["pfnet"] = {"observation": obs, "train_iteration": train}
+    if "classical" in names:
+        from pfnets.bench.classical import bench_classical
+
+        result = bench_classical(repeats=3 if quick else 5)
+        out["beam_evals_per_s"] = result["beam_evals_per_s"]
+        out["likelihood_field_evals_per_s"] = result["likelihood_field_evals_per_s"]
+        out["classical"] = result
     if "generation" in names:
         from pfnets.bench.generation import bench_generation
 

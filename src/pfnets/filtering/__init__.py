@@ -15,7 +15,8 @@ It knows nothing of robots or maps: give it a transition model
 Modules: :mod:`~pfnets.filtering.belief` (the weighted particle set),
 :mod:`~pfnets.filtering.resampling` (resamplers and the resampling schedule),
 :mod:`~pfnets.filtering.filter` (model protocols and the filter),
-:mod:`~pfnets.filtering.losses` (eq. 9 and the mixture NLL). The SE(2) helpers
+:mod:`~pfnets.filtering.losses` (eq. 9 and the mixture NLL),
+:mod:`~pfnets.filtering.recovery` (random-particle injection, KLD-sampling). The SE(2) helpers
 of :mod:`pfnets.geometry` are re-exported. Shapes: B batch, K particles,
 T time, D state.
 
@@ -25,7 +26,7 @@ numbered in its LaTeX source): (1) the particle belief, (2) the transition,
 (7)-(8) soft-resampling, (9) the loss.
 """
 
-from pfnets.filtering import losses, resampling
+from pfnets.filtering import losses, recovery, resampling
 from pfnets.filtering.belief import Belief, DegenerateBeliefError, OnDegenerate
 from pfnets.filtering.filter import (
     ObservationModel,
@@ -35,6 +36,7 @@ from pfnets.filtering.filter import (
     StepRecord,
     TransitionModel,
 )
+from pfnets.filtering.recovery import Injection, KLDSampling, LikelihoodMonitor
 from pfnets.filtering.resampling import (
     HardResampler,
     Multinomial,
@@ -67,6 +69,10 @@ __all__ = [
     "Soft",
     "StopGradient",
     "Schedule",
+    "Injection",
+    "KLDSampling",
+    "LikelihoodMonitor",
+    "recovery",
     "resampling",
     "losses",
     "wrap_angle",

@@ -8,6 +8,8 @@
 - :mod:`~pfnets.localization.pfnet`: PF-net, kind ``pfnet`` (transition and
   observation models, config and builder).
 - :mod:`~pfnets.localization.odometry`: Odometry-NF, kind ``odometry-nf``.
+- :mod:`~pfnets.localization.classical`: ROS AMCL's beam model (kind ``beam``)
+  and likelihood field (kind ``likelihood-field``).
 - :mod:`~pfnets.localization.local_maps`: the spatial transformer from a global
   map to one egocentric 28 x 28 local map per particle (its convention: particle
   at the bottom middle, facing up, row 0 furthest ahead, column 0 leftmost).
@@ -21,6 +23,7 @@ Typical use, one batch of houses::
     out = pf.run(Belief(states0), shifted_controls(batch["odometry"]), model.observations(batch))
 """
 
+from pfnets.localization.classical import BeamModelPF, ClassicalConfig, LikelihoodFieldPF
 from pfnets.localization.local_maps import (
     LOCAL_MAP_CELL,
     LOCAL_MAP_SIZE,
@@ -49,7 +52,7 @@ from pfnets.localization.observations import (
     lidar_image,
     sensor_channels,
 )
-from pfnets.localization.odometry import OdometryNF, OdometryNFConfig  # noqa: I001 (after pfnet)
+from pfnets.localization.odometry import OdometryNF, OdometryNFConfig
 from pfnets.localization.pfnet import (
     MAP_MODES,
     BoundObservation,
@@ -96,4 +99,7 @@ __all__ = [
     "map_channel_count",
     "OdometryNF",
     "OdometryNFConfig",
+    "BeamModelPF",
+    "ClassicalConfig",
+    "LikelihoodFieldPF",
 ]

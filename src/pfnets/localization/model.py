@@ -226,10 +226,23 @@ class LocalizationModel(nn.Module):
         ``generator`` feeds the transition noise (pass the same one to
         ``ParticleFilter.run`` for the resampling draws).
         """
+        return self.assemble_filter(
+            settings, generator, self.observation_model(maps), settings.resampler
+        )
+
+    def assemble_filter(
+        self,
+        settings: FilterSettings,
+        generator: torch.Generator | None,
+        observation: Callable[[Tensor, Any], Tensor],
+        resampler: Resampler | None,
+    ) -> ParticleFilter:
+        """The ParticleFilter of this model's transition for ``settings`` with the given
+        observation model and resampler (for subclasses that wrap either)."""
         return ParticleFilter(
             self.transition_model(settings, generator),
-            self.observation_model(maps),
-            resampler=settings.resampler,
+            observation,
+            resampler=resampler,
             resample_every=settings.resample_every,
             angular=self.angular,
             on_degenerate=settings.on_degenerate,

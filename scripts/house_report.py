@@ -1,0 +1,99 @@
+"""How informative a dataset's houses and frames are: the figures of the house-realism work.
+
+    python scripts/house_report.py DATA_DIR [--split test] [--json OUT]
+        [--uniform-std 10] [--near 1.0]
+
+Prints a Markdown table and (with --json) writes the figures:
+
+- building area (m^2): mean; room area (m^2): mean, median, 90th percentile, max
+  (every room of the split's houses);
+- ``near_wall_share``: the share of frames whose median LIDAR-W range is under
+  ``--near`` metres (the robot faces a wall closer than that), and the same for
+  the depth image's median (``near_wall_share_depth``);
+- ``uniform_rgb_share``: the share of RGB frames that are nearly one flat colour,
+  per-frame pixel standard deviation (over all pixels and channels, 0..255) under
+  ``--uniform-std``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from pfnets.atomic import atomic_write_text
+from pfnets.data.dataset import TrajectoryDataset
+
+
+def house_report(data: Path, split: str, uniform_std: float, near: float) -> dict:
+    """The figures of the module docstring for ``split`` of ``data``."""
+    ds = TrajectoryDataset(data, split, sensors=("rgb", "depth", "lidar_w"))
+    buildings, rooms = [], []
+    for h in range(len(ds.files)):
+        plan = ds.plan(h)
+        buildings.append(plan.building_area)
+        rooms.extend(r.rect.area for r in plan.rooms)
+    frames = near_lidar = near_depth = uniform = 0
+    for i in tqdm(range(len(ds)), desc="frames", unit="traj"):
+        item = ds[i]
+        lidar = item["lidar_w"].numpy()
+        depth = item["depth"].numpy().reshape(lidar.shape[0], -1)
+        rgb = item["rgb"].numpy().reshape(lidar.shape[0], -1).astype(np.float32)
+        frames += lidar.shape[0]
+        near_lidar += int((np.median(lidar, axis=1) < near).sum())
+        near_depth += int((np.median(depth, axis=1) < near).sum())
+        uniform += int((rgb.std(axis=1) < uniform_std).sum())
+    rooms_a = np.array(rooms)
+    return {
+        "data": str(data),
+        "split": split,
+        "houses": len(ds.files),
+        "frames": frames,
+        "mean_building_area_m2": round(float(np.mean(buildings)), 1),
+        "rooms": len(rooms),
+        "room_area_m2": {
+            "mean": round(float(rooms_a.mean()), 1),
+            "median": round(float(np.median(rooms_a)), 1),
+            "p90": round(float(np.percentile(rooms_a, 90)), 1),
+            "max": round(float(rooms_a.max()), 1),
+        },
+        "near_wall_share": round(near_lidar / frames, 4),
+        "near_wall_share_depth": round(near_depth / frames, 4),
+        "near_m": near,
+        "uniform_rgb_share": round(uniform / frames, 4),
+        "uniform_std": uniform_std,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("data", type=Path)
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--uniform-std", type=float, default=10.0)
+    parser.add_argument("--near", type=float, default=1.0)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    r = house_report(args.data, args.split, args.uniform_std, args.near)
+    rooms = r["room_area_m2"]
+    print("| figure | value |\n|---|---|")
+    print(f"| houses / frames | {r['houses']} / {r['frames']} |")
+    print(f"| mean building area (m^2) | {r['mean_building_area_m2']} |")
+    print(f"| room area mean / median / p90 / max (m^2) | {rooms['mean']} / {rooms['median']} / "
+          f"{rooms['p90']} / {rooms['max']} |")  # fmt: skip
+    print(
+        f"| frames with median LIDAR-W range < {args.near} m | {100 * r['near_wall_share']:.1f} % |"
+    )
+    print(
+        f"| frames with median depth < {args.near} m | {100 * r['near_wall_share_depth']:.1f} % |"
+    )
+    uniform = 100 * r["uniform_rgb_share"]
+    print(f"| RGB frames with pixel std < {args.uniform_std:g} | {uniform:.1f} % |")
+    if args.json:
+        atomic_write_text(args.json, json.dumps(r, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,32 @@
+"""Classical Monte-Carlo localization: ROS AMCL's beam and likelihood-field models.
+
+:class:`BeamModelPF` (kind ``beam``) and :class:`LikelihoodFieldPF` (kind
+``likelihood-field``) are :class:`~pfnets.localization.model.LocalizationModel`\\ s
+like PF-net: ``pfnets evaluate --model beam --sensor lidar_w`` runs them with
+the paper's protocol. Their observation models run as compiled kernels
+(:mod:`~pfnets.localization.classical.kernels`).
+"""
+
+from pfnets.localization.classical.models import (
+    CLASSICAL_KINDS,
+    AMCLOdometryMotion,
+    BeamModelPF,
+    ClassicalConfig,
+    InteriorSampler,
+    LikelihoodFieldPF,
+    ScanObservation,
+    classical_model,
+    scan_angles,
+)
+
+__all__ = [
+    "CLASSICAL_KINDS",
+    "classical_model",
+    "AMCLOdometryMotion",
+    "BeamModelPF",
+    "ClassicalConfig",
+    "InteriorSampler",
+    "LikelihoodFieldPF",
+    "ScanObservation",
+    "scan_angles",
+]

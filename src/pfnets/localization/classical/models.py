@@ -1,0 +1,403 @@
+"""Classical Monte-Carlo localization with the observation models of ROS AMCL.
+
+- :class:`BeamModelPF` (kind ``beam``): the beam model. Each beam's reading z is
+  scored against the range z* ray cast in the map from the particle:
+  ``z_hit exp(-(z - z*)^2 / 2 sigma_hit^2) + z_short lambda e^(-lambda z) [z < z*]
+  + z_max [z = max] + z_rand / max``.
+- :class:`LikelihoodFieldPF` (kind ``likelihood-field``): each beam's endpoint is
+  scored by its distance d to the nearest wall: ``z_hit exp(-d^2 / 2 sigma_hit^2)
+  + z_rand / max``, distances precomputed once per map (capped at
+  ``max_obstacle_dist``); max-range readings are skipped.
+
+Beams combine as a product (``combine="product"``, the textbook) or as AMCL does
+(``"amcl"``: 1 + sum p^3). Any scan layout: ``beams`` over ``fov_deg`` (beam 0
+leftmost, at +fov/2 - half a beam, as the simulated LIDARs), up to ``max_range``.
+The map is the walls channel: the walls-only map is what LIDAR-W sees; with
+``lidar`` the furniture is missing from it, as in the paper.
+
+Motion: the paper's (the task's sigma_t, sigma_r; default) or AMCL's odometry
+model (``motion="amcl"``, alpha1..alpha4: rotation noise from rotation and
+translation, translation noise from translation and rotation). Resampling:
+the task's (systematic every step on the localization tasks).
+
+Shapes: states (B, K, 3) (x m, y m, theta rad); one step's scan (B, n) metres.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from scipy import ndimage
+from torch import Tensor, nn
+
+from pfnets.errors import ConfigError
+from pfnets.filtering import Injection, KLDSampling, LikelihoodMonitor, ParticleFilter
+from pfnets.filtering.belief import check_shape
+from pfnets.geometry import wrap_angle
+from pfnets.localization.classical import kernels
+from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
+from pfnets.localization.pfnet import PFNetTransition
+
+__all__ = [
+    "ClassicalConfig",
+    "BeamModelPF",
+    "LikelihoodFieldPF",
+    "AMCLOdometryMotion",
+    "ScanObservation",
+    "InteriorSampler",
+    "scan_angles",
+    "CLASSICAL_KINDS",
+    "classical_model",
+]
+
+_SCAN_SENSORS = ("lidar", "lidar_w")
+
+#: The kinds of the classical filters (names usable as ``pfnets evaluate --model``).
+CLASSICAL_KINDS: tuple[str, ...] = ("beam", "likelihood-field")
+
+
+@dataclass(frozen=True)
+class ClassicalConfig:
+    """A classical particle filter's sensor, observation model and motion model.
+
+    Attributes:
+        sensor: the scan it reads, ``lidar_w`` (walls only) or ``lidar``.
+        beams, fov_deg, max_range: the scan layout (54 beams over 60 degrees, 10 m:
+            the simulated LIDAR's).
+        beam_step: use every ``beam_step``-th beam (AMCL's ``max_beams``).
+        z_hit, z_short, z_max, z_rand, sigma_hit (m), lambda_short (1/m): the beam
+            model (ROS 1 defaults); the likelihood field uses z_hit, z_rand, sigma_hit.
+        max_obstacle_dist: the likelihood field's distance cap, metres.
+        combine: ``product`` (sum of log p) or ``amcl`` (log(1 + sum p^3)).
+        motion: ``paper`` (the task's noise) or ``amcl`` (alpha1..alpha4).
+        alpha1..alpha4: AMCL's odometry noise (rot from rot, rot from trans, trans
+            from trans, trans from rot).
+        inject, alpha_slow, alpha_fast: random-particle injection
+            (:mod:`pfnets.filtering.recovery`).
+        kld, kld_min, kld_max: KLD-sampling, an adaptive particle count.
+    """
+
+    sensor: str = "lidar_w"
+    beams: int = 54
+    fov_deg: float = 60.0
+    max_range: float = 10.0
+    beam_step: int = 1
+    z_hit: float = 0.95
+    z_short: float = 0.1
+    z_max: float = 0.05
+    z_rand: float = 0.05
+    sigma_hit: float = 0.2
+    lambda_short: float = 0.1
+    max_obstacle_dist: float = 2.0
+    combine: str = "product"
+    motion: str = "paper"
+    alpha1: float = 0.2
+    alpha2: float = 0.2
+    alpha3: float = 0.2
+    alpha4: float = 0.2
+    #: Random-particle injection when the likelihood drops (AMCL's recovery), on the
+    #: tasks that resample; injected particles are uniform over the map's interior.
+    inject: bool = False
+    alpha_slow: float = 0.001
+    alpha_fast: float = 0.1
+    #: KLD-sampling on the tasks that resample: the particle count adapts between
+    #: ``kld_min`` and ``kld_max`` (bins 0.5 m x 0.5 m x 10 degrees, AMCL's error 0.01
+    #: and quantile 0.99); the task's K is only the initial count.
+    kld: bool = False
+    kld_min: int = 100
+    kld_max: int = 5000
+
+    def __post_init__(self) -> None:
+        if self.sensor not in _SCAN_SENSORS:
+            raise ConfigError(f"sensor: expected one of {list(_SCAN_SENSORS)}, got {self.sensor!r}")
+        if self.beams < 1 or self.beam_step < 1:
+            raise ConfigError(
+                f"beams and beam_step: expected >= 1, got {self.beams}, {self.beam_step}"
+            )
+        if not (0 < self.fov_deg <= 360 and self.max_range > 0):
+            raise ConfigError(
+                f"fov_deg must be in (0, 360] and max_range > 0, got {self.fov_deg}, "
+                f"{self.max_range}"
+            )
+        if self.combine not in ("product", "amcl"):
+            raise ConfigError(f"combine: expected product or amcl, got {self.combine!r}")
+        if self.motion not in ("paper", "amcl"):
+            raise ConfigError(f"motion: expected paper or amcl, got {self.motion!r}")
+        positive = ("sigma_hit", "lambda_short", "max_obstacle_dist")
+        weights = ("z_hit", "z_short", "z_max", "z_rand", "alpha1", "alpha2", "alpha3", "alpha4")
+        bad = [n for n in positive if not getattr(self, n) > 0]
+        bad += [n for n in weights if not getattr(self, n) >= 0]
+        if bad:
+            raise ConfigError(f"{', '.join(bad)}: expected sigma/lambda/distance > 0, weights >= 0")
+        if not 1 <= self.kld_min <= self.kld_max:
+            raise ConfigError(
+                f"kld_min, kld_max: expected 1 <= kld_min <= kld_max, got {self.kld_min}, "
+                f"{self.kld_max}"
+            )
+        if not 0 < self.alpha_slow < self.alpha_fast <= 1:
+            raise ConfigError(
+                f"alpha_slow, alpha_fast: expected 0 < alpha_slow < alpha_fast <= 1, got "
+                f"{self.alpha_slow}, {self.alpha_fast}"
+            )
+        if (self.z_rand <= 0 or self.z_max <= 0) and self.combine == "product":
+            raise ConfigError(
+                "z_rand, z_max: must be > 0 with combine=product (a log of 0 otherwise), got "
+                f"{self.z_rand}, {self.z_max}"
+            )
+
+
+def scan_angles(beams: int, fov_deg: float) -> np.ndarray:
+    """Beam directions relative to the heading, radians (beams,), from +fov/2 down:
+    beam i at ``fov/2 - (i + 1/2) fov / beams`` (the simulated LIDARs' layout)."""
+    fov = math.radians(fov_deg)
+    return fov / 2 - (np.arange(beams) + 0.5) * fov / beams
+
+
+class _MapGrids:
+    """Per map of a batch, cropped to the map's own size and computed once per bind: the
+    wall distance transform in pixels (uint8, capped at 255: the ray caster's steps)
+    and the likelihood field's per-beam score (float32, see ``kernels``)."""
+
+    def __init__(self, maps: MapBatch, config: ClassicalConfig, field: bool) -> None:
+        c = config
+        self.dist: list[np.ndarray] = []
+        self.field: list[np.ndarray] = []
+        self.origin = maps.origin.detach().cpu().double().numpy()
+        self.resolution = maps.resolution.detach().cpu().double().numpy()
+        walls = maps.map[:, 0].detach().cpu().numpy() > 0.5
+        sizes = maps.size.detach().cpu().numpy()
+        for b in range(maps.batch_size):
+            h, w = int(sizes[b, 0]), int(sizes[b, 1])
+            grid = walls[b, :h, :w]
+            # Distance from each pixel centre to the nearest wall pixel centre, pixels.
+            d = ndimage.distance_transform_edt(~grid) if grid.any() else np.full(grid.shape, 1e6)
+            if field:
+                self.field.append(np.ascontiguousarray(self.score(d * self.resolution[b], c)))
+            else:
+                self.dist.append(np.ascontiguousarray(np.minimum(d, 255), np.uint8))
+        self.outside = float(self.score(np.array(c.max_obstacle_dist), c))
+
+    @staticmethod
+    def score(distance: np.ndarray, c: ClassicalConfig) -> np.ndarray:
+        """The field's per-beam score at ``distance`` metres: log p (product) or p (amcl)."""
+        d = np.minimum(distance, c.max_obstacle_dist)
+        p = c.z_hit * np.exp(-(d**2) / (2 * c.sigma_hit**2)) + c.z_rand / c.max_range
+        return (np.log(p) if c.combine == "product" else p).astype(np.float32)
+
+
+class InteriorSampler:
+    """Uniform poses over the free interior of each map of a batch: pixels that are not
+    walls and are enclosed by walls (not connected to the map's border), with a uniform
+    position inside the pixel and a uniform heading. ``sampler(B, n, generator)``."""
+
+    def __init__(self, maps: MapBatch) -> None:
+        walls = maps.map[:, 0].detach().cpu().numpy() > 0.5
+        sizes = maps.size.detach().cpu().numpy()
+        cells = []
+        for b in range(maps.batch_size):
+            h, w = int(sizes[b, 0]), int(sizes[b, 1])
+            labels, _ = ndimage.label(~walls[b, :h, :w])
+            border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+            inside = (labels > 0) & ~np.isin(labels, border)
+            if not inside.any():  # no enclosed space: anywhere off the walls
+                inside = labels > 0
+            v, u = np.nonzero(inside)
+            cells.append(np.stack([u, v], 1))
+        n = max(len(c) for c in cells)
+        self.count = torch.tensor([len(c) for c in cells])
+        padded = np.zeros((maps.batch_size, n, 2), np.float32)
+        for b, c in enumerate(cells):
+            padded[b, : len(c)] = c
+        self.cells = torch.from_numpy(padded)
+        self.resolution = maps.resolution.detach().cpu().float()
+        self.origin = maps.origin.detach().cpu().float()
+
+    def __call__(self, batch: int, n: int, generator: torch.Generator | None = None) -> Tensor:
+        """(B, n, 3) poses; every draw from ``generator`` (on the CPU)."""
+        g = generator if generator is not None and generator.device.type == "cpu" else None
+        pick = (torch.rand(batch, n, generator=g) * self.count[:, None]).long()
+        pick = torch.minimum(pick, (self.count - 1)[:, None])
+        cell = torch.gather(self.cells, 1, pick[..., None].expand(batch, n, 2))
+        xy = (cell + torch.rand(batch, n, 2, generator=g)) * self.resolution[:, None, None]
+        xy = xy + self.origin[:, None, :]
+        theta = (torch.rand(batch, n, 1, generator=g) * 2 - 1) * math.pi
+        return torch.cat([xy, theta], -1)
+
+
+class ScanObservation(nn.Module):
+    """A classical observation model bound to a map batch: ``(states, scans) -> (B, K)``.
+
+    ``model``: ``beam`` or ``field``. ``scans``: the sensor's (B, n) ranges in metres,
+    or a dict holding them under the sensor's name.
+    """
+
+    def __init__(self, config: ClassicalConfig, model: Literal["beam", "field"], maps: MapBatch):
+        super().__init__()
+        self.config, self.model = config, model
+        self.grids = _MapGrids(maps, config, field=model == "field")
+        angles = scan_angles(config.beams, config.fov_deg)[:: config.beam_step]
+        self.cos_b = np.cos(angles).astype(np.float32)
+        self.sin_b = np.sin(angles).astype(np.float32)
+        self.batch_size = maps.batch_size
+
+    def forward(self, states: Tensor, scans: Tensor | dict[str, Tensor]) -> Tensor:
+        """states (B, K, 3), one step's scans (B, n) -> log-likelihoods (B, K)."""
+        c = self.config
+        if isinstance(scans, dict):
+            if c.sensor not in scans:
+                raise KeyError(f"the {self.model} model needs observation[{c.sensor!r}]")
+            scans = scans[c.sensor]
+        check_shape("states", states, (self.batch_size, None, 3), "(B, K, 3)")
+        check_shape(f"{c.sensor} scans", scans, (self.batch_size, c.beams), "(B, beams)")
+        pose = states.detach().cpu().float().numpy()
+        ranges = np.ascontiguousarray(scans.detach().cpu().float().numpy()[:, :: c.beam_step])
+        out = np.empty(pose.shape[:2], np.float32)
+        combine = 0 if c.combine == "product" else 1
+        g = self.grids
+        for b in range(self.batch_size):  # one map per batch element: a compiled call each
+            args = (g.origin[b, 0], g.origin[b, 1], g.resolution[b], np.ascontiguousarray(pose[b]),
+                    self.cos_b, self.sin_b, ranges[b], c.max_range)  # fmt: skip
+            if self.model == "beam":
+                kernels.beam_log_likelihood(g.dist[b], *args, c.z_hit, c.z_short, c.z_max,
+                                            c.z_rand, c.sigma_hit, c.lambda_short, combine,
+                                            out[b])  # fmt: skip
+            else:
+                kernels.field_log_likelihood(g.field[b], *args, g.outside, combine, out[b])
+        return torch.from_numpy(out).to(states.device, states.dtype)
+
+
+class AMCLOdometryMotion(nn.Module):
+    """AMCL's odometry motion model: ``transition(states (B, K, 3), control (B, 3))``.
+
+    The odometry (dx, dy, dtheta) in the robot frame is decomposed into a rotation
+    rot1 towards the motion, a translation and a final rotation rot2, each
+    perturbed by Gaussian noise with variance ``alpha1 rot^2 + alpha2 trans^2``
+    (rotations) and ``alpha3 trans^2 + alpha4 (rot1^2 + rot2^2)`` (translation);
+    for a backward motion the rotations' noise uses the angle to the reverse
+    direction, as AMCL does.
+    """
+
+    def __init__(self, alphas: tuple[float, float, float, float], generator=None) -> None:
+        super().__init__()
+        self.alphas = alphas
+        self.generator = generator
+
+    def forward(self, states: Tensor, control: Tensor) -> Tensor:
+        """states (B, K, 3), control (B, 3) -> (B, K, 3)."""
+        check_shape("control (odometry)", control, (states.shape[0], 3), "(B, 3)")
+        a1, a2, a3, a4 = self.alphas
+        dx, dy, dtheta = control.to(states.dtype)[:, None, :].unbind(-1)  # (B, 1) each
+        trans = torch.hypot(dx, dy)
+        rot1 = torch.where(trans < 0.01, torch.zeros_like(trans), torch.atan2(dy, dx))
+        rot2 = wrap_angle(dtheta - rot1)
+        # The angle to the nearer of forward and backward, so reversing is not a big turn.
+        n1 = torch.minimum(wrap_angle(rot1).abs(), wrap_angle(rot1 - math.pi).abs())
+        n2 = torch.minimum(wrap_angle(rot2).abs(), wrap_angle(rot2 - math.pi).abs())
+        eps = torch.randn(
+            states.shape, generator=self.generator, dtype=states.dtype, device=states.device
+        )
+        # Noise scales from the measured motion (AMCL's delta_rot1, delta_trans, delta_rot2).
+        s_rot1 = (a1 * n1**2 + a2 * trans**2).sqrt()
+        s_trans = (a3 * trans**2 + a4 * (n1**2 + n2**2)).sqrt()
+        s_rot2 = (a1 * n2**2 + a2 * trans**2).sqrt()
+        rot1 = rot1 + s_rot1 * eps[..., 0]
+        trans = trans + s_trans * eps[..., 1]
+        rot2 = rot2 + s_rot2 * eps[..., 2]
+        x, y, theta = states.unbind(-1)
+        heading = theta + rot1
+        x = x + trans * torch.cos(heading)
+        y = y + trans * torch.sin(heading)
+        return torch.stack([x, y, wrap_angle(heading + rot2)], -1)
+
+
+class _ClassicalPF(LocalizationModel):
+    """The classical filters' shared part: sensors, motion, config; no parameters."""
+
+    config_class = ClassicalConfig
+    observation_kind: Literal["beam", "field"]
+
+    def __init__(self, config: ClassicalConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or ClassicalConfig()
+        kernels.warm_up()
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """The scan it reads (``lidar_w`` or ``lidar``)."""
+        return (self.config.sensor,)
+
+    def transition_model(
+        self, settings: FilterSettings, generator: torch.Generator | None = None
+    ) -> nn.Module:
+        """The paper's motion with the task's noise, or AMCL's odometry model."""
+        c = self.config
+        if c.motion == "amcl":
+            return AMCLOdometryMotion((c.alpha1, c.alpha2, c.alpha3, c.alpha4), generator)
+        sigma_t, sigma_r = settings.transition_noise or (0.0, 0.0)
+        return PFNetTransition(sigma_t, sigma_r).seeded(generator)
+
+    def observation_model(self, maps: MapBatch) -> ScanObservation:
+        """The observation model on ``maps`` (distance transforms computed here, once)."""
+        return ScanObservation(self.config, self.observation_kind, maps)
+
+    def particle_filter(
+        self,
+        maps: MapBatch,
+        settings: FilterSettings = FilterSettings(),  # noqa: B008 (immutable)
+        generator: torch.Generator | None = None,
+    ) -> ParticleFilter:
+        """The task's filter; on a task that resamples, ``kld`` adapts the particle count
+        and ``inject`` adds random particles over the map's interior when the
+        likelihood drops."""
+        observation: nn.Module = self.observation_model(maps)
+        resampler = settings.resampler
+        c = self.config
+        if c.kld and resampler is not None:
+            bins = (0.5, 0.5, math.radians(10.0))
+            resampler = KLDSampling(resampler, bins, 0.01, 2.326, c.kld_min, c.kld_max, (2,))
+        if c.inject and resampler is not None:
+            observation = LikelihoodMonitor(observation)
+            resampler = Injection(
+                resampler,
+                InteriorSampler(maps),
+                observation,
+                self.config.alpha_slow,
+                self.config.alpha_fast,
+            )
+        return self.assemble_filter(settings, generator, observation, resampler)
+
+    def extra_repr(self) -> str:
+        return repr(self.config)
+
+
+@register_model
+class BeamModelPF(_ClassicalPF):
+    """Monte-Carlo localization with AMCL's beam model (kind ``beam``)."""
+
+    kind = "beam"
+    observation_kind = "beam"
+
+
+@register_model
+class LikelihoodFieldPF(_ClassicalPF):
+    """Monte-Carlo localization with AMCL's likelihood field (kind ``likelihood-field``)."""
+
+    kind = "likelihood-field"
+    observation_kind = "field"
+
+
+def classical_model(kind: str, overrides: Sequence[str] = (), **fields: Any) -> LocalizationModel:
+    """A classical filter of ``kind`` (``beam``, ``likelihood-field``) from config fields
+    and ``key=value`` overrides: ``classical_model("beam", ["sigma_hit=0.1"], sensor="lidar")``."""
+    from pfnets.config import apply_overrides
+    from pfnets.localization.model import model_class
+
+    if kind not in CLASSICAL_KINDS:
+        raise ConfigError(f"model: expected one of {list(CLASSICAL_KINDS)}, got {kind!r}")
+    config = apply_overrides(ClassicalConfig(**fields), overrides)
+    return model_class(kind)(config)
