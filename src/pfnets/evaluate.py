@@ -335,14 +335,19 @@ def evaluate(
     return metrics
 
 
+def _method_name(metrics: dict[str, Any]) -> str:
+    """How reports name the evaluated method: PF-net, or the model's kind."""
+    kind = metrics.get("model_kind", "pfnet")
+    return "PF-net" if kind == "pfnet" else kind
+
+
 def metrics_markdown(metrics: dict[str, Any]) -> str:
     """The headline numbers of the model and Odometry-NF as a Markdown table."""
     head = (
         f"{metrics['task']}, K = {metrics['particles']}, {metrics['trajectories']} "
         f"trajectories of {metrics['steps']} steps ({metrics['split']} split)"
     )
-    name = {"pfnet": "PF-net"}.get(metrics.get("model_kind", "pfnet"), metrics.get("model_kind"))
-    rows = [(name, metrics), ("Odometry-NF", metrics["odometry_nf"])]
+    rows = [(_method_name(metrics), metrics), ("Odometry-NF", metrics["odometry_nf"])]
     lines = [head, "", "| method | RMSE (cm) | mean RMSE (cm) | success (%) |", "|---|---|---|---|"]
     for name, m in rows:
         lines.append(
@@ -362,5 +367,7 @@ def write_report(metrics: dict[str, Any], example: dict[str, Any], out: Path) ->
     plot_error_over_time(metrics, out / "error_over_time.png")
     if example:
         plot_localization(
-            example, out / "examples.png", title=f"{metrics['task']}, K = {metrics['particles']}"
+            example,
+            out / "examples.png",
+            title=f"{_method_name(metrics)}, {metrics['task']}, K = {metrics['particles']}",
         )
