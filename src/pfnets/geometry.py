@@ -22,7 +22,14 @@ import torch
 
 Array = TypeVar("Array", torch.Tensor, np.ndarray)
 
-__all__ = ["wrap_angle", "compose", "relative", "robot_to_world", "world_to_robot"]
+__all__ = [
+    "wrap_angle",
+    "compose",
+    "relative",
+    "robot_to_world",
+    "world_to_robot",
+    "scan_angles",
+]
 
 
 def _lib(a: torch.Tensor | np.ndarray):
@@ -80,3 +87,14 @@ def relative(pose_from: Array, pose_to: Array) -> Array:
     Inverse of :func:`compose`: ``compose(a, relative(a, b)) == b`` up to rounding.
     """
     return _with_wrapped_heading(world_to_robot(pose_to - pose_from, pose_from[..., 2]))
+
+
+def scan_angles(beams: int, fov_deg: float) -> np.ndarray:
+    """Directions of a planar scan's beams relative to the heading, radians (beams,).
+
+    From +fov/2 (beam 0, leftmost) down to -fov/2: beam i points at the centre of
+    the i-th of ``beams`` equal sectors, ``fov/2 - (i + 1/2) fov / beams``. The layout
+    of the simulated LIDARs and of the classical filters' scans.
+    """
+    fov = math.radians(fov_deg)
+    return fov / 2 - (np.arange(beams) + 0.5) * fov / beams

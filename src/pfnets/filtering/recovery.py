@@ -32,6 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from pfnets.filtering.belief import Belief
+from pfnets.geometry import wrap_angle
 
 __all__ = ["LikelihoodMonitor", "Injection", "KLDSampling", "kld_sample_size"]
 
@@ -193,8 +194,6 @@ class KLDSampling:
 
     def occupied_bins(self, states: Tensor) -> Tensor:
         """(B,) distinct bins among states (B, K, D)."""
-        from pfnets.geometry import wrap_angle
-
         s = states.detach().double()
         if self.angular:
             idx = list(self.angular)

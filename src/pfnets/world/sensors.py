@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
+from pfnets.geometry import scan_angles
 from pfnets.world.scene import FURNITURE, WALLS, HouseScene
 
 __all__ = ["SensorConfig", "SensorFrame", "Sensors", "SENSOR_NAMES", "lidar_angles"]
@@ -72,12 +73,9 @@ class SensorFrame:
 
 
 def lidar_angles(config: SensorConfig) -> np.ndarray:
-    """Beam directions relative to the heading, radians (n,), from +fov/2 down to -fov/2.
-
-    Beam i points at the centre of the i-th of n equal sectors.
-    """
-    fov = math.radians(config.lidar_fov_deg)
-    return fov / 2 - (np.arange(config.lidar_beams) + 0.5) * fov / config.lidar_beams
+    """Beam directions relative to the heading, radians (n,), from +fov/2 down to -fov/2
+    (:func:`pfnets.geometry.scan_angles` of the config's beams and field of view)."""
+    return scan_angles(config.lidar_beams, config.lidar_fov_deg)
 
 
 class Sensors:

@@ -38,7 +38,7 @@ from torch import Tensor, nn
 from pfnets.errors import ConfigError
 from pfnets.filtering import Injection, KLDSampling, LikelihoodMonitor, ParticleFilter
 from pfnets.filtering.belief import check_shape
-from pfnets.geometry import wrap_angle
+from pfnets.geometry import scan_angles, wrap_angle
 from pfnets.localization.classical import kernels
 from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
 from pfnets.localization.pfnet import PFNetTransition
@@ -151,11 +151,11 @@ class ClassicalConfig:
             )
 
 
-def scan_angles(beams: int, fov_deg: float) -> np.ndarray:
-    """Beam directions relative to the heading, radians (beams,), from +fov/2 down:
-    beam i at ``fov/2 - (i + 1/2) fov / beams`` (the simulated LIDARs' layout)."""
-    fov = math.radians(fov_deg)
-    return fov / 2 - (np.arange(beams) + 0.5) * fov / beams
+def _wall_grids(maps: MapBatch) -> list[np.ndarray]:
+    """Each map's walls channel as a bool grid (H_b, W_b), cropped to its own size."""
+    walls = maps.map[:, 0].detach().cpu().numpy() > 0.5
+    sizes = maps.size.detach().cpu().numpy()
+    return [walls[b, : int(h), : int(w)] for b, (h, w) in enumerate(sizes)]
 
 
 class _MapGrids:
@@ -169,11 +169,7 @@ class _MapGrids:
         self.field: list[np.ndarray] = []
         self.origin = maps.origin.detach().cpu().double().numpy()
         self.resolution = maps.resolution.detach().cpu().double().numpy()
-        walls = maps.map[:, 0].detach().cpu().numpy() > 0.5
-        sizes = maps.size.detach().cpu().numpy()
-        for b in range(maps.batch_size):
-            h, w = int(sizes[b, 0]), int(sizes[b, 1])
-            grid = walls[b, :h, :w]
+        for b, grid in enumerate(_wall_grids(maps)):
             # Distance from each pixel centre to the nearest wall pixel centre, pixels.
             d = ndimage.distance_transform_edt(~grid) if grid.any() else np.full(grid.shape, 1e6)
             if field:
@@ -196,12 +192,9 @@ class InteriorSampler:
     position inside the pixel and a uniform heading. ``sampler(B, n, generator)``."""
 
     def __init__(self, maps: MapBatch) -> None:
-        walls = maps.map[:, 0].detach().cpu().numpy() > 0.5
-        sizes = maps.size.detach().cpu().numpy()
         cells = []
-        for b in range(maps.batch_size):
-            h, w = int(sizes[b, 0]), int(sizes[b, 1])
-            labels, _ = ndimage.label(~walls[b, :h, :w])
+        for grid in _wall_grids(maps):
+            labels, _ = ndimage.label(~grid)
             border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
             inside = (labels > 0) & ~np.isin(labels, border)
             if not inside.any():  # no enclosed space: anywhere off the walls
