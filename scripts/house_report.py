@@ -6,7 +6,8 @@
 Prints a Markdown table and (with --json) writes the figures:
 
 - building area (m^2): mean; room area (m^2): mean, median, 90th percentile, max
-  (every room of the split's houses);
+  (every room of the split's houses); built-ins (on the map) per house and the
+  share of rooms with one; wall details per house;
 - ``near_wall_share``: the share of frames whose median LIDAR-W range is under
   ``--near`` metres (the robot faces a wall closer than that), and the same for
   the depth image's median (``near_wall_share_depth``);
@@ -30,12 +31,15 @@ from pfnets.data.dataset import TrajectoryDataset
 
 def house_report(data: Path, split: str, uniform_std: float, near: float) -> dict:
     """The figures of the module docstring for ``split`` of ``data``."""
-    ds = TrajectoryDataset(data, split, sensors=("rgb", "depth", "lidar_w"))
-    buildings, rooms = [], []
+    ds = TrajectoryDataset(data, split, sensors=("rgb", "depth", "lidar_w"), generation=None)
+    buildings, rooms, built_ins, fitted, details = [], [], [], [], []
     for h in range(len(ds.files)):
         plan = ds.plan(h)
         buildings.append(plan.building_area)
         rooms.extend(r.rect.area for r in plan.rooms)
+        built_ins.append(len(plan.built_ins()))
+        fitted.extend(any(w.room == r.id for w in plan.built_ins()) for r in plan.rooms)
+        details.append(len(plan.details))
     frames = near_lidar = near_depth = uniform = 0
     for i in tqdm(range(len(ds)), desc="frames", unit="traj"):
         item = ds[i]
@@ -60,6 +64,9 @@ def house_report(data: Path, split: str, uniform_std: float, near: float) -> dic
             "p90": round(float(np.percentile(rooms_a, 90)), 1),
             "max": round(float(rooms_a.max()), 1),
         },
+        "built_ins_per_house": round(float(np.mean(built_ins)), 1),
+        "rooms_with_built_ins": round(float(np.mean(fitted)), 3),
+        "details_per_house": round(float(np.mean(details)), 1),
         "near_wall_share": round(near_lidar / frames, 4),
         "near_wall_share_depth": round(near_depth / frames, 4),
         "near_m": near,
@@ -83,6 +90,9 @@ def main() -> None:
     print(f"| mean building area (m^2) | {r['mean_building_area_m2']} |")
     print(f"| room area mean / median / p90 / max (m^2) | {rooms['mean']} / {rooms['median']} / "
           f"{rooms['p90']} / {rooms['max']} |")  # fmt: skip
+    print(f"| built-ins (on the map) per house; rooms with one | {r['built_ins_per_house']}; "
+          f"{100 * r['rooms_with_built_ins']:.0f} % |")  # fmt: skip
+    print(f"| wall details per house | {r['details_per_house']} |")
     print(
         f"| frames with median LIDAR-W range < {args.near} m | {100 * r['near_wall_share']:.1f} % |"
     )

@@ -74,6 +74,42 @@ def test_ray_cast_ranges_in_a_box_room(pose, angle, expected):
     assert out[0, 0] == pytest.approx(expected, abs=2 * RES)
 
 
+def test_rays_are_cast_in_lockstep_blocks_with_the_same_ranges_as_one_by_one():
+    # K not a multiple of the block, rays of every length, particles off the map: each
+    # particle's ranges do not depend on the others cast beside it.
+    maps = box_map()
+    grids = BeamModelPF().observation_model(maps).grids
+    rng = np.random.default_rng(0)
+    states = np.stack([rng.uniform(-1.0, 7.0, 77), rng.uniform(-1.0, 5.0, 77),
+                       rng.uniform(-math.pi, math.pi, 77)], 1).astype(np.float32)  # fmt: skip
+    angles = scan_angles(54, 360.0)
+    cb, sb = np.cos(angles).astype(np.float32), np.sin(angles).astype(np.float32)
+    together = np.zeros((77, 54), np.float32)
+    kernels.cast_rays(grids.dist[0], -0.1, -0.1, RES, states, cb, sb, 10.0, together)
+    for i in (0, 8, 40, 76):
+        alone = np.zeros((1, 54), np.float32)
+        kernels.cast_rays(grids.dist[0], -0.1, -0.1, RES, states[i : i + 1], cb, sb, 10.0, alone)
+        np.testing.assert_array_equal(together[i], alone[0])
+    x, y = states[:, 0], states[:, 1]
+    off = (x < -0.08) | (x > 6.16) | (y < -0.08) | (y > 4.16)  # on or past the map's ring
+    assert off.any() and (together[off] == 10.0).all()
+    inside = (x > 0.05) & (x < 5.95) & (y > 0.05) & (y < 3.95)
+    assert (together[inside] < 7.3).all()  # the room's diagonal: every ray hits a wall
+
+
+def test_the_ray_casters_grid_keeps_every_step_on_the_map():
+    walls = np.zeros((30, 40), bool)
+    walls[10:13, 5:35] = True
+    grid = kernels.distance_grid(walls)
+    exact = ndimage.distance_transform_edt(~walls)
+    v, u = np.mgrid[:30, :40]
+    ring = np.minimum(np.minimum(v, 29 - v), np.minimum(u, 39 - u))
+    assert grid.dtype == np.uint8 and (grid[ring == 0] == 255).all()
+    inner = ring > 0
+    np.testing.assert_array_equal(grid[inner], np.minimum(exact, ring).astype(np.uint8)[inner])
+    assert (grid[walls] == 0).all() and (grid[inner & ~walls] >= 1).all()
+
+
 def test_rays_that_leave_the_map_or_the_range_read_max_range():
     maps = box_map(width=20.0)
     grids = BeamModelPF().observation_model(maps).grids
@@ -123,7 +159,13 @@ def test_the_true_pose_outranks_random_poses_in_a_walls_only_house(tiny_dataset,
         spread = torch.tensor([3.0, 3.0, math.pi])
         others = true + spread * (2 * torch.rand(1, 300, 3, generator=g) - 1)
         scan = {"lidar_w": batch["lidar_w"][:, t]}
-        assert float(obs(true, scan)) > float(obs(others, scan).max())
+        score, rivals = float(obs(true, scan)), obs(others, scan)[0]
+        # The beam model casts every beam: no random pose matches. The likelihood field
+        # only looks where beams end, so a pose whose endpoints graze other walls or
+        # built-ins may tie; still, at most 3 % of them may beat the truth (a broken
+        # model would lose to about half).
+        beaten = float((rivals >= score).float().mean())
+        assert beaten == 0.0 if cls is BeamModelPF else beaten <= 0.03, (t, beaten)
 
 
 def test_amcl_motion_is_exact_without_noise_and_spreads_with_it():

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pfnets.world.floorplan import FloorPlanConfig, generate_floorplan, generate_house, room_graph
-from pfnets.world.plan import ROOM_CATEGORIES, TEXTURES, FloorPlan, Rect
+from pfnets.world.plan import ROOM_CATEGORIES, TEXTURES, FloorPlan, Light, Rect
 
 SEEDS = range(50)
 CFG = FloorPlanConfig()
@@ -30,13 +30,15 @@ def _in_outline(plan: FloorPlan, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def test_area_statistics_match_the_paper(plans: list[FloorPlan]) -> None:
-    # Paper (House3D): mean building 206 m^2, mean room 37 m^2; we ask for 15 %.
+    # Paper (House3D): mean building 206 m^2 (we ask for 15 %), mean room 37 m^2 (25 %:
+    # no room is larger than max_room_area, where House3D has empty halls).
     building = np.mean([p.building_area for p in plans])
-    pooled = np.mean([r.rect.area for p in plans for r in p.rooms])
+    areas = [r.rect.area for p in plans for r in p.rooms]
     per_house = np.mean([p.mean_room_area for p in plans])
     assert abs(building - 206.0) <= 0.15 * 206.0, building
-    assert abs(pooled - 37.0) <= 0.15 * 37.0, pooled
-    assert abs(per_house - 37.0) <= 0.15 * 37.0, per_house
+    assert abs(np.mean(areas) - 37.0) <= 0.25 * 37.0, np.mean(areas)
+    assert abs(per_house - 37.0) <= 0.25 * 37.0, per_house
+    assert max(areas) <= CFG.max_room_area
 
 
 def test_every_room_is_reachable_through_doors(plans: list[FloorPlan]) -> None:
@@ -60,7 +62,13 @@ def test_rooms_do_not_overlap_each_other_or_walls(plans: list[FloorPlan]) -> Non
             assert not a.intersects(b), (plan.seed, a, b)
         for room in rects:
             for w in plan.walls:
-                assert not room.intersects(w.rect), (plan.seed, room, w.rect)
+                if w.kind == "wall":
+                    assert not room.intersects(w.rect), (plan.seed, room, w.rect)
+        for w in plan.built_ins():  # what the fit-out adds stands inside its own room
+            r = plan.room(w.room).rect
+            assert (
+                r.x0 <= w.rect.x0 and w.rect.x1 <= r.x1 and r.y0 <= w.rect.y0 and w.rect.y1 <= r.y1
+            )
             xs = np.linspace(room.x0 + EPS, room.x1 - EPS, 7)
             ys = np.linspace(room.y0 + EPS, room.y1 - EPS, 7)
             x, y = np.meshgrid(xs, ys)
@@ -71,7 +79,7 @@ def test_outline_rooms_doors_and_walls_tile_the_building(plans: list[FloorPlan])
     for plan in plans:
         for a, b in itertools.combinations(plan.outline, 2):
             assert not a.intersects(b)
-        walls = [w.rect for w in plan.walls]
+        walls = [w.rect for w in plan.walls if w.kind == "wall"]
         for a, b in itertools.combinations(walls, 2):
             assert not a.intersects(b), (plan.seed, a, b)
         for w in walls:
@@ -83,7 +91,7 @@ def test_outline_rooms_doors_and_walls_tile_the_building(plans: list[FloorPlan])
             + sum(w.area for w in walls)
         )
         assert covered == pytest.approx(plan.building_area, rel=1e-9)
-        assert all(w.height == plan.wall_height for w in plan.walls)
+        assert all(w.height == plan.wall_height for w in plan.walls if w.kind == "wall")
         assert CFG.wall_height_range[0] <= plan.wall_height <= CFG.wall_height_range[1]
 
 
@@ -162,7 +170,9 @@ def test_outlines_have_rectangles_and_l_t_shapes_rooms_have_sizes(plans: list[Fl
         for r in p.rooms:
             side = min(r.rect.width, r.rect.height)
             if r.category == "hallway":
-                assert side >= CFG.hallway_width_range[0] - CFG.interior_wall_thickness[1] - EPS
+                # A hallway along the outline loses an exterior wall on one side.
+                walls = CFG.exterior_wall_thickness[1] + CFG.interior_wall_thickness[1] / 2
+                assert side >= CFG.hallway_width_range[0] - walls - EPS
             else:
                 assert side >= CFG.min_service_side - 2 * CFG.exterior_wall_thickness[1] - EPS
 
@@ -210,7 +220,9 @@ def test_same_seed_same_plan_and_json_round_trip() -> None:
     assert a.to_json() == b.to_json()
     assert a.to_json() != generate_floorplan(8).to_json()
     house = generate_house(7)
-    assert house.furniture and house.rooms == a.rooms and house.walls == a.walls
+    assert house.furniture and house.walls == a.walls and house.doors == a.doors
+    # Decorating sets each room's light and nothing else of it.
+    assert [replace(r, light=Light()) for r in house.rooms] == list(a.rooms)
     assert house.to_json() == generate_house(7).to_json()
     back = FloorPlan.from_json(house.to_json())
     assert back == house

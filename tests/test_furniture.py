@@ -112,6 +112,7 @@ def test_furniture_chosen_by_room_type(houses: list[FloorPlan]) -> None:
         for room in house.rooms:
             kinds = {f.kind for f in house.furniture if f.room == room.id}
             assert kinds <= allowed[room.category], (room.category, kinds)
+            kinds |= {w.kind for w in house.built_ins() if w.room == room.id}
             for c, kind in (("bedroom", "bed"), ("kitchen", "counter"),
                             ("living_room", "sofa"), ("bathroom", "toilet")):  # fmt: skip
                 if room.category == c:

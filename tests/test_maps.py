@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -125,9 +127,14 @@ def test_room_layers_are_consistent_with_the_rooms(house: FloorPlan) -> None:
         a, b = (house.room(i) for i in door.rooms)
         bits = (1 << ROOM_CATEGORIES.index(a.category)) | (1 << ROOM_CATEGORIES.index(b.category))
         assert m.doors[v0, u0] == 1 and m.room_types[v0, u0] == bits and m.room_ids[v0, u0] == -1
-    # Walls, doors and rooms never share a pixel; outside the house there is nothing.
+    # Walls, doors and rooms never share a pixel (but built-ins stand in their rooms);
+    # outside the house there is nothing.
     rooms = m.room_ids >= 0
-    assert not (m.walls.astype(bool) & rooms).any()
+    house_walls = rasterize(replace(house, walls=tuple(w for w in house.walls if w.kind == "wall")))
+    assert not (house_walls.walls.astype(bool) & rooms).any()
+    for w in house.built_ins():
+        u, v = np.floor(m.world_to_pixel(np.array(w.rect.center))).astype(int)
+        assert m.walls[v, u] == 1 and m.room_ids[v, u] == w.room
     assert not (m.walls.astype(bool) & m.doors.astype(bool)).any()
     assert not (m.doors.astype(bool) & rooms).any()
     assert ((m.room_types > 0) == (rooms | m.doors.astype(bool))).all()

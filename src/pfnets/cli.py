@@ -97,12 +97,12 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
     from pfnets.data.dataset import TrajectoryDataset
     from pfnets.viz import show_trajectory_item
 
-    probe = TrajectoryDataset(args.dir, args.split, sensors=(), room_ids=True)
+    probe = TrajectoryDataset(args.dir, args.split, sensors=(), room_ids=True, generation=None)
     if not 0 <= args.index < len(probe):
         raise ValueError(f"--index: expected 0..{len(probe) - 1} for split {args.split}")
     h = probe._index[args.index][0]
     sensors = tuple(probe.attrs(h)["sensors"])
-    ds = TrajectoryDataset(args.dir, args.split, sensors=sensors, room_ids=True)
+    ds = TrajectoryDataset(args.dir, args.split, sensors=sensors, room_ids=True, generation=None)
     item = ds[args.index]
     path = show_trajectory_item(
         item,

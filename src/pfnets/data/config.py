@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from pfnets.world.details import DetailConfig
+from pfnets.world.fitout import FitOutConfig
 from pfnets.world.floorplan import FloorPlanConfig
 from pfnets.world.furniture import FurnitureConfig
 from pfnets.world.maps import MapConfig
@@ -64,6 +66,8 @@ class DatasetConfig:
     motion: MotionConfig = field(default_factory=MotionConfig)
     floorplan: FloorPlanConfig = field(default_factory=FloorPlanConfig)
     furniture: FurnitureConfig = field(default_factory=FurnitureConfig)
+    fit_out: FitOutConfig = field(default_factory=FitOutConfig)
+    details: DetailConfig = field(default_factory=DetailConfig)
 
     def __post_init__(self) -> None:
         unknown = [s for s in self.sensors if s not in SENSOR_NAMES]

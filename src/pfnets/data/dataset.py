@@ -20,7 +20,7 @@ import torch
 from torch.utils.data import Dataset
 
 from pfnets.data.config import SPLITS
-from pfnets.data.files import DatasetError, open_house_file
+from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
 from pfnets.world.maps import MAP_CHANNELS, map_channel_count, room_type_planes
 from pfnets.world.plan import FloorPlan
 from pfnets.world.sensors import SENSOR_NAMES
@@ -50,6 +50,9 @@ class TrajectoryDataset(Dataset):
         segment_length: cut each trajectory into consecutive segments of this many
             steps (a remainder shorter than it is dropped); None for whole trajectories.
         room_ids: also return the map's room-id image (for room-based initial beliefs).
+        generation: the house generator generation the files must come from (default
+            this pfnets' :data:`~pfnets.data.files.GENERATION`; None reads any): a
+            dataset of older houses raises a one-line DatasetError naming both.
 
     Items are dicts of tensors:
         ``map`` (C, H, W) float32 in {0, 1}; ``map_size`` (2,) int64 = (H, W), which
@@ -70,6 +73,7 @@ class TrajectoryDataset(Dataset):
         segment_length: int | None = None,
         room_ids: bool = False,
         map_cache: int = 8,
+        generation: str | None = GENERATION,
     ) -> None:
         bad = [s for s in sensors if s not in SENSOR_NAMES]
         if bad:
@@ -94,6 +98,12 @@ class TrajectoryDataset(Dataset):
         for h, path in enumerate(self.files):
             with open_house_file(path, self.sensors) as f:
                 n, t = f["poses"].shape[:2]
+                made_by = generation_of(f)
+            if generation is not None and made_by != generation:
+                raise DatasetError(
+                    f"{path}: houses of generator {made_by}, this pfnets trains and evaluates "
+                    f"on {generation} houses; regenerate the dataset (pfnets data generate)"
+                )
             self.steps.append(t)
             seg = t if segment_length is None else segment_length
             for k in range(n):

@@ -43,6 +43,8 @@ from pfnets.errors import DatasetError
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
+    "GENERATION",
+    "generation_of",
     "DatasetError",
     "HouseRecord",
     "write_house_file",
@@ -53,6 +55,9 @@ __all__ = [
 
 FORMAT = "pfnets.trajectories"
 FORMAT_VERSION = 1
+#: The house generator's generation: bumped whenever the houses change (what they hold,
+#: how they look). Training and evaluation read only datasets of this generation.
+GENERATION = "gen3"
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 _MAP_KEYS = ("walls", "doors", "room_types", "room_ids")
@@ -137,6 +142,13 @@ def open_house_file(path: str | Path, sensors: tuple[str, ...] = ()) -> h5py.Fil
         f.close()
         raise DatasetError(f"{path}: unreadable ({_first_line(e)})") from None
     return f
+
+
+def generation_of(f: h5py.File) -> str:
+    """The generator generation (``gen2``, ``gen3``...) that wrote the open house file ``f``,
+    from its ``generator`` attribute (``pfnets-VERSION/GENERATION``)."""
+    version = str(f.attrs.get("generator", ""))
+    return version.rsplit("/", 1)[-1] if "/" in version else "unknown"
 
 
 def _first_line(e: BaseException) -> str:

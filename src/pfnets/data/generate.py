@@ -13,7 +13,6 @@ continues with the missing houses.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Callable
@@ -28,6 +27,7 @@ import pfnets
 from pfnets.config import to_json
 from pfnets.data.config import SPLITS, DatasetConfig
 from pfnets.data.files import (
+    GENERATION,
     DatasetError,
     HouseRecord,
     atomic_write_text,
@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the same config and seed would give different bytes.
-GENERATOR_VERSION = f"pfnets-{pfnets.__version__}/gen2"
+GENERATOR_VERSION = f"pfnets-{pfnets.__version__}/{GENERATION}"
 MANIFEST = "dataset.json"
 
 
@@ -95,23 +95,14 @@ def plan_units(config: DatasetConfig, shard: tuple[int, int] = (0, 1)) -> list[U
     return units
 
 
-def _light_direction(rng: np.random.Generator) -> tuple[float, float, float]:
-    # Light from above at a random azimuth and elevation: shading differs between houses.
-    azimuth = rng.uniform(-math.pi, math.pi)
-    elevation = rng.uniform(math.radians(35), math.radians(80))
-    return (
-        math.cos(elevation) * math.cos(azimuth),
-        math.cos(elevation) * math.sin(azimuth),
-        math.sin(elevation),
-    )
-
-
 def make_house(config: DatasetConfig, seed: int, split: str, index: int) -> FloorPlan:
     """The floor plan (with furniture) of house ``index`` of ``split``."""
     return generate_house(
         house_seed(seed, split, index),
         floorplan_config=config.floorplan,
         furniture_config=config.furniture,
+        fit_out_config=config.fit_out,
+        detail_config=config.details,
     )
 
 
@@ -139,7 +130,7 @@ def generate_unit(config: DatasetConfig, seed: int, unit: Unit, root: str | Path
     for name in config.sensors:
         arrays[name] = np.zeros((n, steps, *shapes[name]), dtypes[name])
     with HouseScene(plan) as scene:
-        sensors = Sensors(scene, config.sensor, light_direction=_light_direction(rng))
+        sensors = Sensors(scene, config.sensor)
         for k in range(n):
             traj = random_trajectory(free, steps, rng, config.motion)
             arrays["poses"][k] = traj.poses

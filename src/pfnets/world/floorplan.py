@@ -35,6 +35,12 @@ in metres. For one seed it runs these steps, each drawing from one
 6. **Walls.** Everything inside the outline that is neither room nor door, cut
    into boxes on the grid of all edges, each box owned by the room whose cell
    holds it (so each room can have its own wall colour and texture).
+7. **Fit-out.** What floor plans draw inside rooms (notches, closets, chimney
+   breasts, columns, partial walls, counters, bathtubs, showers) is added as
+   walls of their own kind (:mod:`~pfnets.world.fitout`), from their own stream.
+
+No room cell stays larger than ``max_room_area``: real homes have large living
+areas, but no 150 m^2 empty hall.
 """
 
 from __future__ import annotations
@@ -45,6 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pfnets.world.details import DetailConfig, decorate
+from pfnets.world.fitout import FitOutConfig, fit_out
 from pfnets.world.furniture import FurnitureConfig, furnish
 from pfnets.world.plan import Door, FloorPlan, Rect, Room, Surface, Wall
 
@@ -107,6 +115,9 @@ class FloorPlanConfig:
     min_rooms: int = 3
     max_room_aspect: float = 2.0
     target_room_area: float = 160.0
+    #: No room cell (wall centre-lines) stays larger than this, m^2: real homes have no
+    #: 150 m^2 hall, and a 10 m sensor cannot localize in one.
+    max_room_area: float = 90.0
     #: A cell stops splitting below target * U(low, high).
     split_threshold_range: tuple[float, float] = (0.7, 1.3)
     #: A cut falls at this fraction of the side being cut.
@@ -266,6 +277,7 @@ def _split(
     long_side, short_side = max(w, h), min(w, h)
     too_long = long_side > cfg.max_room_aspect * short_side
     too_big = w * h > cfg.target_room_area * _CM**2 * rng.uniform(*cfg.split_threshold_range)
+    too_big = too_big or w * h > cfg.max_room_area * _CM**2
     along_x = w >= h
     if only_along_x:
         along_x, too_long = True, w > cfg.hallway_room_max_aspect * h
@@ -848,15 +860,23 @@ def _wall_surface(rng: np.random.Generator, base: Surface, category: str, p_base
 
 
 _DEFAULT_FURNITURE = FurnitureConfig()
+_DEFAULT_FIT_OUT = FitOutConfig()
+_DEFAULT_DETAILS = DetailConfig()
 
 
 # -- the generator --------------------------------------------------------------------------
-def generate_floorplan(seed: int, config: FloorPlanConfig = FloorPlanConfig()) -> FloorPlan:
+def generate_floorplan(
+    seed: int,
+    config: FloorPlanConfig = FloorPlanConfig(),
+    fit_out_config: FitOutConfig = _DEFAULT_FIT_OUT,
+) -> FloorPlan:
     """A procedurally generated, unfurnished house, the same for the same seed and config.
 
     Args:
         seed: the seed of the house (``FloorPlan.seed``); any non-negative int.
         config: the generator's knobs.
+        fit_out_config: the knobs of what stands in the rooms on the map
+            (:func:`~pfnets.world.fitout.fit_out`: notches, closets, counters...).
 
     Returns:
         A :class:`FloorPlan` (metres) whose rooms are all reachable from each
@@ -898,7 +918,7 @@ def generate_floorplan(seed: int, config: FloorPlanConfig = FloorPlanConfig()) -
         Door(_to_rect(d), (e.a, e.b)) for d, e in zip(door_rects, door_edges, strict=True)
     )
     ceiling = Surface(_jitter(rng, (0.93, 0.93, 0.92), 0.04), "plain", int(rng.integers(2**31)))
-    return FloorPlan(
+    plan = FloorPlan(
         outline=tuple(_to_rect(r) for r in outline),
         rooms=tuple(rooms),
         walls=walls,
@@ -907,6 +927,7 @@ def generate_floorplan(seed: int, config: FloorPlanConfig = FloorPlanConfig()) -
         wall_height=wall_height,
         seed=seed,
     )
+    return fit_out(plan, seed, dict(enumerate(wall_look)), fit_out_config)
 
 
 def _connected(n: int, edges: list[tuple[int, int]]) -> bool:
@@ -940,10 +961,14 @@ def generate_house(
     seed: int,
     floorplan_config: FloorPlanConfig = FloorPlanConfig(),
     furniture_config: FurnitureConfig = _DEFAULT_FURNITURE,
+    fit_out_config: FitOutConfig = _DEFAULT_FIT_OUT,
+    detail_config: DetailConfig = _DEFAULT_DETAILS,
 ) -> FloorPlan:
-    """A furnished house: :func:`generate_floorplan` then :func:`~pfnets.world.furniture.furnish`.
+    """A furnished, decorated house: :func:`generate_floorplan` (with its fit-out), then
+    :func:`~pfnets.world.furniture.furnish`, then :func:`~pfnets.world.details.decorate`.
 
-    The furniture draws from its own random stream of ``seed``, so changing the
-    furniture config leaves the layout unchanged.
+    The fit-out, the furniture and the details each draw from their own random
+    stream of ``seed``, so changing one stage's config leaves the others unchanged.
     """
-    return furnish(generate_floorplan(seed, floorplan_config), seed, furniture_config)
+    plan = generate_floorplan(seed, floorplan_config, fit_out_config)
+    return decorate(furnish(plan, seed, furniture_config), seed, detail_config)

@@ -273,7 +273,7 @@ RECIPES: dict[str, tuple[_Item, ...]] = {
     "bedroom": (
         _Item("bed"),
         _Item("nightstand", 0.8, (1, 2), "beside", "bed"),
-        _Item("wardrobe", 0.9),
+        _Item("wardrobe", 0.5),
         _Item("dresser", 0.4),
         _Item("desk", 0.3),
         _Item("chair", 1.0, (1, 1), "front", "desk"),
@@ -281,7 +281,6 @@ RECIPES: dict[str, tuple[_Item, ...]] = {
         _Item("plant", 0.3, (1, 1), "corner"),
     ),
     "kitchen": (
-        _Item("counter", 1.0, (2, 3)),
         _Item("fridge"),
         _Item("tall_cabinet", 0.5),
         _Item("table", 0.6, (1, 1), "free"),
@@ -310,7 +309,6 @@ RECIPES: dict[str, tuple[_Item, ...]] = {
         _Item("armchair", 0.3, (1, 1), "corner"),
     ),
     "bathroom": (
-        _Item("bathtub", 0.7, (1, 1), "corner"),
         _Item("toilet"),
         _Item("sink_cabinet"),
         _Item("cabinet", 0.3),
@@ -333,7 +331,7 @@ RECIPES: dict[str, tuple[_Item, ...]] = {
 FILLERS: dict[str, tuple[_Item, ...]] = {
     "bedroom": (_Item("dresser"), _Item("bookshelf"), _Item("plant", place="corner"),
                 _Item("armchair", place="free"), _Item("cabinet")),
-    "kitchen": (_Item("counter"), _Item("tall_cabinet"), _Item("cabinet"),
+    "kitchen": (_Item("tall_cabinet"), _Item("cabinet"),
                 _Item("plant", place="corner")),
     "living_room": (_Item("armchair", place="free"), _Item("bookshelf"), _Item("sideboard"),
                     _Item("plant", place="corner"), _Item("side_table", place="free"),
@@ -486,24 +484,54 @@ class _FreeSpaceCheck:
         ]
         free = ~g.blocked
         self.n_components = max(ndimage.label(free)[1], 1)
-        self.min_free = cfg.min_free_fraction * self._per_room(free)
+        self.free = self._per_room(free)
+        self.min_free = cfg.min_free_fraction * self.free
 
     def _per_room(self, free: np.ndarray) -> np.ndarray:
         idx = self.room_index[free]
         return np.bincount(idx[idx >= 0], minlength=self.n_rooms).astype(float)
 
     def accepts(self, fp: Rect) -> bool:
-        free = self.grid.free_with([fp])
+        g = self.grid
+        window, mask = g.footprint(fp)
+        removed = mask & ~g.blocked[window]
+        if not removed.any():
+            return True
+        rows, cols = window
+        if any(
+            rows.start <= v < rows.stop
+            and cols.start <= u < cols.stop
+            and removed[v - rows.start, u - cols.start]
+            for v, u in self.door_cells
+        ):
+            return False  # a door would be blocked
+        lost = self.room_index[window][removed]
+        lost = np.bincount(lost[lost >= 0], minlength=self.n_rooms)
+        if np.any(self.free - lost < self.min_free):
+            return False
+        # Local test first: if the free cells of the window (grown by a cell) stay one
+        # component, every path through the piece's place can go round it, so nothing
+        # is cut off. Only otherwise label the whole grid.
+        h, w = g.blocked.shape
+        r0, r1 = max(rows.start - 1, 0), min(rows.stop + 1, h)
+        c0, c1 = max(cols.start - 1, 0), min(cols.stop + 1, w)
+        local = ~g.blocked[r0:r1, c0:c1]
+        local[rows.start - r0 : rows.stop - r0, cols.start - c0 : cols.stop - c0] &= ~mask
+        if ndimage.label(local)[1] <= 1:
+            return True
+        free = g.free_with([fp])
         labels, n = ndimage.label(free)
         if n > self.n_components:
             return False
         # Every door still open and in one component with every other door.
         door_labels = {int(labels[v, u]) for v, u in self.door_cells}
-        if 0 in door_labels or len(door_labels) > 1:
-            return False
-        return bool(np.all(self._per_room(free) >= self.min_free))
+        return not (0 in door_labels or len(door_labels) > 1)
 
     def add(self, fp: Rect) -> None:
+        window, mask = self.grid.footprint(fp)
+        removed = mask & ~self.grid.blocked[window]
+        lost = self.room_index[window][removed]
+        self.free = self.free - np.bincount(lost[lost >= 0], minlength=self.n_rooms)
         self.grid.block(fp)
 
 
@@ -541,7 +569,8 @@ def furnish(plan: FloorPlan, seed: int, config: FurnitureConfig = FurnitureConfi
     placed: list[Furniture] = []
     for room in empty.rooms:
         anchors: dict[str, tuple[Rect, int]] = {}
-        in_room: list[Rect] = []
+        # What the fit-out built in this room (closets, counters...) is taken already.
+        in_room = [w.rect for w in empty.built_ins() if w.room == room.id]
         fillers = FILLERS[room.category]
         n_fill = int(cfg.density * max(0.0, room.rect.area - cfg.recipe_area) / cfg.filler_area)
         extra = [fillers[int(k)] for k in rng.integers(len(fillers), size=n_fill)]

@@ -5,8 +5,15 @@ origin='lower'), z up from the floor at z = 0. Every footprint is an
 axis-aligned rectangle ``Rect(x0, y0, x1, y1)`` with ``x0 < x1`` and
 ``y0 < y1``. A room's ``rect`` is its free floor between the wall faces; a wall
 is a solid box standing on the floor, already cut where a door opens; a door is
-the opening's footprint through the wall's thickness. Furniture is not part of
-the map: the robot's sensors see it, the 2-D map does not.
+the opening's footprint through the wall's thickness. Walls also stand inside
+rooms: what a floor plan draws (a notch that makes a room L-shaped, a closet, a
+chimney breast, a column, a partial wall, a staircase, kitchen counters, a
+bathtub, a shower) is a :class:`Wall` of its own ``kind`` (:data:`WALL_KINDS`), so it is
+on the map and the walls-only LIDAR (LIDAR-W) sees it. Furniture is not part of
+the map: the robot's sensors see it, the 2-D map does not; nor are the
+``details`` (windows, door frames and lintels, baseboards, radiators, pictures,
+switches), which the camera sees; of them only radiators, door trims and
+fireboxes reach the LIDAR's height.
 
 This module only describes a house; ``floorplan`` and ``furniture`` generate
 one, ``maps`` rasterizes it and ``scene`` builds it in pybullet. A plan
@@ -17,12 +24,14 @@ store it.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 __all__ = [
     "ROOM_CATEGORIES",
     "TEXTURES",
+    "WALL_KINDS",
+    "Light",
     "Rect",
     "Surface",
     "Room",
@@ -43,6 +52,24 @@ ROOM_CATEGORIES: tuple[str, ...] = (
     "office",
     "hallway",
     "storage",
+)
+
+#: What a :class:`Wall` can be: the house's own walls (``wall``), then what a floor plan
+#: draws inside a room: structure (full height, in the room's wall finish) and fixtures.
+WALL_KINDS: tuple[str, ...] = (
+    "wall",
+    "notch",
+    "closet",
+    "chimney_breast",
+    "pilaster",
+    "column",
+    "partial_wall",
+    "counter",
+    "island",
+    "bathtub",
+    "shower",
+    "built_in",
+    "stairs",
 )
 
 #: Procedural texture patterns that ``scene`` knows how to draw.
@@ -122,13 +149,25 @@ class Surface:
 
 
 @dataclass(frozen=True)
+class Light:
+    """A room's lighting in the renderer: light ``color`` (r, g, b in [0, 1.2]) and the
+    ambient and diffuse coefficients of its shading."""
+
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    ambient: float = 0.55
+    diffuse: float = 0.45
+
+
+@dataclass(frozen=True)
 class Room:
-    """A room: its free floor ``rect``, a category from :data:`ROOM_CATEGORIES`, its floor look."""
+    """A room: its floor ``rect`` (walls of other kinds may stand in it, see
+    :class:`Wall`), a category from :data:`ROOM_CATEGORIES`, its floor look and light."""
 
     id: int
     category: str
     rect: Rect
     floor: Surface
+    light: Light = field(default_factory=Light)
 
     def __post_init__(self) -> None:
         if self.category not in ROOM_CATEGORIES:
@@ -139,12 +178,22 @@ class Room:
 
 @dataclass(frozen=True)
 class Wall:
-    """A solid wall box on the floor, ``height`` metres tall; ``exterior`` for the outer shell."""
+    """A solid box on the floor, ``height`` metres tall, on the map.
+
+    ``exterior`` for the outer shell; ``kind`` from :data:`WALL_KINDS` (``wall`` for the
+    house's walls, else a built-in part standing in room ``room``).
+    """
 
     rect: Rect
     height: float
     surface: Surface
     exterior: bool = False
+    kind: str = "wall"
+    room: int = -1
+
+    def __post_init__(self) -> None:
+        if self.kind not in WALL_KINDS:
+            raise ValueError(f"Wall.kind must be one of {WALL_KINDS}, got {self.kind!r}")
 
 
 @dataclass(frozen=True)
@@ -165,7 +214,8 @@ class Door:
 
 @dataclass(frozen=True)
 class Box3:
-    """A solid box [x0, x1] x [y0, y1] x [z0, z1], metres, with its colour (r, g, b in [0, 1])."""
+    """A solid box [x0, x1] x [y0, y1] x [z0, z1], metres, with its colour (r, g, b in [0, 1])
+    and its texture (a faint ``noise`` unless set; see :class:`Surface`)."""
 
     x0: float
     y0: float
@@ -174,6 +224,14 @@ class Box3:
     y1: float
     z1: float
     color: tuple[float, float, float]
+    texture: str = "noise"
+    texture_seed: int = 0
+    scale: float = 0.5
+
+    @property
+    def surface(self) -> Surface:
+        """The box's look as a :class:`Surface`."""
+        return Surface(self.color, self.texture, self.texture_seed, self.scale)
 
     @property
     def footprint(self) -> Rect:
@@ -185,7 +243,8 @@ class Box3:
 class Furniture:
     """A piece of furniture made of one or more boxes (a table: a top and four legs).
 
-    ``footprint`` bounds every part on the floor: the robot treats it as solid.
+    ``footprint`` bounds every part on the floor: the robot treats it as solid. The
+    plan's ``details`` are of this type too (a window: pane, frame bars and sill).
     """
 
     kind: str
@@ -213,7 +272,9 @@ class FloorPlan:
     """A whole house. ``outline`` is the building's footprint as a union of rectangles.
 
     ``bounds`` encloses everything, exterior walls included; ``seed`` is the seed
-    it was generated from.
+    it was generated from; ``details`` are the wall details that only the sensors
+    see (see the module docstring), ``light_direction`` the direction towards the
+    light (3,) for the renderer's shading.
     """
 
     outline: tuple[Rect, ...]
@@ -224,6 +285,8 @@ class FloorPlan:
     ceiling: Surface = field(default_factory=lambda: Surface((0.9, 0.9, 0.9)))
     wall_height: float = 2.5
     seed: int = 0
+    details: tuple[Furniture, ...] = ()
+    light_direction: tuple[float, float, float] = (0.4, 0.3, 1.0)
 
     @property
     def bounds(self) -> Rect:
@@ -254,16 +317,13 @@ class FloorPlan:
         raise KeyError(f"no room with id {room_id}")
 
     def without_furniture(self) -> FloorPlan:
-        """The same house with every piece of furniture removed (for LIDAR-W)."""
-        return FloorPlan(
-            self.outline,
-            self.rooms,
-            self.walls,
-            self.doors,
-            (),
-            self.ceiling,
-            self.wall_height,
-            self.seed,
+        """The house as the map shows it: no furniture and no details (for LIDAR-W)."""
+        return replace(self, furniture=(), details=())
+
+    def built_ins(self, kinds: tuple[str, ...] | None = None) -> tuple[Wall, ...]:
+        """The walls that stand inside rooms (kind other than ``wall``), of ``kinds`` if given."""
+        return tuple(
+            w for w in self.walls if w.kind != "wall" and (kinds is None or w.kind in kinds)
         )
 
     # -- serialization ---------------------------------------------------------------------
@@ -282,31 +342,50 @@ class FloorPlan:
         def rect(r: dict) -> Rect:
             return Rect(r["x0"], r["y0"], r["x1"], r["y1"])
 
+        def box(p: dict) -> Box3:
+            return Box3(
+                p["x0"], p["y0"], p["z0"], p["x1"], p["y1"], p["z1"], tuple(p["color"]),
+                p.get("texture", "noise"), p.get("texture_seed", 0), p.get("scale", 0.5),
+            )  # fmt: skip
+
+        def pieces(items: list[dict]) -> tuple[Furniture, ...]:
+            return tuple(
+                Furniture(f["kind"], f["room"], tuple(box(p) for p in f["parts"])) for f in items
+            )
+
+        def light(li: dict | None) -> Light:
+            return (
+                Light() if li is None else Light(tuple(li["color"]), li["ambient"], li["diffuse"])
+            )
+
         return FloorPlan(
             outline=tuple(rect(r) for r in d["outline"]),
             rooms=tuple(
-                Room(r["id"], r["category"], rect(r["rect"]), surface(r["floor"]))
-                for r in d["rooms"]
-            ),
-            walls=tuple(
-                Wall(rect(w["rect"]), w["height"], surface(w["surface"]), w["exterior"])
-                for w in d["walls"]
-            ),
-            doors=tuple(Door(rect(o["rect"]), tuple(o["rooms"])) for o in d["doors"]),
-            furniture=tuple(
-                Furniture(
-                    f["kind"],
-                    f["room"],
-                    tuple(
-                        Box3(
-                            p["x0"], p["y0"], p["z0"], p["x1"], p["y1"], p["z1"], tuple(p["color"])
-                        )
-                        for p in f["parts"]
-                    ),
+                Room(
+                    r["id"],
+                    r["category"],
+                    rect(r["rect"]),
+                    surface(r["floor"]),
+                    light(r.get("light")),
                 )
-                for f in d["furniture"]
-            ),
+                for r in d["rooms"]
+            ),  # fmt: skip
+            walls=tuple(
+                Wall(
+                    rect(w["rect"]),
+                    w["height"],
+                    surface(w["surface"]),
+                    w["exterior"],
+                    w.get("kind", "wall"),
+                    w.get("room", -1),
+                )
+                for w in d["walls"]
+            ),  # fmt: skip
+            doors=tuple(Door(rect(o["rect"]), tuple(o["rooms"])) for o in d["doors"]),
+            furniture=pieces(d["furniture"]),
             ceiling=surface(d["ceiling"]),
             wall_height=d["wall_height"],
             seed=d["seed"],
+            details=pieces(d.get("details", [])),
+            light_direction=tuple(d.get("light_direction", (0.4, 0.3, 1.0))),
         )

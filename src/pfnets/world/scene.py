@@ -10,9 +10,10 @@ Visual geometry and collision geometry are separate bodies:
   1 m and a 10 m wall (pybullet's own box shape would stretch it per face);
   every surface of the same look is merged into one mesh to keep the
   renderer's per-object cost low;
-- collisions are boxes in two collision groups, walls (:data:`WALLS`) and
-  furniture (:data:`FURNITURE`), so one world answers both the LIDAR (all
-  obstacles) and LIDAR-W (walls only) ray casts.
+- collisions are boxes in two collision groups, walls (:data:`WALLS`: every
+  wall of the plan, built-ins included, i.e. what the map shows) and furniture
+  (:data:`FURNITURE`: furniture and wall details), so one world answers both
+  the LIDAR (all obstacles) and LIDAR-W (the map's walls only) ray casts.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from PIL import Image
 
 from pfnets.world.plan import Box3, FloorPlan, Rect, Surface
 
-__all__ = ["HouseScene", "WALLS", "FURNITURE", "texture_image"]
+__all__ = ["HouseScene", "WALLS", "FURNITURE", "texture_image", "visible_sides"]
 
 #: Collision group bit of walls.
 WALLS = 1
@@ -122,31 +123,70 @@ class _Mesh:
                     self.uvs.append([float(c[in_plane[0]] / scale), float(c[in_plane[1]] / scale)])
                 self.indices += [base, base + 1, base + 2, base, base + 2, base + 3]
 
-    def box(self, lo: np.ndarray, hi: np.ndarray, scale: float, bottom: bool = False) -> None:
-        """Add the faces of the box [lo, hi] (bottom face only when asked: floors hide it)."""
+    def box(
+        self,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        scale: float,
+        bottom: bool = False,
+        sides: tuple[bool, bool, bool, bool] = (True, True, True, True),
+        top: bool = True,
+    ) -> None:
+        """Add the faces of the box [lo, hi]: ``sides`` says which of the -y, +y, -x, +x
+        faces, ``top`` and ``bottom`` whether those (a face no camera can see is left out:
+        the tiny renderer rasterizes every triangle in view, hidden or not)."""
         x0, y0, z0 = lo
         x1, y1, z1 = hi
-        self.quad(
-            np.array([[x0, y0, z0], [x1, y0, z0], [x1, y0, z1], [x0, y0, z1]]), (0, -1, 0), scale
+        faces = (
+            (np.array([[x0, y0, z0], [x1, y0, z0], [x1, y0, z1], [x0, y0, z1]]), (0, -1, 0)),
+            (np.array([[x1, y1, z0], [x0, y1, z0], [x0, y1, z1], [x1, y1, z1]]), (0, 1, 0)),
+            (np.array([[x0, y1, z0], [x0, y0, z0], [x0, y0, z1], [x0, y1, z1]]), (-1, 0, 0)),
+            (np.array([[x1, y0, z0], [x1, y1, z0], [x1, y1, z1], [x1, y0, z1]]), (1, 0, 0)),
         )
-        self.quad(
-            np.array([[x1, y1, z0], [x0, y1, z0], [x0, y1, z1], [x1, y1, z1]]), (0, 1, 0), scale
-        )
-        self.quad(
-            np.array([[x0, y1, z0], [x0, y0, z0], [x0, y0, z1], [x0, y1, z1]]), (-1, 0, 0), scale
-        )
-        self.quad(
-            np.array([[x1, y0, z0], [x1, y1, z0], [x1, y1, z1], [x1, y0, z1]]), (1, 0, 0), scale
-        )
-        self.quad(
-            np.array([[x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]]), (0, 0, 1), scale
-        )
+        for (corners, normal), keep in zip(faces, sides, strict=True):
+            if keep:
+                self.quad(corners, normal, scale)
+        if top:
+            self.quad(
+                np.array([[x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]]), (0, 0, 1), scale
+            )
         if bottom:
             self.quad(
                 np.array([[x0, y1, z0], [x1, y1, z0], [x1, y0, z0], [x0, y0, z0]]),
                 (0, 0, -1),
                 scale,
             )
+
+
+def visible_sides(plan: FloorPlan) -> list[tuple[bool, bool, bool, bool]]:
+    """For each wall of ``plan``, whether its -y, +y, -x, +x faces can be seen from inside.
+
+    A face is hidden when every point just in front of it (5 cm, every 10 cm along
+    it) is outside the building or inside another wall at least as tall: the outer
+    faces of the exterior walls, the faces where two walls meet.
+    """
+    walls = plan.walls
+    lo = np.array([[w.rect.x0, w.rect.y0] for w in walls])
+    hi = np.array([[w.rect.x1, w.rect.y1] for w in walls])
+    heights = np.array([w.height for w in walls])
+    out_lo = np.array([[r.x0, r.y0] for r in plan.outline])
+    out_hi = np.array([[r.x1, r.y1] for r in plan.outline])
+    result = []
+    for i, w in enumerate(walls):
+        r = w.rect
+        flags = []
+        for axis, at in ((1, r.y0 - 0.05), (1, r.y1 + 0.05), (0, r.x0 - 0.05), (0, r.x1 + 0.05)):
+            a0, a1 = (r.x0, r.x1) if axis == 1 else (r.y0, r.y1)
+            n = max(2, int(np.ceil((a1 - a0) / 0.1)))
+            t = np.linspace(a0 + 0.01, a1 - 0.01, n)
+            pts = np.stack([t, np.full(n, at)] if axis == 1 else [np.full(n, at), t], axis=1)
+            inside = ((pts[:, None] > out_lo) & (pts[:, None] < out_hi)).all(-1).any(1)
+            covered = ((pts[:, None] > lo) & (pts[:, None] < hi)).all(-1)
+            covered &= (heights >= w.height)[None]
+            covered[:, i] = False
+            flags.append(bool((inside & ~covered.any(1)).any()))
+        result.append(tuple(flags))
+    return result
 
 
 class HouseScene:
@@ -157,7 +197,8 @@ class HouseScene:
 
     Args:
         plan: the house.
-        furniture: whether to build the furniture (False gives the walls-only house).
+        furniture: whether to build the furniture and the wall details (False gives
+            the house as the map shows it: walls, built-ins, floors, ceiling).
     """
 
     def __init__(self, plan: FloorPlan, furniture: bool = True) -> None:
@@ -226,10 +267,12 @@ class HouseScene:
         plan = self.plan
         meshes: dict[Surface, _Mesh] = defaultdict(_Mesh)
         boxes: dict[Surface, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
-        for wall in plan.walls:
+        for wall, sides in zip(plan.walls, visible_sides(plan), strict=True):
             lo = np.array([wall.rect.x0, wall.rect.y0, 0.0])
             hi = np.array([wall.rect.x1, wall.rect.y1, wall.height])
-            meshes[wall.surface].box(lo, hi, wall.surface.scale)
+            # A wall's top under the ceiling is never seen; a counter's is.
+            top = wall.height < plan.wall_height
+            meshes[wall.surface].box(lo, hi, wall.surface.scale, sides=sides, top=top)
             boxes[wall.surface].append((lo, hi))
         for surface, mesh in meshes.items():
             self._add_body(mesh, surface, boxes[surface], WALLS)
@@ -240,21 +283,22 @@ class HouseScene:
         floors += [(door.rect, rooms[door.rooms[0]].floor) for door in plan.doors]
         for rect, surface in floors:
             meshes[surface].quad(_horizontal(rect, 0.0, up=True), (0, 0, 1), surface.scale)
-        meshes[plan.ceiling].quad(
-            _horizontal(plan.bounds, plan.wall_height, up=False), (0, 0, -1), plan.ceiling.scale
-        )
+        for rect in plan.outline:  # the walls stand inside the outline
+            meshes[plan.ceiling].quad(
+                _horizontal(rect, plan.wall_height, up=False), (0, 0, -1), plan.ceiling.scale
+            )
         for surface, mesh in meshes.items():
             self._add_body(mesh, surface)
 
         if furniture:
             meshes = defaultdict(_Mesh)
             boxes = defaultdict(list)
-            for item in plan.furniture:
+            for item in plan.furniture + plan.details:
                 for part in item.parts:
                     lo, hi = _box_bounds(part)
-                    # Furniture takes a faint noise texture of its colour: pybullet's
-                    # untextured meshes ignore their colour in the tiny renderer.
-                    surface = Surface(part.color, "noise", 0, 0.5)
+                    # Every part is textured (by default a faint noise of its colour):
+                    # pybullet's untextured meshes ignore their colour in the tiny renderer.
+                    surface = part.surface
                     meshes[surface].box(lo, hi, surface.scale, bottom=part.z0 > 0.0)
                     boxes[surface].append((lo, hi))
             for surface, mesh in meshes.items():

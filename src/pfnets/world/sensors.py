@@ -21,12 +21,17 @@ import numpy as np
 import pybullet
 
 from pfnets.geometry import scan_angles
+from pfnets.world.maps import room_at
+from pfnets.world.plan import Light
 from pfnets.world.scene import FURNITURE, WALLS, HouseScene
 
 __all__ = ["SensorConfig", "SensorFrame", "Sensors", "SENSOR_NAMES", "lidar_angles"]
 
 #: Far clipping plane of the renderer, metres (beyond any house).
 _RENDER_FAR = 100.0
+
+#: A room's light when the plan sets none: the config's levels as they are.
+_DEFAULT_LIGHT = Light()
 
 #: Sensor names a dataset can hold.
 SENSOR_NAMES: tuple[str, ...] = ("rgb", "depth", "lidar", "lidar_w")
@@ -47,7 +52,8 @@ class SensorConfig:
     lidar_fov_deg: float = 60.0
     lidar_height: float = 0.3
     lidar_max: float = 10.0
-    #: Light: ambient and diffuse coefficients of pybullet's tiny renderer.
+    #: Light: ambient and diffuse coefficients of pybullet's tiny renderer for a room with
+    #: the default :class:`~pfnets.world.plan.Light` (a room's own light scales them).
     light_ambient: float = 0.55
     light_diffuse: float = 0.45
 
@@ -81,22 +87,29 @@ def lidar_angles(config: SensorConfig) -> np.ndarray:
 class Sensors:
     """Renders camera frames and casts LIDAR beams in one scene.
 
+    The camera is lit as the plan says: the plan's ``light_direction`` and the
+    ``light`` of the room the robot is in (colour, ambient and diffuse levels;
+    a pose in a door takes the nearest room's).
+
     Args:
         scene: the house world.
         config: sensor parameters.
         light_direction: direction towards the light (3,), for pybullet's shading;
-            vary it per house for appearance diversity.
+            None takes the plan's.
     """
 
     def __init__(
         self,
         scene: HouseScene,
         config: SensorConfig = SensorConfig(),
-        light_direction: tuple[float, float, float] = (0.4, 0.3, 1.0),
+        light_direction: tuple[float, float, float] | None = None,
     ) -> None:
         self.scene = scene
         self.config = config
-        self.light_direction = list(light_direction)
+        plan = scene.plan
+        self.light_direction = list(plan.light_direction if light_direction is None
+                                    else light_direction)  # fmt: skip
+        self._lights = {room.id: room.light for room in plan.rooms}
         # The far plane lies well beyond the depth range: a far plane at depth_max would
         # also cut the RGB image, showing the background through distant walls.
         self._far = max(_RENDER_FAR, 2.0 * config.depth_max)
@@ -113,6 +126,8 @@ class Sensors:
         target = [x + math.cos(theta), y + math.sin(theta), c.camera_height]
         view = pybullet.computeViewMatrix(eye, target, [0, 0, 1])
         n = c.render_size
+        room = int(room_at(self.scene.plan, np.array([x, y]), nearest=True)) if self._lights else -1
+        light = self._lights.get(room, Light())
         _, _, rgba, zbuf, _ = pybullet.getCameraImage(
             n,
             n,
@@ -121,8 +136,9 @@ class Sensors:
             renderer=pybullet.ER_TINY_RENDERER,
             flags=pybullet.ER_NO_SEGMENTATION_MASK,
             lightDirection=self.light_direction,
-            lightAmbientCoeff=c.light_ambient,
-            lightDiffuseCoeff=c.light_diffuse,
+            lightColor=list(light.color),
+            lightAmbientCoeff=light.ambient * c.light_ambient / _DEFAULT_LIGHT.ambient,
+            lightDiffuseCoeff=light.diffuse * c.light_diffuse / _DEFAULT_LIGHT.diffuse,
             lightSpecularCoeff=0.0,
             shadow=0,
             physicsClientId=self.scene.client,

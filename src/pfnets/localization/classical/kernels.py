@@ -4,11 +4,13 @@ Each kernel scores K particles of one map against one scan, fused: no (K, beams)
 intermediate is stored and no Python runs per particle or beam.
 
 Ray casting (the beam model's expected ranges) is sphere tracing on the map's
-distance transform: from the particle, step along the beam by the distance to
-the nearest wall (minus half a pixel, so a step never crosses a wall pixel),
-until that distance is under one pixel or the range passes ``max_range``.
-A beam in open space takes a handful of steps; the result is the range to
-the first wall pixel, within a pixel.
+distance transform (:func:`distance_grid`): from the particle, step along the
+beam by the distance to the nearest wall (minus half a pixel, so a step never
+crosses a wall pixel), until that distance is under one pixel or the range
+passes ``max_range``. A beam in open space takes a handful of steps; the result
+is the range to the first wall pixel, within a pixel. The rays of a block of
+particles are traced in lockstep (see ``_cast_block``): the steps of one ray
+depend on each other, those of different rays do not, so the CPU overlaps them.
 
 Conventions: the grid is (H, W), row v, column u, pixel (v, u) covering
 ``x in origin_x + [u, u + 1) * res`` and ``y in origin_y + [v, v + 1) * res``
@@ -21,49 +23,129 @@ import math
 
 import numpy as np
 from numba import njit, prange
+from scipy import ndimage
 
-__all__ = ["beam_log_likelihood", "field_log_likelihood", "cast_rays", "warm_up"]
+__all__ = ["beam_log_likelihood", "field_log_likelihood", "cast_rays", "distance_grid", "warm_up"]
 
 _COMBINE_PRODUCT = 0  # the textbook: the log-likelihood is the sum over beams of log p
 _COMBINE_AMCL = 1  # ROS AMCL: log(1 + sum over beams of p^3)
 
 
+_EXIT = 255  # the ray caster's grid: the map's outermost ring of pixels, where a ray leaves
+_BLOCK = 8  # particles whose rays are cast together, in lockstep
+_CHUNK = 64  # particles per parallel task (one set of scratch arrays each)
+_COMPACT = 0.5  # drop finished rays from the pool once at most this share is still going
+
+
+def distance_grid(walls: np.ndarray) -> np.ndarray:
+    """The ray caster's grid of a bool wall grid (H, W): uint8, per pixel the distance in
+    pixels from its centre to the nearest wall pixel's centre, truncated (0 on walls),
+    capped at 254 and at the pixel's Chebyshev distance to the outermost ring, which
+    holds ``_EXIT`` (255): a step from any pixel stays on the grid, so a ray needs no
+    bounds check per step and leaves the map where it reaches the ring."""
+    h, w = walls.shape
+    d = ndimage.distance_transform_edt(~walls) if walls.any() else np.full(walls.shape, 1e6)
+    rows, cols = np.arange(h), np.arange(w)
+    ring = np.minimum.outer(np.minimum(rows, h - 1 - rows), np.minimum(cols, w - 1 - cols))
+    grid = np.minimum(np.minimum(d, 254), ring).astype(np.uint8)
+    grid[ring == 0] = _EXIT
+    return np.ascontiguousarray(grid)
+
+
 @njit(fastmath=True, cache=True, inline="always")
-def _cast(dist, x, y, c, s, max_px):  # pragma: no cover (compiled)
-    """Range in pixels from (x, y) pixel coordinates along (c, s) to the first wall pixel."""
-    h, w = dist.shape
-    r = 0.0
-    while True:
-        u = int(math.floor(x + r * c))
-        v = int(math.floor(y + r * s))
-        if u < 0 or v < 0 or u >= w or v >= h:
-            return max_px  # left the map: nothing to hit
-        d = dist[v, u]
-        if d < 1:
-            return r
-        r += d - 0.5
-        if r >= max_px:
-            return max_px
+def _cast_block(flat, h, w, x0, y0, res, states, i0, i1, cos_b, sin_b, max_px, px, py, cs,
+                ss, r, fin, idx, live, got):  # fmt: skip  # pragma: no cover (compiled)
+    """Ranges in pixels of every beam of particles ``i0 <= i < i1`` into ``got[(i - i0) n + j]``.
+
+    Sphere tracing on ``flat``, a :func:`distance_grid` raveled, the rays of the block
+    in lockstep: each round advances every ray still going by one step, branch-free
+    (independent iterations, so the CPU overlaps their memory lookups instead of
+    waiting on each ray's chain of dependent steps); once at most half are still
+    going, the finished ones are dropped from the pool (``px``, ``py``, ``cs``,
+    ``ss``, ``r``: each ray's start, direction and range so far, pixels; ``fin``: its
+    range once finished; ``idx``: its slot in ``got``; arrays allocated apart, so the
+    compiler knows they do not alias). A ray stops on a wall pixel (its range), past
+    ``max_px`` or on the grid's ring (``max_px``); a particle off the grid's interior
+    reads ``max_px`` on every beam.
+    """
+    n = cos_b.shape[0]
+    wu, last = np.uint64(w), np.uint64(h * w - 1)
+    m = 0
+    for i in range(i0, i1):
+        x = (states[i, 0] - x0) / res
+        y = (states[i, 1] - y0) / res
+        ct, st = math.cos(states[i, 2]), math.sin(states[i, 2])
+        inside = (x >= 1.0) & (y >= 1.0) & (x < w - 1.0) & (y < h - 1.0)
+        for j in range(n):
+            t = (i - i0) * n + j
+            got[t] = max_px
+            px[m] = x
+            py[m] = y
+            cs[m] = ct * cos_b[j] - st * sin_b[j]
+            ss[m] = st * cos_b[j] + ct * sin_b[j]
+            r[m] = 0.0
+            idx[m] = t
+            m += inside
+    while m > 0:
+        going = 0
+        for a in range(m):  # one step of every ray in the pool, no branch
+            ra = r[a]
+            at = np.uint64(py[a] + ra * ss[a]) * wu + np.uint64(px[a] + ra * cs[a])
+            g = flat[min(at, last)]  # on the grid already; the min: no stray read, even on NaN
+            d = np.float64(g)
+            hit = d < 1.0
+            rn = ra + d - 0.5
+            step = (not hit) & (g != _EXIT) & (rn < max_px)
+            r[a] = rn if step else ra  # a finished ray stays put, on the grid, until dropped
+            fin[a] = ra if hit else max_px  # its range, should it have finished
+            live[a] = step
+            going += step
+        if going <= _COMPACT * m:
+            k = 0
+            for a in range(m):
+                t = idx[a]
+                got[t] = fin[a]
+                px[k] = px[a]
+                py[k] = py[a]
+                cs[k] = cs[a]
+                ss[k] = ss[a]
+                r[k] = r[a]
+                idx[k] = t
+                k += live[a]
+            m = k
 
 
 @njit(parallel=True, fastmath=True, cache=True)
 def cast_rays(dist, origin_x, origin_y, res, states, cos_b, sin_b, max_range, out):
     """Expected ranges (K, n) metres of n beams from K poses ``states`` (K, 3) into ``out``.
 
-    ``dist`` (H, W) uint8: distance in pixels from each pixel to the nearest wall
-    pixel (0 on walls, capped at 255: a step of at most 255 pixels); ``cos_b``,
-    ``sin_b`` (n,): the beam directions relative to the heading.
+    ``dist`` (H, W) uint8: the map's :func:`distance_grid` (pixels of ``res`` metres);
+    ``cos_b``, ``sin_b`` (n,): the beam directions relative to the heading.
     """
     k, n = out.shape
+    h, w = dist.shape
+    flat = dist.ravel()
     max_px = max_range / res
-    for i in prange(k):  # pragma: no cover (compiled)
-        x = (states[i, 0] - origin_x) / res
-        y = (states[i, 1] - origin_y) / res
-        ct, st = math.cos(states[i, 2]), math.sin(states[i, 2])
-        for j in range(n):
-            c = ct * cos_b[j] - st * sin_b[j]
-            s = st * cos_b[j] + ct * sin_b[j]
-            out[i, j] = _cast(dist, x, y, c, s, max_px) * res
+    for c in prange((k + _CHUNK - 1) // _CHUNK):  # pragma: no cover (compiled)
+        # One block's scratch (see _cast_block), one statement each: allocated apart, the
+        # compiler knows they do not alias (packed in a tuple, the cast runs 2x slower).
+        size = _BLOCK * n
+        px = np.empty(size)
+        py = np.empty(size)
+        cs = np.empty(size)
+        ss = np.empty(size)
+        r = np.empty(size)
+        fin = np.empty(size)
+        idx = np.empty(size, np.int32)
+        live = np.empty(size, np.uint8)
+        got = np.empty(size)
+        for i0 in range(c * _CHUNK, min(k, (c + 1) * _CHUNK), _BLOCK):
+            i1 = min(k, i0 + _BLOCK, (c + 1) * _CHUNK)
+            _cast_block(flat, h, w, origin_x, origin_y, res, states, i0, i1, cos_b, sin_b,
+                        max_px, px, py, cs, ss, r, fin, idx, live, got)  # fmt: skip
+            for i in range(i0, i1):
+                for j in range(n):
+                    out[i, j] = got[(i - i0) * n + j] * res
 
 
 @njit(parallel=True, fastmath=True, cache=True)
@@ -75,9 +157,9 @@ def beam_log_likelihood(
 
     Per beam (AMCL's form, metres): ``p = z_hit exp(-(z - z*)^2 / (2 sigma_hit^2))
     + z_short lambda e^(-lambda z) [z < z*] + z_max [z >= max_range]
-    + z_rand / max_range [z < max_range]``, ``z*`` ray cast in the map. Beams
-    combine as a product (``combine`` 0: sum of log p) or as AMCL does (1: log(1 +
-    sum p^3)).
+    + z_rand / max_range [z < max_range]``, ``z*`` ray cast in ``dist`` (as
+    ``cast_rays``, a block of particles at a time). Beams combine as a product
+    (``combine`` 0: sum of log p) or as AMCL does (1: log(1 + sum p^3)).
 
     What depends on the reading alone (the short-reading term, the max / random
     floor) is computed once per beam, not per particle; the Gaussian is skipped
@@ -87,6 +169,8 @@ def beam_log_likelihood(
     """
     k = states.shape[0]
     n = ranges.shape[0]
+    h, w = dist.shape
+    flat = dist.ravel()
     max_px = max_range / res
     two_var = 2.0 * sigma_hit * sigma_hit
     far = 74.0 * sigma_hit * sigma_hit  # gap^2 beyond which exp(-gap^2 / two_var) < 1e-16
@@ -95,32 +179,44 @@ def beam_log_likelihood(
     for j in range(n):
         short[j] = z_short * lambda_short * math.exp(-lambda_short * ranges[j])
         floor[j] = z_max if ranges[j] >= max_range else z_rand / max_range
-    for i in prange(k):  # pragma: no cover (compiled)
-        x = (states[i, 0] - origin_x) / res
-        y = (states[i, 1] - origin_y) / res
-        ct, st = math.cos(states[i, 2]), math.sin(states[i, 2])
-        total = 0.0
-        product = 1.0
-        for j in range(n):
-            c = ct * cos_b[j] - st * sin_b[j]
-            s = st * cos_b[j] + ct * sin_b[j]
-            gap = ranges[j] - _cast(dist, x, y, c, s, max_px) * res
-            p = floor[j]
-            if gap < 0.0:
-                p += short[j]
-            if gap * gap < far:
-                p += z_hit * math.exp(-gap * gap / two_var)
-            if combine == _COMBINE_PRODUCT:
-                product *= p
-                if j % 16 == 15:  # 16 factors, each >= min(z_rand / max, z_max): no underflow
-                    total += math.log(product)
-                    product = 1.0
-            else:
-                total += p * p * p
-        if combine == _COMBINE_PRODUCT:
-            out[i] = total + math.log(product)
-        else:
-            out[i] = math.log(1.0 + total)
+    for c in prange((k + _CHUNK - 1) // _CHUNK):  # pragma: no cover (compiled)
+        # One block's scratch (see _cast_block), one statement each: allocated apart, the
+        # compiler knows they do not alias (packed in a tuple, the cast runs 2x slower).
+        size = _BLOCK * n
+        px = np.empty(size)
+        py = np.empty(size)
+        cs = np.empty(size)
+        ss = np.empty(size)
+        r = np.empty(size)
+        fin = np.empty(size)
+        idx = np.empty(size, np.int32)
+        live = np.empty(size, np.uint8)
+        got = np.empty(size)
+        for i0 in range(c * _CHUNK, min(k, (c + 1) * _CHUNK), _BLOCK):
+            i1 = min(k, i0 + _BLOCK, (c + 1) * _CHUNK)
+            _cast_block(flat, h, w, origin_x, origin_y, res, states, i0, i1, cos_b, sin_b,
+                        max_px, px, py, cs, ss, r, fin, idx, live, got)  # fmt: skip
+            for i in range(i0, i1):
+                total = 0.0
+                product = 1.0
+                for j in range(n):
+                    gap = ranges[j] - got[(i - i0) * n + j] * res
+                    p = floor[j]
+                    if gap < 0.0:
+                        p += short[j]
+                    if gap * gap < far:
+                        p += z_hit * math.exp(-gap * gap / two_var)
+                    if combine == _COMBINE_PRODUCT:
+                        product *= p
+                        if j % 16 == 15:  # 16 factors, each >= min(z_rand / max, z_max)
+                            total += math.log(product)
+                            product = 1.0
+                    else:
+                        total += p * p * p
+                if combine == _COMBINE_PRODUCT:
+                    out[i] = total + math.log(product)
+                else:
+                    out[i] = math.log(1.0 + total)
 
 
 @njit(parallel=True, fastmath=True, cache=True)
@@ -157,8 +253,8 @@ def field_log_likelihood(field, origin_x, origin_y, res, states, cos_b, sin_b, r
 
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel on a tiny input."""
-    dist = np.ones((4, 4), np.uint8)
-    states = np.zeros((1, 3), np.float32)
+    dist = distance_grid(np.zeros((4, 4), bool))
+    states = np.full((1, 3), 2.0, np.float32)
     cb = np.ones(1, np.float32)
     sb = np.zeros(1, np.float32)
     z = np.ones(1, np.float32)

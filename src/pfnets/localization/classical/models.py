@@ -160,8 +160,8 @@ def _wall_grids(maps: MapBatch) -> list[np.ndarray]:
 
 class _MapGrids:
     """Per map of a batch, cropped to the map's own size and computed once per bind: the
-    wall distance transform in pixels (uint8, capped at 255: the ray caster's steps)
-    and the likelihood field's per-beam score (float32, see ``kernels``)."""
+    ray caster's wall distance grid in pixels (``kernels.distance_grid``, uint8) and
+    the likelihood field's per-beam score (float32, see ``kernels``)."""
 
     def __init__(self, maps: MapBatch, config: ClassicalConfig, field: bool) -> None:
         c = config
@@ -170,12 +170,12 @@ class _MapGrids:
         self.origin = maps.origin.detach().cpu().double().numpy()
         self.resolution = maps.resolution.detach().cpu().double().numpy()
         for b, grid in enumerate(_wall_grids(maps)):
+            if not field:
+                self.dist.append(kernels.distance_grid(grid))
+                continue
             # Distance from each pixel centre to the nearest wall pixel centre, pixels.
             d = ndimage.distance_transform_edt(~grid) if grid.any() else np.full(grid.shape, 1e6)
-            if field:
-                self.field.append(np.ascontiguousarray(self.score(d * self.resolution[b], c)))
-            else:
-                self.dist.append(np.ascontiguousarray(np.minimum(d, 255), np.uint8))
+            self.field.append(np.ascontiguousarray(self.score(d * self.resolution[b], c)))
         self.outside = float(self.score(np.array(c.max_obstacle_dist), c))
 
     @staticmethod
