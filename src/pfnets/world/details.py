@@ -28,6 +28,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from pfnets.world.furniture import stage_rng
 from pfnets.world.plan import Box3, FloorPlan, Furniture, Light, Rect, Room, Wall
 
 __all__ = ["DetailConfig", "decorate", "DETAIL_KINDS", "room_sides"]
@@ -432,7 +433,7 @@ def decorate(plan: FloorPlan, seed: int, config: DetailConfig = DetailConfig()) 
         ``light`` set; walls, doors and furniture unchanged.
     """
     cfg = config
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence((seed, _DETAIL_STREAM))))
+    rng = stage_rng(seed, _DETAIL_STREAM)
     out: list[Furniture] = []
     _door_details(rng, plan, cfg, out)
     boards = rng.random() < cfg.baseboard_probability

@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pfnets.world.furniture import FurnitureConfig, _door_zones, _fits, _FreeSpaceCheck, _propose
+from pfnets.world.furniture import FurnitureConfig, _door_zones, _FreeSpaceCheck, _place, stage_rng
 from pfnets.world.furniture import _Item as _Rule
 from pfnets.world.plan import FloorPlan, Rect, Surface, Wall
 
@@ -181,7 +181,7 @@ def fit_out(
         never disconnect the robot's free space.
     """
     cfg = config
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence((seed, _FIT_OUT_STREAM))))
+    rng = stage_rng(seed, _FIT_OUT_STREAM)
     place_cfg = FurnitureConfig(
         wall_gap_range=(0.0, 0.0),
         free_margin=cfg.free_margin,
@@ -206,16 +206,12 @@ def fit_out(
                 w, d = (round(float(rng.uniform(*s)), 2) for s in (part.width, part.depth))
                 h = plan.wall_height if part.height is None else float(rng.uniform(*part.height))
                 look = _look(rng, part, finishes[room.id])
-                for _attempt in range(cfg.attempts):
-                    pose = _propose(rng, item, room, w, d, anchors, place_cfg)
-                    if pose is None:
-                        break
+                pose = _place(rng, item, room, w, d, anchors, in_room, zones, check, place_cfg)
+                if pose is not None:
                     fp, facing = pose
-                    if _fits(fp, room.rect, in_room, zones, place_cfg) and check.accepts(fp):
-                        check.add(fp)
-                        in_room.append(fp)
-                        anchors[item.kind] = (fp, facing)
-                        stairs = stairs or item.kind == "stairs"
-                        added.append(Wall(fp, round(h, 2), look, False, item.kind, room.id))
-                        break
+                    check.add(fp)
+                    in_room.append(fp)
+                    anchors[item.kind] = (fp, facing)
+                    stairs = stairs or item.kind == "stairs"
+                    added.append(Wall(fp, round(h, 2), look, False, item.kind, room.id))
     return replace(plan, walls=plan.walls + tuple(added))

@@ -31,7 +31,7 @@ from scipy import ndimage
 from pfnets.world.maps import ClearanceGrid, MapConfig
 from pfnets.world.plan import Box3, FloorPlan, Furniture, Rect, Room
 
-__all__ = ["FurnitureConfig", "furnish", "RECIPES", "FILLERS", "KINDS"]
+__all__ = ["FurnitureConfig", "furnish", "stage_rng", "RECIPES", "FILLERS", "KINDS"]
 
 #: Spawn key of the furniture's random stream, SeedSequence((seed, key)): the layout uses
 #: the seed itself, and a key of its own keeps these draws apart from any other stage's
@@ -562,7 +562,7 @@ def furnish(plan: FloorPlan, seed: int, config: FurnitureConfig = FurnitureConfi
         ``min_free_fraction`` of its free floor.
     """
     cfg = config
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence((seed, _FURNITURE_STREAM))))
+    rng = stage_rng(seed, _FURNITURE_STREAM)
     empty = plan.without_furniture()
     check = _FreeSpaceCheck(empty, cfg)
     zones = _door_zones(empty, cfg)
@@ -582,20 +582,38 @@ def furnish(plan: FloorPlan, seed: int, config: FurnitureConfig = FurnitureConfi
                 kind = KINDS[item.kind]
                 w, d, h = (float(rng.uniform(*s)) for s in (kind.width, kind.depth, kind.height))
                 w, d, h = round(w, 2), round(d, 2), round(h, 2)
-                for _attempt in range(cfg.attempts):
-                    pose = _propose(rng, item, room, w, d, anchors, cfg)
-                    if pose is None:
-                        break
+                pose = _place(rng, item, room, w, d, anchors, in_room, zones, check, cfg)
+                if pose is not None:
                     fp, facing = pose
-                    if _fits(fp, room.rect, in_room, zones, cfg) and check.accepts(fp):
-                        parts = _to_world(kind.build(rng, w, d, h, kind.palette), fp, facing)
-                        piece = Furniture(item.kind, room.id, parts)
-                        check.add(piece.footprint)
-                        in_room.append(piece.footprint)
-                        anchors[item.kind] = (piece.footprint, facing)
-                        placed.append(piece)
-                        break
+                    parts = _to_world(kind.build(rng, w, d, h, kind.palette), fp, facing)
+                    piece = Furniture(item.kind, room.id, parts)
+                    check.add(piece.footprint)
+                    in_room.append(piece.footprint)
+                    anchors[item.kind] = (piece.footprint, facing)
+                    placed.append(piece)
     return replace(empty, furniture=tuple(placed))
+
+
+def stage_rng(seed: int, key: int) -> np.random.Generator:
+    """The random stream of one generation stage of house ``seed``: SeedSequence((seed, key)),
+    so that stages (fit-out, furniture, details) never share draws."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence((seed, key))))
+
+
+def _place(
+    rng: np.random.Generator, item: _Item, room: Room, w: float, d: float,
+    anchors: dict[str, tuple[Rect, int]], in_room: list[Rect], zones: list[Rect],
+    check: _FreeSpaceCheck, cfg: FurnitureConfig,
+) -> tuple[Rect, int] | None:  # fmt: skip
+    """A (footprint, facing) for one piece that fits its room (:func:`_fits`) and keeps
+    the free space (``check``), from at most ``cfg.attempts`` proposals; None if none."""
+    for _attempt in range(cfg.attempts):
+        pose = _propose(rng, item, room, w, d, anchors, cfg)
+        if pose is None:
+            return None
+        if _fits(pose[0], room.rect, in_room, zones, cfg) and check.accepts(pose[0]):
+            return pose
+    return None
 
 
 def _fits(
