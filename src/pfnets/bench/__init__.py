@@ -28,12 +28,19 @@ def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
     out: dict = {"machine": machine_info()}
     if "pfnet" in names:
         from pfnets.bench.pfnet import bench_observation, bench_train_iteration
+        from pfnets.localization.pfnet import PFNetConfig
 
         obs = bench_observation(repeats=3 if quick else 5)
+        fast = bench_observation(
+            repeats=3 if quick else 5,
+            config=PFNetConfig(map_features="global", observation_width=0.25),
+        )
         train = bench_train_iteration(repeats=1 if quick else 3)
         out["ms_per_particle_step"] = obs["ms_per_particle_step"]
+        out["fast_ms_per_particle_step"] = fast["ms_per_particle_step"]
+        out["fast_volume_s"] = fast["volume_s"]
         out["train_iteration_s"] = train["train_iteration_s"]
-        out["pfnet"] = {"observation": obs, "train_iteration": train}
+        out["pfnet"] = {"observation": obs, "fast_observation": fast, "train_iteration": train}
     if "classical" in names:
         from pfnets.bench.classical import bench_classical
 

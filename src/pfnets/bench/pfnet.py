@@ -109,6 +109,9 @@ def bench_observation(
     uniform over it, ``torch.inference_mode``. Returns ``ms_per_particle_step``
     (median) and ``ms_per_particle_step_min`` keyed by K, ``transition_ms`` per
     step, the settings and the thread count (``threads``: set it for the run).
+    For the global map-feature variant (``config.map_features="global"``) the
+    per-map feature volume is timed apart (``volume_s``, once per map) and the
+    steps read it (the numba kernel, as in evaluation).
     """
     with _threads(threads):
         return _bench_observation(ks, sensor, map_side, repeats, warmup, config, seed)
@@ -133,8 +136,13 @@ def _bench_observation(
     median: dict[int, float] = {}
     best: dict[int, float] = {}
     transition: dict[int, float] = {}
+    volume_s = None
     with torch.inference_mode():
         bound = net.observation_model(maps)
+        if config.map_features == "global":
+            # Once per map (not per step): timed apart, then cached for the steps.
+            volume_s = _time(lambda: bound._unique_volume(), 2, 1)[0]
+            bound.volume()
         move = net.transition_model(FilterSettings())
         for k in ks:
             states = _uniform_states(1, k, map_side * 0.02, seed)
@@ -154,6 +162,9 @@ def _bench_observation(
         "ms_per_particle_step_min": {k: round(v, 4) for k, v in best.items()},
         "transition_ms": {k: round(v, 3) for k, v in transition.items()},
         "chunk_size": config.chunk_size,
+        "map_features": config.map_features,
+        "orientation_bins": config.orientation_bins,
+        "volume_s": None if volume_s is None else round(volume_s, 3),
         "torch_threads": torch.get_num_threads(),
     }
 

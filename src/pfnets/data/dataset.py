@@ -164,6 +164,10 @@ class TrajectoryDataset(Dataset):
         f = self._file(h)
         return FloorPlan.from_json(bytes(f["plan"][()]).decode())
 
+    def houses_of_items(self) -> list[int]:
+        """The house (file number) of every item, in item order."""
+        return [h for h, _, _ in self._index]
+
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         if not 0 <= i < len(self._index):
             raise IndexError(f"index {i} out of range for {len(self._index)} items")

@@ -62,6 +62,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -77,6 +78,12 @@ from pfnets.localization.layers import (
     max_pool_same,
 )
 from pfnets.localization.local_maps import LOCAL_MAP_CELL, PreparedMap, local_maps, prepare_map
+from pfnets.localization.map_features import (
+    FeatureVolume,
+    GlobalMapBranch,
+    feature_volume,
+    sample_windows,
+)
 from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
 from pfnets.localization.observations import check_sensor, encode_observation, sensor_channels
 from pfnets.world.maps import map_channel_count as _count_channels
@@ -134,6 +141,15 @@ class PFNetConfig:
         bf16: run the per-particle convolutions and matmuls under bfloat16 autocast
             (AMX on this CPU): an opt-in inference fast path, not the faithful float32
             one (log-likelihoods differ by ~1e-2; see the tests for the bound).
+        map_features: ``"local"`` (the paper's: the map branch on every particle's
+            local map, every step) or ``"global"`` (the fast variant,
+            :mod:`~pfnets.localization.map_features`: a translation-equivariant map
+            branch run once per map at ``orientation_bins`` headings, its features
+            sampled per particle). The two are different networks (their layer
+            norms differ); a model file records which.
+        orientation_bins: headings of the global map features (360 / bins degrees apart).
+        observation_width: the observation branch's first-layer filters as a share of
+            the paper's 384 (1.0); 0.25 costs ~4x less to train.
     """
 
     sensor: str = "rgb"
@@ -148,6 +164,9 @@ class PFNetConfig:
     channels_last: bool = True
     chunk_size: int | None = 64
     bf16: bool = False
+    map_features: str = "local"
+    orientation_bins: int = 16
+    observation_width: float = 1.0
 
     def __post_init__(self) -> None:
         check_sensor(self.sensor)
@@ -163,6 +182,12 @@ class PFNetConfig:
             )
         if self.chunk_size is not None and self.chunk_size < 1:
             raise ValueError(f"chunk_size must be None or >= 1, got {self.chunk_size}")
+        if self.map_features not in ("local", "global"):
+            raise ValueError(f"map_features must be 'local' or 'global', got {self.map_features!r}")
+        if not 0 < self.observation_width <= 4:
+            raise ValueError(f"observation_width must be in (0, 4], got {self.observation_width}")
+        if self.orientation_bins < 1:
+            raise ValueError(f"orientation_bins must be >= 1, got {self.orientation_bins}")
         if self.depth_max <= 0 or self.lidar_max <= 0 or not 0 < self.lidar_fov_deg <= 360:
             raise ValueError("depth_max and lidar_max must be > 0 and lidar_fov_deg in (0, 360]")
 
@@ -317,14 +342,21 @@ class _MapBranch(nn.Module):
 
 
 class _ObservationBranch(nn.Module):
-    """Observation image (B, C, 56, 56) -> observation features (B, 16, 14, 14)."""
+    """Observation image (B, C, 56, 56) -> observation features (B, 16, 14, 14).
 
-    def __init__(self, channels: int, merge: bool) -> None:
+    ``width`` scales the first layer's filters (the paper's 128, 128, 64, 64 at 1).
+    """
+
+    def __init__(self, channels: int, merge: bool, width: float = 1.0) -> None:
         super().__init__()
-        specs1 = [(128, 3, 1), (128, 5, 1), (64, 5, 2), (64, 5, 4)]
+        specs1 = [
+            (max(1, round(f * width)), k, d)
+            for f, k, d in [(128, 3, 1), (128, 5, 1), (64, 5, 2), (64, 5, 4)]
+        ]
+        wide = sum(f for f, _, _ in specs1)
         self.conv1 = ParallelConv(channels, specs1, merge)
-        self.norm1 = LayerNorm2d(384, 28, 28)
-        self.conv2 = ParallelConv(384, [(16, 3, 1)], merge)
+        self.norm1 = LayerNorm2d(wide, 28, 28)
+        self.conv2 = ParallelConv(wide, [(16, 3, 1)], merge)
         self.norm2 = LayerNorm2d(16, 14, 14)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -344,15 +376,32 @@ class PFNetObservation(nn.Module):
     def __init__(self, config: PFNetConfig | None = None) -> None:
         super().__init__()
         self.config = config = config or PFNetConfig()
-        self.map_branch = _MapBranch(config.map_channels, config.merge_convs)
+        self.map_branch: nn.Module = (
+            GlobalMapBranch(config.map_channels, config.merge_convs)
+            if config.map_features == "global"
+            else _MapBranch(config.map_channels, config.merge_convs)
+        )
         # Merging does not pay on the observation branch (3 input channels; measured).
-        self.observation_branch = _ObservationBranch(config.observation_channels, merge=False)
+        self.observation_branch = _ObservationBranch(
+            config.observation_channels, merge=False, width=config.observation_width
+        )
         grid = (_FEATURES, _FEATURES)
-        # The two joint layers on the concatenated 8 map + 16 observation channels.
-        self.joint3 = LocallyConnected2d(24, 8, grid, 3)
-        self.joint5 = LocallyConnected2d(24, 8, (_FEATURES + 2, _FEATURES + 2), 5)
-        self.dense = nn.Linear(5 * 5 * 16, 1)
-        init_kernel(self.dense.weight, 5 * 5 * 16)
+        self.joint_layers: list[LocallyConnected2d]
+        if config.map_features == "global":
+            # The fast variant's joint layer: one untied 1x1 layer (24 -> 16 at each of
+            # the 14 x 14 positions), so its per-particle part is 196 x 8 x 16 MACs
+            # instead of 144 x 200 x 16; then max-pool 3/2 'valid' (6 x 6) and dense.
+            self.joint1 = LocallyConnected2d(24, 16, grid, 1)
+            self.joint_layers = [self.joint1]
+            pooled = 6 * 6 * 16
+        else:
+            # The two joint layers on the concatenated 8 map + 16 observation channels.
+            self.joint3 = LocallyConnected2d(24, 8, grid, 3)
+            self.joint5 = LocallyConnected2d(24, 8, (_FEATURES + 2, _FEATURES + 2), 5)
+            self.joint_layers = [self.joint3, self.joint5]
+            pooled = 5 * 5 * 16
+        self.dense = nn.Linear(pooled, 1)
+        init_kernel(self.dense.weight, pooled)
         nn.init.zeros_(self.dense.bias)
 
     def extra_repr(self) -> str:
@@ -364,7 +413,7 @@ class PFNetObservation(nn.Module):
         for branch in (self.map_branch, self.observation_branch):
             for conv in (branch.conv1, branch.conv2):
                 out.extend(conv.weights)
-        return [*out, self.joint3.weight, self.joint5.weight, self.dense.weight]
+        return [*out, *(layer.weight for layer in self.joint_layers), self.dense.weight]
 
     # ----------------------------------------------------------------------------- maps
     def prepare_map(self, maps: MapBatch) -> PreparedMap:
@@ -381,9 +430,16 @@ class PFNetObservation(nn.Module):
 
         ``maps``: map (B, C, H, W) in {0, 1}, size (B, 2) int (valid H, W),
         resolution (B,) m/pixel, origin (B, 2) m, e.g. ``MapBatch.from_batch(batch)``
-        of a dataset batch. The map is prepared here, once.
+        of a dataset batch. The map is prepared here, once; the global variant's
+        feature volume is computed on first use (see :class:`BoundObservation`).
         """
-        return BoundObservation(self, self.prepare_map(maps))
+        return BoundObservation(self, self.prepare_map(maps), maps.size)
+
+    def feature_volume(self, prepared: PreparedMap, map_size: Tensor) -> FeatureVolume:
+        """The global variant's map features at every heading bin (once per map)."""
+        if self.config.map_features != "global":
+            raise ValueError("feature_volume needs map_features='global'")
+        return feature_volume(self.map_branch, prepared, map_size, self.config.orientation_bins)
 
     # ------------------------------------------------------------------------- branches
     def encode(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
@@ -424,6 +480,33 @@ class PFNetObservation(nn.Module):
         if self.config.channels_last:
             local_maps = as_channels_last(local_maps)
         return self.map_branch(local_maps)
+
+    def fused_joint(
+        self, volume: FeatureVolume, states: Tensor, observation_features: Tensor
+    ) -> Tensor:
+        """:func:`sample_windows` and :meth:`joint_features` in one numba kernel (CPU,
+        no gradient; :mod:`~pfnets.localization.fast_kernels`): (B, K)."""
+        from pfnets.localization.fast_kernels import fast_log_likelihood
+        from pfnets.localization.map_features import _RING
+
+        batch = states.shape[0]
+        weight = self.joint1.weight.reshape(_FEATURES * _FEATURES, 24, 16)
+        obs_cols = observation_features.flatten(2).permute(2, 0, 1)  # (196, B, 16)
+        obs_half = torch.baddbmm(self.joint1.bias[:, None, :], obs_cols, weight[:, 8:])
+        rows = volume.index if volume.index is not None else torch.arange(batch)
+        out = fast_log_likelihood(
+            volume.channels_last(),
+            volume.centre.float().numpy(),
+            rows.numpy().astype(np.int64),
+            states.float().contiguous().numpy(),
+            obs_half.transpose(0, 1).float().contiguous().numpy(),
+            weight[:, :8].transpose(1, 2).float().contiguous().numpy(),
+            self.dense.weight.reshape(6, 6, 16).float().contiguous().numpy(),
+            float(self.dense.bias),
+            float(volume.cell),
+            _RING,
+        )
+        return torch.from_numpy(out).to(states.dtype)
 
     def _joint_weights(self, channels: slice) -> tuple[Tensor, Tensor]:
         """Both joint layers as one 5x5 layer on ``channels`` of the padded input.
@@ -468,7 +551,32 @@ class PFNetObservation(nn.Module):
         particle then stay in cache instead of streaming through memory, and the
         result does not depend on the block size (each particle is independent).
         """
+        return self._joint(local_maps, observation_features, self.map_features)
+
+    def joint_features(self, map_features: Tensor, observation_features: Tensor) -> Tensor:
+        """The global variant's joint part: map features (B*K, 8, 14, 14) sampled from a
+        feature volume, observation features (B, 16, 14, 14) -> (B, K).
+
+        ``relu(W_p [m_p; o_p] + b_p)`` at each of the 196 positions p, max-pool 3/2,
+        dense. The observation half ``W_p^o o_p + b_p`` is computed once per batch
+        element; per particle only the 8 map channels are multiplied.
+        """
         batch = observation_features.shape[0]
+        total = map_features.shape[0]
+        particles = total // batch
+        weight = self.joint1.weight.reshape(_FEATURES * _FEATURES, 24, 16)
+        obs_cols = observation_features.flatten(2).permute(2, 0, 1)  # (196, B, 16)
+        obs_half = torch.baddbmm(self.joint1.bias[:, None, :], obs_cols, weight[:, 8:])
+        obs_half = obs_half.repeat_interleave(particles, 1)  # (196, B*K, 16)
+        cols = map_features.flatten(2).permute(2, 0, 1)  # (196, B*K, 8)
+        out = torch.baddbmm(obs_half, cols, weight[:, :8]).relu_()
+        out = out.view(_FEATURES, _FEATURES, total, 16).permute(2, 3, 0, 1)
+        pooled = F.max_pool2d(out, 3, 2)  # 'valid': (B*K, 16, 6, 6)
+        return self.dense(pooled.permute(0, 2, 3, 1).reshape(total, -1)).view(batch, particles)
+
+    def _joint(self, per_particle: Tensor, observation_features: Tensor, features: Any) -> Tensor:
+        batch = observation_features.shape[0]
+        local_maps = per_particle
         total = local_maps.shape[0]
         particles = total // batch
         obs_half = self.observation_half(observation_features)  # (P, B, 16)
@@ -495,9 +603,17 @@ class PFNetObservation(nn.Module):
 
     # -------------------------------------------------------------------------- forward
     def forward(
-        self, states: Tensor, observation: Tensor | Mapping[str, Tensor], prepared: PreparedMap
+        self,
+        states: Tensor,
+        observation: Tensor | Mapping[str, Tensor],
+        prepared: PreparedMap,
+        volume: FeatureVolume | None = None,
     ) -> Tensor:
-        """Log-likelihoods (B, K) of ``observation`` for particles ``states`` (B, K, 3)."""
+        """Log-likelihoods (B, K) of ``observation`` for particles ``states`` (B, K, 3).
+
+        The global variant reads its map features from ``volume`` (from
+        :meth:`feature_volume`; computed here when None).
+        """
         check_shape("states", states, (prepared.batch_size, None, 3), "(B, K, 3)")
         if prepared.channels != self.config.map_channels:
             raise ValueError(
@@ -509,6 +625,12 @@ class PFNetObservation(nn.Module):
             raise ValueError(
                 f"observation batch {obs.shape[0]} does not match states batch {states.shape[0]}"
             )
+        if self.config.map_features == "global":
+            if volume is None:
+                raise ValueError("the global map-feature variant needs a feature volume")
+            if not torch.is_grad_enabled() and states.device.type == "cpu":
+                return self.fused_joint(volume, states, obs)
+            return self.joint_features(sample_windows(volume, states), obs)
         return self.joint(self.local_maps(prepared, states), obs)
 
 
@@ -518,16 +640,75 @@ class BoundObservation(nn.Module):
     The :class:`~pfnets.filtering.ObservationModel` to give a ParticleFilter. The
     model is a submodule (its parameters are this module's); the prepared map is a
     plain attribute, not state: bind again for the next map batch.
+
+    The global variant's feature volume is computed at the first call and reused
+    until a backward pass goes through it (its graph is then freed) or the map
+    branch's parameters change (an optimizer step updates them in place): each
+    truncated-BPTT segment of training differentiates through a volume of the
+    current weights. Without gradients (evaluation) one volume serves every step.
     """
 
-    def __init__(self, model: PFNetObservation, prepared: PreparedMap) -> None:
+    def __init__(
+        self, model: PFNetObservation, prepared: PreparedMap, map_size: Tensor | None = None
+    ) -> None:
         super().__init__()
         self.model = model
         self.prepared = prepared
+        self.map_size = map_size
+        self._volume: FeatureVolume | None = None
+        self._key: tuple[Any, ...] | None = None
+
+    def volume(self) -> FeatureVolume | None:
+        """The feature volume of the current weights (global variant), else None."""
+        if self.model.config.map_features != "global":
+            return None
+        if self.map_size is None:
+            raise ValueError("the global variant needs the maps' sizes: bind with a MapBatch")
+        params = list(self.model.map_branch.parameters())
+        key = (torch.is_grad_enabled(), *((id(p), p._version) for p in params))
+        if self._volume is None or key != self._key:
+            volume = self._unique_volume()
+            if volume.volume.requires_grad:
+                # A backward pass through it frees its graph: the next call computes a
+                # new one (each truncated-BPTT segment gets its own).
+                volume.volume.register_hook(self._forget)
+            self._volume, self._key = volume, key
+        return self._volume
+
+    def _forget(self, grad: Tensor) -> None:
+        self._volume = None
+
+    def _unique_volume(self) -> FeatureVolume:
+        """The volume computed once per distinct map of the batch (runs of one house)."""
+        prep, size = self.prepared, self.map_size
+        assert size is not None
+        first: list[int] = []
+        index: list[int] = []
+        for b in range(prep.batch_size):
+            for u, f in enumerate(first):
+                if (
+                    torch.equal(size[b], size[f])
+                    and torch.equal(prep.origin[b], prep.origin[f])
+                    and torch.equal(prep.resolution[b], prep.resolution[f])
+                    and torch.equal(prep.maps[b], prep.maps[f])
+                ):
+                    index.append(u)
+                    break
+            else:
+                index.append(len(first))
+                first.append(b)
+        if len(first) == prep.batch_size:
+            return self.model.feature_volume(prep, size)
+        pick = torch.tensor(first, device=size.device)
+        sub = PreparedMap(prep.maps[pick], prep.resolution[pick], prep.origin[pick], prep.cell)
+        vol = self.model.feature_volume(sub, size[pick])
+        return FeatureVolume(
+            vol.volume, vol.centre, vol.cell, vol.bins, torch.tensor(index, device=size.device)
+        )
 
     def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
         """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""
-        return self.model(states, observation, self.prepared)
+        return self.model(states, observation, self.prepared, self.volume())
 
 
 @register_model

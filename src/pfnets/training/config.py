@@ -50,6 +50,16 @@ class TrainConfig:
     #: mixture_nll: the mixture's bandwidths.
     mixture_bandwidth_xy: float = 0.25
     mixture_bandwidth_theta_deg: float = 15.0
+    #: obs_nce: negatives per step near the truth and uniform over the map, and the
+    #: spread of the near ones.
+    nce_near: int = 32
+    nce_far: int = 32
+    nce_sigma_xy: float = 0.5
+    nce_sigma_theta_deg: float = 30.0
+    #: Batches made of runs of this many trajectories of one house (0: any mix);
+    #: ``batch_size`` must be a multiple. The global map features are then computed
+    #: once per run instead of once per trajectory.
+    house_group: int = 0
     #: Soft-resampling in training with this alpha (paper eqs. 7-8); None: never resample.
     soft_resampling_alpha: float | None = None
     #: The tracking belief of training: centre ~ N(truth, S), particles ~ N(centre, S).
@@ -76,10 +86,23 @@ class TrainConfig:
     max_minutes: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "particles", "bptt_steps", "lr_decay_epochs"):
+        for name in (
+            "epochs",
+            "batch_size",
+            "particles",
+            "bptt_steps",
+            "lr_decay_epochs",
+            "nce_near",
+            "nce_far",
+        ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         parse_objectives(self.objectives)
+        if self.house_group < 0 or (self.house_group and self.batch_size % self.house_group):
+            raise ConfigError(
+                f"house_group must be 0 or divide batch_size {self.batch_size}, "
+                f"got {self.house_group}"
+            )
         if self.soft_resampling_alpha is not None and not 0 <= self.soft_resampling_alpha <= 1:
             raise ConfigError(
                 f"soft_resampling_alpha must be in [0, 1], got {self.soft_resampling_alpha}"

@@ -37,13 +37,40 @@ def build_model(config: TrainConfig) -> LocalizationModel:
 
 
 class _EpochSampler(torch.utils.data.Sampler[int]):
-    """The indices of one epoch in a seeded order, from a start position (for resume)."""
+    """The indices of one epoch in a seeded order, from a start position (for resume).
 
-    def __init__(self, n: int, seed: int, epoch: int, start: int, limit: int | None) -> None:
+    With ``houses`` (the house of each index) and ``group`` > 0, the order is made
+    of runs of ``group`` trajectories of one house (each house's trajectories
+    shuffled and cut into runs, the runs shuffled; a house's last short run is
+    dropped), so that a batch of a multiple of ``group`` holds whole runs and a
+    model that computes something once per map (the global map features) does it
+    once per run.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        seed: int,
+        epoch: int,
+        start: int,
+        limit: int | None,
+        houses: list[int] | None = None,
+        group: int = 0,
+    ) -> None:
         g = torch.Generator()
         g.manual_seed(int(np.random.SeedSequence([seed, epoch, 17]).generate_state(1)[0]))
         order = torch.randperm(n, generator=g).tolist()
-        self.order = order[: limit if limit is not None else n][start:]
+        if group > 0 and houses is not None:
+            by_house: dict[int, list[int]] = {}
+            for i in order:
+                by_house.setdefault(houses[i], []).append(i)
+            runs = [
+                items[j : j + group]
+                for items in by_house.values()
+                for j in range(0, len(items) - group + 1, group)
+            ]
+            order = [i for r in torch.randperm(len(runs), generator=g).tolist() for i in runs[r]]
+        self.order = order[: limit if limit is not None else len(order)][start:]
 
     def __iter__(self) -> Iterator[int]:
         return iter(self.order)
@@ -111,7 +138,13 @@ class _Trainer:
         """The rest of this epoch's batches, in the epoch's seeded order."""
         c, run = self.config, self.run
         sampler = _EpochSampler(
-            len(dataset), c.seed, run.epoch, run.position * c.batch_size, n_batches * c.batch_size
+            len(dataset),
+            c.seed,
+            run.epoch,
+            run.position * c.batch_size,
+            n_batches * c.batch_size,
+            houses=dataset.houses_of_items() if c.house_group else None,
+            group=c.house_group,
         )
         return torch.utils.data.DataLoader(
             dataset,

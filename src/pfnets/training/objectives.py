@@ -14,7 +14,15 @@ Registered here:
   config, 0.36), averaged over batch and steps;
 - ``mixture_nll``: the "probabilistic loss" of Jonschkowski et al. (2018), the
   negative log-density of the true pose under the particle mixture with fixed
-  bandwidths (``mixture_bandwidth_xy`` m, ``mixture_bandwidth_theta_deg``).
+  bandwidths (``mixture_bandwidth_xy`` m, ``mixture_bandwidth_theta_deg``);
+- ``obs_nce``: a per-frame discriminative loss on the observation model alone
+  (not in the paper): at every step, the true pose is scored against
+  ``nce_near`` poses drawn around it (``nce_sigma_xy`` m, ``nce_sigma_theta_deg``)
+  and ``nce_far`` poses uniform over the map's extent, and the loss is the
+  softmax cross-entropy of the true pose among them (InfoNCE). It teaches the
+  likelihood to rank poses across the whole house, which global localization
+  needs and the tracking loss never shows it, at the cost of one observation
+  model call per step on 1 + near + far poses.
 """
 
 from __future__ import annotations
@@ -67,6 +75,9 @@ class Segment:
     observations: dict[str, Tensor]
     config: Any
     generator: torch.Generator | None = None
+    #: The filter's observation model bound to ``maps`` (reused, not rebuilt, by
+    #: objectives that score poses of their own).
+    observation_model: Callable[[Tensor, Any], Tensor] | None = None
 
 
 #: ``objective(segment) -> scalar Tensor`` (to minimize).
@@ -161,3 +172,62 @@ def mixture_nll(segment: Segment) -> Tensor:
             b.states, b.log_weights, target, bandwidth=bandwidth, angular=2
         ),
     )
+
+
+def nce_candidates(
+    truth: Tensor,
+    maps: MapBatch,
+    near: int,
+    far: int,
+    sigma_xy: float,
+    sigma_theta: float,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """The true poses (B, 3) followed by ``near`` + ``far`` negatives: (B, 1 + near + far, 3).
+
+    Near: truth + N(0, diag(sigma_xy, sigma_xy, sigma_theta)) (metres, radians);
+    far: uniform over each map's valid extent and uniform in heading.
+    """
+    b = truth.shape[0]
+    kw = {"generator": generator, "device": truth.device, "dtype": truth.dtype}
+    scale = torch.tensor([sigma_xy, sigma_xy, sigma_theta], device=truth.device, dtype=truth.dtype)
+    close = truth[:, None, :] + torch.randn(b, near, 3, **kw) * scale
+    extent = maps.size.flip(-1).to(truth.dtype) * maps.resolution.to(truth.dtype)[:, None]
+    u = torch.rand(b, far, 3, **kw)
+    spread = torch.cat(
+        [
+            maps.origin.to(truth.dtype)[:, None, :] + u[..., :2] * extent[:, None, :],
+            (u[..., 2:] * 2 - 1) * math.pi,
+        ],
+        -1,
+    )
+    out = torch.cat([truth[:, None, :], close, spread], 1)
+    return torch.cat(
+        [out[..., :2], torch.remainder(out[..., 2:] + math.pi, 2 * math.pi) - math.pi], -1
+    )
+
+
+def nce_loss(log_likelihood: Tensor) -> Tensor:
+    """(B, 1 + N) scores, the true pose first -> (B,) softmax cross-entropy of the true pose."""
+    return torch.logsumexp(log_likelihood, 1) - log_likelihood[:, 0]
+
+
+@register_objective("obs_nce")
+def obs_nce(segment: Segment) -> Tensor:
+    """Per-frame InfoNCE of the true pose against near and far poses (see the module)."""
+    cfg = segment.config
+    bound = segment.observation_model or segment.model.observation_model(segment.maps)
+    values = []
+    for i in range(segment.targets.shape[1]):
+        states = nce_candidates(
+            segment.targets[:, i],
+            segment.maps,
+            cfg.nce_near,
+            cfg.nce_far,
+            cfg.nce_sigma_xy,
+            math.radians(cfg.nce_sigma_theta_deg),
+            segment.generator,
+        )
+        reading = {k: v[:, i] for k, v in segment.observations.items()}
+        values.append(nce_loss(bound(states, reading)))
+    return torch.stack(values, 1).mean()

@@ -101,6 +101,7 @@ def run_batch(
             observations={k: v[:, seg.start : seg.stop] for k, v in (observations or {}).items()},
             config=config,
             generator=generator,
+            observation_model=pf.observation,
         )
         seg_loss = total_objective(config.objectives, segment)
         weighted.clear()
