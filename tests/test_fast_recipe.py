@@ -130,7 +130,7 @@ def test_house_grouped_batches() -> None:
 def test_fast_recipe_beats_odometry_on_its_training_data(data, tmp_path) -> None:
     """The shipped fast recipe's objectives (paper loss + obs_nce, one segment per
     trajectory, house-grouped batches) at tiny scale."""
-    run = config(data, objectives=("pose_mse", "obs_nce"), house_group=4, epochs=12, lr=2e-3)
+    run = config(data, objectives=("pose_mse", "obs_nce"), house_group=4, epochs=8, lr=3e-3)
     summary = train(run, tmp_path / "run", progress=False)
     assert summary["finished"]
     m = evaluate(

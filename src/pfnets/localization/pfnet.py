@@ -500,7 +500,7 @@ class PFNetObservation(nn.Module):
             rows.numpy().astype(np.int64),
             states.float().contiguous().numpy(),
             obs_half.transpose(0, 1).float().contiguous().numpy(),
-            weight[:, :8].transpose(1, 2).float().contiguous().numpy(),
+            weight[:, :8].float().contiguous().numpy(),
             self.dense.weight.reshape(6, 6, 16).float().contiguous().numpy(),
             float(self.dense.bias),
             float(volume.cell),
