@@ -50,7 +50,15 @@ def main() -> None:
     out = Path("results") / args.name
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "train.json", json.dumps(history, indent=1) + "\n")
-    plot_learning_curve(history["log"], out / "learning_curve.png", title=f"{args.name} PF-net")
+    cfg = history["train_config"]
+    segments = -(-24 // cfg["bptt_steps"])  # the small preset's 24-step trajectories
+    plot_learning_curve(
+        history["log"],
+        out / "learning_curve.png",
+        title=f"{args.name} PF-net",
+        loss_label="loss (" + " + ".join(cfg["objectives"]) + ")",
+        batch_label=f"training batch ({cfg['batch_size']} trajectories, {segments} BPTT segments)",
+    )
     print(f"wrote {target}")
     if args.skip_eval:
         return
@@ -66,14 +74,23 @@ def main() -> None:
             f"{task}: PF-net {pf['rmse_cm']:.1f} cm, {100 * pf['success_rate']:.1f} % | "
             f"Odometry-NF {odo['rmse_cm']:.1f} cm, {100 * odo['success_rate']:.1f} %"
         )
-    atomic_write_text(target.with_suffix(".md"), model_card(args.name, history, results))
+    params = sum(p.numel() for p in net.parameters())
+    atomic_write_text(target.with_suffix(".md"), model_card(args.name, history, results, params))
 
 
-def model_card(name: str, history: dict, results: dict) -> str:
+def model_card(name: str, history: dict, results: dict, params: int) -> str:
     """The model card: data, config, training time and hardware, test metrics."""
     from pfnets.bench import machine_info
+    from pfnets.data.files import GENERATION
 
     cfg = history["train_config"]
+    model = cfg["model"]
+    variant = (
+        f"the fast variant (global map features, {model['orientation_bins']} heading bins, "
+        f"observation width {model.get('observation_width', 1.0)})"
+        if model.get("map_features") == "global"
+        else "the paper's network"
+    )
     machine = machine_info()
     rows = []
     for task, m in results.items():
@@ -95,22 +112,23 @@ def model_card(name: str, history: dict, results: dict) -> str:
     )
     return f"""# Model card: `{name}` PF-net
 
-- **Model**: PF-net (`pfnets.localization`), sensor `{sensor}`, map mode
-  `{cfg["model"]["map_mode"]}`, 1.74 M parameters, float32 weights.
-- **Data**: the `small` preset (`pfnets data generate --preset small --seed 0`, generator
-  gen1): 4,000 training trajectories of 24 steps in 200 procedurally generated houses.
-- **Training config**: `configs/pfnet-{sensor}.yaml` with `lr={cfg["lr"]}`,
+- **Model**: PF-net (`pfnets.localization`), {variant}, sensor `{sensor}`, map mode
+  `{model["map_mode"]}`, {params / 1e6:.2f} M parameters, float32 weights.
+- **Data**: the `small` preset's training split (`pfnets data generate --preset small
+  --seed 0`, generator {GENERATION}): 4,000 training trajectories of 24 steps in 200
+  procedurally generated houses.
+- **Training config** (whole, in `results/{name}/train.json`): `lr={cfg["lr"]}`,
   `epochs={cfg["epochs"]}`, `lr_decay_epochs={cfg["lr_decay_epochs"]}`, batch
   {cfg["batch_size"]}, K = {cfg["particles"]}, {cfg["bptt_steps"]}-step BPTT, objectives
   `{", ".join(cfg["objectives"])}` (beta {cfg["beta"]}), L2 {cfg["l2"]}, no resampling.
 - **Training budget**: {history["optimizer_steps"]} optimizer steps ({history["epoch"]} full
   epochs + {history["batches_in_epoch"]} batches of the next), {history["elapsed_s"] / 60:.0f}
-  minutes on {machine["cpu"]} with 1 torch thread, the other core running a second
-  training. {valid}. The learning curve is `results/{name}/learning_curve.png`
+  minutes on {machine["cpu"]} ({machine.get("torch_threads", "?")} torch threads).
+  {valid}. The learning curve is `results/{name}/learning_curve.png`
   (per-batch log in `results/{name}/train.json`).
 - **Test metrics** (`python scripts/ship_model.py {name} RUN DATA`, which runs
   `pfnets evaluate`), on trajectories evenly spread over the `small` test split (47
-  unseen houses, generator gen2), beside Odometry-NF on the same trajectories and
+  unseen houses, generator {GENERATION}), beside Odometry-NF on the same trajectories and
   initial particles:
 
 {header}

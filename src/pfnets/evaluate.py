@@ -59,7 +59,7 @@ __all__ = [
 ]
 
 #: Names usable wherever a model path is.
-SHIPPED_MODELS: tuple[str, ...] = ("rgb", "depth")
+SHIPPED_MODELS: tuple[str, ...] = ("rgb", "depth", "fast-depth")
 
 
 @dataclass(frozen=True)

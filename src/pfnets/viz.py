@@ -219,18 +219,24 @@ def animate_localization(example: dict, path: str | Path, fps: int = 8, every: i
     return path
 
 
-def plot_learning_curve(rows: list[dict], path: str | Path, title: str = "") -> Path:
+def plot_learning_curve(
+    rows: list[dict],
+    path: str | Path,
+    title: str = "",
+    loss_label: str = "loss (eq. 9)",
+    batch_label: str = "training batch (24 trajectories, 6 BPTT segments)",
+) -> Path:
     """Training loss and RMSE per batch (``log.csv`` rows of ``pfnets train``), with a
     moving average over 10 batches."""
     loss = np.array([r["loss"] for r in rows], dtype=float)
     rmse = np.array([r["rmse_cm"] for r in rows], dtype=float)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-    for ax, values, label in ((axes[0], loss, "loss (eq. 9)"), (axes[1], rmse, "RMSE (cm)")):
+    for ax, values, label in ((axes[0], loss, loss_label), (axes[1], rmse, "RMSE (cm)")):
         ax.plot(values, ".", color="0.6", ms=3, label="per batch")
         if len(values) >= 10:
             smooth = np.convolve(values, np.ones(10) / 10, mode="valid")
             ax.plot(np.arange(9, len(values)), smooth, "b-", label="mean of 10")
-        ax.set_xlabel("training batch (24 trajectories, 6 BPTT segments)")
+        ax.set_xlabel(batch_label)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend()
