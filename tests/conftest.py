@@ -69,3 +69,22 @@ def tiny_dataset(tmp_path_factory) -> Path:
 def make_room():
     """The :func:`box_room` factory, for tests that need another size."""
     return box_room
+
+
+@pytest.fixture(scope="session")
+def train_data(tmp_path_factory) -> Path:
+    """Two houses, 8 depth trajectories of 8 steps each (train = valid = test houses);
+    shared by the training tests of the paper's and the fast recipe."""
+    from pfnets.data.config import SplitConfig, preset
+    from pfnets.data.generate import generate_dataset
+
+    root = tmp_path_factory.mktemp("train-data")
+    config = replace(
+        preset("tiny"),
+        sensors=("depth",),
+        train=SplitConfig(2, 8, 8),
+        valid=SplitConfig(1, 4, 8),
+        test=SplitConfig(1, 2, 8),
+    )
+    generate_dataset(root, config, seed=21, progress=False)
+    return root

@@ -9,9 +9,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from pfnets.data.config import SplitConfig, preset
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.data.generate import generate_dataset
 from pfnets.evaluate import evaluate, task_config
 from pfnets.localization import PFNetConfig, build_pfnet
 from pfnets.localization.model import MapBatch
@@ -22,21 +20,6 @@ from pfnets.training.objectives import nce_candidates, nce_loss
 
 FAST = PFNetConfig(sensor="depth", map_features="global", orientation_bins=4,
                    observation_width=0.25)  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    """Two houses, 8 depth trajectories of 8 steps each per split."""
-    root = tmp_path_factory.mktemp("fast-data")
-    config = replace(
-        preset("tiny"),
-        sensors=("depth",),
-        train=SplitConfig(2, 8, 8),
-        valid=SplitConfig(1, 4, 8),
-        test=SplitConfig(1, 2, 8),
-    )
-    generate_dataset(root, config, seed=21, progress=False)
-    return root
 
 
 def config(root, **changes) -> TrainConfig:
@@ -71,8 +54,8 @@ def test_nce_candidates_and_loss() -> None:
     assert float(nce_loss(torch.tensor([[50.0, 0, 0, 0]]))) < 1e-6
 
 
-def test_obs_nce_gradients_reach_the_observation_model_only(data) -> None:
-    ds = TrajectoryDataset(data, "train", sensors=("depth",))
+def test_obs_nce_gradients_reach_the_observation_model_only(train_data) -> None:
+    ds = TrajectoryDataset(train_data, "train", sensors=("depth",))
     batch = collate_trajectories([ds[i] for i in range(4)])
     torch.manual_seed(0)
     net = build_pfnet(replace(FAST, learn_sigmas=True, sigma_t=0.05, sigma_r=0.05))
@@ -83,7 +66,7 @@ def test_obs_nce_gradients_reach_the_observation_model_only(data) -> None:
         loss.backward()
         grads.update({n: p.grad for n, p in net.named_parameters()})
 
-    run_batch(net, batch, config(data, bptt_steps=4), seeded_generator("cpu", 1), step=step)
+    run_batch(net, batch, config(train_data, bptt_steps=4), seeded_generator("cpu", 1), step=step)
     assert grads["transition.raw_sigmas"] is None  # the motion model plays no part
     observation = [n for n in grads if n.startswith("observation.")]
     assert len(observation) > 10
@@ -92,10 +75,10 @@ def test_obs_nce_gradients_reach_the_observation_model_only(data) -> None:
 
 
 @pytest.mark.parametrize("model", [FAST, PFNetConfig(sensor="depth")], ids=["fast", "faithful"])
-def test_obs_nce_alone_lowers_its_loss(data, model) -> None:
+def test_obs_nce_alone_lowers_its_loss(train_data, model) -> None:
     """Twelve updates on one batch of 4 trajectories x 4 steps: the loss falls from
     about log(17) = 2.83 (chance among 17 poses) by 15 % or more (22 % measured)."""
-    ds = TrajectoryDataset(data, "train", sensors=("depth",), segment_length=4)
+    ds = TrajectoryDataset(train_data, "train", sensors=("depth",), segment_length=4)
     batch = collate_trajectories([ds[i] for i in range(4)])
     torch.manual_seed(0)
     net = build_pfnet(model)
@@ -106,7 +89,7 @@ def test_obs_nce_alone_lowers_its_loss(data, model) -> None:
         loss.backward()
         opt.step()
 
-    cfg = config(data, model=model, bptt_steps=4)
+    cfg = config(train_data, model=model, bptt_steps=4)
     losses = [run_batch(net, batch, cfg, seeded_generator("cpu", 1), step=step)["loss"]
               for _ in range(12)]  # fmt: skip
     assert losses[0] == pytest.approx(math.log(17), abs=0.5)
@@ -127,15 +110,15 @@ def test_house_grouped_batches() -> None:
         TrainConfig(batch_size=8, house_group=3)
 
 
-def test_fast_recipe_beats_odometry_on_its_training_data(data, tmp_path) -> None:
+def test_fast_recipe_beats_odometry_on_its_training_data(train_data, tmp_path) -> None:
     """The shipped fast recipe's objectives (paper loss + obs_nce, one segment per
     trajectory, house-grouped batches) at tiny scale."""
-    run = config(data, objectives=("pose_mse", "obs_nce"), house_group=4, epochs=8, lr=3e-3)
+    run = config(train_data, objectives=("pose_mse", "obs_nce"), house_group=4, epochs=8, lr=3e-3)
     summary = train(run, tmp_path / "run", progress=False)
     assert summary["finished"]
     m = evaluate(
         tmp_path / "run" / "model.pt",
-        data,
+        train_data,
         task_config("tracking", particles=30, steps=8, split="train"),
         progress=False,
     )

@@ -7,26 +7,9 @@ from dataclasses import replace
 import pytest
 import torch
 
-from pfnets.data.config import SplitConfig, preset
-from pfnets.data.generate import generate_dataset
 from pfnets.evaluate import evaluate, task_config
 from pfnets.localization import PFNetConfig, load_model, save_model, shifted_controls
 from pfnets.training import TrainConfig, train
-
-
-@pytest.fixture(scope="module")
-def train_data(tmp_path_factory):
-    """Two houses, 8 depth trajectories of 8 steps each (train = valid = test houses)."""
-    root = tmp_path_factory.mktemp("train-data")
-    config = replace(
-        preset("tiny"),
-        sensors=("depth",),
-        train=SplitConfig(2, 8, 8),
-        valid=SplitConfig(1, 4, 8),
-        test=SplitConfig(1, 2, 8),
-    )
-    generate_dataset(root, config, seed=21, progress=False)
-    return root
 
 
 def tiny_config(root, **changes) -> TrainConfig:

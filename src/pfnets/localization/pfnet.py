@@ -481,6 +481,13 @@ class PFNetObservation(nn.Module):
             local_maps = as_channels_last(local_maps)
         return self.map_branch(local_maps)
 
+    def _pointwise_halves(self, observation_features: Tensor) -> tuple[Tensor, Tensor]:
+        """The global variant's joint layer split by input: its map half (196, 8, 16) and
+        its observation half plus bias, once per element, (196, B, 16)."""
+        weight = self.joint1.weight.reshape(_FEATURES * _FEATURES, 24, 16)
+        obs_cols = observation_features.flatten(2).permute(2, 0, 1)  # (196, B, 16)
+        return weight[:, :8], torch.baddbmm(self.joint1.bias[:, None, :], obs_cols, weight[:, 8:])
+
     def fused_joint(
         self, volume: FeatureVolume, states: Tensor, observation_features: Tensor
     ) -> Tensor:
@@ -490,9 +497,7 @@ class PFNetObservation(nn.Module):
         from pfnets.localization.map_features import _RING
 
         batch = states.shape[0]
-        weight = self.joint1.weight.reshape(_FEATURES * _FEATURES, 24, 16)
-        obs_cols = observation_features.flatten(2).permute(2, 0, 1)  # (196, B, 16)
-        obs_half = torch.baddbmm(self.joint1.bias[:, None, :], obs_cols, weight[:, 8:])
+        map_weight, obs_half = self._pointwise_halves(observation_features)
         rows = volume.index if volume.index is not None else torch.arange(batch)
         out = fast_log_likelihood(
             volume.channels_last(),
@@ -500,7 +505,7 @@ class PFNetObservation(nn.Module):
             rows.numpy().astype(np.int64),
             states.float().contiguous().numpy(),
             obs_half.transpose(0, 1).float().contiguous().numpy(),
-            weight[:, :8].float().contiguous().numpy(),
+            map_weight.float().contiguous().numpy(),
             self.dense.weight.reshape(6, 6, 16).float().contiguous().numpy(),
             float(self.dense.bias),
             float(volume.cell),
@@ -551,32 +556,7 @@ class PFNetObservation(nn.Module):
         particle then stay in cache instead of streaming through memory, and the
         result does not depend on the block size (each particle is independent).
         """
-        return self._joint(local_maps, observation_features, self.map_features)
-
-    def joint_features(self, map_features: Tensor, observation_features: Tensor) -> Tensor:
-        """The global variant's joint part: map features (B*K, 8, 14, 14) sampled from a
-        feature volume, observation features (B, 16, 14, 14) -> (B, K).
-
-        ``relu(W_p [m_p; o_p] + b_p)`` at each of the 196 positions p, max-pool 3/2,
-        dense. The observation half ``W_p^o o_p + b_p`` is computed once per batch
-        element; per particle only the 8 map channels are multiplied.
-        """
         batch = observation_features.shape[0]
-        total = map_features.shape[0]
-        particles = total // batch
-        weight = self.joint1.weight.reshape(_FEATURES * _FEATURES, 24, 16)
-        obs_cols = observation_features.flatten(2).permute(2, 0, 1)  # (196, B, 16)
-        obs_half = torch.baddbmm(self.joint1.bias[:, None, :], obs_cols, weight[:, 8:])
-        obs_half = obs_half.repeat_interleave(particles, 1)  # (196, B*K, 16)
-        cols = map_features.flatten(2).permute(2, 0, 1)  # (196, B*K, 8)
-        out = torch.baddbmm(obs_half, cols, weight[:, :8]).relu_()
-        out = out.view(_FEATURES, _FEATURES, total, 16).permute(2, 3, 0, 1)
-        pooled = F.max_pool2d(out, 3, 2)  # 'valid': (B*K, 16, 6, 6)
-        return self.dense(pooled.permute(0, 2, 3, 1).reshape(total, -1)).view(batch, particles)
-
-    def _joint(self, per_particle: Tensor, observation_features: Tensor, features: Any) -> Tensor:
-        batch = observation_features.shape[0]
-        local_maps = per_particle
         total = local_maps.shape[0]
         particles = total // batch
         obs_half = self.observation_half(observation_features)  # (P, B, 16)
@@ -600,6 +580,25 @@ class PFNetObservation(nn.Module):
                 for i in range(0, total, chunk)
             ]
         return (out[0] if len(out) == 1 else torch.cat(out)).view(batch, particles)
+
+    def joint_features(self, map_features: Tensor, observation_features: Tensor) -> Tensor:
+        """The global variant's joint part: map features (B*K, 8, 14, 14) sampled from a
+        feature volume, observation features (B, 16, 14, 14) -> (B, K).
+
+        ``relu(W_p [m_p; o_p] + b_p)`` at each of the 196 positions p, max-pool 3/2,
+        dense. The observation half ``W_p^o o_p + b_p`` is computed once per batch
+        element; per particle only the 8 map channels are multiplied.
+        """
+        batch = observation_features.shape[0]
+        total = map_features.shape[0]
+        particles = total // batch
+        map_weight, obs_half = self._pointwise_halves(observation_features)
+        obs_half = obs_half.repeat_interleave(particles, 1)  # (196, B*K, 16)
+        cols = map_features.flatten(2).permute(2, 0, 1)  # (196, B*K, 8)
+        out = torch.baddbmm(obs_half, cols, map_weight).relu_()
+        out = out.view(_FEATURES, _FEATURES, total, 16).permute(2, 3, 0, 1)
+        pooled = F.max_pool2d(out, 3, 2)  # 'valid': (B*K, 16, 6, 6)
+        return self.dense(pooled.permute(0, 2, 3, 1).reshape(total, -1)).view(batch, particles)
 
     # -------------------------------------------------------------------------- forward
     def forward(
