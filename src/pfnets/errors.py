@@ -8,7 +8,14 @@ catch ``ValueError`` keep working.
 
 from __future__ import annotations
 
-__all__ = ["PfnetsError", "ConfigError", "DatasetError", "ModelFileError"]
+__all__ = [
+    "PfnetsError",
+    "ConfigError",
+    "DatasetError",
+    "ModelFileError",
+    "MapFileError",
+    "LogFileError",
+]
 
 
 class PfnetsError(ValueError):
@@ -25,3 +32,12 @@ class DatasetError(PfnetsError):
 
 class ModelFileError(PfnetsError):
     """A model file that is missing, foreign, of an unknown kind or version; names the file."""
+
+
+class MapFileError(PfnetsError):
+    """A map file (ROS map_server YAML or its image) that is missing or malformed; names
+    the file (and the YAML field or the line)."""
+
+
+class LogFileError(PfnetsError):
+    """A robot log (CARMEN) that is missing or malformed; names the file and the line."""

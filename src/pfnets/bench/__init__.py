@@ -6,7 +6,9 @@ Modules (outside the model packages, which they only call):
 :mod:`~pfnets.bench.generation` (dataset generation),
 :mod:`~pfnets.bench.filtering` (resampling and filter steps at K = 100,000),
 :mod:`~pfnets.bench.classical` (``beam_evals_per_s``, ``likelihood_field_evals_per_s``:
-particles x beams per second of the classical observation models), and
+particles x beams per second of the classical observation models),
+:mod:`~pfnets.bench.realworld` (``localizer_ms_per_update`` by model, log and K, and
+``localize_ms_per_scan``, on the shipped Radish laser logs), and
 :mod:`~pfnets.bench.pfnet`, PF-net's speed: ``ms_per_particle_step`` keyed by K
 (RGB, one observation update plus transition) and ``train_iteration_s`` (the
 real training step of ``pfnets train``: batch 24, K = 30, one 4-step BPTT
@@ -19,7 +21,7 @@ from pfnets.bench.common import machine_info, time_call
 
 __all__ = ["machine_info", "time_call", "run_bench", "BENCHMARKS"]
 
-BENCHMARKS: tuple[str, ...] = ("pfnet", "classical", "generation", "filtering")
+BENCHMARKS: tuple[str, ...] = ("pfnet", "classical", "generation", "filtering", "realworld")
 
 
 def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
@@ -52,6 +54,13 @@ def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
         from pfnets.bench.generation import bench_generation
 
         out["generation"] = bench_generation(houses=2 if quick else 4)
+    if "realworld" in names:
+        from pfnets.bench.realworld import bench_realworld
+
+        result = bench_realworld(scans=60 if quick else 200)
+        out["localizer_ms_per_update"] = result["localizer_ms_per_update"]
+        out["localize_ms_per_scan"] = result["localize_ms_per_scan"]
+        out["realworld"] = result
     if "filtering" in names:
         from pfnets.bench.filtering import run_benchmarks
 

@@ -248,20 +248,26 @@ class ScanObservation(nn.Module):
         check_shape("states", states, (self.batch_size, None, 3), "(B, K, 3)")
         check_shape(f"{c.sensor} scans", scans, (self.batch_size, c.beams), "(B, beams)")
         pose = states.detach().cpu().float().numpy()
-        ranges = np.ascontiguousarray(scans.detach().cpu().float().numpy()[:, :: c.beam_step])
+        ranges = scans.detach().cpu().float().numpy()
         out = np.empty(pose.shape[:2], np.float32)
-        combine = 0 if c.combine == "product" else 1
-        g = self.grids
         for b in range(self.batch_size):  # one map per batch element: a compiled call each
-            args = (g.origin[b, 0], g.origin[b, 1], g.resolution[b], np.ascontiguousarray(pose[b]),
-                    self.cos_b, self.sin_b, ranges[b], c.max_range)  # fmt: skip
-            if self.model == "beam":
-                kernels.beam_log_likelihood(g.dist[b], *args, c.z_hit, c.z_short, c.z_max,
-                                            c.z_rand, c.sigma_hit, c.lambda_short, combine,
-                                            out[b])  # fmt: skip
-            else:
-                kernels.field_log_likelihood(g.field[b], *args, g.outside, combine, out[b])
+            self.score(b, np.ascontiguousarray(pose[b]), ranges[b], out[b])
         return torch.from_numpy(out).to(states.device, states.dtype)
+
+    def score(self, b: int, states: np.ndarray, scan: np.ndarray, out: np.ndarray) -> None:
+        """NumPy form for one map: ``states`` (K, 3) float32 contiguous on map ``b``, the
+        full ``scan`` (beams,) metres -> log-likelihoods into ``out`` (K,) float32."""
+        c, g = self.config, self.grids
+        ranges = np.ascontiguousarray(scan[:: c.beam_step], dtype=np.float32)
+        combine = 0 if c.combine == "product" else 1
+        args = (g.origin[b, 0], g.origin[b, 1], g.resolution[b], states, self.cos_b, self.sin_b,
+                ranges, c.max_range)  # fmt: skip
+        if self.model == "beam":
+            kernels.beam_log_likelihood(g.dist[b], *args, c.z_hit, c.z_short, c.z_max,
+                                        c.z_rand, c.sigma_hit, c.lambda_short, combine,
+                                        out)  # fmt: skip
+        else:
+            kernels.field_log_likelihood(g.field[b], *args, g.outside, combine, out)
 
 
 class AMCLOdometryMotion(nn.Module):

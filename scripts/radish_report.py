@@ -1,0 +1,87 @@
+"""Localize on the two real Radish laser logs shipped in ``examples/radish`` and write the
+report: ``results/radish/`` (one JSON + PNG per run, ``summary.json``, ``README.md``).
+
+For each log (ACES building, MIT CSAIL) the map is built from its even scans (as
+``pfnets map build``; the shipped ``examples/radish/*.yaml`` are these maps) and each
+classical filter (likelihood field, beam model) runs from the raw odometry and the
+scans, scored against the log's corrected poses on the odd scans:
+
+- tracking: K = 2,000 from a Gaussian around the first scan's pose (seed 0);
+- global: K = 20,000 uniform over the map's free space, seeds 0-4 (the likelihood
+  field) and 0-2 (the beam model, 6x slower): whether it converges depends on the
+  draw in the ACES building, whose four blocks look alike.
+
+    python scripts/radish_report.py [--out results/radish] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from pfnets.atomic import atomic_write_text
+from pfnets.io import read_carmen, read_ros_map
+from pfnets.localize import LocalizeConfig, localize_log, write_outputs
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "radish"
+LOGS = {"aces": "ACES building (UT Austin)", "csail": "MIT CSAIL building"}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="results/radish")
+    parser.add_argument("--quick", action="store_true", help="tracking runs only")
+    args = parser.parse_args()
+    out = Path(args.out)
+    runs = [("likelihood-field", "tracking", 0), ("beam", "tracking", 0)]
+    if not args.quick:
+        runs += [("likelihood-field", "global", s) for s in range(5)]
+        runs += [("beam", "global", s) for s in range(3)]
+    summary: list[dict] = []
+    for name in LOGS:
+        log = read_carmen(EXAMPLES / f"{name}-corrected.log.gz")
+        grid = read_ros_map(EXAMPLES / f"{name}.yaml")
+        for model, init, seed in runs:
+            config = LocalizeConfig(model=model, init=init, seed=seed)
+            result = localize_log(log, grid, config)
+            m = result.metrics
+            stem = f"{name}-{model}-{init}-seed{seed}"
+            if seed == 0:  # the trajectory and plot of one run each; the metrics of all
+                write_outputs(result, grid, out, stem)
+            else:
+                atomic_write_text(out / f"{stem}.json", json.dumps(m, indent=2) + "\n")
+            row = {"log": name, "model": model, "init": init, "seed": seed}
+            row["particles"] = m["particles"]
+            row |= {key: m.get(key) for key in (
+                "mean_error_m", "p95_error_m", "converged_at_scan", "first_under_radius_at_scan",
+                "share_under_radius_after", "ms_per_scan", "scans", "odometry_mean_error_m",
+            )}  # fmt: skip
+            summary.append(row)
+            print(json.dumps(row), flush=True)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    lines = [
+        "# Classical MCL on the Radish laser logs",
+        "",
+        "Maps from the even scans (`pfnets map build`), errors on the odd scans against the",
+        "logs' corrected poses; raw odometry; 60 of the scans' beams. Made by",
+        "`python scripts/radish_report.py`.",
+        "",
+        "Global runs: errors from convergence on (all odd scans when it never converges).",
+        "",
+        "| log | filter | init | seed | K | mean error (m) | p95 error (m) | converged at scan "
+        "| ms per scan | raw odometry mean error (m) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary:
+        conv = "never" if r["converged_at_scan"] is None else str(r["converged_at_scan"])
+        lines.append(
+            f"| {LOGS[r['log']]} | {r['model']} | {r['init']} | {r['seed']} | {r['particles']:,} | "
+            f"{r['mean_error_m']:.3f} | {r['p95_error_m']:.3f} | {conv} | "
+            f"{r['ms_per_scan']:.2f} | {r['odometry_mean_error_m']:.1f} |"
+        )
+    atomic_write_text(out / "README.md", "\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

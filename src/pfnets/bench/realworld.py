@@ -1,0 +1,63 @@
+"""Timings on the real laser logs shipped in the repository (``examples/radish``).
+
+- ``localizer_ms_per_update``: one :meth:`~pfnets.online.Localizer.update` (motion,
+  scan, belief summary, resampling when due) keyed by model and K (1,000 and
+  10,000), median over the log's scans, tracking from the first scan's pose;
+- ``localize_ms_per_scan``: what ``pfnets localize`` reports (mean per scan) for each
+  log with its defaults (tracking, K = 2,000, 60 beams), with its accuracy beside.
+
+The maps are built from the logs' even scans as ``pfnets map build`` does. Reported,
+never asserted.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["bench_realworld", "EXAMPLES"]
+
+#: The repository's example logs and maps (a checkout's, not an installed wheel's).
+EXAMPLES = Path(__file__).resolve().parents[3] / "examples" / "radish"
+
+
+def bench_realworld(ks: tuple[int, ...] = (1000, 10000), scans: int = 200) -> dict[str, Any]:
+    """The figures above, on the ACES and MIT CSAIL logs (``scans`` updates per K)."""
+    from pfnets.errors import PfnetsError
+    from pfnets.io import read_carmen
+    from pfnets.localize import LocalizeConfig, localize_log, localize_model, scan_ranges
+    from pfnets.mapping import build_map
+    from pfnets.online import Localizer
+
+    names = ("aces", "csail")
+    if not all((EXAMPLES / f"{n}-corrected.log.gz").is_file() for n in names):
+        raise PfnetsError(f"{EXAMPLES}: the Radish example logs are missing (run from a checkout)")
+    out: dict[str, Any] = {"localizer_ms_per_update": {}, "localize": {}}
+    for name in names:
+        log = read_carmen(EXAMPLES / f"{name}-corrected.log.gz")
+        grid = build_map(log)
+        ranges = scan_ranges(log, LocalizeConfig())
+        motions = log.motions()
+        for kind in ("likelihood-field", "beam"):
+            model = localize_model(LocalizeConfig(model=kind), log, ranges.shape[1])
+            per_k = out["localizer_ms_per_update"].setdefault(kind, {}).setdefault(name, {})
+            for k in ks:
+                loc = Localizer(model, grid, particles=k)
+                loc.initialize(log.scans[0].pose, (0.1, 0.1, 0.05))
+                times = [
+                    loc.update(motions[t] if t else None, ranges[t]).seconds
+                    for t in range(min(scans, len(ranges)))
+                ]
+                per_k[str(k)] = round(float(np.median(times[1:]) * 1e3), 3)
+            m = localize_log(log, grid, LocalizeConfig(model=kind), progress=False).metrics
+            out["localize"].setdefault(kind, {})[name] = {
+                key: (round(m[key], 4) if isinstance(m[key], float) else m[key])
+                for key in ("ms_per_scan", "mean_error_m", "p95_error_m", "converged_at_scan")
+            }
+    out["localize_ms_per_scan"] = {
+        kind: {n: v["ms_per_scan"] for n, v in logs.items()}
+        for kind, logs in out["localize"].items()
+    }
+    return out

@@ -1,0 +1,408 @@
+"""Localize along a recorded robot log on a map: ``pfnets localize``.
+
+:func:`localize_log` runs a :class:`~pfnets.online.Localizer` over a CARMEN log:
+the log's raw odometry (:meth:`~pfnets.io.carmen.CarmenLog.motions`) moves the
+particles, every scan weighs them. The filter is one of the classical ones
+(``beam``, ``likelihood-field``) set up for the log's scan layout, or a trained
+model file. Where the log carries corrected poses (a SLAM result, as the Radish
+logs), the estimate is scored against them:
+
+- ``mean_error_m``, ``p95_error_m``: position error over the odd-numbered scans (a
+  map built by ``pfnets map build`` uses the even-numbered ones, so the scored
+  scans are not the ones the map was made of); with a global initial belief, from
+  ``converged_at_scan`` on;
+- ``converged_at_scan``: the first scan from which the error stays under
+  ``converge_radius`` to the end of the log (None if it never does);
+  ``first_under_radius_at_scan`` the first scan under it and
+  ``share_under_radius_after`` the share of the scans from there on that are (a
+  short excursion later on does not hide that the pose was found);
+- ``ms_per_scan``: mean wall time of one update (motion, scan, resampling).
+
+:func:`write_outputs` writes the trajectory (CSV), a plot over the map (PNG) and the
+report (JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from pfnets.atomic import atomic_path, atomic_write_csv, atomic_write_text
+from pfnets.errors import ConfigError, LogFileError
+from pfnets.io.carmen import CarmenLog
+from pfnets.io.rosmap import OccupancyMap
+from pfnets.localization.classical import CLASSICAL_KINDS
+from pfnets.localization.model import LocalizationModel
+from pfnets.online import Localizer
+
+__all__ = [
+    "LocalizeConfig",
+    "LocalizeResult",
+    "localize_log",
+    "localize_model",
+    "scan_ranges",
+    "scan_layout",
+    "write_outputs",
+]
+
+
+#: A LIDAR PF-net's scan layout and map resolution (the simulator's: 54 beams, 2 cm).
+SIM_LIDAR_BEAMS = 54
+SIM_MAP_RESOLUTION = 0.02
+#: A learned model's motion noise per scan (sigma_t m, sigma_r rad).
+LEARNED_NOISE = (0.1, math.radians(5.0))
+
+#: metres: a global run narrows its likelihood (sigma_hit 0.3 -> 0.1) once the belief's
+#: position spread sqrt(var_x + var_y) falls under this.
+NARROW_SPREAD = 0.5
+
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    """How :func:`localize_log` filters a log.
+
+    Attributes:
+        model: ``beam``, ``likelihood-field`` or a model file's path.
+        init: ``tracking`` (a Gaussian around the first scan's pose with
+            ``init_std``) or ``global`` (uniform over the map's free space).
+        particles: K (None: 2,000 for tracking, 20,000 for global).
+        beams: use about this many of the scan's beams, evenly spaced.
+        max_range: readings at or past this (metres) count as "no return".
+        sigma_hit: the classical models' hit noise, metres (None: 0.1 for tracking;
+            for global 0.3 until the belief's position spread falls under
+            ``NARROW_SPREAD``, then 0.1: a likelihood that broad keeps the few
+            particles near the true pose of a 20,000-particle uniform belief alive
+            through the first scans, where 0.1 m collapses the belief onto a wrong
+            place, and the narrow one tracks more closely once the pose is found).
+        alphas: the odometry noise (AMCL's alpha1..alpha4).
+        init_std: tracking's initial spread (m, m, rad).
+        resample_ess: resample when ESS < this x K.
+        converge_radius: metres, for ``converged_at_scan``.
+        score: the scans scored: ``odd`` (default), ``even`` or ``all``.
+        seed: seeds every draw.
+        overrides: further ``key=value`` settings of the classical model
+            (:class:`~pfnets.localization.classical.ClassicalConfig`), e.g. ``z_rand=0.1``.
+    """
+
+    model: str = "likelihood-field"
+    init: str = "tracking"
+    particles: int | None = None
+    beams: int = 60
+    max_range: float = 30.0
+    sigma_hit: float | None = None
+    alphas: tuple[float, float, float, float] = (0.02, 0.01, 0.02, 0.01)
+    init_std: tuple[float, float, float] = (0.1, 0.1, 0.05)
+    resample_ess: float = 0.5
+    converge_radius: float = 0.5
+    score: str = "odd"
+    seed: int = 0
+    overrides: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.init not in ("tracking", "global"):
+            raise ConfigError(f"init: expected tracking or global, got {self.init!r}")
+        if self.score not in ("odd", "even", "all"):
+            raise ConfigError(f"score: expected odd, even or all, got {self.score!r}")
+        if self.particles is not None and self.particles < 1:
+            raise ConfigError(f"particles: expected >= 1, got {self.particles}")
+        if (
+            self.beams < 1
+            or not self.max_range > 0
+            or (self.sigma_hit is not None and not self.sigma_hit > 0)
+        ):
+            raise ConfigError(
+                f"beams, max_range, sigma_hit: expected >= 1, > 0, > 0, got {self.beams}, "
+                f"{self.max_range}, {self.sigma_hit}"
+            )
+
+    @property
+    def particle_count(self) -> int:
+        """K for this run."""
+        if self.particles is not None:
+            return self.particles
+        return 2000 if self.init == "tracking" else 20000
+
+    @property
+    def hit_sigma(self) -> float:
+        """sigma_hit for this run, metres."""
+        if self.sigma_hit is not None:
+            return self.sigma_hit
+        return 0.1 if self.init == "tracking" else 0.3
+
+
+@dataclass
+class LocalizeResult:
+    """What :func:`localize_log` measured; arrays over the log's N scans."""
+
+    estimates: np.ndarray  # (N, 3)
+    covariances: np.ndarray  # (N, 3, 3)
+    ess: np.ndarray  # (N,)
+    seconds: np.ndarray  # (N,) per update
+    odometry: np.ndarray  # (N, 3) raw dead reckoning
+    truth: np.ndarray | None  # (N, 3) corrected poses, if the log has them
+    timestamps: np.ndarray  # (N,)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def scan_layout(log: CarmenLog) -> tuple[float, bool]:
+    """(fov_deg, reversed) that make the classical filters' beam layout
+    (:func:`~pfnets.geometry.scan_angles`: beam 0 leftmost, beams at sector centres)
+    coincide with the log's beam angles once each scan is reversed (CARMEN's beam 0
+    is the rightmost). Raises LogFileError for a layout that is not evenly spaced
+    and symmetric about the heading."""
+    angles = log.scans[0].angles
+    n = len(angles)
+    step = np.diff(angles)
+    if n < 2 or not np.allclose(step, step[0], atol=1e-6) or abs(angles[0] + angles[-1]) > 1e-6:
+        raise LogFileError(
+            f"{log.path}: scan angles must be evenly spaced and symmetric "
+            f"about ahead ({n} beams from {angles[0]:.4f} rad)"
+        )
+    span = float(angles[-1] - angles[0])
+    return math.degrees(span) * n / (n - 1), bool(step[0] > 0)
+
+
+def scan_ranges(log: CarmenLog, config: LocalizeConfig) -> np.ndarray:
+    """(N, n) float32 the log's scans as the filters read them: beam 0 leftmost
+    (:func:`scan_layout`), "no return" readings (the sensor's saturation value, the
+    log's largest reading, as in mapping) and readings past ``config.max_range`` set to
+    ``max_range``."""
+    ranges = log.ranges().astype(np.float32)
+    if scan_layout(log)[1]:
+        ranges = ranges[:, ::-1]
+    no_return = log.max_reading() - 1e-3
+    ranges = np.where(ranges >= no_return, np.float32(config.max_range), ranges)
+    return np.ascontiguousarray(np.minimum(ranges, np.float32(config.max_range)))
+
+
+def model_scans(ranges: np.ndarray, log: CarmenLog, model: LocalizationModel) -> np.ndarray:
+    """(N, n) the log's scans (:func:`scan_ranges`) as a LIDAR PF-net trained in simulation
+    reads them: resampled to its beam layout (the nearest real beam to each of its
+    ``SIM_LIDAR_BEAMS`` beams over its ``lidar_fov_deg``, beam 0 leftmost) and capped at
+    its ``lidar_max``. Classical filters read the scans as they are."""
+    from pfnets.geometry import scan_angles
+
+    if model.kind in CLASSICAL_KINDS:
+        return ranges
+    fov, _ = scan_layout(log)
+    real = scan_angles(ranges.shape[1], fov)  # descending, as the reversed scans
+    want = scan_angles(SIM_LIDAR_BEAMS, model.config.lidar_fov_deg)
+    nearest = np.abs(real[None, :] - want[:, None]).argmin(1)
+    return np.ascontiguousarray(np.minimum(ranges[:, nearest], model.config.lidar_max))
+
+
+def localize_model(config: LocalizeConfig, log: CarmenLog, n_beams: int) -> LocalizationModel:
+    """The model of ``config.model``: a classical filter set up for the log's scan layout
+    (``n_beams`` beams, every ``round(n_beams / config.beams)``-th used, AMCL's motion
+    with ``config.alphas``), or the model file loaded."""
+    from pfnets.evaluate import resolve_model
+    from pfnets.localization.classical import classical_model
+    from pfnets.localization.model import load_model
+
+    if config.model in CLASSICAL_KINDS:
+        fov, _ = scan_layout(log)
+        a1, a2, a3, a4 = config.alphas
+        return classical_model(
+            config.model,
+            config.overrides,
+            sensor="lidar",
+            beams=n_beams,
+            fov_deg=fov,
+            max_range=config.max_range,
+            beam_step=max(1, round(n_beams / config.beams)),
+            sigma_hit=config.hit_sigma,
+            motion="amcl",
+            alpha1=a1,
+            alpha2=a2,
+            alpha3=a3,
+            alpha4=a4,
+        )
+    model, _ = load_model(resolve_model(config.model))
+    if tuple(model.sensors) not in (("lidar",), ("lidar_w",)):
+        raise ConfigError(
+            f"model: {config.model} reads {list(model.sensors)}; a laser log needs a LIDAR "
+            f"model (sensor lidar or lidar_w), beam or likelihood-field"
+        )
+    return model
+
+
+def localize_log(
+    log: CarmenLog,
+    grid: OccupancyMap,
+    config: LocalizeConfig = LocalizeConfig(),  # noqa: B008 (immutable)
+    progress: bool = True,
+) -> LocalizeResult:
+    """Filter ``log`` on ``grid`` with ``config``; returns the estimates and metrics."""
+    if len(log.scans) < 2:
+        raise LogFileError(f"{log.path}: needs at least 2 scans, got {len(log.scans)}")
+    ranges = scan_ranges(log, config)
+    model = localize_model(config, log, ranges.shape[1])
+    learned = model.kind not in CLASSICAL_KINDS
+    if learned:  # a PF-net reads its own beam layout, on a map at its training resolution
+        ranges = model_scans(ranges, log, model)
+        grid = grid.resampled(SIM_MAP_RESOLUTION)
+    motions = log.motions()
+    truth = log.poses() if log.corrected else None
+    k = config.particle_count
+    loc = Localizer(
+        model,
+        grid,
+        particles=k,
+        # Per scan, not per simulated step: the logs' scans are ~0.75 m apart.
+        transition_noise=LEARNED_NOISE if learned else None,
+        resample_ess=config.resample_ess,
+        seed=config.seed,
+    )
+    if config.init == "tracking":
+        loc.initialize(log.scans[0].pose, config.init_std)
+    else:
+        loc.initialize_global()
+    n = len(log.scans)
+    est, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    ess, secs = np.zeros(n), np.zeros(n)
+    # The default global run narrows its likelihood once the belief has gathered.
+    narrow = config.init == "global" and config.sigma_hit is None
+    narrowed_at = None
+    for t in tqdm(range(n), desc=f"localize {log.path.name}", disable=not progress, leave=False):
+        reading = {model.sensors[0]: ranges[t]} if learned else ranges[t]
+        e = loc.update(motions[t] if t else None, reading)
+        est[t], cov[t], ess[t], secs[t] = e.pose, e.covariance, e.ess, e.seconds
+        if narrow and math.sqrt(e.covariance[0, 0] + e.covariance[1, 1]) < NARROW_SPREAD:
+            tracking = replace(config, init="tracking")
+            loc.set_model(localize_model(tracking, log, ranges.shape[1]))
+            narrow, narrowed_at = False, t
+    result = LocalizeResult(
+        est,
+        cov,
+        ess,
+        secs,
+        log.odometry_at_scans(),
+        truth,
+        np.array([s.timestamp for s in log.scans]),
+    )
+    result.metrics = _metrics(result, config, k, log)
+    if config.init == "global":
+        result.metrics["narrowed_at_scan"] = narrowed_at
+    return result
+
+
+def _metrics(r: LocalizeResult, config: LocalizeConfig, k: int, log: CarmenLog) -> dict:
+    n = len(r.estimates)
+    out: dict[str, Any] = {
+        "log": str(log.path),
+        "scans": n,
+        "model": config.model,
+        "init": config.init,
+        "particles": k,
+        "ms_per_scan": float(r.seconds.mean() * 1e3),
+        "ms_per_scan_median": float(np.median(r.seconds) * 1e3),
+        "skipped_lines": log.skipped_lines,
+        "config": asdict(config),
+    }
+    if r.truth is None:
+        out["note"] = "the log has no corrected poses: no error reported"
+        return out
+    error = np.hypot(*(r.estimates[:, :2] - r.truth[:, :2]).T)
+    heading = np.abs((r.estimates[:, 2] - r.truth[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+    odo_error = np.hypot(*(r.odometry[:, :2] - r.truth[:, :2]).T)
+    # The first scan from which the error stays within the radius to the end.
+    outside = np.nonzero(error >= config.converge_radius)[0]
+    converged = 0 if not len(outside) else (int(outside[-1]) + 1 if outside[-1] + 1 < n else None)
+    under = np.nonzero(error < config.converge_radius)[0]
+    first_under = int(under[0]) if len(under) else None
+    scored = np.zeros(n, bool)
+    first = {"odd": 1, "even": 0, "all": 0}[config.score]
+    scored[first :: 1 if config.score == "all" else 2] = True
+    if converged is not None and config.init == "global":  # tracking scores from the start
+        scored[:converged] = False
+    if not scored.any():  # never converged: score every chosen scan
+        scored[first :: 1 if config.score == "all" else 2] = True
+    since = " from convergence on" if converged and config.init == "global" else ""
+    out.update(
+        mean_error_m=float(error[scored].mean()),
+        p95_error_m=float(np.percentile(error[scored], 95)),
+        max_error_m=float(error[scored].max()),
+        mean_heading_error_deg=float(np.degrees(heading[scored].mean())),
+        converged_at_scan=converged,
+        first_under_radius_at_scan=first_under,
+        share_under_radius_after=(
+            None
+            if first_under is None
+            else float((error[first_under:] < config.converge_radius).mean())
+        ),
+        scored_scans=int(scored.sum()),
+        odometry_mean_error_m=float(odo_error.mean()),
+        odometry_final_error_m=float(odo_error[-1]),
+        note=(
+            f"errors against the log's corrected poses over the {config.score}-numbered "
+            f"scans{since} (a map from `pfnets map "
+            f"build` uses the even-numbered scans)"
+        ),
+    )
+    return out
+
+
+def write_outputs(
+    result: LocalizeResult, grid: OccupancyMap, out: str | Path, stem: str = "localize"
+) -> dict[str, Path]:
+    """Write ``<stem>.csv`` (one row per scan), ``<stem>.png`` (the map, the corrected
+    path, the odometry and the estimate) and ``<stem>.json`` (the metrics) into ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for t, (e, c) in enumerate(zip(result.estimates, result.covariances, strict=True)):
+        row: dict[str, Any] = {
+            "scan": t,
+            "timestamp": result.timestamps[t],
+            "x": e[0],
+            "y": e[1],
+            "theta": e[2],
+            "var_x": c[0, 0],
+            "var_y": c[1, 1],
+            "var_theta": c[2, 2],
+            "ess": result.ess[t],
+            "ms": result.seconds[t] * 1e3,
+        }
+        if result.truth is not None:
+            g = result.truth[t]
+            row.update(
+                truth_x=g[0],
+                truth_y=g[1],
+                truth_theta=g[2],
+                error_m=float(np.hypot(e[0] - g[0], e[1] - g[1])),
+            )
+        rows.append(row)
+    paths = {k: out / f"{stem}.{k}" for k in ("csv", "png", "json")}
+    atomic_write_csv(paths["csv"], rows)
+    fig, ax = plt.subplots(figsize=(8, 8))
+    shown = np.where(grid.walls, 1.0, np.where(grid.free, 0.0, 0.25))
+    ax.imshow(shown, origin="lower", extent=grid.extent, cmap="gray_r", vmin=0, vmax=1)
+    if result.truth is not None:
+        ax.plot(*result.truth[:, :2].T, color="tab:green", lw=1.2, label="corrected (truth)")
+    ax.plot(*result.odometry[:, :2].T, color="tab:orange", lw=0.8, label="raw odometry")
+    ax.plot(*result.estimates[:, :2].T, color="tab:blue", lw=0.8, ls="--", label="estimate")
+    m = result.metrics
+    title = f"{Path(m['log']).name}: {m['model']}, {m['init']}, K = {m['particles']}"
+    if "mean_error_m" in m:
+        title += f"\nmean error {m['mean_error_m']:.3f} m, p95 {m['p95_error_m']:.3f} m"
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_aspect("equal")
+    with atomic_path(paths["png"]) as tmp:
+        fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_text(paths["json"], json.dumps(m, indent=2) + "\n")
+    return paths

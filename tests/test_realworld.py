@@ -1,0 +1,534 @@
+"""ROS maps, CARMEN logs, mapping with known poses, the online Localizer and
+``pfnets localize`` / ``pfnets map build`` (on synthetic logs and the shipped Radish logs)."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pfnets.cli import main
+from pfnets.errors import LogFileError, MapFileError
+from pfnets.geometry import compose, relative
+from pfnets.io import OccupancyMap, read_carmen, read_ros_map, write_ros_map
+from pfnets.localization.classical import AMCLOdometryMotion, classical_model, kernels
+from pfnets.localize import LocalizeConfig, localize_log, write_outputs
+from pfnets.mapping import MappingConfig, build_map
+from pfnets.online import Localizer
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "radish"
+
+
+# ----------------------------------------------------------------- a synthetic world
+def _room() -> OccupancyMap:
+    """A 6 m x 4 m room (5 cm pixels) with an inner wall stub, origin (-1, -2)."""
+    occ = np.zeros((80, 120), np.int8)
+    occ[[0, -1], :] = 100
+    occ[:, [0, -1]] = 100
+    occ[40:80, 60] = 100  # a wall from the top down to the middle
+    occ[55:65, 85:95] = 100  # a pillar (x 3.25..3.75 m, y 0.75..1.25 m), off the path
+    return OccupancyMap(occ, 0.05, (-1.0, -2.0))
+
+
+def _cast(grid: OccupancyMap, pose: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
+    """Exact-enough ranges by marching 1 cm steps (test reference, not the library's caster)."""
+    out = np.full(len(angles), max_range)
+    steps = np.arange(0.0, max_range, 0.01)
+    for j, a in enumerate(angles):
+        x = pose[0] + steps * math.cos(pose[2] + a)
+        y = pose[1] + steps * math.sin(pose[2] + a)
+        u = np.floor((x - grid.origin[0]) / grid.resolution).astype(int)
+        v = np.floor((y - grid.origin[1]) / grid.resolution).astype(int)
+        inside = (u >= 0) & (v >= 0) & (u < grid.shape[1]) & (v < grid.shape[0])
+        hit = np.zeros(len(steps), bool)
+        hit[inside] = grid.walls[v[inside], u[inside]]
+        if hit.any():
+            out[j] = steps[np.argmax(hit)]
+    return out
+
+
+def _path(n: int) -> np.ndarray:
+    """(n, 3) a loop through the room's lower half and back."""
+    t = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    x = 1.2 + 1.2 * np.cos(t)
+    y = -1.0 + 0.5 * np.sin(t)
+    theta = np.arctan2(0.5 * np.cos(t), -1.2 * np.sin(t))
+    return np.stack([x, y, theta], 1)
+
+
+def _write_log(
+    path: Path,
+    grid: OccupancyMap,
+    n: int = 60,
+    corrected: bool = True,
+    beams: int = 61,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A CARMEN log of the robot driving ``_path`` in ``grid``: three ODOM lines per scan
+    (raw odometry with drift), FLASER lines at the true poses. ``corrected``: as a
+    SLAM-corrected log, the ODOM line after each scan re-anchors to its pose.
+    Returns (true poses (n, 3), raw odometry at the scans (n, 3))."""
+    rng = np.random.default_rng(seed)
+    truth = _path(n)
+    angles = np.linspace(-math.pi / 2, math.pi / 2, beams)
+    raw = np.zeros((n, 3))
+    raw[0] = truth[0]
+    lines = ["# a synthetic log", "PARAM robot_use_laser on nohost 0"]
+    # Logs start with odometry: a raw log's at the start, a corrected log's zeros (as
+    # the Radish logs: the first re-anchoring after scan 0 then is a jump too).
+    first = raw[0] if not corrected else np.zeros(3)
+    lines.append(f"ODOM {first[0]:.6f} {first[1]:.6f} {first[2]:.6f} 0 0 0 0 h 0")
+    anchor = truth[0].copy()
+    for t in range(n):
+        if t:
+            step = relative(truth[t - 1], truth[t])
+            drifted = step * np.array([1.03, 1.0, 1.0]) + np.array([0.0, 0.0, 0.01])
+            drifted += rng.normal(0, [0.005, 0.005, 0.003])
+            raw[t] = compose(raw[t - 1], drifted)
+            # Three ODOM lines along the step (the last one at the scan's time).
+            base = anchor if corrected else raw[t - 1]
+            for f in (1 / 3, 2 / 3, 1.0):
+                o = compose(base, drifted * f)
+                lines.append(f"ODOM {o[0]:.6f} {o[1]:.6f} {o[2]:.6f} 0 0 0 {t + f:.3f} h {t:.3f}")
+        ranges = _cast(grid, truth[t], angles, 8.0)
+        pose_fields = truth[t] if corrected else raw[t]
+        p = " ".join(f"{v:.6f}" for v in pose_fields)
+        lines.append(
+            f"FLASER {beams} {' '.join(f'{r:.3f}' for r in ranges)} {p} {p} {t + 1:.3f} h {t:.3f}"
+        )
+        if corrected:
+            anchor = truth[t]
+            lines.append(f"ODOM {p} 0 0 0 0 h 0")
+    path.write_text("\n".join(lines) + "\n")
+    return truth, raw
+
+
+# ------------------------------------------------------------------------ ROS maps
+def test_ros_map_round_trip_keeps_origin_rows_and_values(tmp_path):
+    grid = _room()
+    occ = grid.occupancy.copy()
+    occ[5, 5] = -1  # an unknown pixel
+    grid = OccupancyMap(occ, 0.05, (-1.0, -2.0))
+    for fmt in ("pgm", "png"):
+        image = write_ros_map(grid, tmp_path / f"room-{fmt}.yaml", image_format=fmt)
+        back = read_ros_map(tmp_path / f"room-{fmt}.yaml")
+        assert image.suffix == f".{fmt}"
+        assert back.origin == (-1.0, -2.0) and back.resolution == 0.05
+        np.testing.assert_array_equal(back.occupancy, occ)
+    # Row order: the image's first row is the map's top (largest y): the wall stub
+    # that rises from the top edge of the map is in the image's upper half.
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(tmp_path / "room-png.png"))
+    assert pixels[5, 60] == 0 and pixels[-6, 60] == 254  # occupied black, free 254
+    assert pixels[-6, 5] == 205  # unknown, map_saver's grey
+
+
+def test_ros_map_reads_negate_and_the_three_modes(tmp_path):
+    from PIL import Image
+
+    values = np.array([[0, 100, 200, 255]], np.uint8)  # top row = the map's row 0 here
+    Image.fromarray(values, mode="L").save(tmp_path / "m.pgm")
+    base = "image: m.pgm\nresolution: 0.1\norigin: [1.0, 2.0, 0.0]\noccupied_thresh: 0.65\n"
+    base += "free_thresh: 0.196\n"
+    cases = {
+        "negate: 0\nmode: trinary\n": [100, -1, -1, 0],  # p = 1, .61, .22, 0
+        "negate: 1\nmode: trinary\n": [0, -1, 100, 100],  # p = 0, .39, .78, 1
+        "negate: 0\n": [100, -1, -1, 0],  # trinary by default
+        "negate: 0\nmode: scale\n": [100, 90, 4, 0],  # 99 (p - free) / (occ - free)
+        "negate: 0\nmode: raw\n": [0, 100, -1, -1],  # v itself, > 100 unknown
+    }
+    for extra, want in cases.items():
+        (tmp_path / "m.yaml").write_text(base + extra)
+        got = read_ros_map(tmp_path / "m.yaml")
+        assert got.occupancy[0].tolist() == want, extra
+        assert got.origin == (1.0, 2.0)
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("image: m.pgm\n\tresolution: 0.1\n", "m.yaml:2: malformed YAML"),
+        ("image: m.pgm\nresolution: 0.1\n", "missing field(s) ['origin', 'negate'"),
+        (
+            "image: m.pgm\nresolution: -1\norigin: [0,0,0]\nnegate: 0\noccupied_thresh: 0.65\n"
+            "free_thresh: 0.2\n",
+            "field 'resolution'",
+        ),
+        (
+            "image: m.pgm\nresolution: 0.1\norigin: [0,0]\nnegate: 0\noccupied_thresh: 0.65\n"
+            "free_thresh: 0.2\n",
+            "field 'origin': expected [x, y, yaw]",
+        ),
+        (
+            "image: m.pgm\nresolution: 0.1\norigin: [0,0,0.5]\nnegate: 0\noccupied_thresh: 0.65\n"
+            "free_thresh: 0.2\n",
+            "rotated map",
+        ),
+        (
+            "image: m.pgm\nresolution: 0.1\norigin: [0,0,0]\nnegate: 2\noccupied_thresh: 0.65\n"
+            "free_thresh: 0.2\n",
+            "field 'negate'",
+        ),
+        (
+            "image: m.pgm\nresolution: 0.1\norigin: [0,0,0]\nnegate: 0\noccupied_thresh: 0.1\n"
+            "free_thresh: 0.2\n",
+            "free < occupied",
+        ),
+        (
+            "image: m.pgm\nresolution: 0.1\norigin: [0,0,0]\nnegate: 0\noccupied_thresh: 0.65\n"
+            "free_thresh: 0.2\nmode: fancy\n",
+            "field 'mode'",
+        ),
+        (
+            "image: none.pgm\nresolution: 0.1\norigin: [0,0,0]\nnegate: 0\noccupied_thresh: 0.65\n"
+            "free_thresh: 0.2\n",
+            "field 'image': no such file",
+        ),
+        (
+            "image: bad.pgm\nresolution: 0.1\norigin: [0,0,0]\nnegate: 0\noccupied_thresh: 0.65\n"
+            "free_thresh: 0.2\n",
+            "bad.pgm: not a readable PGM/PNG image",
+        ),
+        (
+            "image: m.pgm\nresolution: 0.1\norigin: [0,0,0]\nnegate: 0\noccupied_thresh: 0.65\n"
+            "free_thresh: 0.2\nsize: [5, 1]\n",
+            "field 'size' says [5, 1]",
+        ),
+        ("- just\n- a list\n", "expected a YAML mapping"),
+    ],
+)
+def test_bad_ros_maps_fail_in_one_line_naming_file_and_field(tmp_path, text, fragment):
+    from PIL import Image
+
+    Image.fromarray(np.zeros((1, 4), np.uint8), mode="L").save(tmp_path / "m.pgm")
+    (tmp_path / "bad.pgm").write_bytes(b"P5\n4 1\n255\n\x00")  # truncated pixel data
+    (tmp_path / "m.yaml").write_text(text)
+    with pytest.raises(MapFileError) as e:
+        read_ros_map(tmp_path / "m.yaml")
+    message = str(e.value)
+    assert fragment in message and "\n" not in message
+    assert "m.yaml" in message or "bad.pgm" in message
+
+
+# --------------------------------------------------------------------- CARMEN logs
+def test_carmen_reader_parses_fields_and_chains_raw_odometry(tmp_path):
+    grid = _room()
+    truth, raw = _write_log(tmp_path / "run.log", grid, n=20, corrected=True)
+    plain = read_carmen(tmp_path / "run.log")
+    # The same file gzipped reads the same.
+    (tmp_path / "run.log.gz").write_bytes(gzip.compress((tmp_path / "run.log").read_bytes()))
+    log = read_carmen(tmp_path / "run.log.gz")
+    assert len(log.scans) == len(plain.scans) == 20 and len(log.odometry) == 1 + 19 * 3 + 20
+    s = log.scans[3]
+    assert s.ranges.shape == (61,) and s.angles[0] == pytest.approx(-math.pi / 2)
+    assert s.angles[-1] == pytest.approx(math.pi / 2) and s.line > 0
+    np.testing.assert_allclose(s.pose, truth[3], atol=1e-5)
+    np.testing.assert_allclose(log.poses(), truth, atol=1e-5)
+    # Corrected: the re-anchoring ODOM lines are found and are not motion, so the
+    # chained odometry is the raw dead reckoning (which drifts), not the truth.
+    assert log.corrected and log.anchors.sum() == 20
+    np.testing.assert_allclose(log.odometry_at_scans(), raw, atol=1e-4)
+    np.testing.assert_allclose(log.motions()[1:], relative(raw[:-1], raw[1:]), atol=1e-4)
+    assert np.hypot(*(raw[-1, :2] - truth[-1, :2])) > 0.05  # it did drift
+
+
+def test_carmen_raw_log_pairs_each_scan_with_the_odometry_before_it(tmp_path):
+    grid = _room()
+    truth, raw = _write_log(tmp_path / "raw.log", grid, n=12, corrected=False)
+    log = read_carmen(tmp_path / "raw.log")
+    assert not log.corrected and log.anchors.sum() == 0
+    np.testing.assert_allclose(log.odometry_at_scans(), raw, atol=1e-4)
+
+
+def test_carmen_robotlaser1_lines(tmp_path):
+    n = 5
+    ranges = " ".join(["2.5"] * n)
+    line = (
+        f"ROBOTLASER1 0 -0.5 1.0 0.25 20.0 0.01 0 {n} {ranges} 2 7 8 "
+        "1.0 2.0 0.1 1.1 2.1 0.2 0.3 0.0 0.5 0.5 0.0 12.5 host 12.5"
+    )
+    (tmp_path / "r.log").write_text("ODOM 0 0 0 0 0 0 1 h 1\n" + line + "\n")
+    log = read_carmen(tmp_path / "r.log")
+    s = log.scans[0]
+    np.testing.assert_allclose(s.angles, [-0.5, -0.25, 0.0, 0.25, 0.5])
+    np.testing.assert_allclose(s.pose, [1.0, 2.0, 0.1])
+    np.testing.assert_allclose(s.odometry, [1.1, 2.1, 0.2])
+    assert s.timestamp == 12.5 and s.max_range == 20.0 and log.max_reading() == 20.0
+
+
+def test_bad_log_lines_name_file_and_line_or_are_skipped_and_counted(tmp_path):
+    grid = _room()
+    _write_log(tmp_path / "run.log", grid, n=10)
+    lines = (tmp_path / "run.log").read_text().splitlines()
+    lines.insert(7, "ODOM 1 2 3 0 0 0 5 h")  # 9 fields
+    lines.insert(12, "FLASER 3 1.0 2.0 x 0 0 0 0 0 0 1 h 1")  # not a number
+    (tmp_path / "bad.log").write_text("\n".join(lines) + "\n")
+    with pytest.raises(LogFileError, match=r"bad\.log:8: bad ODOM line: ODOM needs 10 fields"):
+        read_carmen(tmp_path / "bad.log")
+    log = read_carmen(tmp_path / "bad.log", skip_bad_lines=True)
+    assert log.skipped_lines == 2 and len(log.scans) == 10
+    with pytest.raises(LogFileError, match="no such log file"):
+        read_carmen(tmp_path / "none.log")
+    (tmp_path / "cut.log.gz").write_bytes(gzip.compress(b"ODOM 0 0 0 0 0 0 1 h 1\n" * 500)[:-30])
+    with pytest.raises(LogFileError, match="cut.log.gz: cannot read"):
+        read_carmen(tmp_path / "cut.log.gz")
+
+
+# ------------------------------------------------------------------------- mapping
+def test_build_map_puts_walls_where_the_scans_end(tmp_path):
+    grid = _room()
+    _write_log(tmp_path / "run.log", grid, n=60)
+    log = read_carmen(tmp_path / "run.log")
+    built = build_map(log, MappingConfig(resolution=0.05))
+    # Every wall pixel of the built map is within 1.5 pixels of a true wall pixel, and
+    # most of the true walls the robot could see are found.
+    from scipy import ndimage
+
+    def world(m: OccupancyMap, mask: np.ndarray) -> np.ndarray:
+        v, u = np.nonzero(mask)
+        return np.stack(
+            [m.origin[0] + (u + 0.5) * m.resolution, m.origin[1] + (v + 0.5) * m.resolution], 1
+        )
+
+    d_true = ndimage.distance_transform_edt(~grid.walls) * grid.resolution
+    pts = world(built, built.walls)
+    u = np.floor((pts[:, 0] - grid.origin[0]) / grid.resolution).astype(int)
+    v = np.floor((pts[:, 1] - grid.origin[1]) / grid.resolution).astype(int)
+    ok = (u >= 0) & (v >= 0) & (u < grid.shape[1]) & (v < grid.shape[0])
+    assert ok.all() and len(pts) > 200
+    assert np.percentile(d_true[v, u], 99) <= 0.075
+    # Free space where the robot drove; the default uses the even scans only.
+    assert built.free.sum() > 2000
+    odd = build_map(log, MappingConfig(scans="odd"))
+    assert not np.array_equal(odd.occupancy, build_map(log, MappingConfig(scans="all")).occupancy)
+
+
+# ---------------------------------------------------------------- motion and Localizer
+def test_compiled_amcl_motion_matches_the_torch_model():
+    alphas = (0.05, 0.02, 0.03, 0.01)
+    states = torch.tensor([[[0.5, -1.0, 3.0], [2.0, 0.3, -0.4], [0.0, 0.0, 0.0]]])
+    control = torch.tensor([[0.4, 0.05, -0.3]])
+    g = torch.Generator().manual_seed(3)
+    moved = AMCLOdometryMotion(alphas, g)(states, control)
+    eps = torch.randn(states.shape, generator=torch.Generator().manual_seed(3))
+    out = np.empty((3, 3), np.float32)
+    kernels.amcl_motion(states[0].numpy(), 0.4, 0.05, -0.3, *alphas, eps[0].numpy(), out)
+    np.testing.assert_allclose(out, moved[0].numpy(), atol=1e-5)
+
+
+def test_localizer_tracks_reinitializes_and_swaps_maps(tmp_path):
+    grid = _room()
+    truth, _ = _write_log(tmp_path / "run.log", grid, n=40)
+    log = read_carmen(tmp_path / "run.log")
+    model = classical_model(
+        "likelihood-field",
+        sensor="lidar",
+        beams=61,
+        fov_deg=180 * 61 / 60,
+        max_range=8.0,
+        sigma_hit=0.1,
+        motion="amcl",
+        alpha1=0.02,
+        alpha2=0.01,
+        alpha3=0.02,
+        alpha4=0.01,
+    )
+    loc = Localizer(model, grid, particles=500, seed=1)
+    with pytest.raises(RuntimeError, match="initialize"):
+        loc.update(None, log.scans[0].ranges[::-1])
+    loc.initialize(truth[0], (0.1, 0.1, 0.05))
+    errors = []
+    for t, m in enumerate(log.motions()):
+        e = loc.update(m if t else None, log.scans[t].ranges[::-1].copy())
+        errors.append(np.hypot(*(e.pose[:2] - truth[t, :2])))
+        assert e.covariance.shape == (3, 3) and np.all(np.linalg.eigvalsh(e.covariance) >= -1e-12)
+        assert 1 <= e.ess <= 500 and e.seconds > 0
+    assert np.mean(errors) < 0.05 and max(errors[5:]) < 0.15
+    # Re-initialization replaces the belief; a new map (a copy) keeps it.
+    loc.initialize((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert np.allclose(loc.belief.states[0].numpy(), 0.0)
+    loc.set_map(OccupancyMap(grid.occupancy.copy(), grid.resolution, grid.origin))
+    assert loc.belief.states.shape == (1, 500, 3)
+
+
+def test_localizer_runs_any_model_through_its_torch_modules():
+    """A model without the compiled path (the paper's motion model; a PF-net) runs too."""
+    from pfnets.localization.pfnet import PFNet, PFNetConfig
+
+    grid = _room()
+    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    loc = Localizer(model, grid, particles=50, transition_noise=(0.0, 0.0))
+    loc.initialize((1.0, -1.0, 0.0), (0.0, 0.0, 0.0))
+    e = loc.update((0.5, 0.0, 0.0), np.full(5, 3.0, np.float32))
+    np.testing.assert_allclose(e.pose, [1.5, -1.0, 0.0], atol=1e-5)  # noise-free motion
+    net = PFNet(PFNetConfig(sensor="depth")).eval()
+    loc = Localizer(net, grid, particles=20, seed=0)
+    loc.initialize_global()
+    states = loc.belief.states[0].numpy()
+    assert grid.free[
+        ((states[:, 1] - grid.origin[1]) / 0.05).astype(int),
+        ((states[:, 0] - grid.origin[0]) / 0.05).astype(int),
+    ].all()
+    e = loc.update((0.1, 0.0, 0.05), {"depth": np.ones((1, 56, 56), np.float32)})
+    assert np.isfinite(e.pose).all() and np.isfinite(e.covariance).all()
+
+
+# ---------------------------------------------------------------- localize, map build
+def test_localize_log_tracks_and_localizes_globally_on_a_synthetic_log(tmp_path):
+    grid = _room()
+    _write_log(tmp_path / "run.log", grid, n=60, beams=91)
+    log = read_carmen(tmp_path / "run.log")
+    built = build_map(log)
+    track = localize_log(log, built, LocalizeConfig(particles=500), progress=False)
+    m = track.metrics
+    assert m["mean_error_m"] < 0.06 and m["converged_at_scan"] == 0
+    assert m["scored_scans"] == 30 and "odd-numbered" in m["note"]
+    assert m["odometry_final_error_m"] > m["mean_error_m"]
+    glob = localize_log(
+        log, built, LocalizeConfig(init="global", particles=5000, seed=2), progress=False
+    ).metrics
+    assert glob["converged_at_scan"] is not None and glob["converged_at_scan"] < 15
+    assert glob["mean_error_m"] < 0.1
+    paths = write_outputs(track, built, tmp_path / "out")
+    assert json.loads(paths["json"].read_text())["mean_error_m"] == m["mean_error_m"]
+    header = paths["csv"].read_text().splitlines()[0]
+    assert header.startswith("scan,timestamp,x,y,theta") and "error_m" in header
+    assert paths["png"].stat().st_size > 10_000
+
+
+def test_cli_map_build_and_localize_on_a_synthetic_log(tmp_path, capsys):
+    grid = _room()
+    _write_log(tmp_path / "run.log", grid, n=30)
+    assert (
+        main(
+            [
+                "map",
+                "build",
+                "--log",
+                str(tmp_path / "run.log"),
+                "--out",
+                str(tmp_path / "m.yaml"),
+                "--json",
+            ]
+        )
+        == 0
+    )
+    built = json.loads(capsys.readouterr().out)
+    assert built["scans_used"] == 15 and Path(built["image"]).is_file()
+    code = main(
+        [
+            "localize",
+            "--map",
+            str(tmp_path / "m.yaml"),
+            "--log",
+            str(tmp_path / "run.log"),
+            "--particles",
+            "300",
+            "--out",
+            str(tmp_path / "out"),
+            "--json",
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) >= {"mean_error_m", "p95_error_m", "converged_at_scan", "ms_per_scan"}
+    assert result["mean_error_m"] < 0.1
+    # Bad input: one line naming the file and line; --skip-bad-lines counts.
+    text = (tmp_path / "run.log").read_text().splitlines()
+    text.insert(20, "FLASER 2 1.0")
+    (tmp_path / "bad.log").write_text("\n".join(text) + "\n")
+    args = [
+        "localize",
+        "--map",
+        str(tmp_path / "m.yaml"),
+        "--log",
+        str(tmp_path / "bad.log"),
+        "--particles",
+        "100",
+        "--out",
+        str(tmp_path / "out2"),
+        "--quiet",
+    ]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pfnets: error: ") and "bad.log:21: bad FLASER line" in err
+    assert "\n" not in err
+    assert main([*args, "--skip-bad-lines"]) == 0
+    assert "1 bad lines skipped" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:  # argparse: the flag and its choices, status 2
+        main(["localize", "--map", "m.yaml", "--log", "run.log", "--init", "sideways"])
+    assert e.value.code == 2
+    assert "--init: invalid choice" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------- the Radish logs
+@pytest.mark.parametrize("name", ["aces", "csail"])
+def test_shipped_radish_maps_and_tracking(name):
+    """The shipped maps are the even scans' maps of the shipped logs, and the
+    likelihood-field filter tracks the odd scans as the README reports."""
+    log = read_carmen(EXAMPLES / f"{name}-corrected.log.gz")
+    shipped = read_ros_map(EXAMPLES / f"{name}.yaml")
+    np.testing.assert_array_equal(build_map(log).occupancy, shipped.occupancy)
+    m = localize_log(log, shipped, LocalizeConfig(), progress=False).metrics
+    assert m["converged_at_scan"] == 0
+    assert m["mean_error_m"] < 0.065 and m["p95_error_m"] < 0.16  # README: <= 0.055 / 0.14
+
+
+def test_a_lidar_pfnet_runs_on_a_log_and_other_models_are_refused(tmp_path):
+    """The plumbing of ``--model FILE``: the scan resampled to the model's 54 beams over
+    its field of view (nearest real beam), the map to its 2 cm; an RGB model refused."""
+    from pfnets.errors import ConfigError
+    from pfnets.localization.model import save_model
+    from pfnets.localization.pfnet import PFNet, PFNetConfig
+    from pfnets.localize import model_scans, scan_ranges
+
+    grid = _room()
+    _write_log(tmp_path / "run.log", grid, n=8, beams=181)
+    log = read_carmen(tmp_path / "run.log")
+    torch.manual_seed(0)
+    net = PFNet(PFNetConfig(sensor="lidar_w", map_features="global", observation_width=0.25))
+    save_model(tmp_path / "lidar.pt", net)
+    ranges = scan_ranges(log, LocalizeConfig())
+    scans = model_scans(ranges, log, net)
+    # 181 beams 1 degree apart, beam 0 leftmost after reversal: the model's beam i
+    # (30 - (i + 0.5) * 60 / 54 degrees) takes the real beam nearest to it.
+    assert scans.shape == (8, 54) and scans.max() <= 10.0
+    want = 30 - (np.arange(54) + 0.5) * 60 / 54
+    np.testing.assert_array_equal(
+        scans[3], np.minimum(ranges[3, np.rint(90 - want).astype(int)], 10)
+    )
+    m = localize_log(
+        log,
+        build_map(log),
+        LocalizeConfig(model=str(tmp_path / "lidar.pt"), particles=50),
+        progress=False,
+    ).metrics
+    assert np.isfinite(m["mean_error_m"]) and m["scans"] == 8
+    with pytest.raises(ConfigError, match="reads \\['rgb'\\]; a laser log needs a LIDAR model"):
+        localize_log(log, grid, LocalizeConfig(model="rgb"), progress=False)
+
+
+def test_occupancy_map_resampling_and_set_model():
+    grid = _room()
+    fine = grid.resampled(0.02)
+    assert fine.shape == (200, 300) and fine.origin == grid.origin
+    # A point's pixel value is the same at both resolutions (away from pixel edges).
+    for x, y in [(2.01, 0.5), (3.5, 1.0), (-0.97, -1.97), (0.3, 0.3)]:
+        u, v = int((x + 1) / 0.05), int((y + 2) / 0.05)
+        uf, vf = int((x + 1) / 0.02), int((y + 2) / 0.02)
+        assert fine.occupancy[vf, uf] == grid.occupancy[v, u]
+    field = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0,
+                            motion="amcl", sigma_hit=0.3)  # fmt: skip
+    loc = Localizer(field, grid, particles=100)
+    loc.initialize((1.0, -1.0, 0.0))
+    before = loc.belief.states.clone()
+    loc.set_model(classical_model("beam", sensor="lidar", beams=5, fov_deg=180.0))
+    assert torch.equal(loc.belief.states, before) and loc.model.kind == "beam"
+    assert np.isfinite(loc.update(None, np.full(5, 2.0, np.float32)).pose).all()
