@@ -198,6 +198,81 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_map_build(args: argparse.Namespace) -> int:
+    from pfnets.io import read_carmen, write_ros_map
+    from pfnets.mapping import MappingConfig, build_map
+
+    log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
+    config = MappingConfig(resolution=args.resolution, scans=args.scans)
+    grid = build_map(log, config)
+    image = write_ros_map(grid, args.out, image_format=args.image_format)
+    h, w = grid.shape
+    summary = {
+        "map": args.out, "image": str(image), "width": w, "height": h,
+        "resolution": grid.resolution, "origin": list(grid.origin), "scans": config.scans,
+        "scans_used": len(range(len(log.scans))[{"even": slice(0, None, 2),
+                                                  "odd": slice(1, None, 2),
+                                                  "all": slice(None)}[config.scans]]),
+        "skipped_lines": log.skipped_lines,
+    }  # fmt: skip
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        skipped = f" ({log.skipped_lines} bad lines skipped)" if log.skipped_lines else ""
+        print(f"wrote {args.out} and {image}: {w} x {h} pixels at {grid.resolution} m, from "
+              f"the {summary['scans_used']} {config.scans} scans of {args.log}{skipped}")
+    return 0
+
+
+def _cmd_localize(args: argparse.Namespace) -> int:
+    from pfnets.io import read_carmen, read_ros_map
+    from pfnets.localize import LocalizeConfig, localize_log, write_outputs
+
+    grid = read_ros_map(args.map)
+    log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
+    config = LocalizeConfig(
+        model=args.model, init=args.init, particles=args.particles, beams=args.beams,
+        sigma_hit=args.sigma_hit, seed=args.seed, overrides=tuple(args.overrides),
+    )  # fmt: skip
+    result = localize_log(log, grid, config, progress=not args.quiet)
+    paths = write_outputs(result, grid, args.out)
+    m = result.metrics
+    if args.json:
+        keys = ("mean_error_m", "p95_error_m", "converged_at_scan", "ms_per_scan",
+                "scans", "particles", "skipped_lines")  # fmt: skip
+        print(json.dumps({k: m.get(k) for k in keys} | {"report": str(paths["json"])}))
+        return 0
+    print(f"{m['scans']} scans, {m['model']}, {m['init']} (K = {m['particles']}): "
+          f"{m['ms_per_scan']:.2f} ms per scan")  # fmt: skip
+    if "mean_error_m" in m:
+        print(f"error over the {config.score}-numbered scans: mean {m['mean_error_m']:.3f} m, "
+              f"95th percentile {m['p95_error_m']:.3f} m; converged at scan "
+              f"{m['converged_at_scan']} (error < {config.converge_radius} m to the end)")
+    else:
+        print(m["note"])
+    if log.skipped_lines:
+        print(f"{log.skipped_lines} bad lines skipped")
+    for kind, path in paths.items():
+        print(f"{kind}: {path}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from pfnets.export import export_main
+
+    summary = export_main(args.model, args.out, check=args.check)
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(
+        f"wrote {summary['path']}: the {summary['variant']} {summary['sensor']} PF-net's "
+        f"observation model, TorchScript (metadata: {summary['metadata']})"
+    )
+    for particles, diff in summary.get("max_abs_diff", {}).items():
+        print(f"check at K = {particles}: max |log-likelihood - eager| = {diff:.2g}")
+    return 0
+
+
 #: Library errors name the value ("particles: ..."); the command names the flag that
 #: set it. Value name -> flag, for the values that come from flags.
 _FLAGS: dict[str, str] = {
@@ -210,6 +285,8 @@ _FLAGS: dict[str, str] = {
     "device": "--device",
     "sigma_t, sigma_r_deg": "--sigma-t, --sigma-r-deg",
     "split": "--split",
+    "init": "--init",
+    "beams, max_range, sigma_hit": "--beams, --sigma-hit",
 }
 
 
@@ -350,17 +427,67 @@ def _add_demo_and_bench(sub: Any) -> None:
     bench.set_defaults(func=_cmd_bench)
 
 
+def _add_real(sub: Any) -> None:
+    """The real-robot subcommands: ``map build``, ``localize``, ``export``."""
+    mp = sub.add_parser("map", help="occupancy maps (ROS map_server format) from robot logs")
+    msub = mp.add_subparsers(dest="map_command", required=True)
+    build = msub.add_parser("build", help="map a CARMEN log's scans at their (corrected) poses")
+    build.add_argument("--log", required=True, help="a CARMEN log (plain or .gz)")
+    build.add_argument("--out", required=True, help="the map's YAML file (the image goes beside)")
+    build.add_argument("--resolution", type=_nonnegative_float("--resolution"), default=0.05,
+                       help="metres per pixel (default 0.05)")  # fmt: skip
+    build.add_argument("--scans", choices=("even", "odd", "all"), default="even",
+                       help="the scans mapped (default even: the odd ones stay unseen for "
+                            "scoring `pfnets localize`)")  # fmt: skip
+    build.add_argument("--image-format", choices=("pgm", "png"), default="pgm")
+    build.add_argument("--skip-bad-lines", action="store_true",
+                       help="skip (and count) malformed log lines instead of failing")  # fmt: skip
+    build.add_argument("--json", action="store_true", help="one line of JSON")
+    build.set_defaults(func=_cmd_map_build)
+
+    loc = sub.add_parser("localize", help="run a filter over a CARMEN log on a ROS map")
+    loc.add_argument("--map", required=True, help="a ROS map_server YAML")
+    loc.add_argument("--log", required=True, help="a CARMEN log (plain or .gz)")
+    loc.add_argument("--model", default="likelihood-field",
+                     help="beam, likelihood-field (default) or a model file")  # fmt: skip
+    loc.add_argument("--init", choices=("tracking", "global"), default="tracking",
+                     help="tracking: around the first scan's pose; global: uniform")
+    loc.add_argument("--particles", type=_positive_int("--particles"), default=None,
+                     help="K (default 2,000 tracking, 20,000 global)")  # fmt: skip
+    loc.add_argument("--beams", type=_positive_int("--beams"), default=60,
+                     help="use about this many beams of each scan (default 60)")  # fmt: skip
+    loc.add_argument("--sigma-hit", type=_nonnegative_float("--sigma-hit"), default=None,
+                     help="metres (default 0.1 tracking, 0.3 global)")  # fmt: skip
+    loc.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
+    loc.add_argument("--out", default="runs/localize", help="output directory")
+    loc.add_argument("--skip-bad-lines", action="store_true",
+                     help="skip (and count) malformed log lines instead of failing")  # fmt: skip
+    loc.add_argument("--json", action="store_true", help="one line of JSON")
+    loc.add_argument("--quiet", action="store_true", help="no progress bar")
+    loc.add_argument("overrides", nargs="*", metavar="key=value",
+                     help="classical model settings, e.g. z_rand=0.1")  # fmt: skip
+    loc.set_defaults(func=_cmd_localize)
+
+    ex = sub.add_parser("export", help="export a model's observation model to TorchScript")
+    ex.add_argument("--model", required=True, help="a model file or a shipped name")
+    ex.add_argument("--out", required=True, help="the TorchScript file to write (FILE.pt)")
+    ex.add_argument("--check", action="store_true", help="compare the file with the eager model")
+    ex.add_argument("--json", action="store_true", help="one line of JSON")
+    ex.set_defaults(func=_cmd_export)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``pfnets`` command."""
     parser = _Parser(
         prog="pfnets",
-        description="Particle Filter Networks: simulated houses, training, evaluation.",
+        description="Particle Filter Networks: simulated houses, training, evaluation, real logs.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
     _add_data(sub)
     _add_train_and_evaluate(sub)
     _add_demo_and_bench(sub)
+    _add_real(sub)
     return parser
 
 
