@@ -1,0 +1,150 @@
+"""The TorchScript export of PF-net's observation model (``pfnets.export``).
+
+The shipped faithful (``rgb``) and fast (``fast-depth``) models are exported once
+per module, loaded back with plain ``torch.jit.load`` and compared with the eager
+model's own interface (``observation_model(maps)``) on maps, particle counts and
+batch sizes other than the ones the branches were traced with.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from pfnets.errors import PfnetsError
+from pfnets.evaluate import resolve_model
+from pfnets.export import (
+    METADATA_FILE,
+    check_export,
+    example_inputs,
+    example_maps,
+    export_main,
+    export_observation_model,
+    load_metadata,
+)
+from pfnets.localization.model import MapBatch, load_model
+from pfnets.localization.pfnet import build_pfnet
+
+# torch >= 2.13 deprecates torch.jit (in favour of torch.export); TorchScript is the
+# format exported here, so the deprecation notes of the loads below are expected.
+pytestmark = pytest.mark.filterwarnings(r"ignore:.*torch\.jit:DeprecationWarning")
+
+ATOL = 1e-4
+MODELS = {"rgb": "faithful", "fast-depth": "fast"}
+
+
+@pytest.fixture(scope="module")
+def maps() -> MapBatch:
+    # Two walls maps of 100 x 120 and 90 x 110 pixels at the training data's 2 cm.
+    return example_maps(batch=2, height=100, width=120, resolution=0.02)
+
+
+@pytest.fixture(scope="module", params=list(MODELS))
+def exported(request, maps, tmp_path_factory):
+    """(name, eager model, path of its export)."""
+    name = request.param
+    model, _ = load_model(resolve_model(name))
+    path = tmp_path_factory.mktemp("export") / f"{name}.pt"
+    assert export_observation_model(model, maps, path, source=name) == path
+    return name, model, path
+
+
+def _eager(bound, states, observation, grad: bool) -> torch.Tensor:
+    """The eager model as a filter uses it (``observation_model(maps)``): with grad on
+    the torch path, without it the fast variant's numba kernel. A bound model keeps
+    the fast variant's feature volume, so each is bound once per test."""
+    with torch.set_grad_enabled(grad):
+        return bound(states, observation).detach()
+
+
+def _call(module, maps, states, observation) -> torch.Tensor:
+    with torch.no_grad():
+        return module(maps.map, maps.size, maps.resolution, maps.origin, states, observation)
+
+
+def test_export_matches_eager_for_any_particle_count(exported, maps):
+    name, model, path = exported
+    module = torch.jit.load(str(path))  # plain TorchScript: no pfnets class involved
+    torch_path, numba_path = model.observation_model(maps), model.observation_model(maps)
+    with torch.no_grad():
+        features, frame = module.map_features(maps.map, maps.size, maps.resolution, maps.origin)
+    gen = torch.Generator().manual_seed(3)
+    for particles in (50, 7):
+        states, observation = example_inputs(model, maps, particles, gen)
+        got = _call(module, maps, states, observation)
+        assert got.shape == (2, particles)
+        ref = _eager(torch_path, states, observation, grad=True)
+        assert (got - ref).abs().max().item() < ATOL, (name, particles)
+        # The numba kernel (fast variant, no grad) agrees too, up to its rounding.
+        assert (got - _eager(numba_path, states, observation, grad=False)).abs().max() < ATOL
+        # Not a constant: particles at different poses get different likelihoods.
+        assert (got.max() - got.min()).item() > 1e-2
+        # Two steps (map features once, then per step) equal the one call.
+        with torch.no_grad():
+            stepped = module.log_likelihood(features, frame, states, observation)
+        assert (stepped - ref).abs().max().item() < ATOL
+    # The library's own check (one more eager run and a fresh load), on the last inputs.
+    assert check_export(model, path, maps, states, observation) < ATOL
+
+
+def test_export_takes_another_batch_size_and_map(exported):
+    # One element, a 70 x 140 map at 2.5 cm: none of the example's shapes (the fast
+    # variant's lattice is 70 cells wide here, 64 for the fixture's maps, 48 in its trace).
+    name, model, path = exported
+    module = torch.jit.load(str(path))
+    one = example_maps(batch=1, height=70, width=140, resolution=0.025)
+    states, observation = example_inputs(model, one, 5, torch.Generator().manual_seed(4))
+    got = _call(module, one, states, observation)
+    ref = _eager(model.observation_model(one), states, observation, grad=True)
+    assert got.shape == (1, 5) and (got - ref).abs().max().item() < ATOL
+
+
+def test_export_metadata(exported, maps):
+    name, model, path = exported
+    meta = load_metadata(path)
+    sidecar = json.loads(path.with_name(path.name + ".json").read_text())
+    assert meta == sidecar == json.loads(torch.jit.load(str(path)).metadata())
+    assert meta["model"]["variant"] == MODELS[name]
+    assert meta["model"]["sensor"] == model.config.sensor
+    assert meta["image_size"] == 56 and meta["map_resolution_m"]["example"] == [0.02]
+    assert meta["inputs"]["observation"].startswith(f"(B, {model.config.observation_channels}, ")
+    # Written atomically: no temporary file left beside it.
+    assert sorted(p.name for p in path.parent.iterdir()) == [path.name, path.name + ".json"]
+    extra = {METADATA_FILE: ""}
+    torch.jit.load(str(path), _extra_files=extra)
+    assert json.loads(extra[METADATA_FILE]) == meta
+
+
+def test_bad_inputs_give_clear_errors(exported, maps):
+    name, model, path = exported
+    module = torch.jit.load(str(path))
+    states, observation = example_inputs(model, maps, 4)
+    with pytest.raises(torch.jit.Error, match=r"expected observation .* = \(2, \d, 56, 56\)"):
+        _call(module, maps, states, observation[:, :, :50])
+    with pytest.raises(torch.jit.Error, match=r"states .* = \(2, \*, 3\), got \(1, 4, 3\)"):
+        _call(module, maps, states[:1], observation)
+    with pytest.raises(torch.jit.Error, match="integer map_size"):
+        bad = MapBatch(maps.map, maps.size.float(), maps.resolution, maps.origin)
+        _call(module, bad, states, observation)
+
+
+def test_unsupported_exports_are_refused(tmp_path, maps):
+    model = build_pfnet(sensor="depth")
+    with pytest.raises(PfnetsError, match="only 'torchscript'"):
+        export_observation_model(model, maps, tmp_path / "m.onnx", format="onnx")
+    with pytest.raises(PfnetsError, match="sensor 'lidar' cannot be exported"):
+        export_observation_model(build_pfnet(sensor="lidar"), maps, tmp_path / "l.pt")
+    two = build_pfnet(sensor="depth", map_mode="walls+doors")
+    with pytest.raises(PfnetsError, match="2 map channels"):
+        export_observation_model(two, maps, tmp_path / "d.pt")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_export_main_writes_and_checks(tmp_path):
+    out = tmp_path / "rgb.pt"
+    summary = export_main("rgb", str(out), check=True, particles=20)
+    assert summary["path"] == str(out) and summary["variant"] == "faithful"
+    assert set(summary["max_abs_diff"]) == {20, 7}
+    assert max(summary["max_abs_diff"].values()) < ATOL
