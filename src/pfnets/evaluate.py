@@ -33,6 +33,7 @@ from pfnets.atomic import atomic_write_text
 from pfnets.config import to_dict
 from pfnets.data.beliefs import TASKS, initial_particles
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
+from pfnets.data.tfrecord import open_dataset
 from pfnets.errors import ConfigError, ModelFileError
 from pfnets.filtering import Belief
 from pfnets.localization.model import (
@@ -231,13 +232,16 @@ class _InitialBeliefs:
         init = []
         for row, i in enumerate(indices):
             h = int(batch["house"][row])
+            pose = batch["poses"][row, 0].double().cpu().numpy()
+            rng = np.random.default_rng([c.seed, i])
+            if hasattr(self.ds, "initial_particles"):  # TFRecord files: room ids, no plan
+                init.append(self.ds.initial_particles(c.task, h, pose, c.particles, rng))
+                continue
             if c.task != "tracking" and h not in self.frees:
                 self.plans[h] = self.ds.plan(h)
                 self.frees[h] = FreeSpace.from_plan(
                     self.plans[h], robot_radius=0.2, resolution=0.05
                 )
-            pose = batch["poses"][row, 0].double().cpu().numpy()
-            rng = np.random.default_rng([c.seed, i])
             init.append(
                 initial_particles(
                     c.task, pose, c.particles, rng, self.plans.get(h), self.frees.get(h)
@@ -272,7 +276,8 @@ def evaluate(
 
     device = resolve_device(config.device)
     net, odometry_nf = _load(model, device), OdometryNF().to(device)
-    ds = TrajectoryDataset(data, config.split, sensors=net.sensors, map_channels=net.map_channels)
+    # House files or the authors' TFRecords, whichever the folder holds.
+    ds = open_dataset(data, config.split, sensors=net.sensors, map_channels=net.map_channels)
     selected = spread_indices(len(ds), config.max_trajectories)
     if not selected:
         raise ConfigError(f"{data}: no trajectories to evaluate in split {config.split}")
