@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pfnets.errors import ConfigError
 from pfnets.localization.pfnet import PFNetConfig
 from pfnets.runtime import DEVICES
+from pfnets.training.distributed import MODES
 from pfnets.training.objectives import parse_objectives
 
 __all__ = ["TrainConfig", "RESUMABLE_KEYS"]
@@ -21,6 +22,7 @@ RESUMABLE_KEYS: tuple[str, ...] = (
     "checkpoint_minutes",
     "max_valid_batches",
     "workers",
+    "distributed",
 )
 
 
@@ -32,6 +34,8 @@ class TrainConfig:
     #: Dataset directory (``pfnets data generate --out``); ``--data`` overrides it.
     data: str = "data/small"
     epochs: int = 12
+    #: Trajectories per batch *per rank*: a run on N ranks (torchrun) takes optimizer
+    #: steps on global batches of N * batch_size (the torchrun convention).
     batch_size: int = 24
     particles: int = 30
     #: Steps per truncated-BPTT segment (the paper: 4).
@@ -66,6 +70,15 @@ class TrainConfig:
     init_sigma_xy: float = 0.3
     init_sigma_theta_deg: float = 30.0
     seed: int = 0
+    #: Draw each trajectory's initial belief from a generator seeded by (seed, epoch,
+    #: item) instead of from its batch's: the draws of a trajectory then do not depend
+    #: on the batch or the rank it lands in, so without other draws (no transition
+    #: noise, no resampling, no sampling objective: the paper's recipe) N ranks of
+    #: batch B compute the update of one process of batch N * B.
+    trajectory_seeds: bool = False
+    #: Several processes (``docs/training.md``): "auto" (when launched by torchrun
+    #: with WORLD_SIZE > 1), "on" (always join torchrun's process group), "off".
+    distributed: str = "auto"
     #: "auto" (CUDA when available), "cpu" or "cuda".
     device: str = "auto"
     #: bf16 autocast (CUDA only: on this CPU it is slower for training).
@@ -107,6 +120,8 @@ class TrainConfig:
             raise ConfigError(
                 f"soft_resampling_alpha must be in [0, 1], got {self.soft_resampling_alpha}"
             )
+        if self.distributed not in MODES:
+            raise ConfigError(f"distributed must be one of {list(MODES)}, got {self.distributed!r}")
         if self.device not in DEVICES:
             raise ConfigError(f"device must be one of {list(DEVICES)}, got {self.device!r}")
         if self.lr <= 0 or self.l2 < 0 or self.workers < 0:

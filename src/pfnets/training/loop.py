@@ -7,6 +7,11 @@ schedule, the position and the logs, and ``--resume`` continues exactly where
 the run stopped (a resumed run ends with the same weights as an uninterrupted
 one). Checkpoints are written atomically at the end of every epoch and every
 ``checkpoint_minutes``.
+
+Under ``torchrun`` (:mod:`~pfnets.training.distributed`) each of N ranks reads
+its share of every global batch of N * ``batch_size``, gradients are averaged
+over the ranks before each update, rank r's draws come from a generator seeded
+by (seed, e, i, r), and only rank 0 reads and writes the run's files.
 """
 
 from __future__ import annotations
@@ -22,11 +27,14 @@ import torch
 
 from pfnets.config import ConfigError
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
+from pfnets.data.tfrecord import open_dataset
 from pfnets.localization.model import LocalizationModel, model_class
-from pfnets.runtime import resolve_device, seeded_generator
+from pfnets.runtime import seeded_generator
+from pfnets.training import distributed
 from pfnets.training.checkpoints import RunFiles, RunState, restore, resumed_config
 from pfnets.training.config import TrainConfig
-from pfnets.training.step import optimizer_step, run_batch
+from pfnets.training.distributed import Ranks
+from pfnets.training.step import TRAJECTORY_STREAM, optimizer_step, run_batch, trajectory_states
 
 __all__ = ["train", "evaluate_loss", "build_model"]
 
@@ -45,6 +53,10 @@ class _EpochSampler(torch.utils.data.Sampler[int]):
     dropped), so that a batch of a multiple of ``group`` holds whole runs and a
     model that computes something once per map (the global map features) does it
     once per run.
+
+    With ``world_size`` > 1 the order (from ``start``, up to ``limit``) is that of
+    the global batches of ``world_size * batch_size`` and this sampler yields
+    rank ``rank``'s share of each (:func:`~pfnets.training.distributed.rank_share`).
     """
 
     def __init__(
@@ -56,6 +68,9 @@ class _EpochSampler(torch.utils.data.Sampler[int]):
         limit: int | None,
         houses: list[int] | None = None,
         group: int = 0,
+        batch_size: int = 1,
+        rank: int = 0,
+        world_size: int = 1,
     ) -> None:
         g = torch.Generator()
         g.manual_seed(int(np.random.SeedSequence([seed, epoch, 17]).generate_state(1)[0]))
@@ -71,6 +86,8 @@ class _EpochSampler(torch.utils.data.Sampler[int]):
             ]
             order = [i for r in torch.randperm(len(runs), generator=g).tolist() for i in runs[r]]
         self.order = order[: limit if limit is not None else len(order)][start:]
+        if world_size > 1:
+            self.order = distributed.rank_share(self.order, batch_size, rank, world_size)
 
     def __iter__(self) -> Iterator[int]:
         return iter(self.order)
@@ -81,6 +98,30 @@ class _EpochSampler(torch.utils.data.Sampler[int]):
 
 def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+class _Indexed(torch.utils.data.Dataset[dict[str, torch.Tensor]]):
+    """A dataset's items with their index (``"index"``), for per-trajectory seeds."""
+
+    def __init__(self, dataset: TrajectoryDataset) -> None:
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return {**self.dataset[i], "index": torch.tensor(i)}
+
+
+def _initial(
+    batch: dict[str, torch.Tensor], index: torch.Tensor, config: TrainConfig, *key: int
+) -> torch.Tensor | None:
+    """The initial belief drawn per trajectory from (``key``, item ``index``) when
+    ``config.trajectory_seeds``, else None (drawn from the batch's generator)."""
+    if not config.trajectory_seeds:
+        return None
+    keys = [(*key, int(i), TRAJECTORY_STREAM) for i in index.tolist()]
+    return trajectory_states(batch["poses"][:, 0], config, keys)
 
 
 def _summary_writer(config: TrainConfig, out: Path, purge_step: int | None) -> Any:
@@ -99,10 +140,19 @@ def _summary_writer(config: TrainConfig, out: Path, purge_step: int | None) -> A
 class _Trainer:
     """One process of a run: the model, optimizer and schedule, and where the run stands."""
 
-    def __init__(self, config: TrainConfig, out: Path, state: dict[str, Any] | None) -> None:
+    def __init__(
+        self,
+        config: TrainConfig,
+        out: Path,
+        state: dict[str, Any] | None,
+        ranks: Ranks | None = None,
+    ) -> None:
         self.config = config
         self.files = RunFiles(out)
-        self.device = resolve_device(config.device)
+        self.ranks = ranks if ranks is not None else Ranks()
+        self.device = self.ranks.use_device(config.device)
+        # The same seed on every rank: the same initial weights (and the broadcast
+        # below makes sure of it whatever a device's initialization does).
         torch.manual_seed(config.seed)
         self.model = build_model(config).to(self.device)
         self.optimizer = torch.optim.RMSprop(
@@ -117,15 +167,20 @@ class _Trainer:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
             self.run = restore(state)
-        self.step = optimizer_step(self.model, self.optimizer, config.l2)
+        self.ranks.broadcast_module(self.model)
+        sync = self.ranks.average_gradients if self.ranks.active else None
+        self.step = optimizer_step(self.model, self.optimizer, config.l2, sync)
         self.started = self.last_checkpoint = time.perf_counter()
         self.elapsed_before = self.run.elapsed_s
 
     def checkpoint(self) -> None:
+        """Write the checkpoint (rank 0); every rank calls it at the same batch."""
+        self.ranks.check_in_sync(self.model)
         self.run.elapsed_s = self.elapsed()
-        self.files.write_checkpoint(
-            self.config, self.model, self.optimizer, self.scheduler, self.run
-        )
+        if self.ranks.is_main:
+            self.files.write_checkpoint(
+                self.config, self.model, self.optimizer, self.scheduler, self.run
+            )
         self.last_checkpoint = time.perf_counter()
 
     def elapsed(self) -> float:
@@ -135,19 +190,23 @@ class _Trainer:
         return (time.perf_counter() - self.started) / 60
 
     def loader(self, dataset: TrajectoryDataset, n_batches: int) -> torch.utils.data.DataLoader:
-        """The rest of this epoch's batches, in the epoch's seeded order."""
-        c, run = self.config, self.run
+        """The rest of this epoch's batches (this rank's share), in the epoch's seeded order."""
+        c, run, ranks = self.config, self.run, self.ranks
+        global_batch = c.batch_size * ranks.world_size
         sampler = _EpochSampler(
             len(dataset),
             c.seed,
             run.epoch,
-            run.position * c.batch_size,
-            n_batches * c.batch_size,
+            run.position * global_batch,
+            n_batches * global_batch,
             houses=dataset.houses_of_items() if c.house_group else None,
             group=c.house_group,
+            batch_size=c.batch_size,
+            rank=ranks.rank,
+            world_size=ranks.world_size,
         )
         return torch.utils.data.DataLoader(
-            dataset,
+            _Indexed(dataset),
             batch_size=c.batch_size,
             sampler=sampler,
             drop_last=True,
@@ -160,11 +219,21 @@ class _Trainer:
         """One optimizer-stepping batch at the current position; returns its log row."""
         c, run = self.config, self.run
         tick = time.perf_counter()
+        index = batch.pop("index")
         batch = _to(batch, self.device)
-        gen = seeded_generator(self.device, c.seed, run.epoch, run.position)
+        initial = _initial(batch, index, c, c.seed, run.epoch)
+        # Rank r's draws (belief, noise, resampling) come from (seed, epoch, batch, r):
+        # distinct per rank and rebuilt exactly on resume; a single process keeps the key
+        # (seed, epoch, batch) of the runs before distributed training.
+        rank = (self.ranks.rank,) if self.ranks.active else ()
+        gen = seeded_generator(self.device, c.seed, run.epoch, run.position, *rank)
         amp = c.amp and self.device.type == "cuda"
         with torch.autocast(self.device.type, torch.bfloat16, enabled=amp):
-            stats = run_batch(self.model, batch, c, gen, step=self._counted_step)
+            stats = run_batch(self.model, batch, c, gen, step=self._counted_step, initial=initial)
+        if self.ranks.active:
+            # The log shows the global batch: the mean over ranks of equal-sized batches.
+            loss, sq = self.ranks.mean([stats["loss"], stats["rmse_cm"] ** 2])
+            stats = {"loss": loss, "rmse_cm": math.sqrt(sq)}
         run.position += 1
         return {
             "epoch": run.epoch,
@@ -197,23 +266,30 @@ class _Trainer:
         self.scheduler.step()
         run.epoch, run.position = run.epoch + 1, 0
         self.checkpoint()
-        self.files.write_model(self.model, self.config, run)
+        if self.ranks.is_main:
+            self.files.write_model(self.model, self.config, run)
         return row
 
 
 def _datasets(config: TrainConfig, model: LocalizationModel) -> tuple[TrajectoryDataset, ...]:
     kwargs = {"sensors": model.sensors, "map_channels": model.map_channels}
-    return tuple(TrajectoryDataset(config.data, s, **kwargs) for s in ("train", "valid"))
+    # House files or the authors' TFRecords, whichever the folder holds.
+    return tuple(open_dataset(config.data, s, **kwargs) for s in ("train", "valid"))
 
 
-def _batches_per_epoch(config: TrainConfig, train_set: TrajectoryDataset) -> int:
-    n = len(train_set) // config.batch_size
+def _batches_per_epoch(
+    config: TrainConfig, train_set: TrajectoryDataset, world_size: int = 1
+) -> int:
+    """Optimizer-stepping (global) batches per epoch: of ``world_size * batch_size``."""
+    global_batch = config.batch_size * world_size
+    n = len(train_set) // global_batch
     if config.max_batches is not None:
         n = min(n, config.max_batches)
     if n < 1:
+        ranks = f" ({world_size} ranks x {config.batch_size})" if world_size > 1 else ""
         raise ConfigError(
             f"{config.data}: {len(train_set)} training trajectories, fewer than one batch of "
-            f"{config.batch_size}"
+            f"{global_batch}{ranks}"
         )
     return n
 
@@ -233,26 +309,56 @@ def train(
     ``config`` and the ``key=value`` items of ``resume_overrides``, which may name
     only :data:`~pfnets.training.config.RESUMABLE_KEYS` (e.g. ``epochs=6`` to extend
     a finished run). Returns a summary (position, steps, time, epoch log).
+
+    Launched by ``torchrun`` on several ranks (or with ``distributed=on``) every
+    rank calls this with the same arguments; see :mod:`~pfnets.training.distributed`.
     """
+    ranks = distributed.setup(config.distributed)
+    try:
+        return _train(config, Path(out), resume, progress, resume_overrides, ranks)
+    finally:
+        ranks.close()
+
+
+def _train(
+    config: TrainConfig,
+    out: Path,
+    resume: bool,
+    progress: bool,
+    resume_overrides: Sequence[str],
+    ranks: Ranks,
+) -> dict[str, Any]:
     from tqdm import tqdm
 
-    out = Path(out)
     files = RunFiles(out)
-    state = files.read_checkpoint() if resume else None
-    if state is not None:
+    state = None
+    if resume:
+
+        def read() -> dict[str, Any]:
+            checkpoint = files.read_checkpoint()
+            ranks.check_layout(out)
+            return checkpoint
+
+        # Rank 0 reads and sends: the other machines need not see the run directory.
+        state = ranks.from_main(read)
         config = resumed_config(state, config, resume_overrides)
-    writer = _summary_writer(config, out, state["global_step"] if state is not None else None)
-    out.mkdir(parents=True, exist_ok=True)
-    t = _Trainer(config, out, state)
-    files.write_config(config)
+    main = ranks.is_main
+    writer = None
+    if main:
+        writer = _summary_writer(config, out, state["global_step"] if state is not None else None)
+        out.mkdir(parents=True, exist_ok=True)
+    t = _Trainer(config, out, state, ranks)
+    if main:
+        files.write_config(config)
+        ranks.write_layout(out, config.batch_size)
     train_set, valid_set = _datasets(config, t.model)
-    n_batches = _batches_per_epoch(config, train_set)
+    n_batches = _batches_per_epoch(config, train_set, ranks.world_size)
     run, stopped, steps_this_run = t.run, False, 0
     while run.epoch < config.epochs and not stopped:
         t.model.train()
         loader = t.loader(train_set, n_batches)
         desc = f"epoch {run.epoch + 1}/{config.epochs}"
-        bar = tqdm(loader, total=len(loader), disable=not progress, desc=desc)
+        bar = tqdm(loader, total=len(loader), disable=not (progress and main), desc=desc)
         for batch in bar:
             row = t.train_batch(batch)
             run.history.append(row)
@@ -263,18 +369,23 @@ def train(
             bar.set_postfix(loss=f"{row['loss']:.4f}", rmse=f"{row['rmse_cm']:.1f}cm",
                             s_per_batch=f"{row['seconds']:.2f}")  # fmt: skip
             limit = config.stop_after_batches
-            if (limit is not None and steps_this_run >= limit) or (
+            stop = (limit is not None and steps_this_run >= limit) or (
                 config.max_minutes is not None and t.minutes_this_process() >= config.max_minutes
-            ):
+            )
+            due = time.perf_counter() - t.last_checkpoint > 60 * config.checkpoint_minutes
+            # Each rank has its own clock: stop and checkpoint when any rank says so, all
+            # at the same batch (a rank that stopped alone would leave the others waiting).
+            stop, due = ranks.any(stop, due)
+            if stop:
                 stopped = True
                 break
-            if time.perf_counter() - t.last_checkpoint > 60 * config.checkpoint_minutes:
+            if due:
                 t.checkpoint()
         bar.close()
         if stopped and run.position < n_batches:
             t.checkpoint()
             break
-        valid = evaluate_loss(t.model, valid_set, config, t.device, config.max_valid_batches)
+        valid = evaluate_loss(t.model, valid_set, config, t.device, config.max_valid_batches, ranks)
         if writer is not None:
             writer.add_scalar("valid/loss", valid["loss"], run.global_step)
             writer.add_scalar("valid/rmse_cm", valid["rmse_cm"], run.global_step)
@@ -299,26 +410,37 @@ def evaluate_loss(
     config: TrainConfig,
     device: torch.device,
     max_batches: int | None = None,
+    ranks: Ranks | None = None,
 ) -> dict[str, float]:
     """Mean objective and position RMSE (cm) on ``dataset`` with the training belief
-    (fixed seeds, so every epoch is scored on the same draws)."""
+    (fixed seeds, so every epoch is scored on the same draws).
+
+    With ``ranks`` of several processes, rank r scores the batches i = r mod N
+    (reading no others) and the sums are all-reduced: every rank gets the result
+    one process of the same ``batch_size`` would.
+    """
+    ranks = ranks if ranks is not None else Ranks()
     model.eval()
+    size, total = config.batch_size, len(dataset)
+    batches = [list(range(j, min(j + size, total))) for j in range(0, total, size)]
+    numbered = list(enumerate(batches[:max_batches]))[ranks.rank :: ranks.world_size]
     loader = torch.utils.data.DataLoader(
-        dataset,
-        batch_size=config.batch_size,
-        shuffle=False,
+        _Indexed(dataset),
+        batch_sampler=[items for _, items in numbered],
         collate_fn=collate_trajectories,
         num_workers=0,
     )
     loss, sq, n = 0.0, 0.0, 0
-    for i, batch in enumerate(loader):
-        if max_batches is not None and i >= max_batches:
-            break
+    for (i, _), batch in zip(numbered, loader, strict=True):
+        index = batch.pop("index")
         batch = _to(batch, device)
-        stats = run_batch(model, batch, config, seeded_generator(device, config.seed, 10**6, i))
+        initial = _initial(batch, index, config, config.seed, 10**6)
+        gen = seeded_generator(device, config.seed, 10**6, i)
+        stats = run_batch(model, batch, config, gen, initial=initial)
         b = batch["poses"].shape[0]
         loss += stats["loss"] * b
         sq += (stats["rmse_cm"] / 100) ** 2 * b
         n += b
+    loss, sq, n = ranks.sum([loss, sq, n])
     model.train()
     return {"loss": loss / max(n, 1), "rmse_cm": 100 * math.sqrt(sq / max(n, 1))}

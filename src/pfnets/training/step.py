@@ -10,7 +10,7 @@ objectives, then ``step(loss)`` (backward and an optimizer update, see
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
@@ -18,10 +18,23 @@ from torch import Tensor
 from pfnets.data.beliefs import tracking_states
 from pfnets.filtering import Belief, resampling
 from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, shifted_controls
+from pfnets.runtime import seeded_generator
 from pfnets.training.config import TrainConfig
 from pfnets.training.objectives import Segment, total_objective
 
-__all__ = ["run_batch", "optimizer_step", "train_settings", "initial_states"]
+__all__ = [
+    "run_batch",
+    "optimizer_step",
+    "train_settings",
+    "initial_states",
+    "trajectory_states",
+    "TRAJECTORY_STREAM",
+]
+
+#: The last word of a trajectory's seed key (seed, epoch, item, TRAJECTORY_STREAM):
+#: batch keys are (seed, epoch, batch[, rank]) and SeedSequence pads short keys with
+#: zeros, so this word (far above any rank) keeps the two kinds of key apart.
+TRAJECTORY_STREAM = 0xFFFF_FFFF
 
 
 def train_settings(config: TrainConfig) -> FilterSettings:
@@ -46,15 +59,51 @@ def initial_states(poses: Tensor, config: TrainConfig, generator: torch.Generato
     )
 
 
+def trajectory_states(poses: Tensor, config: TrainConfig, keys: Sequence[Sequence[int]]) -> Tensor:
+    """The training belief (B, K, 3) around the first true poses (B, 3), trajectory b's
+    drawn from a CPU generator seeded by ``keys[b]`` (``TrainConfig.trajectory_seeds``).
+
+    Drawn on the CPU whatever the device, so that a trajectory's belief is the same
+    on every device and in every batch it may be part of.
+    """
+    noise = torch.stack(
+        [
+            torch.randn((config.particles + 1, 3), generator=seeded_generator("cpu", *key))
+            for key in keys
+        ]
+    ).to(device=poses.device, dtype=poses.dtype)
+
+    # tracking_states asks for one draw of shape (B, K + 1, 3): exactly ``noise``.
+    return tracking_states(
+        poses,
+        config.particles,
+        lambda _shape: noise,
+        config.init_sigma_xy,
+        config.init_sigma_theta_deg,
+    )
+
+
 def optimizer_step(
-    model: LocalizationModel, optimizer: torch.optim.Optimizer, l2: float
+    model: LocalizationModel,
+    optimizer: torch.optim.Optimizer,
+    l2: float,
+    sync: Callable[[LocalizationModel], None] | None = None,
 ) -> Callable[[Tensor], None]:
-    """``step(loss)``: backward of ``loss + 0.5 * l2 * sum(kernel^2)``, one optimizer update."""
+    """``step(loss)``: backward of ``loss + 0.5 * l2 * sum(kernel^2)``, one optimizer update.
+
+    ``sync(model)``, when given, runs between the backward and the update: the
+    gradient all-reduce of distributed training
+    (:meth:`~pfnets.training.distributed.Ranks.average_gradients`), so that the
+    update (and any gradient clipping, which would go after it) sees the gradient
+    of the global batch.
+    """
 
     def step(loss: Tensor) -> None:
         penalty = sum(w.square().sum() for w in model.regularized_parameters())
         optimizer.zero_grad(set_to_none=True)
         (loss + l2 * 0.5 * penalty).backward()
+        if sync is not None:
+            sync(model)
         optimizer.step()
 
     return step
@@ -66,12 +115,14 @@ def run_batch(
     config: TrainConfig,
     generator: torch.Generator,
     step: Callable[[Tensor], None] | None = None,
+    initial: Tensor | None = None,
 ) -> dict[str, float]:
     """Filter one batch in BPTT segments; calls ``step(loss)`` after each segment (training).
 
     Every random draw (initial belief, transition noise, resampling) comes from
-    ``generator``. Returns the mean objective and the position RMSE (cm) of the
-    estimates.
+    ``generator``, except the initial particles (B, K, 3) when ``initial`` gives
+    them (:func:`trajectory_states`). Returns the mean objective and the position
+    RMSE (cm) of the estimates.
     """
     poses = batch["poses"]
     b = poses.shape[0]
@@ -83,8 +134,10 @@ def run_batch(
     # any resampling, like the estimate; soft-resampling's gradient reaches it through
     # the carried weights of the later steps.
     weighted: list[Belief] = []
+    if initial is None:
+        initial = initial_states(poses[:, 0], config, generator)
     segments = pf.run_truncated(
-        Belief(initial_states(poses[:, 0], config, generator)),
+        Belief(initial),
         shifted_controls(batch["odometry"]),
         observations,
         segment_length=config.bptt_steps,
