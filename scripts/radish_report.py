@@ -7,9 +7,10 @@ classical filter (likelihood field, beam model) runs from the raw odometry and t
 scans, scored against the log's corrected poses on the odd scans:
 
 - tracking: K = 2,000 from a Gaussian around the first scan's pose (seed 0);
-- global: K = 20,000 uniform over the map's free space, seeds 0-4 (the likelihood
-  field) and 0-2 (the beam model, 6x slower): whether it converges depends on the
-  draw in the ACES building, whose four blocks look alike.
+- global: uniform over the map's free space, K = 100,000 (the default) and 20,000,
+  thinned to 2,000 once the belief has gathered; seeds 0-4 (the likelihood field) and
+  0-2 (the beam model): at 20,000 whether it converges depends on the draw in the
+  ACES building, whose four blocks look alike.
 
     python scripts/radish_report.py [--out results/radish] [--quick]
 """
@@ -34,20 +35,21 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="tracking runs only")
     args = parser.parse_args()
     out = Path(args.out)
-    runs = [("likelihood-field", "tracking", 0), ("beam", "tracking", 0)]
+    runs = [("likelihood-field", "tracking", 0, None), ("beam", "tracking", 0, None)]
     if not args.quick:
-        runs += [("likelihood-field", "global", s) for s in range(5)]
-        runs += [("beam", "global", s) for s in range(3)]
+        for k in (100000, 20000):
+            runs += [("likelihood-field", "global", s, k) for s in range(5)]
+            runs += [("beam", "global", s, k) for s in range(3)]
     summary: list[dict] = []
     for name in LOGS:
         log = read_carmen(EXAMPLES / f"{name}-corrected.log.gz")
         grid = read_ros_map(EXAMPLES / f"{name}.yaml")
-        for model, init, seed in runs:
-            config = LocalizeConfig(model=model, init=init, seed=seed)
+        for model, init, seed, k in runs:
+            config = LocalizeConfig(model=model, init=init, seed=seed, particles=k)
             result = localize_log(log, grid, config)
             m = result.metrics
-            stem = f"{name}-{model}-{init}-seed{seed}"
-            if seed == 0:  # the trajectory and plot of one run each; the metrics of all
+            stem = f"{name}-{model}-{init}-{m['particles']}-seed{seed}"
+            if seed == 0 and k != 20000:  # a trajectory and plot per setting; all metrics
                 write_outputs(result, grid, out, stem)
             else:
                 atomic_write_text(out / f"{stem}.json", json.dumps(m, indent=2) + "\n")
@@ -67,10 +69,11 @@ def main() -> None:
         "logs' corrected poses; raw odometry; 60 of the scans' beams. Made by",
         "`python scripts/radish_report.py`.",
         "",
-        "Global runs: errors from convergence on (all odd scans when it never converges).",
+        "Global runs: errors from convergence on (all odd scans when it never converges); the",
+        "belief is thinned to 2,000 particles once its position spread is under 0.5 m.",
         "",
-        "| log | filter | init | seed | K | mean error (m) | p95 error (m) | converged at scan "
-        "| ms per scan | raw odometry mean error (m) |",
+        "| log | filter | init | seed | K at start | mean error (m) | p95 error (m) "
+        "| converged at scan | ms per scan | raw odometry mean error (m) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:

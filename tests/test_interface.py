@@ -117,9 +117,10 @@ def test_shipped_models_load_as_pfnets():
         blob = torch.load(resolve_model(name), weights_only=True)
         assert blob["kind"] == "pfnet" and blob["version"] == 2
         model, extra = load_model(resolve_model(name))
-        # "fast-depth": the fast variant (global map features) with a depth camera
+        # "fast-depth", "fast-lidar-w": the fast variant (global map features)
         fast = name.startswith("fast-")
-        assert isinstance(model, PFNet) and model.sensors == (name.removeprefix("fast-"),)
+        sensor = name.removeprefix("fast-").replace("-", "_")
+        assert isinstance(model, PFNet) and model.sensors == (sensor,)
         assert model.config.map_features == ("global" if fast else "local")
         assert extra["optimizer_steps"] > 0
 

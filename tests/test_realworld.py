@@ -532,3 +532,5 @@ def test_occupancy_map_resampling_and_set_model():
     loc.set_model(classical_model("beam", sensor="lidar", beams=5, fov_deg=180.0))
     assert torch.equal(loc.belief.states, before) and loc.model.kind == "beam"
     assert np.isfinite(loc.update(None, np.full(5, 2.0, np.float32)).pose).all()
+    with pytest.raises(ValueError, match=r"lidar scan: expected \(5,\) ranges, got \(6,\)"):
+        loc.update(None, np.full(6, 2.0, np.float32))

@@ -453,7 +453,8 @@ def _add_real(sub: Any) -> None:
     loc.add_argument("--init", choices=("tracking", "global"), default="tracking",
                      help="tracking: around the first scan's pose; global: uniform")
     loc.add_argument("--particles", type=_positive_int("--particles"), default=None,
-                     help="K (default 2,000 tracking, 20,000 global)")  # fmt: skip
+                     help="K (default 2,000 tracking; 100,000 global, "
+                          "thinned to 2,000 once the belief has gathered)")  # fmt: skip
     loc.add_argument("--beams", type=_positive_int("--beams"), default=60,
                      help="use about this many beams of each scan (default 60)")  # fmt: skip
     loc.add_argument("--sigma-hit", type=_nonnegative_float("--sigma-hit"), default=None,

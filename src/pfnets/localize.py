@@ -71,9 +71,15 @@ class LocalizeConfig:
         model: ``beam``, ``likelihood-field`` or a model file's path.
         init: ``tracking`` (a Gaussian around the first scan's pose with
             ``init_std``) or ``global`` (uniform over the map's free space).
-        particles: K (None: 2,000 for tracking, 20,000 for global).
+        particles: K (None: 2,000 for tracking, 100,000 for global: with 20,000 the
+            ACES building's look-alike blocks trap 2 of 5 seeds).
+        shrink_to: a global run thins its belief to this many particles once it has
+            gathered (its position spread under ``NARROW_SPREAD``; None: keep K).
         beams: use about this many of the scan's beams, evenly spaced.
         max_range: readings at or past this (metres) count as "no return".
+        z_hit, z_rand: the likelihood field's mixture weights (a heavier random part
+            than ROS's 0.95 / 0.05: real scans see people, glass and clutter the map
+            lacks; the beam model keeps ROS's defaults).
         sigma_hit: the classical models' hit noise, metres (None: 0.1 for tracking;
             for global 0.3 until the belief's position spread falls under
             ``NARROW_SPREAD``, then 0.1: a likelihood that broad keeps the few
@@ -93,8 +99,11 @@ class LocalizeConfig:
     model: str = "likelihood-field"
     init: str = "tracking"
     particles: int | None = None
+    shrink_to: int | None = 2000
     beams: int = 60
     max_range: float = 30.0
+    z_hit: float = 0.5
+    z_rand: float = 0.5
     sigma_hit: float | None = None
     alphas: tuple[float, float, float, float] = (0.02, 0.01, 0.02, 0.01)
     init_std: tuple[float, float, float] = (0.1, 0.1, 0.05)
@@ -109,8 +118,10 @@ class LocalizeConfig:
             raise ConfigError(f"init: expected tracking or global, got {self.init!r}")
         if self.score not in ("odd", "even", "all"):
             raise ConfigError(f"score: expected odd, even or all, got {self.score!r}")
-        if self.particles is not None and self.particles < 1:
-            raise ConfigError(f"particles: expected >= 1, got {self.particles}")
+        for name in ("particles", "shrink_to"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ConfigError(f"{name}: expected >= 1, got {value}")
         if (
             self.beams < 1
             or not self.max_range > 0
@@ -126,7 +137,7 @@ class LocalizeConfig:
         """K for this run."""
         if self.particles is not None:
             return self.particles
-        return 2000 if self.init == "tracking" else 20000
+        return 2000 if self.init == "tracking" else 100000
 
     @property
     def hit_sigma(self) -> float:
@@ -208,9 +219,11 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, n_beams: int) -> Loca
     if config.model in CLASSICAL_KINDS:
         fov, _ = scan_layout(log)
         a1, a2, a3, a4 = config.alphas
+        mixture = {"z_hit": config.z_hit, "z_rand": config.z_rand}
         return classical_model(
             config.model,
             config.overrides,
+            **(mixture if config.model == "likelihood-field" else {}),
             sensor="lidar",
             beams=n_beams,
             fov_deg=fov,
@@ -267,7 +280,7 @@ def localize_log(
     est, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
     ess, secs = np.zeros(n), np.zeros(n)
     # The default global run narrows its likelihood once the belief has gathered.
-    narrow = config.init == "global" and config.sigma_hit is None
+    narrow = config.init == "global" and config.sigma_hit is None and not learned
     narrowed_at = None
     for t in tqdm(range(n), desc=f"localize {log.path.name}", disable=not progress, leave=False):
         reading = {model.sensors[0]: ranges[t]} if learned else ranges[t]
@@ -276,6 +289,8 @@ def localize_log(
         if narrow and math.sqrt(e.covariance[0, 0] + e.covariance[1, 1]) < NARROW_SPREAD:
             tracking = replace(config, init="tracking")
             loc.set_model(localize_model(tracking, log, ranges.shape[1]))
+            if config.shrink_to is not None and config.shrink_to < loc.particles:
+                loc.resample(config.shrink_to)
             narrow, narrowed_at = False, t
     result = LocalizeResult(
         est,
@@ -289,6 +304,7 @@ def localize_log(
     result.metrics = _metrics(result, config, k, log)
     if config.init == "global":
         result.metrics["narrowed_at_scan"] = narrowed_at
+        result.metrics["particles_after_narrowing"] = loc.particles
     return result
 
 
@@ -402,7 +418,7 @@ def write_outputs(
     ax.legend(loc="lower right", fontsize=8)
     ax.set_aspect("equal")
     with atomic_path(paths["png"]) as tmp:
-        fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight")
+        fig.savefig(tmp, dpi=90, format="png", bbox_inches="tight")
     plt.close(fig)
     atomic_write_text(paths["json"], json.dumps(m, indent=2) + "\n")
     return paths

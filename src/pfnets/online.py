@@ -203,13 +203,26 @@ class Localizer:
         log_w = np.array(log_w, np.float64)  # a copy: normalized in place below
         pose, covariance = np.empty(3), np.empty((3, 3))
         ess = float(kernels.belief_summary(states, log_w, pose, covariance))
+        self.states, self.log_weights = states, log_w
         if ess < self.resample_ess * len(log_w):
-            picked = np.empty(len(log_w), np.int64)
-            kernels.systematic_indices(log_w, self.rng.random(), picked)
-            states = states[picked]
-            log_w = np.full(len(log_w), -math.log(len(log_w)))
-        self.states, self.log_weights = np.ascontiguousarray(states), log_w
+            self.resample()
+        self.states = np.ascontiguousarray(self.states)
         return Estimate(pose, covariance, ess, time.perf_counter() - start)
+
+    def resample(self, particles: int | None = None) -> None:
+        """Resample the belief now (systematic), to ``particles`` particles (default K;
+        another count changes K from here on: e.g. a global belief of many particles
+        thinned to a tracking belief once it has gathered). Weights become uniform."""
+        if self.states is None or self.log_weights is None:
+            raise RuntimeError("Localizer: call initialize() or initialize_global() first")
+        n = self.particles if particles is None else particles
+        if n < 1:
+            raise ValueError(f"particles: expected >= 1, got {n}")
+        picked = np.empty(n, np.int64)
+        kernels.systematic_indices(self.log_weights, self.rng.random(), picked)
+        self.states = np.ascontiguousarray(self.states[picked])
+        self.log_weights = np.full(n, -math.log(n))
+        self.particles = n
 
     def _predict(self, states: np.ndarray, odometry: np.ndarray) -> np.ndarray:
         if self._amcl is not None:

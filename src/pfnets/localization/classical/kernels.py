@@ -336,13 +336,15 @@ def belief_summary(states, log_w, mean, cov):  # pragma: no cover (compiled)
 
 @njit(cache=True)
 def systematic_indices(log_w, offset, out):  # pragma: no cover (compiled)
-    """Systematic resampling of normalized ``log_w`` (K,): ``out`` (K,) int64 the
-    indices picked by the grid (offset + i) / K, ``offset`` uniform in [0, 1)."""
+    """Systematic resampling of normalized ``log_w`` (K,): ``out`` (M,) int64 the indices
+    picked by the grid (offset + i) / M, ``offset`` uniform in [0, 1); M may differ from
+    K (a belief resampled to another particle count)."""
     k = log_w.shape[0]
+    m = out.shape[0]
     j = 0
     cumulative = math.exp(log_w[0])
-    for i in range(k):
-        position = (offset + i) / k
+    for i in range(m):
+        position = (offset + i) / m
         while cumulative < position and j < k - 1:
             j += 1
             cumulative += math.exp(log_w[j])

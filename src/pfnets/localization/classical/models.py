@@ -258,6 +258,8 @@ class ScanObservation(nn.Module):
         """NumPy form for one map: ``states`` (K, 3) float32 contiguous on map ``b``, the
         full ``scan`` (beams,) metres -> log-likelihoods into ``out`` (K,) float32."""
         c, g = self.config, self.grids
+        if scan.shape != (c.beams,):  # the kernels do not check bounds
+            raise ValueError(f"{c.sensor} scan: expected ({c.beams},) ranges, got {scan.shape}")
         ranges = np.ascontiguousarray(scan[:: c.beam_step], dtype=np.float32)
         combine = 0 if c.combine == "product" else 1
         args = (g.origin[b, 0], g.origin[b, 1], g.resolution[b], states, self.cos_b, self.sin_b,
