@@ -200,7 +200,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_map_build(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, write_ros_map
-    from pfnets.mapping import MappingConfig, build_map
+    from pfnets.mapping import MappingConfig, build_map, scan_indices
 
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
     config = MappingConfig(resolution=args.resolution, scans=args.scans)
@@ -210,9 +210,7 @@ def _cmd_map_build(args: argparse.Namespace) -> int:
     summary = {
         "map": args.out, "image": str(image), "width": w, "height": h,
         "resolution": grid.resolution, "origin": list(grid.origin), "scans": config.scans,
-        "scans_used": len(range(len(log.scans))[{"even": slice(0, None, 2),
-                                                  "odd": slice(1, None, 2),
-                                                  "all": slice(None)}[config.scans]]),
+        "scans_used": len(scan_indices(len(log.scans), config.scans)),
         "skipped_lines": log.skipped_lines,
     }  # fmt: skip
     if args.json:

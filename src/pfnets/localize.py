@@ -39,6 +39,7 @@ from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
 from pfnets.localization.classical import CLASSICAL_KINDS
 from pfnets.localization.model import LocalizationModel
+from pfnets.mapping import scan_indices
 from pfnets.online import Localizer
 
 __all__ = [
@@ -181,14 +182,12 @@ def scan_layout(log: CarmenLog) -> tuple[float, bool]:
 
 def scan_ranges(log: CarmenLog, config: LocalizeConfig) -> np.ndarray:
     """(N, n) float32 the log's scans as the filters read them: beam 0 leftmost
-    (:func:`scan_layout`), "no return" readings (the sensor's saturation value, the
-    log's largest reading, as in mapping) and readings past ``config.max_range`` set to
-    ``max_range``."""
+    (:func:`scan_layout`), "no return" readings (:meth:`CarmenLog.no_return`, as in
+    mapping) and readings past ``config.max_range`` set to ``max_range``."""
     ranges = log.ranges().astype(np.float32)
     if scan_layout(log)[1]:
         ranges = ranges[:, ::-1]
-    no_return = log.max_reading() - 1e-3
-    ranges = np.where(ranges >= no_return, np.float32(config.max_range), ranges)
+    ranges = np.where(ranges >= log.no_return(), np.float32(config.max_range), ranges)
     return np.ascontiguousarray(np.minimum(ranges, np.float32(config.max_range)))
 
 
@@ -196,11 +195,9 @@ def model_scans(ranges: np.ndarray, log: CarmenLog, model: LocalizationModel) ->
     """(N, n) the log's scans (:func:`scan_ranges`) as a LIDAR PF-net trained in simulation
     reads them: resampled to its beam layout (the nearest real beam to each of its
     ``SIM_LIDAR_BEAMS`` beams over its ``lidar_fov_deg``, beam 0 leftmost) and capped at
-    its ``lidar_max``. Classical filters read the scans as they are."""
+    its ``lidar_max``. (Classical filters read :func:`scan_ranges` as they are.)"""
     from pfnets.geometry import scan_angles
 
-    if model.kind in CLASSICAL_KINDS:
-        return ranges
     fov, _ = scan_layout(log)
     real = scan_angles(ranges.shape[1], fov)  # descending, as the reversed scans
     want = scan_angles(SIM_LIDAR_BEAMS, model.config.lidar_fov_deg)
@@ -332,13 +329,13 @@ def _metrics(r: LocalizeResult, config: LocalizeConfig, k: int, log: CarmenLog) 
     converged = 0 if not len(outside) else (int(outside[-1]) + 1 if outside[-1] + 1 < n else None)
     under = np.nonzero(error < config.converge_radius)[0]
     first_under = int(under[0]) if len(under) else None
-    scored = np.zeros(n, bool)
-    first = {"odd": 1, "even": 0, "all": 0}[config.score]
-    scored[first :: 1 if config.score == "all" else 2] = True
+    chosen = np.zeros(n, bool)
+    chosen[scan_indices(n, config.score)] = True
+    scored = chosen.copy()
     if converged is not None and config.init == "global":  # tracking scores from the start
         scored[:converged] = False
-    if not scored.any():  # never converged: score every chosen scan
-        scored[first :: 1 if config.score == "all" else 2] = True
+    if not scored.any():  # converged at the very end: no chosen scan after it
+        scored = chosen
     since = " from convergence on" if converged and config.init == "global" else ""
     out.update(
         mean_error_m=float(error[scored].mean()),

@@ -140,7 +140,7 @@ def build_map(
     poses = np.stack([s.pose for s in scans]).astype(np.float64)
     ranges = np.stack([s.ranges for s in scans]).astype(np.float64)
     angles = scans[0].angles.astype(np.float64)
-    no_return = config.no_return if config.no_return is not None else log.max_reading() - 1e-3
+    no_return = config.no_return if config.no_return is not None else log.no_return()
     # The grid covers every pose and every trusted endpoint, plus the margin.
     reach = np.where((ranges < no_return) & (ranges <= config.usable_range), ranges, 0.0)
     a = poses[:, 2:3] + angles[None]

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from pfnets.errors import LogFileError
-from pfnets.geometry import compose, relative, wrap_angle
+from pfnets.geometry import compose, relative, robot_to_world, wrap_angle
 
 __all__ = ["LaserScan", "CarmenLog", "read_carmen", "SKIPPED_MESSAGES"]
 
@@ -140,11 +140,16 @@ class CarmenLog:
             )
         steps = relative(self.odometry[:-1], self.odometry[1:])
         steps[self.anchors[1:]] = 0.0  # a jump into a re-anchoring line is not motion
-        # The robot's dead-reckoned pose after ODOM line j, chained from line 0.
+        # The robot's dead-reckoned pose after ODOM line j, chained from line 0: the
+        # headings are the running sum of the turns, the positions the running sum of
+        # each step turned into the world at the heading before it (compose, vectorized).
+        heading = self.odometry[0, 2] + np.concatenate([[0.0], np.cumsum(steps[:, 2])])
+        moves = robot_to_world(steps, heading[:-1])[:, :2]
         chain = np.empty_like(self.odometry)
-        chain[0] = self.odometry[0]
-        for j, step in enumerate(steps, 1):
-            chain[j] = compose(chain[j - 1], step)
+        chain[:, :2] = self.odometry[0, :2] + np.concatenate(
+            [np.zeros((1, 2)), np.cumsum(moves, 0)]
+        )
+        chain[:, 2] = wrap_angle(heading)
         # A scan before the log's first ODOM line (there should be none) takes that line.
         at = np.array([max(self._before(s.line), 0) for s in self.scans])
         # The chain's motion since the first scan, applied from that scan's own pose field.
@@ -179,6 +184,12 @@ class CarmenLog:
         if given:
             return float(max(given))
         return float(max(float(s.ranges.max()) for s in self.scans)) if self.scans else math.inf
+
+    def no_return(self) -> float:
+        """Readings at or above this (metres) mean "no return": the sensor's saturation
+        value, :meth:`max_reading`, less 1 mm (it is printed rounded). Mapping and the
+        filters both read the log's scans this way."""
+        return self.max_reading() - 1e-3
 
 
 def _open_text(path: Path) -> Iterator[str]:
