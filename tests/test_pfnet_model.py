@@ -432,3 +432,17 @@ def test_benchmarks_run_small():
     assert set(obs["ms_per_particle_step"]) == {20} and obs["ms_per_particle_step"][20] > 0
     train = bench_train_iteration(batch=2, particles=4, steps=2, map_side=150, repeats=1, warmup=0)
     assert train["train_iteration_s"] > 0
+
+
+def test_bf16_training_step_runs_on_cpu():
+    """The bf16 benchmark's autocast step runs the fast recipe end to end on the CPU
+    (grid_sample, layer norms and the update under autocast), and the CPU feature
+    probe names only bf16 instruction sets."""
+    from pfnets.bench.pfnet import cpu_bf16_features
+
+    fast = PFNetConfig(map_features="global", observation_width=0.25)
+    train = bench_train_iteration(
+        batch=2, particles=4, steps=2, map_side=150, repeats=1, warmup=0, config=fast, amp=True
+    )
+    assert train["bf16_autocast"] is True and train["train_iteration_s"] > 0
+    assert set(cpu_bf16_features()) <= {"avx512_bf16", "amx_bf16", "amx_tile"}

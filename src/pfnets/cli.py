@@ -217,8 +217,10 @@ def _cmd_map_build(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         skipped = f" ({log.skipped_lines} bad lines skipped)" if log.skipped_lines else ""
-        print(f"wrote {args.out} and {image}: {w} x {h} pixels at {grid.resolution} m, from "
-              f"the {summary['scans_used']} {config.scans} scans of {args.log}{skipped}")
+        print(
+            f"wrote {args.out} and {image}: {w} x {h} pixels at {grid.resolution} m, from "
+            f"the {summary['scans_used']} {config.scans} scans of {args.log}{skipped}"
+        )
     return 0
 
 
@@ -243,9 +245,11 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     print(f"{m['scans']} scans, {m['model']}, {m['init']} (K = {m['particles']}): "
           f"{m['ms_per_scan']:.2f} ms per scan")  # fmt: skip
     if "mean_error_m" in m:
-        print(f"error over the {config.score}-numbered scans: mean {m['mean_error_m']:.3f} m, "
-              f"95th percentile {m['p95_error_m']:.3f} m; converged at scan "
-              f"{m['converged_at_scan']} (error < {config.converge_radius} m to the end)")
+        print(
+            f"error over the {config.score}-numbered scans: mean {m['mean_error_m']:.3f} m, "
+            f"95th percentile {m['p95_error_m']:.3f} m; converged at scan "
+            f"{m['converged_at_scan']} (error < {config.converge_radius} m to the end)"
+        )
     else:
         print(m["note"])
     if log.skipped_lines:
@@ -448,8 +452,12 @@ def _add_real(sub: Any) -> None:
     loc.add_argument("--log", required=True, help="a CARMEN log (plain or .gz)")
     loc.add_argument("--model", default="likelihood-field",
                      help="beam, likelihood-field (default) or a model file")  # fmt: skip
-    loc.add_argument("--init", choices=("tracking", "global"), default="tracking",
-                     help="tracking: around the first scan's pose; global: uniform")
+    loc.add_argument(
+        "--init",
+        choices=("tracking", "global"),
+        default="tracking",
+        help="tracking: around the first scan's pose; global: uniform",
+    )
     loc.add_argument("--particles", type=_positive_int("--particles"), default=None,
                      help="K (default 2,000 tracking; 100,000 global, "
                           "thinned to 2,000 once the belief has gathered)")  # fmt: skip

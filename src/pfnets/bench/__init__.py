@@ -8,7 +8,9 @@ Modules (outside the model packages, which they only call):
 :mod:`~pfnets.bench.classical` (``beam_evals_per_s``, ``likelihood_field_evals_per_s``:
 particles x beams per second of the classical observation models),
 :mod:`~pfnets.bench.realworld` (``localizer_ms_per_update`` by model, log and K, and
-``localize_ms_per_scan``, on the shipped Radish laser logs), and
+``localize_ms_per_scan``, on the shipped Radish laser logs),
+``bf16`` (``bf16_train_speedup``: the fast recipe's training step in float32 over
+bfloat16 autocast, with the CPU's bf16 instruction sets), and
 :mod:`~pfnets.bench.pfnet`, PF-net's speed: ``ms_per_particle_step`` keyed by K
 (RGB, one observation update plus transition) and ``train_iteration_s`` (the
 real training step of ``pfnets train``: batch 24, K = 30, one 4-step BPTT
@@ -21,7 +23,14 @@ from pfnets.bench.common import machine_info, time_call
 
 __all__ = ["machine_info", "time_call", "run_bench", "BENCHMARKS"]
 
-BENCHMARKS: tuple[str, ...] = ("pfnet", "classical", "generation", "filtering", "realworld")
+BENCHMARKS: tuple[str, ...] = (
+    "pfnet",
+    "classical",
+    "generation",
+    "filtering",
+    "realworld",
+    "bf16",
+)
 
 
 def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
@@ -61,6 +70,12 @@ def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
         out["localizer_ms_per_update"] = result["localizer_ms_per_update"]
         out["localize_ms_per_scan"] = result["localize_ms_per_scan"]
         out["realworld"] = result
+    if "bf16" in names:
+        from pfnets.bench.pfnet import bench_bf16
+
+        result = bench_bf16(repeats=1 if quick else 2)
+        out["bf16_train_speedup"] = result["bf16_train_speedup"]
+        out["bf16"] = result
     if "filtering" in names:
         from pfnets.bench.filtering import run_benchmarks
 

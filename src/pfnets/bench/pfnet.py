@@ -180,6 +180,7 @@ def bench_train_iteration(
     config: PFNetConfig | None = None,
     seed: int = 0,
     threads: int | None = None,
+    amp: bool = False,
 ) -> dict[str, Any]:
     """Seconds per training iteration of ``pfnets train``'s own step (see the module).
 
@@ -187,11 +188,11 @@ def bench_train_iteration(
     ``map_side``-pixel maps (500: 10 m x 10 m), K = ``particles``, the paper's
     recipe otherwise (:class:`~pfnets.training.TrainConfig` defaults: no
     resampling, zero transition noise, loss eq. 9 plus L2). ``threads``: set for
-    the run.
+    the run. ``amp``: the step under bfloat16 autocast on the CPU.
     """
     with _threads(threads):
         return _bench_train_iteration(
-            batch, particles, steps, sensor, map_side, repeats, warmup, config, seed
+            batch, particles, steps, sensor, map_side, repeats, warmup, config, seed, amp
         )
 
 
@@ -205,6 +206,7 @@ def _bench_train_iteration(
     warmup: int,
     config: PFNetConfig | None,
     seed: int,
+    amp: bool = False,
 ) -> dict[str, Any]:
     from pfnets.runtime import seeded_generator
     from pfnets.training import TrainConfig, build_model, optimizer_step, run_batch
@@ -230,7 +232,8 @@ def _bench_train_iteration(
     }
 
     def iteration() -> None:
-        run_batch(net, data, train_config, seeded_generator("cpu", seed), step=update)
+        with torch.autocast("cpu", torch.bfloat16, enabled=amp):
+            run_batch(net, data, train_config, seeded_generator("cpu", seed), step=update)
 
     med, low = _time(iteration, repeats, warmup)
     return {
@@ -245,4 +248,39 @@ def _bench_train_iteration(
         "train_iteration_s": round(med, 3),
         "train_iteration_s_min": round(low, 3),
         "torch_threads": torch.get_num_threads(),
+        "bf16_autocast": amp,
+    }
+
+
+def cpu_bf16_features() -> list[str]:
+    """This CPU's instruction sets for bfloat16 arithmetic (``/proc/cpuinfo`` flags
+    ``avx512_bf16``, ``amx_bf16``, ``amx_tile``); empty: bf16 is emulated in fp32."""
+    wanted = ("avx512_bf16", "amx_bf16", "amx_tile")
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    return [name for name in wanted if name in flags]
+    except OSError:
+        pass
+    return []
+
+
+def bench_bf16(repeats: int = 2, sensor: str = "depth") -> dict[str, Any]:
+    """The fast recipe's training step (batch 8, K = 30, one 8-step segment, 10 m
+    map) in float32 and under bfloat16 autocast: ``bf16_train_speedup`` is
+    float32 seconds over bf16 seconds (> 1: bf16 is faster)."""
+    config = PFNetConfig(map_features="global", observation_width=0.25)
+    runs = {
+        name: bench_train_iteration(
+            batch=8, steps=8, sensor=sensor, config=config, repeats=repeats, amp=amp
+        )
+        for name, amp in (("float32", False), ("bfloat16", True))
+    }
+    speedup = runs["float32"]["train_iteration_s"] / runs["bfloat16"]["train_iteration_s"]
+    return {
+        "cpu_bf16_features": cpu_bf16_features(),
+        "bf16_train_speedup": round(speedup, 3),
+        **runs,
     }
