@@ -66,6 +66,7 @@ def fast_log_likelihood(
     lo = np.float32(ring)
     hi = np.float32(pside - 1 - ring)
     two_pi = 2.0 * math.pi
+    one = np.float32(1.0)
     for n in prange(batch * particles):
         b = n // particles
         k = n - b * particles
@@ -119,9 +120,12 @@ def fast_log_likelihood(
                     ti = np.float32(pp - i0)
                     tj = np.float32(qq - j0)
                     share = share0 if s == 0 else share1
-                    w00 = share * (1 - ti) * (1 - tj)
-                    w01 = share * (1 - ti) * tj
-                    w10 = share * ti * (1 - tj)
+                    # float32 ones: with the literal 1 the tap weights (and every one of
+                    # the 32 products below) were computed in float64, each load
+                    # converted; in float32 the kernel runs in about half the time.
+                    w00 = share * (one - ti) * (one - tj)
+                    w01 = share * (one - ti) * tj
+                    w10 = share * ti * (one - tj)
                     w11 = share * ti * tj
                     # Unsigned offsets: numba then skips the negative-index wraparound
                     # test on each of the 32 loads below.
@@ -241,7 +245,7 @@ def fast_log_likelihood(
                 row[13] = max(j13, np.float32(0.0))
                 row[14] = max(j14, np.float32(0.0))
                 row[15] = max(j15, np.float32(0.0))
-        total = dense_bias
+        total = np.float32(dense_bias)
         flat_joint = joint.reshape(-1)
         for i in range(_POOLED):
             for j in range(_POOLED):
