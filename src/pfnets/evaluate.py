@@ -60,7 +60,7 @@ __all__ = [
 ]
 
 #: Names usable wherever a model path is.
-SHIPPED_MODELS: tuple[str, ...] = ("rgb", "depth", "fast-depth", "fast-lidar-w")
+SHIPPED_MODELS: tuple[str, ...] = ("rgb", "depth", "fast-depth", "fast-lidar-w", "fast-rgb")
 
 
 @dataclass(frozen=True)
