@@ -9,24 +9,28 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["machine_info", "time_call"]
+__all__ = ["cpuinfo_field", "machine_info", "time_call"]
+
+
+def cpuinfo_field(name: str) -> str | None:
+    """The value of the first ``name`` line of ``/proc/cpuinfo`` (None where there is
+    no such file or line)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(name):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
 
 
 def machine_info() -> dict[str, Any]:
     """CPU model, core count, platform, Python and torch versions, torch's thread count."""
     import torch
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
     return {
-        "cpu": cpu,
+        "cpu": cpuinfo_field("model name") or platform.processor() or platform.machine(),
         "cores": os.cpu_count(),
         "platform": platform.platform(),
         "python": platform.python_version(),

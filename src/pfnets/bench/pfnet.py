@@ -25,7 +25,7 @@ from typing import Any
 
 import torch
 
-from pfnets.bench.common import time_call
+from pfnets.bench.common import cpuinfo_field, time_call
 from pfnets.localization.model import FilterSettings, MapBatch
 from pfnets.localization.pfnet import PFNet, PFNetConfig
 
@@ -255,16 +255,8 @@ def _bench_train_iteration(
 def cpu_bf16_features() -> list[str]:
     """This CPU's instruction sets for bfloat16 arithmetic (``/proc/cpuinfo`` flags
     ``avx512_bf16``, ``amx_bf16``, ``amx_tile``); empty: bf16 is emulated in fp32."""
-    wanted = ("avx512_bf16", "amx_bf16", "amx_tile")
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    flags = set(line.split(":", 1)[1].split())
-                    return [name for name in wanted if name in flags]
-    except OSError:
-        pass
-    return []
+    flags = set((cpuinfo_field("flags") or "").split())
+    return [name for name in ("avx512_bf16", "amx_bf16", "amx_tile") if name in flags]
 
 
 def bench_bf16(repeats: int = 2, sensor: str = "depth") -> dict[str, Any]:
