@@ -26,8 +26,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pfnets.world.furniture import FurnitureConfig, _door_zones, _FreeSpaceCheck, _place, stage_rng
-from pfnets.world.furniture import _Item as _Rule
+from pfnets.world.furniture import (
+    FreeSpaceCheck,
+    FurnitureConfig,
+    PlacementRule,
+    door_zones,
+    place_piece,
+    stage_rng,
+)
 from pfnets.world.plan import FloorPlan, Rect, Surface, Wall
 
 __all__ = ["FitOutConfig", "FIT_OUT", "PARTS", "STRUCTURE", "fit_out"]
@@ -111,13 +117,13 @@ PARTS: dict[str, _Part] = {
 class _FitRule:
     """A line of :data:`FIT_OUT`: the furniture rule plus the least room area, m^2."""
 
-    rule: _Rule
+    rule: PlacementRule
     min_area: float = 0.0
 
 
 def _r(kind: str, p: float, count: tuple[int, int] = (1, 1), place: str = "wall",
        min_area: float = 0.0, anchor: str = "") -> _FitRule:  # fmt: skip
-    return _FitRule(_Rule(kind, p, count, place, anchor), min_area)
+    return _FitRule(PlacementRule(kind, p, count, place, anchor), min_area)
 
 
 #: What each room category gets, in placement order (fixtures first: they need the walls).
@@ -188,8 +194,8 @@ def fit_out(
         min_free_fraction=cfg.min_free_fraction,
         attempts=cfg.attempts,
     )
-    check = _FreeSpaceCheck(plan, place_cfg)
-    zones = _door_zones(plan, place_cfg)
+    check = FreeSpaceCheck(plan, place_cfg)
+    zones = door_zones(plan, place_cfg)
     added: list[Wall] = []
     stairs = False
     for room in plan.rooms:
@@ -206,7 +212,7 @@ def fit_out(
                 w, d = (round(float(rng.uniform(*s)), 2) for s in (part.width, part.depth))
                 h = plan.wall_height if part.height is None else float(rng.uniform(*part.height))
                 look = _look(rng, part, finishes[room.id])
-                pose = _place(rng, item, room, w, d, anchors, in_room, zones, check, place_cfg)
+                pose = place_piece(rng, item, room, w, d, anchors, in_room, zones, check, place_cfg)
                 if pose is not None:
                     fp, facing = pose
                     check.add(fp)

@@ -31,7 +31,18 @@ from scipy import ndimage
 from pfnets.world.maps import ClearanceGrid, MapConfig
 from pfnets.world.plan import Box3, FloorPlan, Furniture, Rect, Room
 
-__all__ = ["FurnitureConfig", "furnish", "stage_rng", "RECIPES", "FILLERS", "KINDS"]
+__all__ = [
+    "FurnitureConfig",
+    "furnish",
+    "stage_rng",
+    "RECIPES",
+    "FILLERS",
+    "KINDS",
+    "PlacementRule",
+    "FreeSpaceCheck",
+    "door_zones",
+    "place_piece",
+]
 
 #: Spawn key of the furniture's random stream, SeedSequence((seed, key)): the layout uses
 #: the seed itself, and a key of its own keeps these draws apart from any other stage's
@@ -254,7 +265,7 @@ KINDS: dict[str, _Kind] = {
 
 
 @dataclass(frozen=True)
-class _Item:
+class PlacementRule:
     """One line of a recipe: ``count`` pieces of ``kind``, each with ``probability``.
 
     ``place``: 'wall', 'corner', 'free', or 'beside' / 'front' / 'around' relative to
@@ -268,8 +279,11 @@ class _Item:
     anchor: str = ""
 
 
+# A short name for the recipe tables below.
+_Item = PlacementRule
+
 #: What goes into a room of each category, in placement order.
-RECIPES: dict[str, tuple[_Item, ...]] = {
+RECIPES: dict[str, tuple[PlacementRule, ...]] = {
     "bedroom": (
         _Item("bed"),
         _Item("nightstand", 0.8, (1, 2), "beside", "bed"),
@@ -328,7 +342,7 @@ RECIPES: dict[str, tuple[_Item, ...]] = {
 
 #: Extra pieces for large rooms, drawn at random: one per ``filler_area`` m^2 of floor
 #: beyond the first ``recipe_area`` m^2.
-FILLERS: dict[str, tuple[_Item, ...]] = {
+FILLERS: dict[str, tuple[PlacementRule, ...]] = {
     "bedroom": (_Item("dresser"), _Item("bookshelf"), _Item("plant", place="corner"),
                 _Item("armchair", place="free"), _Item("cabinet")),
     "kitchen": (_Item("tall_cabinet"), _Item("cabinet"),
@@ -434,7 +448,7 @@ def _relative(
 
 
 def _propose(
-    rng: np.random.Generator, item: _Item, room: Room, w: float, d: float,
+    rng: np.random.Generator, item: PlacementRule, room: Room, w: float, d: float,
     anchors: dict[str, tuple[Rect, int]], cfg: FurnitureConfig,
 ) -> tuple[Rect, int] | None:  # fmt: skip
     """A candidate (footprint, facing) for one piece, or None if the rule cannot apply."""
@@ -464,7 +478,7 @@ def _propose(
 
 
 # -- the free-space check -------------------------------------------------------------------
-class _FreeSpaceCheck:
+class FreeSpaceCheck:
     """Accepts a footprint only if the robot's free space stays connected and roomy."""
 
     def __init__(self, plan: FloorPlan, cfg: FurnitureConfig) -> None:
@@ -535,7 +549,7 @@ class _FreeSpaceCheck:
         self.grid.block(fp)
 
 
-def _door_zones(plan: FloorPlan, cfg: FurnitureConfig) -> list[Rect]:
+def door_zones(plan: FloorPlan, cfg: FurnitureConfig) -> list[Rect]:
     """Keep-out rectangles: each door opening grown across the wall and past its jambs."""
     zones = []
     for d in plan.doors:
@@ -564,8 +578,8 @@ def furnish(plan: FloorPlan, seed: int, config: FurnitureConfig = FurnitureConfi
     cfg = config
     rng = stage_rng(seed, _FURNITURE_STREAM)
     empty = plan.without_furniture()
-    check = _FreeSpaceCheck(empty, cfg)
-    zones = _door_zones(empty, cfg)
+    check = FreeSpaceCheck(empty, cfg)
+    zones = door_zones(empty, cfg)
     placed: list[Furniture] = []
     for room in empty.rooms:
         anchors: dict[str, tuple[Rect, int]] = {}
@@ -582,7 +596,7 @@ def furnish(plan: FloorPlan, seed: int, config: FurnitureConfig = FurnitureConfi
                 kind = KINDS[item.kind]
                 w, d, h = (float(rng.uniform(*s)) for s in (kind.width, kind.depth, kind.height))
                 w, d, h = round(w, 2), round(d, 2), round(h, 2)
-                pose = _place(rng, item, room, w, d, anchors, in_room, zones, check, cfg)
+                pose = place_piece(rng, item, room, w, d, anchors, in_room, zones, check, cfg)
                 if pose is not None:
                     fp, facing = pose
                     parts = _to_world(kind.build(rng, w, d, h, kind.palette), fp, facing)
@@ -600,10 +614,10 @@ def stage_rng(seed: int, key: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence((seed, key))))
 
 
-def _place(
-    rng: np.random.Generator, item: _Item, room: Room, w: float, d: float,
+def place_piece(
+    rng: np.random.Generator, item: PlacementRule, room: Room, w: float, d: float,
     anchors: dict[str, tuple[Rect, int]], in_room: list[Rect], zones: list[Rect],
-    check: _FreeSpaceCheck, cfg: FurnitureConfig,
+    check: FreeSpaceCheck, cfg: FurnitureConfig,
 ) -> tuple[Rect, int] | None:  # fmt: skip
     """A (footprint, facing) for one piece that fits its room (:func:`_fits`) and keeps
     the free space (``check``), from at most ``cfg.attempts`` proposals; None if none."""
