@@ -19,7 +19,7 @@ from pfnets.data.dataset import TrajectoryDataset
 from pfnets.data.files import GENERATION, DatasetError
 from pfnets.world.fitout import STRUCTURE, FitOutConfig
 from pfnets.world.floorplan import FloorPlanConfig, generate_floorplan, generate_house
-from pfnets.world.furniture import FurnitureConfig, _door_zones
+from pfnets.world.furniture import FurnitureConfig, door_zones
 from pfnets.world.maps import FreeSpace, rasterize, room_at
 from pfnets.world.plan import FloorPlan, Light
 from pfnets.world.scene import HouseScene
@@ -113,7 +113,7 @@ def test_every_room_is_reachable_and_nothing_blocks_a_door(houses: list[FloorPla
             )
         for d in h.doors:
             assert free.is_free(np.array(d.rect.center)), (h.seed, d)
-        zones = _door_zones(h, zones_cfg)
+        zones = door_zones(h, zones_cfg)
         for z in zones:
             for w in h.built_ins():
                 assert not w.rect.intersects(z), (h.seed, w.kind)

@@ -39,7 +39,7 @@ def _convert(value: Any, annotation: Any, key: str) -> Any:
     """Coerce ``value`` (from YAML/JSON or a command-line string) to ``annotation``."""
     origin = typing.get_origin(annotation)
     args = typing.get_args(annotation)
-    if dataclasses.is_dataclass(annotation):
+    if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
         if not isinstance(value, dict):
             raise ConfigError(f"{key}: expected a mapping for {annotation.__name__}, got {value!r}")
         return from_dict(annotation, value, prefix=key + ".")

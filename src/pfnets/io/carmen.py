@@ -197,7 +197,7 @@ def _open_text(path: Path) -> Iterator[str]:
         gz = probe.read(2) == b"\x1f\x8b"
     opener = gzip.open if gz else open
     try:
-        with opener(path, "rt", encoding="ascii", errors="replace") as f:  # type: ignore[operator]
+        with opener(path, "rt", encoding="ascii", errors="replace") as f:
             yield from f
     except (OSError, EOFError) as e:  # a truncated gzip stream
         raise LogFileError(f"{path}: cannot read the log ({e})") from None

@@ -73,7 +73,7 @@ class OccupancyMap:
     @property
     def shape(self) -> tuple[int, int]:
         """(H, W) pixels."""
-        return self.occupancy.shape  # type: ignore[return-value]
+        return self.occupancy.shape
 
     @property
     def walls(self) -> np.ndarray:

@@ -441,6 +441,9 @@ def evaluate_loss(
         loss += stats["loss"] * b
         sq += (stats["rmse_cm"] / 100) ** 2 * b
         n += b
-    loss, sq, n = ranks.sum([loss, sq, n])
+    total_loss, total_sq, count = ranks.sum([loss, sq, n])
     model.train()
-    return {"loss": loss / max(n, 1), "rmse_cm": 100 * math.sqrt(sq / max(n, 1))}
+    return {
+        "loss": total_loss / max(count, 1),
+        "rmse_cm": 100 * math.sqrt(total_sq / max(count, 1)),
+    }

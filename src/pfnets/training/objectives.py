@@ -189,7 +189,7 @@ def nce_candidates(
     far: uniform over each map's valid extent and uniform in heading.
     """
     b = truth.shape[0]
-    kw = {"generator": generator, "device": truth.device, "dtype": truth.dtype}
+    kw: dict[str, Any] = {"generator": generator, "device": truth.device, "dtype": truth.dtype}
     scale = torch.tensor([sigma_xy, sigma_xy, sigma_theta], device=truth.device, dtype=truth.dtype)
     close = truth[:, None, :] + torch.randn(b, near, 3, **kw) * scale
     extent = maps.size.flip(-1).to(truth.dtype) * maps.resolution.to(truth.dtype)[:, None]

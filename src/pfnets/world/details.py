@@ -115,9 +115,9 @@ def _slab(rect: Rect, side: int, span: _Interval, z: _Interval, proud: float,
         x0, y0, x1, y1 = rect.x1 - hi, a, rect.x1 - lo, b
     else:
         x0, y0, x1, y1 = rect.x0 + lo, a, rect.x0 + hi, b
-    c = tuple(float(v) for v in color)
-    return Box3(*(round(float(t), 4) for t in (x0, y0, z[0], x1, y1, z[1])), c, texture,  # type: ignore[arg-type]
-                seed, scale)  # fmt: skip
+    c = (float(color[0]), float(color[1]), float(color[2]))
+    x0, y0, z0, x1, y1, z1 = (round(float(t), 4) for t in (x0, y0, z[0], x1, y1, z[1]))
+    return Box3(x0, y0, z0, x1, y1, z1, c, texture, seed, scale)
 
 
 def _on_side(r: Rect, rect: Rect, side: int, tol: float = 0.02) -> _Interval | None:
@@ -339,7 +339,8 @@ def _pictures(rng, info: _Room, taken: dict, cfg: DetailConfig, out: list[Furnit
         z = (zc - h / 2, zc + h / 2)
         a, b = spot
         frame = _FRAMES[int(rng.integers(len(_FRAMES)))]
-        art = tuple(float(v) for v in rng.uniform(0.05, 0.95, 3))
+        red, green, blue = (float(v) for v in rng.uniform(0.05, 0.95, 3))
+        art = (red, green, blue)
         texture = _ART_TEXTURES[int(rng.integers(len(_ART_TEXTURES)))]
         parts = (
             _slab(r, side, (a, b), z, 0.02, frame, "plain"),
@@ -413,7 +414,8 @@ def _lights(rng: np.random.Generator, plan: FloorPlan, cfg: DetailConfig) -> tup
     for room in plan.rooms:
         tone = house_tone if rng.random() < 0.6 else int(rng.integers(len(_LIGHTS)))
         bright = float(rng.uniform(*cfg.brightness))
-        color = tuple(round(min(1.2, c * bright), 3) for c in _LIGHTS[tone])
+        red, green, blue = (round(min(1.2, c * bright), 3) for c in _LIGHTS[tone])
+        color = (red, green, blue)
         light = Light(color, round(float(rng.uniform(*cfg.ambient)), 3),
                       round(float(rng.uniform(*cfg.diffuse)), 3))  # fmt: skip
         rooms.append(replace(room, light=light))

@@ -382,7 +382,8 @@ def _to_world(parts: list[_Part], fp: Rect, facing: int) -> tuple[Box3, ...]:
             x0, x1, y0, y1 = fp.x0 + v0, fp.x0 + v1, fp.y1 - u1, fp.y1 - u0
         else:  # back on x1: u -> +y, v -> -x
             x0, x1, y0, y1 = fp.x1 - v1, fp.x1 - v0, fp.y0 + u0, fp.y0 + u1
-        boxes.append(Box3(*(round(float(t), 4) for t in (x0, y0, z0, x1, y1, z1)), c))
+        x0, y0, z0, x1, y1, z1 = (round(float(t), 4) for t in (x0, y0, z0, x1, y1, z1))
+        boxes.append(Box3(x0, y0, z0, x1, y1, z1, c))
     return tuple(boxes)
 
 

@@ -195,7 +195,7 @@ class HouseMap:
     @property
     def shape(self) -> tuple[int, int]:
         """(H, W) pixels."""
-        return self.walls.shape  # type: ignore[return-value]
+        return self.walls.shape
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
@@ -432,7 +432,7 @@ class FreeSpace:
     @property
     def shape(self) -> tuple[int, int]:
         """(H, W) cells."""
-        return self.grid.shape  # type: ignore[return-value]
+        return self.grid.shape
 
     def is_free(self, xy: np.ndarray) -> np.ndarray:
         """(...) bool: whether the robot's centre may be at each point ``xy`` (..., 2) metres.

@@ -22,6 +22,7 @@ import os
 import shutil
 import tempfile
 from collections import defaultdict
+from collections.abc import Sequence
 
 import numpy as np
 import pybullet
@@ -180,12 +181,13 @@ def visible_sides(plan: FloorPlan) -> list[tuple[bool, bool, bool, bool]]:
             n = max(2, int(np.ceil((a1 - a0) / 0.1)))
             t = np.linspace(a0 + 0.01, a1 - 0.01, n)
             pts = np.stack([t, np.full(n, at)] if axis == 1 else [np.full(n, at), t], axis=1)
-            inside = ((pts[:, None] > out_lo) & (pts[:, None] < out_hi)).all(-1).any(1)
+            in_outline = (pts[:, None] > out_lo) & (pts[:, None] < out_hi)
+            inside = np.any(np.all(in_outline, axis=-1), axis=1)
             covered = ((pts[:, None] > lo) & (pts[:, None] < hi)).all(-1)
             covered &= (heights >= w.height)[None]
             covered[:, i] = False
-            flags.append(bool((inside & ~covered.any(1)).any()))
-        result.append(tuple(flags))
+            flags.append(bool((inside & ~covered.any(axis=1)).any()))
+        result.append((flags[0], flags[1], flags[2], flags[3]))
     return result
 
 
@@ -224,7 +226,7 @@ class HouseScene:
         self,
         mesh: _Mesh,
         surface: Surface,
-        boxes: list[tuple[np.ndarray, np.ndarray]] = (),
+        boxes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
         group: int = 0,
     ) -> None:
         """One static body: ``mesh`` textured with ``surface``, colliding as ``boxes``.
