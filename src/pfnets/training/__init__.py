@@ -15,7 +15,7 @@ from pfnets.training.checkpoints import RunFiles, RunState, resumed_config
 from pfnets.training.config import RESUMABLE_KEYS, TrainConfig
 from pfnets.training.loop import build_model, evaluate_loss, train
 from pfnets.training.objectives import (
-    Segment,
+    ObjectiveContext,
     get_objective,
     objective_names,
     parse_objectives,
@@ -28,7 +28,7 @@ __all__ = [
     "RESUMABLE_KEYS",
     "RunFiles",
     "RunState",
-    "Segment",
+    "ObjectiveContext",
     "TrainConfig",
     "build_model",
     "evaluate_loss",

@@ -1,6 +1,6 @@
 """Training objectives, registered by name with one signature.
 
-An objective maps one BPTT segment (:class:`Segment`: the weighted belief of each
+An objective maps one BPTT segment (:class:`ObjectiveContext`: the weighted belief of each
 step, the true poses, the model, its maps and readings, the config) to a scalar
 to minimize. A config lists the objectives it trains with and their weights
 (``objectives=pose_mse`` or ``objectives=pose_mse:1,mixture_nll:0.1``), and the
@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from pfnets.localization.model import LocalizationModel, MapBatch
 
 __all__ = [
-    "Segment",
+    "ObjectiveContext",
     "Objective",
     "register_objective",
     "objective_names",
@@ -53,7 +53,7 @@ __all__ = [
 
 
 @dataclass
-class Segment:
+class ObjectiveContext:
     """One truncated-BPTT segment of S steps, as an objective sees it.
 
     Attributes:
@@ -81,7 +81,7 @@ class Segment:
 
 
 #: ``objective(segment) -> scalar Tensor`` (to minimize).
-Objective = Callable[[Segment], Tensor]
+Objective = Callable[[ObjectiveContext], Tensor]
 
 _OBJECTIVES: dict[str, Objective] = {}
 
@@ -133,7 +133,7 @@ def parse_objectives(items: tuple[str, ...]) -> list[tuple[str, float]]:
     return out
 
 
-def total_objective(items: tuple[str, ...], segment: Segment) -> Tensor:
+def total_objective(items: tuple[str, ...], segment: ObjectiveContext) -> Tensor:
     """The weighted sum of the objectives ``items`` on ``segment`` (a scalar)."""
     terms = [weight * get_objective(name)(segment) for name, weight in parse_objectives(items)]
     total = terms[0]
@@ -142,14 +142,14 @@ def total_objective(items: tuple[str, ...], segment: Segment) -> Tensor:
     return total
 
 
-def _per_step(segment: Segment, loss: Callable[[Belief, Tensor], Tensor]) -> Tensor:
+def _per_step(segment: ObjectiveContext, loss: Callable[[Belief, Tensor], Tensor]) -> Tensor:
     """``loss(belief, target (B, 3)) -> (B,)`` for every step, averaged over batch and steps."""
     values = [loss(b, segment.targets[:, i]) for i, b in enumerate(segment.beliefs)]
     return torch.stack(values, 1).mean()
 
 
 @register_objective("pose_mse")
-def pose_mse(segment: Segment) -> Tensor:
+def pose_mse(segment: ObjectiveContext) -> Tensor:
     """The paper's loss (eq. 9) on the weighted mean, beta from the config."""
     beta = segment.config.beta
     return _per_step(
@@ -158,7 +158,7 @@ def pose_mse(segment: Segment) -> Tensor:
 
 
 @register_objective("mixture_nll")
-def mixture_nll(segment: Segment) -> Tensor:
+def mixture_nll(segment: ObjectiveContext) -> Tensor:
     """Jonschkowski et al.'s mixture negative log-likelihood of the true pose."""
     cfg = segment.config
     bandwidth = (
@@ -213,7 +213,7 @@ def nce_loss(log_likelihood: Tensor) -> Tensor:
 
 
 @register_objective("obs_nce")
-def obs_nce(segment: Segment) -> Tensor:
+def obs_nce(segment: ObjectiveContext) -> Tensor:
     """Per-frame InfoNCE of the true pose against near and far poses (see the module)."""
     cfg = segment.config
     bound = segment.observation_model or segment.model.observation_model(segment.maps)

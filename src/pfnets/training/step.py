@@ -20,7 +20,7 @@ from pfnets.filtering import Belief, resampling
 from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, shifted_controls
 from pfnets.runtime import seeded_generator
 from pfnets.training.config import TrainConfig
-from pfnets.training.objectives import Segment, total_objective
+from pfnets.training.objectives import ObjectiveContext, total_objective
 
 __all__ = [
     "run_batch",
@@ -146,7 +146,7 @@ def run_batch(
     )
     for seg in segments:
         target = poses[:, seg.start : seg.stop]
-        segment = Segment(
+        segment = ObjectiveContext(
             beliefs=list(weighted),
             targets=target,
             model=model,
