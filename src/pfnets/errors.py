@@ -8,6 +8,8 @@ catch ``ValueError`` keep working.
 
 from __future__ import annotations
 
+import numbers
+
 __all__ = [
     "PfnetsError",
     "ConfigError",
@@ -15,6 +17,8 @@ __all__ = [
     "ModelFileError",
     "MapFileError",
     "LogFileError",
+    "ShapeError",
+    "check_count",
 ]
 
 
@@ -41,3 +45,18 @@ class MapFileError(PfnetsError):
 
 class LogFileError(PfnetsError):
     """A robot log (CARMEN) that is missing or malformed; names the file and the line."""
+
+
+class ShapeError(PfnetsError):
+    """An array or tensor argument of the wrong shape (or dtype); the message names the
+    argument, the expected shape in the project's letters (B, K, T, D, H, W) and the
+    actual one: ``states: expected (B, K, 3), got (2, 5)``."""
+
+
+def check_count(name: str, value: int, minimum: int = 1) -> int:
+    """``value`` if it is an integer >= ``minimum``, else a :class:`ConfigError` naming
+    ``name``: the one check of every count (particles, steps, batch size, workers), so the
+    same bad count is the same error wherever it is given."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ConfigError(f"{name}: expected an integer >= {minimum}, got {value!r}")
+    return value

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from pfnets.errors import ConfigError, LogFileError
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
@@ -57,16 +58,16 @@ class MappingConfig:
 
     def __post_init__(self) -> None:
         if self.scans not in ("even", "odd", "all"):
-            raise ValueError(f"scans: expected even, odd or all, got {self.scans!r}")
+            raise ConfigError(f"scans: expected even, odd or all, got {self.scans!r}")
         if not (self.resolution > 0 and self.usable_range > 0 and self.margin >= 0):
-            raise ValueError(
+            raise ConfigError(
                 f"resolution, usable_range: expected > 0 and margin >= 0, got "
                 f"{self.resolution}, {self.usable_range}, {self.margin}"
             )
         if not (self.log_odds_hit > 0 > self.log_odds_free and self.clamp > 0):
-            raise ValueError("log_odds_hit > 0 > log_odds_free and clamp > 0 expected")
+            raise ConfigError("log_odds_hit > 0 > log_odds_free and clamp > 0 expected")
         if not 0 <= self.free_thresh < self.occupied_thresh <= 1:
-            raise ValueError("expected 0 <= free_thresh < occupied_thresh <= 1")
+            raise ConfigError("expected 0 <= free_thresh < occupied_thresh <= 1")
 
 
 def scan_indices(count: int, which: str) -> np.ndarray:
@@ -129,14 +130,14 @@ def build_map(
     Raises ValueError when the log has no scan or the scans differ in beam layout.
     """
     if not log.scans:
-        raise ValueError(f"{log.path}: no laser scans to build a map from")
+        raise LogFileError(f"{log.path}: no laser scans to build a map from")
     picked = np.asarray(
         indices if indices is not None else scan_indices(len(log.scans), config.scans)
     )
     scans = [log.scans[i] for i in picked]
     layouts = {(len(s.angles), float(s.angles[0]), float(s.angles[-1])) for s in scans}
     if len(layouts) > 1:
-        raise ValueError(f"{log.path}: scans differ in beam layout {sorted(layouts)}")
+        raise LogFileError(f"{log.path}: scans differ in beam layout {sorted(layouts)}")
     poses = np.stack([s.pose for s in scans]).astype(np.float64)
     ranges = np.stack([s.ranges for s in scans]).astype(np.float64)
     angles = scans[0].angles.astype(np.float64)

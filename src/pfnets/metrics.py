@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pfnets.errors import ShapeError
 from pfnets.geometry import wrap_angle
 
 __all__ = ["position_errors", "localization_metrics"]
@@ -17,7 +18,7 @@ def position_errors(estimates: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """Position error (N, T) in metres between estimates and true poses (N, T, 3)."""
     estimates, poses = np.asarray(estimates), np.asarray(poses)
     if estimates.shape != poses.shape or estimates.ndim != 3 or estimates.shape[-1] != 3:
-        raise ValueError(
+        raise ShapeError(
             f"expected estimates and poses (N, T, 3) alike, got {estimates.shape} and {poses.shape}"
         )
     return np.linalg.norm(estimates[..., :2] - poses[..., :2], axis=-1)
@@ -43,7 +44,7 @@ def localization_metrics(
     err = position_errors(estimates, poses)
     n, t = err.shape
     if n == 0 or t == 0:
-        raise ValueError("expected at least one trajectory of at least one step")
+        raise ShapeError("expected at least one trajectory of at least one step")
     window = min(success_window, t)
     per_traj = np.sqrt((err**2).mean(axis=1))
     dth = wrap_angle(np.asarray(estimates)[..., 2] - np.asarray(poses)[..., 2])

@@ -207,9 +207,9 @@ def _floats(tokens: list[str], what: str) -> np.ndarray:
     try:
         values = np.array([float(t) for t in tokens])
     except ValueError:
-        raise ValueError(f"{what}: expected numbers") from None
+        raise LogFileError(f"{what}: expected numbers") from None
     if not np.isfinite(values).all():
-        raise ValueError(f"{what}: expected finite numbers")
+        raise LogFileError(f"{what}: expected finite numbers")
     return values
 
 
@@ -220,7 +220,7 @@ def _flaser_angles(n: int) -> np.ndarray:
 def _parse_flaser(tokens: list[str], line: int) -> LaserScan:
     n = int(tokens[1])
     if n < 1 or len(tokens) != n + 11:
-        raise ValueError(f"FLASER with n = {n} needs {n + 11} fields, got {len(tokens)}")
+        raise LogFileError(f"FLASER with n = {n} needs {n + 11} fields, got {len(tokens)}")
     ranges = _floats(tokens[2 : 2 + n], "ranges")
     rest = _floats(tokens[2 + n : 2 + n + 7], "pose fields")
     return LaserScan(ranges, _flaser_angles(n), rest[0:3], rest[3:6], float(rest[6]), line)
@@ -231,10 +231,10 @@ def _parse_robotlaser(tokens: list[str], line: int) -> LaserScan:
     start, _fov, res, max_range = head[0], head[1], head[2], head[3]
     n = int(tokens[8])
     if n < 1 or len(tokens) < 9 + n + 1:
-        raise ValueError(f"ROBOTLASER1 with n = {n} is too short ({len(tokens)} fields)")
+        raise LogFileError(f"ROBOTLASER1 with n = {n} is too short ({len(tokens)} fields)")
     m = int(tokens[9 + n])
     if len(tokens) != 10 + n + m + 14:
-        raise ValueError(
+        raise LogFileError(
             f"ROBOTLASER1 with n = {n}, m = {m} needs {24 + n + m} fields, got {len(tokens)}"
         )
     ranges = _floats(tokens[9 : 9 + n], "ranges")
@@ -268,7 +268,7 @@ def read_carmen(path: str | Path, skip_bad_lines: bool = False) -> CarmenLog:
         try:
             if tag == "ODOM":
                 if len(tokens) != 10:
-                    raise ValueError(f"ODOM needs 10 fields, got {len(tokens)}")
+                    raise LogFileError(f"ODOM needs 10 fields, got {len(tokens)}")
                 odometry.append(_floats(tokens[1:4], "x y theta"))
                 lines.append(number)
                 after_scan.append(last_was_scan)

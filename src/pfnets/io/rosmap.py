@@ -33,7 +33,7 @@ import yaml
 from PIL import Image, UnidentifiedImageError
 
 from pfnets.atomic import atomic_write_bytes, atomic_write_text
-from pfnets.errors import MapFileError
+from pfnets.errors import ConfigError, MapFileError, ShapeError
 
 __all__ = ["OccupancyMap", "read_ros_map", "write_ros_map", "OCCUPIED", "FREE", "UNKNOWN"]
 
@@ -64,11 +64,11 @@ class OccupancyMap:
 
     def __post_init__(self) -> None:
         if self.occupancy.ndim != 2 or self.occupancy.size == 0:
-            raise ValueError(
+            raise ShapeError(
                 f"occupancy: expected a non-empty (H, W) grid, got {self.occupancy.shape}"
             )
         if not self.resolution > 0:
-            raise ValueError(f"resolution: expected > 0 m per pixel, got {self.resolution}")
+            raise MapFileError(f"resolution: expected > 0 m per pixel, got {self.resolution}")
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -96,7 +96,7 @@ class OccupancyMap:
         """The same map at ``resolution`` metres per pixel (each new pixel takes the value
         of the old pixel under its centre), same origin."""
         if not resolution > 0:
-            raise ValueError(f"resolution: expected > 0 m per pixel, got {resolution}")
+            raise ConfigError(f"resolution: expected > 0 m per pixel, got {resolution}")
         h, w = self.shape
         rows = int(round(h * self.resolution / resolution))
         cols = int(round(w * self.resolution / resolution))
@@ -242,7 +242,7 @@ def write_ros_map(grid: OccupancyMap, path: str | Path, image_format: str = "pgm
     ``.png``), trinary, each file atomically (image first). Returns the image's path."""
     path = Path(path)
     if image_format not in ("pgm", "png"):
-        raise ValueError(f"image_format: expected 'pgm' or 'png', got {image_format!r}")
+        raise ConfigError(f"image_format: expected 'pgm' or 'png', got {image_format!r}")
     image_path = path.with_suffix(f".{image_format}")
     pixels = np.full(grid.shape, 205, np.uint8)  # map_saver's values
     pixels[grid.free] = 254

@@ -91,7 +91,7 @@ def register_objective(name: str) -> Callable[[Objective], Objective]:
 
     def add(fn: Objective) -> Objective:
         if name in _OBJECTIVES and _OBJECTIVES[name] is not fn:
-            raise ValueError(f"objective {name!r} is already registered")
+            raise ConfigError(f"objective {name!r} is already registered")
         _OBJECTIVES[name] = fn
         return fn
 

@@ -28,6 +28,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from pfnets.errors import ConfigError
 from pfnets.world.furniture import stage_rng
 from pfnets.world.plan import Box3, FloorPlan, Furniture, Light, Rect, Room, Wall
 
@@ -75,9 +76,9 @@ class DetailConfig:
                      "baseboard_height", "brightness", "ambient", "diffuse"):  # fmt: skip
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
-                raise ValueError(f"DetailConfig.{name} needs 0 <= low <= high, got {(lo, hi)}")
+                raise ConfigError(f"DetailConfig.{name} needs 0 <= low <= high, got {(lo, hi)}")
         if self.window_sill[1] >= self.window_head[0] or self.window_spacing <= 0:
-            raise ValueError(
+            raise ConfigError(
                 "DetailConfig: window sills must lie below window heads and window_spacing "
                 f"must be > 0, got {self.window_sill}, {self.window_head}, {self.window_spacing}"
             )

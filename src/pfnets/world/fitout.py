@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from pfnets.errors import ConfigError
 from pfnets.world.furniture import (
     FreeSpaceCheck,
     FurnitureConfig,
@@ -60,7 +61,7 @@ class FitOutConfig:
 
     def __post_init__(self) -> None:
         if self.density < 0 or self.attempts < 1 or self.free_margin < 0:
-            raise ValueError(
+            raise ConfigError(
                 "FitOutConfig needs density >= 0, attempts >= 1 and free_margin >= 0, got "
                 f"{self.density}, {self.attempts}, {self.free_margin}"
             )

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pfnets.errors import ConfigError
 from pfnets.world.details import DetailConfig, decorate
 from pfnets.world.fitout import FitOutConfig, fit_out
 from pfnets.world.furniture import FurnitureConfig, furnish
@@ -163,14 +164,14 @@ class FloorPlanConfig:
         for name in pairs:
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
-                raise ValueError(f"FloorPlanConfig.{name} needs 0 < low <= high, got {(lo, hi)}")
+                raise ConfigError(f"FloorPlanConfig.{name} needs 0 < low <= high, got {(lo, hi)}")
         if abs(sum(self.outline_probabilities) - 1.0) > 1e-6 or min(self.outline_probabilities) < 0:
-            raise ValueError(
+            raise ConfigError(
                 "FloorPlanConfig.outline_probabilities must be 3 probabilities summing to 1, "
                 f"got {self.outline_probabilities}"
             )
         if self.interior_wall_thickness[1] > self.exterior_wall_thickness[0]:
-            raise ValueError(
+            raise ConfigError(
                 "FloorPlanConfig: interior walls must not be thicker than exterior walls, got "
                 f"{self.interior_wall_thickness} and {self.exterior_wall_thickness}"
             )
@@ -178,12 +179,12 @@ class FloorPlanConfig:
         narrowest = min(self.hallway_width_range[0], self.min_service_side)
         needed = self.door_width_range[0] + 2 * self.door_margin + self.interior_wall_thickness[1]
         if narrowest < needed:
-            raise ValueError(
+            raise ConfigError(
                 f"FloorPlanConfig: hallways and service rooms must be >= {needed:.2f} m wide "
                 f"to fit a door, got {narrowest}"
             )
         if self.min_service_side > self.min_room_side:
-            raise ValueError(
+            raise ConfigError(
                 f"FloorPlanConfig.min_service_side ({self.min_service_side}) must not exceed "
                 f"min_room_side ({self.min_room_side})"
             )

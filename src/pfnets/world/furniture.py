@@ -28,6 +28,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
+from pfnets.errors import ConfigError
 from pfnets.world.maps import ClearanceGrid, MapConfig
 from pfnets.world.plan import Box3, FloorPlan, Furniture, Rect, Room
 
@@ -85,16 +86,16 @@ class FurnitureConfig:
 
     def __post_init__(self) -> None:
         if self.robot_radius < 0 or self.check_resolution <= 0:
-            raise ValueError(
+            raise ConfigError(
                 "FurnitureConfig needs robot_radius >= 0 and check_resolution > 0, got "
                 f"{self.robot_radius} and {self.check_resolution}"
             )
         if not 0.0 <= self.min_free_fraction <= 1.0:
-            raise ValueError(
+            raise ConfigError(
                 f"FurnitureConfig.min_free_fraction must be in [0, 1], got {self.min_free_fraction}"
             )
         if self.density < 0 or self.attempts < 1:
-            raise ValueError(
+            raise ConfigError(
                 f"FurnitureConfig needs density >= 0 and attempts >= 1, got {self.density}, "
                 f"{self.attempts}"
             )

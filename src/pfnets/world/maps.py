@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from pfnets.errors import ConfigError, ShapeError
 from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan, Rect
 
 __all__ = [
@@ -50,7 +51,7 @@ def map_channel_count(names: Sequence[str]) -> int:
     """Channels of the stacked map of ``names``: walls 1, doors 1, rooms 8 (e.g. all: 10)."""
     bad = [n for n in names if n not in MAP_CHANNELS]
     if bad or not names:
-        raise ValueError(
+        raise ConfigError(
             f"map channels: expected a non-empty subset of {list(MAP_CHANNELS)}, got {list(names)}"
         )
     return sum(MAP_CHANNELS[n] for n in names)
@@ -74,9 +75,9 @@ class MapConfig:
 
     def __post_init__(self) -> None:
         if self.resolution <= 0:
-            raise ValueError(f"MapConfig.resolution must be > 0, got {self.resolution}")
+            raise ConfigError(f"MapConfig.resolution must be > 0, got {self.resolution}")
         if self.margin < 0:
-            raise ValueError(f"MapConfig.margin must be >= 0, got {self.margin}")
+            raise ConfigError(f"MapConfig.margin must be >= 0, got {self.margin}")
 
 
 # -- grid geometry shared by every raster --------------------------------------------------
@@ -85,7 +86,7 @@ def _grid_frame(
 ) -> tuple[tuple[float, float], tuple[int, int]]:
     """Origin (x, y) metres and shape (H, W) of the grid over the bounds grown by ``margin``."""
     if resolution <= 0:
-        raise ValueError(f"resolution must be > 0, got {resolution}")
+        raise ConfigError(f"resolution must be > 0, got {resolution}")
     b = plan.bounds
     # Snapping the origin to the resolution keeps pixel edges at "round" coordinates.
     ox = math.floor(round((b.x0 - margin) / resolution, 6)) * resolution
@@ -187,7 +188,7 @@ class HouseMap:
                             ("room_ids", np.int16)):  # fmt: skip
             a = getattr(self, name)
             if a.shape != self.walls.shape or a.ndim != 2 or a.dtype != dtype:
-                raise ValueError(
+                raise ShapeError(
                     f"HouseMap.{name}: expected (H, W) {np.dtype(dtype)} with (H, W)="
                     f"{self.walls.shape}, got {a.shape} {a.dtype}"
                 )
@@ -221,9 +222,9 @@ class HouseMap:
             elif name == "rooms":
                 planes.append(room_type_planes(self.room_types))
             else:
-                raise ValueError(f"unknown map channel {name!r}; valid: {tuple(MAP_CHANNELS)}")
+                raise ConfigError(f"unknown map channel {name!r}; valid: {tuple(MAP_CHANNELS)}")
         if not planes:
-            raise ValueError(f"no map channels requested; valid: {tuple(MAP_CHANNELS)}")
+            raise ConfigError(f"no map channels requested; valid: {tuple(MAP_CHANNELS)}")
         return np.concatenate(planes).astype(np.float32)
 
     def world_to_pixel(self, xy: np.ndarray) -> np.ndarray:
@@ -289,7 +290,7 @@ def room_at(plan_or_map: FloorPlan | HouseMap, xy: np.ndarray, nearest: bool = F
     xy = np.asarray(xy, np.float64)
     if isinstance(plan_or_map, HouseMap):
         if nearest:
-            raise ValueError("room_at(nearest=True) needs a FloorPlan, got a HouseMap")
+            raise ConfigError("room_at(nearest=True) needs a FloorPlan, got a HouseMap")
         m = plan_or_map
         return _lookup(m.room_ids, xy, m.origin, m.resolution, -1).astype(np.int64)
     out = np.full(xy.shape[:-1], -1, np.int64)
@@ -327,7 +328,7 @@ class ClearanceGrid:
 
     def __init__(self, plan: FloorPlan, radius: float, resolution: float, margin: float) -> None:
         if radius < 0:
-            raise ValueError(f"robot radius must be >= 0, got {radius}")
+            raise ConfigError(f"robot radius must be >= 0, got {radius}")
         self.origin, shape = _grid_frame(plan, resolution, margin)
         self.resolution = resolution
         self.radius = radius
@@ -392,7 +393,7 @@ class FreeSpace:
         robot_radius: float,
     ) -> None:
         if grid.shape != room_ids.shape or grid.ndim != 2:
-            raise ValueError(
+            raise ShapeError(
                 f"FreeSpace: expected grid and room_ids (H, W) alike, got {grid.shape} and "
                 f"{room_ids.shape}"
             )

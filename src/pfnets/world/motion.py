@@ -24,6 +24,7 @@ from typing import Protocol
 
 import numpy as np
 
+from pfnets.errors import ConfigError
 from pfnets.geometry import compose, relative, wrap_angle
 
 __all__ = ["MotionConfig", "Trajectory", "FreeSpaceLike", "random_trajectory"]
@@ -59,14 +60,14 @@ class MotionConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.p_forward <= 1.0:
-            raise ValueError(f"MotionConfig.p_forward must be in [0, 1], got {self.p_forward}")
+            raise ConfigError(f"MotionConfig.p_forward must be in [0, 1], got {self.p_forward}")
         if not 0.0 < self.forward_min <= self.forward_max:
-            raise ValueError("MotionConfig needs 0 < forward_min <= forward_max")
+            raise ConfigError("MotionConfig needs 0 < forward_min <= forward_max")
         if not 0.0 < self.turn_min_deg <= self.turn_max_deg:
-            raise ValueError("MotionConfig needs 0 < turn_min_deg <= turn_max_deg")
+            raise ConfigError("MotionConfig needs 0 < turn_min_deg <= turn_max_deg")
         for name in ("noise_trans", "noise_trans_floor", "noise_rot", "noise_rot_floor"):
             if getattr(self, name) < 0:
-                raise ValueError(f"MotionConfig.{name} must be >= 0, got {getattr(self, name)}")
+                raise ConfigError(f"MotionConfig.{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass
@@ -105,13 +106,13 @@ def random_trajectory(
         A :class:`Trajectory` whose every pose lies in ``free``.
     """
     if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
+        raise ConfigError(f"steps must be >= 1, got {steps}")
     if start is None:
         xy = free.sample(rng, 1)[0]
         start = np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
     pose = np.asarray(start, dtype=np.float64)
     if not free.is_free(pose[None, :2])[0]:
-        raise ValueError(f"start pose {pose.tolist()} is not in the free space")
+        raise ConfigError(f"start pose {pose.tolist()} is not in the free space")
     poses = [pose]
     for _ in range(steps):
         forward = rng.uniform() < config.p_forward

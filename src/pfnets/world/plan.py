@@ -27,6 +27,8 @@ import json
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+from pfnets.errors import ConfigError
+
 __all__ = [
     "ROOM_CATEGORIES",
     "TEXTURES",
@@ -87,7 +89,7 @@ class Rect:
 
     def __post_init__(self) -> None:
         if not (self.x0 < self.x1 and self.y0 < self.y1):
-            raise ValueError(f"Rect needs x0 < x1 and y0 < y1, got {self}")
+            raise ConfigError(f"Rect needs x0 < x1 and y0 < y1, got {self}")
 
     @property
     def width(self) -> float:
@@ -145,7 +147,7 @@ class Surface:
 
     def __post_init__(self) -> None:
         if self.texture not in TEXTURES:
-            raise ValueError(f"Surface.texture must be one of {TEXTURES}, got {self.texture!r}")
+            raise ConfigError(f"Surface.texture must be one of {TEXTURES}, got {self.texture!r}")
 
 
 @dataclass(frozen=True)
@@ -171,7 +173,7 @@ class Room:
 
     def __post_init__(self) -> None:
         if self.category not in ROOM_CATEGORIES:
-            raise ValueError(
+            raise ConfigError(
                 f"Room.category must be one of {ROOM_CATEGORIES}, got {self.category!r}"
             )
 
@@ -193,7 +195,7 @@ class Wall:
 
     def __post_init__(self) -> None:
         if self.kind not in WALL_KINDS:
-            raise ValueError(f"Wall.kind must be one of {WALL_KINDS}, got {self.kind!r}")
+            raise ConfigError(f"Wall.kind must be one of {WALL_KINDS}, got {self.kind!r}")
 
 
 @dataclass(frozen=True)
@@ -314,7 +316,7 @@ class FloorPlan:
         for r in self.rooms:
             if r.id == room_id:
                 return r
-        raise KeyError(f"no room with id {room_id}")
+        raise ConfigError(f"room_id: expected one of {[r.id for r in self.rooms]}, got {room_id}")
 
     def without_furniture(self) -> FloorPlan:
         """The house as the map shows it: no furniture and no details (for LIDAR-W)."""

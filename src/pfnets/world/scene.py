@@ -28,6 +28,7 @@ import numpy as np
 import pybullet
 from PIL import Image
 
+from pfnets.errors import ConfigError
 from pfnets.world.plan import Box3, FloorPlan, Rect, Surface
 
 __all__ = ["HouseScene", "WALLS", "FURNITURE", "texture_image", "visible_sides"]
@@ -74,7 +75,7 @@ def texture_image(surface: Surface, pixels: int = _TEXTURE_PIXELS) -> np.ndarray
         grout = ((u * 2) % 1.0 < 0.05) | ((v * 2) % 1.0 < 0.05)
         shade = np.where(grout, 0.6, 1.0 - 0.05 * rng.uniform(0, 1, (n, n)))
     else:  # Surface validates its texture name; this guards future additions.
-        raise ValueError(f"unknown texture {kind!r}")
+        raise ConfigError(f"unknown texture {kind!r}")
     rgb = np.clip(np.asarray(surface.color)[None, None, :] * shade[..., None], 0.0, 1.0)
     return (rgb * 255 + 0.5).astype(np.uint8)
 

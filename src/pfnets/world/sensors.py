@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
+from pfnets.errors import ConfigError
 from pfnets.geometry import scan_angles
 from pfnets.world.maps import room_at
 from pfnets.world.plan import Light
@@ -59,12 +60,12 @@ class SensorConfig:
 
     def __post_init__(self) -> None:
         if self.render_size % self.image_size != 0:
-            raise ValueError(
+            raise ConfigError(
                 f"SensorConfig.render_size must be a multiple of image_size={self.image_size}, "
                 f"got {self.render_size}"
             )
         if self.image_size <= 0 or self.lidar_beams <= 0:
-            raise ValueError("SensorConfig.image_size and lidar_beams must be positive")
+            raise ConfigError("SensorConfig.image_size and lidar_beams must be positive")
 
 
 @dataclass
@@ -178,7 +179,7 @@ class Sensors:
         """Every sensor named in ``sensors`` (from :data:`SENSOR_NAMES`) at ``pose`` (3,)."""
         unknown = set(sensors) - set(SENSOR_NAMES)
         if unknown:
-            raise ValueError(
+            raise ConfigError(
                 f"unknown sensor(s) {sorted(unknown)}; expected some of {SENSOR_NAMES}"
             )
         frame = SensorFrame()
