@@ -18,6 +18,7 @@ __all__ = [
     "MapFileError",
     "LogFileError",
     "ShapeError",
+    "InputTypeError",
     "check_count",
 ]
 
@@ -51,6 +52,11 @@ class ShapeError(PfnetsError):
     """An array or tensor argument of the wrong shape (or dtype); the message names the
     argument, the expected shape in the project's letters (B, K, T, D, H, W) and the
     actual one: ``states: expected (B, K, 3), got (2, 5)``."""
+
+
+class InputTypeError(PfnetsError, TypeError):
+    """An argument of the wrong type (a NumPy array where a tensor is expected, an integer
+    dtype where floats are); also a :class:`TypeError`, as Python's own type checks are."""
 
 
 def check_count(name: str, value: int, minimum: int = 1) -> int:
