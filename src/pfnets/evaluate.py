@@ -31,9 +31,8 @@ from torch import Tensor
 
 from pfnets.atomic import atomic_write_text
 from pfnets.config import to_dict
-from pfnets.data.beliefs import TASKS, initial_particles
-from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.data.tfrecord import open_dataset
+from pfnets.data import Dataset, collate_trajectories, open_dataset
+from pfnets.data.beliefs import TASKS
 from pfnets.errors import ConfigError, ModelFileError
 from pfnets.filtering import Belief
 from pfnets.localization.model import (
@@ -46,7 +45,6 @@ from pfnets.localization.model import (
 from pfnets.localization.odometry import OdometryNF
 from pfnets.metrics import localization_metrics
 from pfnets.runtime import resolve_device, seeded_generator
-from pfnets.world.maps import FreeSpace
 
 __all__ = [
     "EvalConfig",
@@ -215,39 +213,20 @@ def _trim(batch: dict[str, Tensor], steps: int | None) -> dict[str, Tensor]:
     return {k: (v[:, :steps] if k in keys else v) for k, v in batch.items()}
 
 
-class _InitialBeliefs:
-    """The task's initial particles of dataset trajectories, seeded by (seed, index).
-
-    Room tasks need each house's plan and free space, built once per house.
-    """
-
-    def __init__(self, ds: TrajectoryDataset, config: EvalConfig) -> None:
-        self.ds, self.config = ds, config
-        self.frees: dict[int, FreeSpace] = {}
-        self.plans: dict[int, Any] = {}
-
-    def __call__(self, batch: dict[str, Tensor], indices: list[int]) -> Tensor:
-        """(B, K, 3) float32 particles for the trajectories ``indices`` of ``batch``."""
-        c = self.config
-        init = []
-        for row, i in enumerate(indices):
-            h = int(batch["house"][row])
-            pose = batch["poses"][row, 0].double().cpu().numpy()
-            rng = np.random.default_rng([c.seed, i])
-            if hasattr(self.ds, "initial_particles"):  # TFRecord files: room ids, no plan
-                init.append(self.ds.initial_particles(c.task, h, pose, c.particles, rng))
-                continue
-            if c.task != "tracking" and h not in self.frees:
-                self.plans[h] = self.ds.plan(h)
-                self.frees[h] = FreeSpace.from_plan(
-                    self.plans[h], robot_radius=0.2, resolution=0.05
-                )
-            init.append(
-                initial_particles(
-                    c.task, pose, c.particles, rng, self.plans.get(h), self.frees.get(h)
-                )
-            )
-        return torch.as_tensor(np.stack(init), dtype=torch.float32, device=batch["poses"].device)
+def _initial_beliefs(
+    ds: Dataset, config: EvalConfig, batch: dict[str, Tensor], indices: list[int]
+) -> Tensor:
+    """(B, K, 3) float32 initial particles of the task for the trajectories ``indices`` of
+    ``batch``, trajectory i's drawn from ``default_rng([seed, i])`` by the dataset (which
+    knows its houses' plans, free space or room-id images)."""
+    c = config
+    init = []
+    for row, i in enumerate(indices):
+        house = int(batch["house"][row])
+        pose = batch["poses"][row, 0].double().cpu().numpy()
+        rng = np.random.default_rng([c.seed, i])
+        init.append(ds.initial_particles(c.task, house, pose, c.particles, rng))
+    return torch.as_tensor(np.stack(init), dtype=torch.float32, device=batch["poses"].device)
 
 
 def _load(model: str | Path | LocalizationModel, device: torch.device) -> LocalizationModel:
@@ -281,7 +260,6 @@ def evaluate(
     selected = spread_indices(len(ds), config.max_trajectories)
     if not selected:
         raise ConfigError(f"{data}: no trajectories to evaluate in split {config.split}")
-    beliefs_of = _InitialBeliefs(ds, config)
     est_pf, est_odo, truth = [], [], []
     example = {} if example is None else example
     start, filter_seconds = time.perf_counter(), 0.0
@@ -291,7 +269,7 @@ def evaluate(
         indices = selected[first : first + config.batch_size]
         batch = _trim(collate_trajectories([ds[i] for i in indices]), config.steps)
         batch = {k: v.to(device) for k, v in batch.items()}
-        states = beliefs_of(batch, indices)
+        states = _initial_beliefs(ds, config, batch, indices)
         tick = time.perf_counter()
         estimates, beliefs = filter_trajectories(
             net, batch, states, config, seeded_generator(device, config.seed, first, 99),

@@ -1,31 +1,38 @@
-"""Read trajectory datasets as a PyTorch Dataset that streams from the HDF5 files.
+r"""Read trajectory datasets as a PyTorch Dataset that streams from the HDF5 files.
 
 Only an index (file, trajectory, first step) lives in memory; each item reads
 its own slices from disk, and each house's map is read once per worker and
 kept in a small cache. File handles are opened lazily in the process that
-reads (so ``DataLoader`` workers never share an h5py handle across a fork).
+reads (so ``DataLoader`` workers never share an h5py handle across a fork):
+both live in :class:`~pfnets.data.cache.ProcessCache`\ s.
 """
 
 from __future__ import annotations
 
 import json
-import os
-from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
 import torch
-from torch.utils.data import Dataset
 
+from pfnets.data.beliefs import TASKS, initial_particles
+from pfnets.data.cache import ProcessCache
 from pfnets.data.config import SPLITS
 from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
-from pfnets.world.maps import MAP_CHANNELS, map_channel_count, room_type_planes
+from pfnets.world.maps import MAP_CHANNELS, FreeSpace, map_channel_count, room_type_planes
 from pfnets.world.plan import FloorPlan
 from pfnets.world.sensors import SENSOR_NAMES
 
-__all__ = ["TrajectoryDataset", "MAP_CHANNELS", "collate_trajectories", "split_files"]
+__all__ = [
+    "TrajectoryDataset",
+    "MAP_CHANNELS",
+    "BELIEF_ROBOT_RADIUS",
+    "BELIEF_RESOLUTION",
+    "collate_trajectories",
+    "split_files",
+]
 
 
 def split_files(root: str | Path, split: str) -> list[Path]:
@@ -39,7 +46,13 @@ def split_files(root: str | Path, split: str) -> list[Path]:
     return files
 
 
-class TrajectoryDataset(Dataset):
+#: The robot's free space that the room tasks' initial beliefs sample: a robot of 20 cm
+#: radius, on a 5 cm grid.
+BELIEF_ROBOT_RADIUS = 0.2
+BELIEF_RESOLUTION = 0.05
+
+
+class TrajectoryDataset(torch.utils.data.Dataset):
     """Trajectories (or segments of them) of one split, with maps and sensor frames.
 
     Args:
@@ -49,19 +62,15 @@ class TrajectoryDataset(Dataset):
         map_channels: which of :data:`MAP_CHANNELS` to stack into ``map``.
         segment_length: cut each trajectory into consecutive segments of this many
             steps (a remainder shorter than it is dropped); None for whole trajectories.
-        room_ids: also return the map's room-id image (for room-based initial beliefs).
+        room_ids: also return the map's room-id image.
+        map_cache: house maps (and plans with free spaces, for :meth:`initial_particles`)
+            kept per process.
         generation: the house generator generation the files must come from (default
             this pfnets' :data:`~pfnets.data.files.GENERATION`; None reads any): a
             dataset of older houses raises a one-line DatasetError naming both.
 
-    Items are dicts of tensors:
-        ``map`` (C, H, W) float32 in {0, 1}; ``map_size`` (2,) int64 = (H, W), which
-        survives the padding of :func:`collate_trajectories`; ``map_resolution`` () m/pixel;
-        ``map_origin`` (2,) m; ``poses`` (T, 3) and ``odometry`` (T, 3) float32;
-        ``rgb`` (T, 3, S, S) uint8; ``depth`` (T, 1, S, S) float32 metres; ``lidar``
-        and ``lidar_w`` (T, n) float32 metres; ``house`` () int64 (index into
-        :attr:`files`), ``trajectory`` () and ``start`` () int64; ``room_ids``
-        (H, W) int64 when asked for.
+    Items are those of :class:`~pfnets.data.protocol.Dataset`, every sensor of
+    :data:`~pfnets.world.sensors.SENSOR_NAMES` available; ``house`` indexes :attr:`files`.
     """
 
     def __init__(
@@ -109,10 +118,10 @@ class TrajectoryDataset(Dataset):
             for k in range(n):
                 for start in range(0, t - seg + 1, seg):
                     self._index.append((h, k, start))
-        self._handles: dict[int, h5py.File] = {}
-        self._pid = os.getpid()
-        self._maps: OrderedDict[int, dict[str, Any]] = OrderedDict()
-        self._map_cache = map_cache
+        # Handles are never evicted (close() closes them); a forked worker opens its own.
+        self._handles: ProcessCache[int, h5py.File] = ProcessCache()
+        self._maps: ProcessCache[int, dict[str, Any]] = ProcessCache(map_cache)
+        self._beliefs: ProcessCache[int, tuple[FloorPlan, FreeSpace]] = ProcessCache(map_cache)
 
     def __len__(self) -> int:
         return len(self._index)
@@ -123,18 +132,14 @@ class TrajectoryDataset(Dataset):
         return map_channel_count(self.map_channels)
 
     def _file(self, h: int) -> h5py.File:
-        if os.getpid() != self._pid:  # forked into a DataLoader worker: never reuse handles
-            self._handles, self._maps, self._pid = {}, OrderedDict(), os.getpid()
-        if h not in self._handles:
-            self._handles[h] = open_house_file(self.files[h], self.sensors)
-        return self._handles[h]
+        return self._handles.get(h, lambda: open_house_file(self.files[h], self.sensors))
 
     def house_map(self, h: int) -> dict[str, Any]:
         """The map of house ``h``: ``map`` (C, H, W), ``map_size``, ``map_resolution``,
         ``map_origin``, and ``room_ids`` (H, W) when the dataset was asked for them."""
-        if h in self._maps:
-            self._maps.move_to_end(h)
-            return self._maps[h]
+        return self._maps.get(h, lambda: self._read_map(h))
+
+    def _read_map(self, h: int) -> dict[str, Any]:
         f = self._file(h)
         try:
             layers = [
@@ -154,9 +159,6 @@ class TrajectoryDataset(Dataset):
                 entry["room_ids"] = torch.from_numpy(f["map/room_ids"][()].astype(np.int64))
         except (OSError, KeyError) as e:
             raise DatasetError(f"{self.files[h]}: unreadable map ({e})") from None
-        self._maps[h] = entry
-        if len(self._maps) > self._map_cache:
-            self._maps.popitem(last=False)
         return entry
 
     def plan(self, h: int) -> FloorPlan:
@@ -167,6 +169,25 @@ class TrajectoryDataset(Dataset):
     def houses_of_items(self) -> list[int]:
         """The house (file number) of every item, in item order."""
         return [h for h, _, _ in self._index]
+
+    def initial_particles(
+        self, task: str, house: int, pose: np.ndarray, k: int, rng: np.random.Generator
+    ) -> np.ndarray:
+        """K particles (K, 3) of ``task``'s initial belief for a robot at ``pose`` (3,)
+        (m, m, rad) in house ``house``: :func:`~pfnets.data.beliefs.initial_particles` with
+        the house's plan and the free space of a robot of :data:`BELIEF_ROBOT_RADIUS` on a
+        :data:`BELIEF_RESOLUTION` grid (built once per house, for the room tasks only)."""
+        if task == "tracking" or task not in TASKS:  # no plan needed (or the task's error)
+            return initial_particles(task, pose, k, rng)
+        plan, free = self._beliefs.get(house, lambda: self._free_space(house))
+        return initial_particles(task, pose, k, rng, plan, free)
+
+    def _free_space(self, h: int) -> tuple[FloorPlan, FreeSpace]:
+        plan = self.plan(h)
+        free = FreeSpace.from_plan(
+            plan, robot_radius=BELIEF_ROBOT_RADIUS, resolution=BELIEF_RESOLUTION
+        )
+        return plan, free
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         if not 0 <= i < len(self._index):
@@ -199,10 +220,10 @@ class TrajectoryDataset(Dataset):
         return out
 
     def close(self) -> None:
-        """Close every open file handle."""
+        """Close every file handle this process opened (files reopen on the next read)."""
         for f in self._handles.values():
             f.close()
-        self._handles = {}
+        self._handles.clear()
 
     def __del__(self) -> None:
         try:

@@ -1,21 +1,13 @@
 """Read the PF-net authors' House3D TFRecord files without TensorFlow.
 
-Three layers, each usable on its own:
-
-- **Framing**: a TFRecord file is a sequence of records, each
-  ``uint64 length (little-endian) | uint32 masked CRC-32C of those 8 bytes |
-  data | uint32 masked CRC-32C of data``. :func:`crc32c`, :func:`masked_crc32c`,
-  :func:`index_tfrecord`, :func:`read_record` and :func:`write_tfrecord`.
-- **tf.train.Example**: a minimal protobuf wire-format codec for
-  ``Example{features: Features{feature: map<string, Feature>}}``,
-  ``Feature{bytes_list | float_list | int64_list}``: :func:`decode_example` and
-  :func:`encode_example`. The ``protobuf`` package is not needed.
-- **The authors' trajectory schema**: :class:`TFRecordTrajectoryDataset`, a
-  PyTorch Dataset whose items have the keys, dtypes, shapes, units and
-  conventions of :class:`~pfnets.data.dataset.TrajectoryDataset` (the HDF5
-  reader), so training, evaluation and :func:`~pfnets.data.dataset.collate_trajectories`
-  take either; :func:`house3d_example` writes a record in that schema (tests,
-  converters); :func:`open_dataset` picks the reader for a dataset directory.
+:class:`TFRecordTrajectoryDataset` is a PyTorch Dataset whose items have the keys,
+dtypes, shapes, units and conventions of :class:`~pfnets.data.dataset.TrajectoryDataset`
+(the HDF5 reader): both implement :class:`~pfnets.data.protocol.Dataset`, so training,
+evaluation and :func:`~pfnets.data.dataset.collate_trajectories` take either. It
+stands on three modules, one job each (all need the ``tfrecord`` extra):
+:mod:`~pfnets.data.records` (the framing and its CRC-32C),
+:mod:`~pfnets.data.example` (``tf.train.Example`` on ``protobuf``) and
+:mod:`~pfnets.data.house3d` (the authors' schema: its constants, a writer, images).
 
 The conversion from the authors' conventions (``docs/tfrecord.md``):
 
@@ -45,517 +37,31 @@ The conversion from the authors' conventions (``docs/tfrecord.md``):
 
 from __future__ import annotations
 
-import io
 import math
-import os
-import struct
-from collections import OrderedDict
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from functools import lru_cache
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from PIL import Image
-from torch.utils.data import Dataset
 
-from pfnets.atomic import atomic_path
-from pfnets.data.config import SPLITS
+from pfnets.data.beliefs import initial_particles
+from pfnets.data.cache import ProcessCache
+from pfnets.data.example import FeatureValue, decode_example
+from pfnets.data.formats import TFRECORD_SUFFIXES
+from pfnets.data.house3d import (
+    HOUSE3D_RESOLUTION,
+    TFRECORD_SENSORS,
+    decode_gray,
+    decode_image,
+    full_scale,
+)
+from pfnets.data.records import index_tfrecord, read_record
 from pfnets.errors import ConfigError, DatasetError
 from pfnets.geometry import wrap_angle
 from pfnets.world.maps import MAP_CHANNELS, map_channel_count
 
-if TYPE_CHECKING:
-    from pfnets.data.dataset import TrajectoryDataset
-
-__all__ = [
-    "crc32c",
-    "masked_crc32c",
-    "index_tfrecord",
-    "read_record",
-    "iter_tfrecord",
-    "frame_record",
-    "write_tfrecord",
-    "WireError",
-    "decode_example",
-    "encode_example",
-    "house3d_example",
-    "TFRecordTrajectoryDataset",
-    "tfrecord_files",
-    "open_dataset",
-    "HOUSE3D_RESOLUTION",
-    "TFRECORD_SENSORS",
-]
-
-#: The authors' maps: metres per pixel.
-HOUSE3D_RESOLUTION = 0.02
-#: The sensors the authors' files hold.
-TFRECORD_SENSORS: tuple[str, ...] = ("rgb", "depth")
-#: File name endings of TFRecord files that :func:`tfrecord_files` finds.
-_SUFFIXES = (".tfrecord", ".tfrecords")
-
-# ----------------------------------------------------------------------------- CRC-32C
-
-_POLY = 0x82F63B78  # Castagnoli polynomial 0x1EDC6F41, bit-reversed (the CRC is reflected)
-_MASK_DELTA = 0xA282EAD8
-_U32 = 0xFFFFFFFF
-# Below this many bytes the plain table loop beats the vectorized lanes.
-_SCALAR_BYTES = 2048
-
-
-def _crc_table() -> np.ndarray:
-    """table[b]: the register after shifting byte b through 8 reflected CRC steps (256,)."""
-    t = np.arange(256, dtype=np.uint32)
-    for _ in range(8):
-        t = np.where(t & 1, (t >> 1) ^ np.uint32(_POLY), t >> 1).astype(np.uint32)
-    return t
-
-
-_TABLE = _crc_table()
-_TABLE_LIST: list[int] = _TABLE.tolist()
-
-
-def _scalar_update(reg: int, data: bytes | memoryview | np.ndarray) -> int:
-    """Feed ``data`` through the raw CRC register (no initial value, no final xor)."""
-    table = _TABLE_LIST
-    for b in bytes(data):
-        reg = table[(reg ^ b) & 0xFF] ^ (reg >> 8)
-    return reg
-
-
-def _byte_tables(columns: np.ndarray) -> np.ndarray:
-    """The (4, 256) byte tables of the GF(2)-linear map on 32-bit registers whose image of
-    bit j is ``columns[j]``: ``op(x) = T[0][x & 255] ^ T[1][x >> 8 & 255] ^ ...``."""
-    bits = ((np.arange(256)[:, None] >> np.arange(8)) & 1).astype(bool)  # (256, 8)
-    return np.stack(
-        [
-            np.bitwise_xor.reduce(np.where(bits, columns[8 * k : 8 * k + 8], 0), axis=1)
-            for k in range(4)
-        ]
-    ).astype(np.uint32)
-
-
-def _apply(tables: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return (
-        tables[0][x & 0xFF]
-        ^ tables[1][(x >> 8) & 0xFF]
-        ^ tables[2][(x >> 16) & 0xFF]
-        ^ tables[3][(x >> 24) & 0xFF]
-    )
-
-
-@lru_cache(maxsize=32)
-def _zeros_operator(log2_n: int) -> tuple[list[int], ...]:
-    """Byte tables of "feed 2**log2_n zero bytes" on the raw register, as lists.
-
-    Feeding zeros is linear in the register, so it is a 32 x 32 matrix over GF(2);
-    the one for 2n bytes is the one for n applied twice (log2_n squarings).
-    """
-    unit = np.uint32(1) << np.arange(32, dtype=np.uint32)
-    columns = _TABLE[unit & 0xFF] ^ (unit >> 8)  # one zero byte
-    tables = _byte_tables(columns)
-    for _ in range(log2_n):
-        columns = _apply(tables, columns)
-        tables = _byte_tables(columns)
-    return tuple(t.tolist() for t in tables)
-
-
-def _update(reg: int, data: bytes | memoryview) -> int:
-    """The raw register after ``data``, computed on many lanes at once for long data.
-
-    The data is cut into L lanes of n bytes; numpy runs the n table steps on all
-    lanes together (each lane starting from 0), and the lanes are chained with the
-    "n zero bytes" operator: crc(A + B) = zeros_n(crc(A)) ^ crc_from_0(B), because
-    the CRC register update is linear. The rest (< n bytes) runs byte by byte.
-    """
-    size = len(data)
-    if size < _SCALAR_BYTES:
-        return _scalar_update(reg, data)
-    log2_n = max(6, (math.isqrt(size) // 2).bit_length())  # n ~ sqrt(size): balances the loops
-    n = 1 << log2_n
-    lanes = size // n
-    arr = np.frombuffer(data, dtype=np.uint8, count=lanes * n)
-    steps = np.ascontiguousarray(arr.reshape(lanes, n).T)  # row j: byte j of every lane
-    regs = np.zeros(lanes, dtype=np.uint32)
-    table = _TABLE
-    for row in steps:
-        regs = table[(regs ^ row) & 0xFF] ^ (regs >> 8)
-    t0, t1, t2, t3 = _zeros_operator(log2_n)
-    for lane in regs.tolist():
-        reg = t0[reg & 0xFF] ^ t1[(reg >> 8) & 0xFF] ^ t2[(reg >> 16) & 0xFF] ^ t3[reg >> 24] ^ lane
-    return _scalar_update(reg, memoryview(data)[lanes * n :])
-
-
-def crc32c(data: bytes | bytearray | memoryview) -> int:
-    """CRC-32C (Castagnoli) of ``data``: reflected, initial value and final xor 0xFFFFFFFF.
-
-    ``crc32c(b"123456789") == 0xE3069283``.
-    """
-    return _update(_U32, memoryview(data).cast("B")) ^ _U32
-
-
-def masked_crc32c(data: bytes | bytearray | memoryview) -> int:
-    """The TFRecord checksum of ``data``: CRC-32C rotated right by 15 bits plus 0xA282EAD8."""
-    crc = crc32c(data)
-    return ((((crc >> 15) | (crc << 17)) & _U32) + _MASK_DELTA) & _U32
-
-
-# ----------------------------------------------------------------------------- framing
-
-_HEADER = struct.Struct("<QI")  # length, masked CRC of the 8 length bytes
-_FOOTER = struct.Struct("<I")  # masked CRC of the data
-
-
-def index_tfrecord(path: str | Path) -> list[tuple[int, int]]:
-    """(offset of the data, length in bytes) of every record of the file at ``path``.
-
-    Reads only the 12-byte headers (seeking over the data) and checks each length's
-    CRC and that the file holds the whole record.
-
-    Raises:
-        DatasetError: naming the file and the record (truncated, bad length CRC).
-    """
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-        out: list[tuple[int, int]] = []
-        with open(path, "rb") as f:
-            offset = 0
-            while offset < size:
-                i = len(out)
-                f.seek(offset)
-                head = f.read(_HEADER.size)
-                if len(head) < _HEADER.size:
-                    raise DatasetError(
-                        f"{path}: record {i}: truncated file ({size - offset} bytes of a "
-                        f"{_HEADER.size}-byte record header)"
-                    )
-                length, crc = _HEADER.unpack(head)
-                if masked_crc32c(head[:8]) != crc:
-                    raise DatasetError(
-                        f"{path}: record {i}: bad length CRC (corrupt file, or not a TFRecord file)"
-                    )
-                end = offset + _HEADER.size + length + _FOOTER.size
-                if end > size:
-                    raise DatasetError(
-                        f"{path}: record {i}: truncated file (the record needs {length} bytes of "
-                        f"data, the file ends {end - size} bytes short)"
-                    )
-                out.append((offset + _HEADER.size, length))
-                offset = end
-    except OSError as e:
-        raise DatasetError(f"{path}: unreadable ({e.strerror or e})") from None
-    return out
-
-
-def read_record(
-    path: str | Path, offset: int, length: int, index: int = 0, verify: bool = True
-) -> bytes:
-    """The data of one record (located by :func:`index_tfrecord`), its CRC checked.
-
-    ``index`` is only for the error message. Raises DatasetError naming the file and
-    the record when the file is short or the data's CRC does not match.
-    """
-    try:
-        with open(path, "rb") as f:
-            f.seek(offset)
-            blob = f.read(length + _FOOTER.size)
-    except OSError as e:
-        raise DatasetError(f"{path}: record {index}: unreadable ({e.strerror or e})") from None
-    if len(blob) < length + _FOOTER.size:
-        raise DatasetError(f"{path}: record {index}: truncated file")
-    data = blob[:length]
-    if verify and masked_crc32c(data) != _FOOTER.unpack_from(blob, length)[0]:
-        raise DatasetError(f"{path}: record {index}: bad data CRC (corrupt file)")
-    return data
-
-
-def iter_tfrecord(path: str | Path, verify: bool = True) -> Iterator[bytes]:
-    """The data of every record of the file at ``path``, in order."""
-    for i, (offset, length) in enumerate(index_tfrecord(path)):
-        yield read_record(path, offset, length, i, verify)
-
-
-def frame_record(data: bytes) -> bytes:
-    """One record in TFRecord framing: header, ``data``, footer."""
-    head = struct.pack("<Q", len(data))
-    return (
-        head
-        + struct.pack("<I", masked_crc32c(head))
-        + bytes(data)
-        + struct.pack("<I", masked_crc32c(data))
-    )
-
-
-def write_tfrecord(path: str | Path, records: Iterable[bytes | Mapping[str, Any]]) -> int:
-    """Write ``records`` (serialized Examples, or feature mappings for :func:`encode_example`)
-    to a TFRecord file at ``path``, atomically; returns how many were written."""
-    n = 0
-    with atomic_path(Path(path)) as tmp, open(tmp, "wb") as f:
-        for rec in records:
-            f.write(
-                frame_record(rec if isinstance(rec, bytes | bytearray) else encode_example(rec))
-            )
-            n += 1
-    return n
-
-
-# ----------------------------------------------------------------------------- protobuf
-
-#: A decoded feature: a bytes_list as a list of bytes, a float_list as float32 (n,), an
-#: int64_list as int64 (n,).
-FeatureValue = list[bytes] | np.ndarray
-
-
-class WireError(ValueError):
-    """Bytes that are not a well-formed protobuf message (what is wrong, where)."""
-
-
-def _varint(buf: memoryview, pos: int) -> tuple[int, int]:
-    result = shift = 0
-    while True:
-        if pos >= len(buf):
-            raise WireError(f"truncated varint at byte {pos}")
-        b = buf[pos]
-        pos += 1
-        result |= (b & 0x7F) << shift
-        if b < 0x80:
-            return result, pos
-        shift += 7
-        if shift >= 70:
-            raise WireError(f"varint longer than 10 bytes at byte {pos}")
-
-
-def _fields(buf: memoryview) -> Iterator[tuple[int, int, Any]]:
-    """(field number, wire type, value) of each field of a message: an int for varints,
-    a memoryview of the bytes for length-delimited, 64-bit and 32-bit fields."""
-    pos, end = 0, len(buf)
-    while pos < end:
-        key, pos = _varint(buf, pos)
-        number, wire = key >> 3, key & 7
-        if number == 0:
-            raise WireError(f"field number 0 at byte {pos}")
-        if wire == 0:
-            value, pos = _varint(buf, pos)
-            yield number, wire, value
-            continue
-        if wire == 2:
-            n, pos = _varint(buf, pos)
-        elif wire in (1, 5):
-            n = 8 if wire == 1 else 4
-        else:  # 3, 4: the deprecated groups, which tf.train.Example never uses
-            raise WireError(f"field {number}: unsupported wire type {wire}")
-        if pos + n > end:
-            raise WireError(f"field {number}: {n} bytes past the end of the message")
-        yield number, wire, buf[pos : pos + n]
-        pos += n
-
-
-def _signed64(v: int) -> int:
-    return v - (1 << 64) if v >= 1 << 63 else v
-
-
-def _float_list(buf: memoryview) -> np.ndarray:
-    parts = []
-    for number, wire, value in _fields(buf):
-        if number == 1 and wire in (2, 5):  # packed (2) or one float (5)
-            if len(value) % 4:
-                raise WireError(f"packed float_list of {len(value)} bytes")
-            parts.append(np.frombuffer(value, "<f4"))
-    return np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
-
-
-def _int64_list(buf: memoryview) -> np.ndarray:
-    ints: list[int] = []
-    for number, wire, value in _fields(buf):
-        if number == 1 and wire == 2:  # packed: varints back to back
-            pos = 0
-            while pos < len(value):
-                x, pos = _varint(value, pos)
-                ints.append(_signed64(x))
-        elif number == 1 and wire == 0:
-            ints.append(_signed64(value))
-    return np.array(ints, dtype=np.int64)
-
-
-def _decode_feature(buf: memoryview) -> FeatureValue:
-    """One Feature: its bytes_list (1), float_list (2) or int64_list (3); the last one set
-    wins, as protobuf's oneof does. Packed and unpacked repeated numbers both decode."""
-    out: FeatureValue = []
-    for number, wire, value in _fields(buf):
-        if wire != 2:
-            continue  # not a Feature field: skipped, as protobuf skips unknown fields
-        if number == 1:
-            out = [bytes(v) for n, w, v in _fields(value) if n == 1 and w == 2]
-        elif number == 2:
-            out = _float_list(value)
-        elif number == 3:
-            out = _int64_list(value)
-    return out
-
-
-def decode_example(data: bytes | memoryview) -> dict[str, FeatureValue]:
-    """The features of a serialized ``tf.train.Example``, by name.
-
-    Raises:
-        WireError: the bytes are not a well-formed Example.
-    """
-    features: dict[str, FeatureValue] = {}
-    for number, wire, value in _fields(memoryview(data).cast("B")):
-        if number != 1 or wire != 2:
-            continue
-        for n, w, entry in _fields(value):
-            if n != 1 or w != 2:
-                continue
-            key, feature = "", memoryview(b"")
-            for en, ew, ev in _fields(entry):
-                if en == 1 and ew == 2:
-                    try:
-                        key = bytes(ev).decode("utf-8")
-                    except UnicodeDecodeError:
-                        raise WireError("a feature name that is not UTF-8") from None
-                elif en == 2 and ew == 2:
-                    feature = ev
-            features[key] = _decode_feature(feature)
-    return features
-
-
-def _put_varint(out: bytearray, v: int) -> None:
-    v &= (1 << 64) - 1  # negative int64: ten bytes of two's complement, as protobuf writes them
-    while v >= 0x80:
-        out.append((v & 0x7F) | 0x80)
-        v >>= 7
-    out.append(v)
-
-
-def _put_bytes(out: bytearray, number: int, payload: bytes | bytearray) -> None:
-    _put_varint(out, (number << 3) | 2)
-    _put_varint(out, len(payload))
-    out += payload
-
-
-def _encode_feature(name: str, value: Any) -> bytes:
-    body = bytearray()
-    if isinstance(value, bytes | bytearray):
-        value = [value]
-    if isinstance(value, np.ndarray) and value.dtype.kind == "f":
-        packed = np.ascontiguousarray(value, dtype="<f4").reshape(-1).tobytes()
-        lst = bytearray()
-        if packed:
-            _put_bytes(lst, 1, packed)
-        _put_bytes(body, 2, lst)
-    elif isinstance(value, np.ndarray) and value.dtype.kind in "iub":
-        packed_ints = bytearray()
-        for v in value.reshape(-1).tolist():
-            _put_varint(packed_ints, int(v))
-        lst = bytearray()
-        if packed_ints:
-            _put_bytes(lst, 1, packed_ints)
-        _put_bytes(body, 3, lst)
-    elif isinstance(value, Sequence) and all(isinstance(v, bytes | bytearray) for v in value):
-        lst = bytearray()
-        for v in value:
-            _put_bytes(lst, 1, v)
-        _put_bytes(body, 1, lst)
-    else:
-        raise TypeError(
-            f"feature {name!r}: expected bytes, a sequence of bytes or a numeric numpy array, "
-            f"got {type(value).__name__}"
-        )
-    return bytes(body)
-
-
-def encode_example(features: Mapping[str, Any]) -> bytes:
-    """A serialized ``tf.train.Example`` of ``features`` (name -> bytes or a sequence of bytes:
-    a bytes_list; a float numpy array: a packed float_list; an integer one: a packed
-    int64_list). Names are written sorted, so equal features give equal bytes."""
-    feats = bytearray()
-    for name in sorted(features):
-        entry = bytearray()
-        _put_bytes(entry, 1, name.encode("utf-8"))
-        _put_bytes(entry, 2, _encode_feature(name, features[name]))
-        _put_bytes(feats, 1, entry)
-    out = bytearray()
-    _put_bytes(out, 1, feats)
-    return bytes(out)
-
-
-# ----------------------------------------------------------------------------- images
-
-
-def _png(array: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    Image.fromarray(array).save(buf, format="PNG")
-    return buf.getvalue()
-
-
-def house3d_example(
-    map_wall: np.ndarray,
-    states: np.ndarray,
-    odometry: np.ndarray,
-    rgb: Sequence[np.ndarray] | np.ndarray = (),
-    depth: Sequence[np.ndarray] | np.ndarray = (),
-    map_door: np.ndarray | None = None,
-    map_roomtype: np.ndarray | None = None,
-    map_roomid: np.ndarray | None = None,
-) -> bytes:
-    """A serialized Example in the authors' schema, from arrays in the authors' conventions.
-
-    Nothing is converted: the images are PNG-encoded as given and the states are
-    written as raw float32.
-
-    Args:
-        map_wall: uint8 (X, Y), indexed [x, y] in pixels; 255 on walls, 0 elsewhere.
-        states: (T, 3) x, y in map pixels, theta in radians.
-        odometry: (T, 3) robot-frame motion t -> t+1, x, y in pixels, theta in radians.
-        rgb: T uint8 (S, S, 3) frames, row 0 at the top.
-        depth: T uint8 or uint16 (S, S) frames.
-        map_door: uint8 (X, Y) like ``map_wall``, 255 on doors.
-        map_roomtype: uint16 (X, Y), bit i set where room category i is.
-        map_roomid: uint8 or uint16 (X, Y), the room id of each pixel.
-    """
-    features: dict[str, Any] = {
-        "map_wall": _png(np.asarray(map_wall, np.uint8)),
-        "states": np.asarray(states, "<f4").tobytes(),
-        "odometry": np.asarray(odometry, "<f4").tobytes(),
-        "rgb": [_png(np.asarray(f, np.uint8)) for f in rgb],
-        "depth": [_png(np.asarray(f)) for f in depth],
-    }
-    if map_door is not None:
-        features["map_door"] = _png(np.asarray(map_door, np.uint8))
-    if map_roomtype is not None:
-        features["map_roomtype"] = _png(np.asarray(map_roomtype, np.uint16))
-    if map_roomid is not None:
-        features["map_roomid"] = _png(np.asarray(map_roomid))
-    return encode_example(features)
-
-
-def _image(data: bytes, where: str) -> Image.Image:
-    try:
-        img = Image.open(io.BytesIO(data))
-        img.load()
-    except (OSError, ValueError, Image.DecompressionBombError) as e:
-        raise DatasetError(f"{where}: not a decodable image ({e})") from None
-    return img
-
-
-def _gray(data: bytes, where: str) -> np.ndarray:
-    """A single-channel image as an integer array (X, Y), its bit depth kept."""
-    img = _image(data, where)
-    if img.mode == "1":
-        return np.asarray(img, np.uint8) * np.uint8(255)
-    if img.mode in ("L", "P", "I", "I;16", "I;16L", "I;16B"):
-        return np.asarray(img)
-    raise DatasetError(f"{where}: expected a single-channel image, got mode {img.mode}")
-
-
-def _full_scale(a: np.ndarray) -> int:
-    """255 for 8-bit images, 65535 for deeper ones (Pillow reads 16-bit PNGs as I or I;16)."""
-    return 255 if a.dtype == np.uint8 else 65535
-
-
-# ----------------------------------------------------------------------------- the dataset
+__all__ = ["TFRecordTrajectoryDataset", "tfrecord_files"]
 
 
 def tfrecord_files(path: str | Path) -> list[Path]:
@@ -564,13 +70,13 @@ def tfrecord_files(path: str | Path) -> list[Path]:
     path = Path(path)
     if path.is_file():
         return [path]
-    files = sorted(p for p in path.glob("*") if p.suffix in _SUFFIXES and p.is_file())
+    files = sorted(p for p in path.glob("*") if p.suffix in TFRECORD_SUFFIXES and p.is_file())
     if not files:
         raise DatasetError(f"{path}: no TFRecord files (*.tfrecord, *.tfrecords)")
     return files
 
 
-class TFRecordTrajectoryDataset(Dataset):
+class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
     """Trajectories (or segments of them) of the authors' TFRecord files, as pfnets items.
 
     Construction reads only the record headers (one pass over each file); each item
@@ -597,12 +103,8 @@ class TFRecordTrajectoryDataset(Dataset):
         verify: check every record's data CRC when it is read.
         map_cache: decoded maps kept per process.
 
-    Items are dicts of tensors, as :class:`~pfnets.data.dataset.TrajectoryDataset` gives:
-        ``map`` (C, H, W) float32 in {0, 1}, row 0 at the bottom; ``map_size`` (2,) int64 =
-        (H, W); ``map_resolution`` () m/pixel; ``map_origin`` (2,) m = (-res/2, -res/2);
-        ``poses`` (T, 3) and ``odometry`` (T, 3) float32 (m, m, rad); ``rgb`` (T, 3, S, S)
-        uint8; ``depth`` (T, 1, S, S) float32 metres; ``house``, ``trajectory``, ``start``
-        () int64; ``room_ids`` (H, W) int64 (the file's ids) when asked for.
+    Items are those of :class:`~pfnets.data.protocol.Dataset` (``rgb`` and ``depth`` only;
+    ``map_origin`` = (-res/2, -res/2); ``room_ids`` the file's ids).
     """
 
     def __init__(
@@ -663,9 +165,7 @@ class TFRecordTrajectoryDataset(Dataset):
         self._index = [
             (r, start) for r in range(len(self.records)) for start in range(0, steps - seg + 1, seg)
         ]
-        self._pid = os.getpid()
-        self._maps: OrderedDict[int, dict[str, torch.Tensor]] = OrderedDict()
-        self._map_cache = map_cache
+        self._maps: ProcessCache[int, dict[str, torch.Tensor]] = ProcessCache(map_cache)
 
     def __len__(self) -> int:
         return len(self._index)
@@ -684,8 +184,8 @@ class TFRecordTrajectoryDataset(Dataset):
         data = read_record(self.files[h], offset, length, i, self.verify)
         try:
             return decode_example(data)
-        except WireError as e:
-            raise DatasetError(f"{self._where(r)}: not a tf.train.Example ({e})") from None
+        except DatasetError as e:
+            raise DatasetError(f"{self._where(r)}: {e}") from None
 
     def _feature(self, ex: dict[str, FeatureValue], r: int, name: str) -> FeatureValue:
         if name not in ex:
@@ -720,14 +220,14 @@ class TFRecordTrajectoryDataset(Dataset):
     def _map_image(self, ex: dict[str, FeatureValue], r: int, name: str) -> np.ndarray:
         """The feature's map image in pfnets' layout (H, W) = (y, x): the authors' [x, y]
         transposed."""
-        return np.ascontiguousarray(_gray(self._bytes(ex, r, name)[0], self._where(r, name)).T)
+        image = decode_gray(self._bytes(ex, r, name)[0], self._where(r, name))
+        return np.ascontiguousarray(image.T)
 
     def _house_map(self, r: int, ex: dict[str, FeatureValue]) -> dict[str, torch.Tensor]:
-        if os.getpid() != self._pid:  # forked into a DataLoader worker: start a fresh cache
-            self._maps, self._pid = OrderedDict(), os.getpid()
-        if r in self._maps:
-            self._maps.move_to_end(r)
-            return self._maps[r]
+        """The map entries of an item of record ``r`` (whose Example is ``ex``), cached."""
+        return self._maps.get(r, lambda: self._decode_map(r, ex))
+
+    def _decode_map(self, r: int, ex: dict[str, FeatureValue]) -> dict[str, torch.Tensor]:
         walls = self._map_image(ex, r, "map_wall")
         shape = walls.shape
         layers = []
@@ -743,7 +243,7 @@ class TFRecordTrajectoryDataset(Dataset):
                 bits = np.arange(MAP_CHANNELS["rooms"], dtype=np.int64)
                 layers.append((img.astype(np.int64)[None] >> bits[:, None, None]) & 1)
             else:  # 255 on walls (doors); anti-aliased grey splits at half the full scale
-                layers.append((img >= (_full_scale(img) + 1) // 2)[None])
+                layers.append((img >= (full_scale(img) + 1) // 2)[None])
         stacked = np.concatenate(layers).astype(np.float32)
         res = self.resolution
         entry = {
@@ -754,9 +254,6 @@ class TFRecordTrajectoryDataset(Dataset):
         }
         if self.with_room_ids:
             entry["room_ids"] = torch.from_numpy(self._room_ids(r, ex, shape))
-        self._maps[r] = entry
-        if len(self._maps) > self._map_cache:
-            self._maps.popitem(last=False)
         return entry
 
     def _room_ids(self, r: int, ex: dict[str, FeatureValue], shape: tuple[int, ...]) -> np.ndarray:
@@ -783,12 +280,12 @@ class TFRecordTrajectoryDataset(Dataset):
         for t in range(start, stop):
             where = f"{self._where(r, name)}: frame {t}"
             if name == "rgb":
-                img = _image(frames[t], where).convert("RGB")
+                img = decode_image(frames[t], where).convert("RGB")
                 if img.size != (s, s):
                     img = img.resize((s, s), Image.Resampling.BILINEAR)
                 out.append(np.asarray(img, np.uint8).transpose(2, 0, 1))
             else:
-                d = _gray(frames[t], where).astype(np.float32)
+                d = decode_gray(frames[t], where).astype(np.float32)
                 if d.shape != (s, s):
                     d = np.asarray(Image.fromarray(d).resize((s, s), Image.Resampling.BILINEAR))
                 out.append((d * np.float32(self.depth_scale))[None])
@@ -816,8 +313,6 @@ class TFRecordTrajectoryDataset(Dataset):
         ``house``, for ``tracking`` (as :func:`~pfnets.data.beliefs.initial_particles`) or
         ``one-room``: uniform over the pixels whose room id is the id at the pose (the
         authors' sampler), headings uniform in [-pi, pi)."""
-        from pfnets.data.beliefs import initial_particles
-
         if task == "tracking":
             return initial_particles(task, pose, k, rng)
         if task != "one-room":
@@ -866,35 +361,3 @@ class TFRecordTrajectoryDataset(Dataset):
 
     def close(self) -> None:
         """Nothing to close: every read opens and closes its file."""
-
-
-def open_dataset(
-    root: str | Path, split: str, **kwargs: Any
-) -> TrajectoryDataset | TFRecordTrajectoryDataset:
-    """The dataset of ``split`` under ``root``: the HDF5 :class:`TrajectoryDataset` when
-    ``root/split`` holds house files, else a :class:`TFRecordTrajectoryDataset` of
-    ``root/split/*.tfrecord(s)`` or of the authors' ``root/split.tfrecord(s)``.
-
-    ``kwargs`` go to the dataset; ``generation`` and the TFRecord-only options are dropped
-    for the reader that has no use for them.
-    """
-    from pfnets.data.dataset import TrajectoryDataset
-
-    if split not in SPLITS:
-        raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
-    root = Path(root)
-    folder = root / split
-    if any(folder.glob("house-*.h5")):
-        for key in ("steps", "resolution", "depth_scale", "image_size", "verify"):
-            kwargs.pop(key, None)
-        return TrajectoryDataset(root, split, **kwargs)
-    kwargs.pop("generation", None)
-    if folder.is_dir() and any(p.suffix in _SUFFIXES for p in folder.iterdir()):
-        return TFRecordTrajectoryDataset(folder, **kwargs)
-    for suffix in _SUFFIXES:
-        if (root / f"{split}{suffix}").is_file():
-            return TFRecordTrajectoryDataset(root / f"{split}{suffix}", **kwargs)
-    raise DatasetError(
-        f"{folder}: no house files (house-*.h5) and no TFRecord files ({split}/*.tfrecords or "
-        f"{split}.tfrecords); generate the dataset first"
-    )

@@ -26,8 +26,7 @@ import numpy as np
 import torch
 
 from pfnets.config import ConfigError
-from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.data.tfrecord import open_dataset
+from pfnets.data import Dataset, collate_trajectories, open_dataset
 from pfnets.localization.model import LocalizationModel, model_class
 from pfnets.runtime import seeded_generator
 from pfnets.training import distributed
@@ -103,7 +102,7 @@ def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch
 class _Indexed(torch.utils.data.Dataset[dict[str, torch.Tensor]]):
     """A dataset's items with their index (``"index"``), for per-trajectory seeds."""
 
-    def __init__(self, dataset: TrajectoryDataset) -> None:
+    def __init__(self, dataset: Dataset) -> None:
         self.dataset = dataset
 
     def __len__(self) -> int:
@@ -189,7 +188,7 @@ class _Trainer:
     def minutes_this_process(self) -> float:
         return (time.perf_counter() - self.started) / 60
 
-    def loader(self, dataset: TrajectoryDataset, n_batches: int) -> torch.utils.data.DataLoader:
+    def loader(self, dataset: Dataset, n_batches: int) -> torch.utils.data.DataLoader:
         """The rest of this epoch's batches (this rank's share), in the epoch's seeded order."""
         c, run, ranks = self.config, self.run, self.ranks
         global_batch = c.batch_size * ranks.world_size
@@ -271,15 +270,13 @@ class _Trainer:
         return row
 
 
-def _datasets(config: TrainConfig, model: LocalizationModel) -> tuple[TrajectoryDataset, ...]:
+def _datasets(config: TrainConfig, model: LocalizationModel) -> tuple[Dataset, ...]:
     kwargs = {"sensors": model.sensors, "map_channels": model.map_channels}
     # House files or the authors' TFRecords, whichever the folder holds.
     return tuple(open_dataset(config.data, s, **kwargs) for s in ("train", "valid"))
 
 
-def _batches_per_epoch(
-    config: TrainConfig, train_set: TrajectoryDataset, world_size: int = 1
-) -> int:
+def _batches_per_epoch(config: TrainConfig, train_set: Dataset, world_size: int = 1) -> int:
     """Optimizer-stepping (global) batches per epoch: of ``world_size * batch_size``."""
     global_batch = config.batch_size * world_size
     n = len(train_set) // global_batch
@@ -406,7 +403,7 @@ def _train(
 @torch.no_grad()
 def evaluate_loss(
     model: LocalizationModel,
-    dataset: TrajectoryDataset,
+    dataset: Dataset,
     config: TrainConfig,
     device: torch.device,
     max_batches: int | None = None,
