@@ -12,12 +12,17 @@ import pytest
 import torch
 from tests_support import clearance
 
+import pfnets.data.cache
+from pfnets.data import Dataset, ProcessCache, open_dataset
+from pfnets.data.beliefs import initial_particles
 from pfnets.data.config import SplitConfig, preset
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.data.files import DatasetError, house_path, open_house_file
 from pfnets.data.generate import generate_dataset, plan_units
 from pfnets.data.stats import dataset_stats
+from pfnets.errors import ConfigError
 from pfnets.geometry import compose, wrap_angle
+from pfnets.world.maps import FreeSpace
 from pfnets.world.plan import FloorPlan
 
 
@@ -213,3 +218,64 @@ def test_stats_report_areas_per_split(tiny_dataset):
     assert stats["splits"]["train"]["mean_building_area_m2"] == pytest.approx(expected, abs=0.01)
     assert stats["mean_room_area_m2"] > 0 and stats["bytes_per_step"] > 0
     assert isinstance(plans[0], FloorPlan)
+
+
+def test_the_reader_is_a_dataset_and_draws_the_evaluation_beliefs(tiny_dataset):
+    ds = open_dataset(tiny_dataset, "test", sensors=(), steps=4)  # steps: TFRecord only
+    assert isinstance(ds, TrajectoryDataset) and isinstance(ds, Dataset)
+    assert ds.houses_of_items() == [0, 0]
+    pose = ds[1]["poses"][0].double().numpy()
+    plan = ds.plan(0)
+    # what evaluation computed before the reader drew them: the plan's free space of a
+    # 20 cm robot on a 5 cm grid
+    free = FreeSpace.from_plan(plan, robot_radius=0.2, resolution=0.05)
+    for task in ("tracking", "one-room", "two-rooms", "all-rooms"):
+        got = ds.initial_particles(task, 0, pose, 40, np.random.default_rng([3, 1]))
+        want = initial_particles(task, pose, 40, np.random.default_rng([3, 1]), plan, free)
+        assert got.shape == (40, 3) and np.array_equal(got, want), task
+    with pytest.raises(ConfigError, match="kidnapped"):
+        ds.initial_particles("kidnapped", 0, pose, 40, np.random.default_rng(0))
+    ds.close()
+    assert ds[0]["poses"].shape == (8, 3)  # reopens after close
+
+
+def test_process_cache_keeps_the_recent_and_starts_empty_after_a_fork(monkeypatch):
+    built: list[int] = []
+
+    def build(key: int):
+        built.append(key)
+        return [key]
+
+    cache: ProcessCache[int, list[int]] = ProcessCache(2)
+    first = cache.get(1, lambda: build(1))
+    assert cache.get(1, lambda: build(1)) is first and built == [1]
+    cache.get(2, lambda: build(2))
+    cache.get(1, lambda: build(1))  # 1 is now the most recent: 2 goes next
+    cache.get(3, lambda: build(3))
+    assert built == [1, 2, 3] and cache.values() == [[1], [3]]
+    pid = pfnets.data.cache.os.getpid()
+    monkeypatch.setattr(pfnets.data.cache.os, "getpid", lambda: pid + 1)  # as in a forked child
+    assert len(cache) == 0 and cache.values() == []
+    cache.get(1, lambda: build(1))
+    assert built == [1, 2, 3, 1]
+    none: ProcessCache[int, list[int]] = ProcessCache(0)
+    none.get(5, lambda: build(5))
+    none.get(5, lambda: build(5))
+    assert built[-2:] == [5, 5] and len(none) == 0
+    with pytest.raises(ValueError, match="capacity"):
+        ProcessCache(-1)
+
+
+def test_a_forked_reader_opens_its_own_files(tiny_dataset, monkeypatch):
+    ds = TrajectoryDataset(tiny_dataset, "train", sensors=("depth",))
+    parent = ds[0]["map"]
+    handle = ds._file(0)
+    pid = pfnets.data.cache.os.getpid()
+    monkeypatch.setattr(pfnets.data.cache.os, "getpid", lambda: pid + 1)
+    child = ds[0]["map"]
+    assert child is not parent and torch.equal(child, parent)  # read again, not inherited
+    own = ds._file(0)
+    assert own is not handle
+    ds.close()  # closes the child's handle only: the parent's belongs to the parent
+    assert handle.id.valid and not own.id.valid
+    handle.close()

@@ -4,13 +4,19 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
+from test_tfrecord import record
 
 from pfnets.cli import main
+from pfnets.data import Dataset, open_dataset
+from pfnets.data.beliefs import initial_particles
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
+from pfnets.data.records import write_tfrecord
 from pfnets.demo import run_demo
 from pfnets.evaluate import (
+    _initial_beliefs,
     evaluate,
     filter_trajectories,
     resolve_model,
@@ -19,6 +25,7 @@ from pfnets.evaluate import (
 )
 from pfnets.geometry import compose
 from pfnets.localization import OdometryNF, PFNetConfig, build_pfnet, save_model
+from pfnets.world.maps import FreeSpace
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +65,30 @@ def test_evaluate_reports_both_methods(tiny_dataset, depth_model, tmp_path):
     assert saved["odometry_nf"]["rmse_cm"] == pytest.approx(m["odometry_nf"]["rmse_cm"])
     for name in ("metrics.md", "error_over_time.png", "examples.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_initial_beliefs_of_both_readers(tiny_dataset, tmp_path):
+    # Evaluation asks the dataset for every trajectory's initial particles, seeded by
+    # (seed, index): the same numbers for HDF5 houses as the plan's free space gave before.
+    write_tfrecord(tmp_path / "test.tfrecords", [record(0), record(1)])
+    config = task_config("one-room", particles=30, seed=4)
+    for root in (tiny_dataset, tmp_path):
+        ds = open_dataset(root, "test", sensors=())
+        assert isinstance(ds, Dataset)
+        indices = [1, 0]
+        batch = collate_trajectories([ds[i] for i in indices])
+        states = _initial_beliefs(ds, config, batch, indices)
+        assert states.shape == (2, 30, 3) and states.dtype == torch.float32
+        for row, i in enumerate(indices):
+            pose = batch["poses"][row, 0].double().numpy()
+            rng = np.random.default_rng([4, i])
+            if root == tiny_dataset:
+                plan = ds.plan(0)
+                free = FreeSpace.from_plan(plan, robot_radius=0.2, resolution=0.05)
+                want = initial_particles("one-room", pose, 30, rng, plan, free)
+            else:
+                want = ds.initial_particles("one-room", i, pose, 30, rng)
+            assert torch.equal(states[row], torch.as_tensor(want, dtype=torch.float32))
 
 
 def test_a_subsample_spreads_over_the_split():

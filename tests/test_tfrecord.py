@@ -1,31 +1,26 @@
 """The TFRecord reader of the authors' House3D files: CRC-32C, framing, the Example codec,
-and the conversion of their conventions to pfnets' items."""
+the conversion of their conventions to pfnets' items, and the ``tfrecord`` extra."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 import struct
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from pfnets.data import Dataset, open_dataset
 from pfnets.data.dataset import collate_trajectories
+from pfnets.data.example import decode_example, encode_example
 from pfnets.data.files import DatasetError
-from pfnets.data.tfrecord import (
-    TFRecordTrajectoryDataset,
-    _scalar_update,
-    crc32c,
-    decode_example,
-    encode_example,
-    house3d_example,
-    index_tfrecord,
-    iter_tfrecord,
-    masked_crc32c,
-    open_dataset,
-    write_tfrecord,
-)
+from pfnets.data.house3d import house3d_example
+from pfnets.data.records import crc32c, index_tfrecord, iter_tfrecord, masked_crc32c, write_tfrecord
+from pfnets.data.tfrecord import TFRecordTrajectoryDataset
+from pfnets.errors import ConfigError
 from pfnets.geometry import compose, relative
 
 RES = 0.02
@@ -126,15 +121,25 @@ def dataset(files) -> TFRecordTrajectoryDataset:
     )  # fmt: skip
 
 
+def _bitwise_crc32c(data: bytes) -> int:
+    """CRC-32C one bit at a time (reflected polynomial 0x82F63B78), the definition."""
+    reg = 0xFFFFFFFF
+    for byte in data:
+        reg ^= byte
+        for _ in range(8):
+            reg = (reg >> 1) ^ (0x82F63B78 if reg & 1 else 0)
+    return reg ^ 0xFFFFFFFF
+
+
 def test_crc32c_known_vectors():
     assert crc32c(b"123456789") == 0xE3069283
     assert crc32c(bytes(32)) == 0x8A9136AA
     assert crc32c(b"\xff" * 32) == 0x62A8AB43  # RFC 3720, B.4
     assert crc32c(bytes(range(32))) == 0x46DD794E
     assert crc32c(b"") == 0
-    # the many-lane path (long data) agrees with the byte-by-byte loop
-    data = np.random.default_rng(0).integers(0, 256, 50_003, dtype=np.uint8).tobytes()
-    assert crc32c(data) == _scalar_update(0xFFFFFFFF, data) ^ 0xFFFFFFFF
+    data = np.random.default_rng(0).integers(0, 256, 5003, dtype=np.uint8).tobytes()
+    assert crc32c(data) == _bitwise_crc32c(data)
+    assert crc32c(memoryview(data)[7:]) == _bitwise_crc32c(data[7:])
     crc = crc32c(b"123456789")
     assert masked_crc32c(b"123456789") == ((((crc >> 15) | (crc << 17)) + 0xA282EAD8) & 0xFFFFFFFF)
 
@@ -177,6 +182,38 @@ def test_example_round_trip_and_unpacked_numbers():
     back = decode_example(example)
     np.testing.assert_array_equal(back["f"], [1.5, -2.0])
     np.testing.assert_array_equal(back["i"], [5, -1])
+    # a name given twice: the last entry wins (a map's rule); an entry without a value
+    twice = _delimited(0x0A, _delimited(0x0A, b"n") + _delimited(0x12, _delimited(0x0A, b"")))
+    twice += _delimited(0x0A, _delimited(0x0A, b"n") + _delimited(0x12, _delimited(0x12, b"")))
+    twice += _delimited(0x0A, _delimited(0x0A, b"bare"))
+    back = decode_example(_delimited(0x0A, twice))
+    assert back["bare"] == [] and back["n"].dtype == np.float32 and back["n"].size == 0
+    bad_name = _delimited(0x0A, _delimited(0x0A, _delimited(0x0A, b"\xff")))
+    with pytest.raises(DatasetError, match="not UTF-8"):
+        decode_example(bad_name)
+
+
+def test_example_bytes_are_the_hand_written_encoders():
+    # The wire bytes pfnets wrote before it used protobuf (its own encoder, names sorted by
+    # code point, packed numbers, an empty name's key kept). A name that is a prefix of
+    # another ("a", "ab") is where protobuf's own map order differs from sorted order.
+    features = {
+        "ab": np.array([1.5, -0.0, np.inf], np.float32),
+        "a": np.array([2**64 - 1, 3], np.uint64),
+        "abc": [b"x", b""],
+        "B": np.array([[0.1, 0.2]]),
+        "": b"empty name",
+        "\u00e9": np.array([True, False]),
+        "none": [],
+        "nf": np.zeros(0, np.float32),
+        "ni": np.zeros(0, np.int64),
+    }
+    data = encode_example(features)
+    assert hashlib.sha256(data).hexdigest()[:16] == "458b9efc137fc045"
+    assert encode_example({}) == b"\x0a\x00"
+    back = decode_example(data)
+    assert list(back) == sorted(features)
+    np.testing.assert_array_equal(back["a"], [-1, 3])  # uint64 2**64 - 1: int64 -1
 
 
 def test_framing_round_trip(tmp_path):
@@ -379,3 +416,24 @@ def test_missing_feature_and_bad_states(tmp_path):
     path = _bad(tmp_path, [record(0, map_wall=[b"not an image"])], "img.tfrecords")
     with pytest.raises(DatasetError, match=r"img\.tfrecords: record 0: feature 'map_wall'"):
         TFRecordTrajectoryDataset(path)[0]
+
+
+def test_the_reader_is_a_dataset(dataset):
+    assert isinstance(dataset, Dataset)
+    assert dataset.plan(0) is None
+    with pytest.raises(ConfigError, match="tracking and one-room only"):
+        dataset.initial_particles("two-rooms", 0, dataset[0]["poses"][0].numpy(), 5, None)
+
+
+@pytest.mark.parametrize(
+    ("module", "package"), [("google_crc32c", "google-crc32c"), ("google.protobuf", "protobuf")]
+)
+def test_without_the_extra_a_one_line_error_names_it(files, monkeypatch, module, package):
+    # As if the package were not installed: importing it raises ImportError. The modules
+    # that need it are imported afresh (monkeypatch puts the loaded ones back afterwards).
+    monkeypatch.setitem(sys.modules, module, None)
+    for name in ("records", "example", "house3d", "tfrecord"):
+        monkeypatch.delitem(sys.modules, f"pfnets.data.{name}")
+    with pytest.raises(ConfigError, match=rf"needs? .*{package}.*'pfnets\[tfrecord\]'") as e:
+        open_dataset(files, "train")
+    assert "\n" not in str(e.value)
