@@ -87,7 +87,7 @@ class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
 
     Args:
         paths: TFRecord files, or folders of them (see :func:`tfrecord_files`).
-        sensors: which of :data:`TFRECORD_SENSORS` to return.
+        sensors: which of :data:`~pfnets.data.house3d.TFRECORD_SENSORS` to return.
         map_channels: which of :data:`~pfnets.world.maps.MAP_CHANNELS` to stack into ``map``
             (``doors`` needs ``map_door``, ``rooms`` ``map_roomtype`` in the records).
         segment_length: cut each trajectory into consecutive segments of this many steps
