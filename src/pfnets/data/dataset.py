@@ -1,10 +1,10 @@
-r"""Read trajectory datasets as a PyTorch Dataset that streams from the HDF5 files.
+"""Read trajectory datasets as a PyTorch Dataset that streams from the HDF5 files.
 
 Only an index (file, trajectory, first step) lives in memory; each item reads
 its own slices from disk, and each house's map is read once per worker and
 kept in a small cache. File handles are opened lazily in the process that
 reads (so ``DataLoader`` workers never share an h5py handle across a fork):
-both live in :class:`~pfnets.data.cache.ProcessCache`\ s.
+maps and handles live in per-process caches (:class:`~pfnets.data.cache.ProcessCache`).
 """
 
 from __future__ import annotations
