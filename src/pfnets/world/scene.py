@@ -24,9 +24,9 @@ import tempfile
 from collections import defaultdict
 
 import numpy as np
-import pybullet
 from PIL import Image
 
+from pfnets.world.bullet import pybullet
 from pfnets.world.plan import Box3, FloorPlan, Rect, Surface
 
 __all__ = ["HouseScene", "WALLS", "FURNITURE", "texture_image", "visible_sides"]

@@ -18,9 +18,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet
 
 from pfnets.geometry import scan_angles
+from pfnets.world.bullet import pybullet
 from pfnets.world.maps import room_at
 from pfnets.world.plan import Light
 from pfnets.world.scene import FURNITURE, WALLS, HouseScene
