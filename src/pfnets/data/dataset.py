@@ -204,12 +204,6 @@ class TrajectoryDataset(Dataset):
             f.close()
         self._handles = {}
 
-    def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:
-            pass
-
 
 def collate_trajectories(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     """Stack items into a batch, zero-padding maps (and room ids with -1) to the largest H, W.

@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+import weakref
 from collections import defaultdict
 
 import numpy as np
@@ -205,6 +206,9 @@ class HouseScene:
         self.plan = plan
         self.client = pybullet.connect(pybullet.DIRECT)
         self._texture_dir = tempfile.mkdtemp(prefix="pfnets-textures-")
+        # A forgotten scene must not leak a pybullet client (or its texture files) for the
+        # life of the process: released when the scene is collected, or at exit.
+        self._release = weakref.finalize(self, _release_scene, self.client, self._texture_dir)
         self._textures: dict[Surface, int] = {}
         try:
             self._build(furniture)
@@ -306,11 +310,9 @@ class HouseScene:
 
     # -- lifetime --------------------------------------------------------------------------
     def close(self) -> None:
-        """Disconnect the pybullet client and delete the scene's texture files."""
-        if self.client >= 0:
-            pybullet.disconnect(physicsClientId=self.client)
-            self.client = -1
-        shutil.rmtree(self._texture_dir, ignore_errors=True)
+        """Disconnect the pybullet client and delete the scene's texture files (once)."""
+        self._release()
+        self.client = -1
 
     def __enter__(self) -> HouseScene:
         return self
@@ -318,12 +320,12 @@ class HouseScene:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def __del__(self) -> None:
-        # A forgotten scene must not leak a pybullet client for the life of the process.
-        try:
-            self.close()
-        except Exception:
-            pass
+
+def _release_scene(client: int, texture_dir: str) -> None:
+    """Disconnect pybullet ``client`` and delete ``texture_dir`` (a scene's finalizer)."""
+    if client >= 0:  # connect returns -1 when it fails
+        pybullet.disconnect(physicsClientId=client)
+    shutil.rmtree(texture_dir, ignore_errors=True)
 
 
 def _horizontal(rect: Rect, z: float, up: bool) -> np.ndarray:

@@ -1,0 +1,75 @@
+"""Code hygiene of the package: no swallowed exceptions, no finalizers that hide errors.
+
+A broad ``except`` whose body is only ``pass`` (or ``...``) hides every bug
+behind it, a bare ``except:`` also catches KeyboardInterrupt and SystemExit,
+and a ``__del__`` that catches broadly runs at unpredictable times and hides
+what failed; resources are released by ``close()``, context managers or
+``weakref.finalize`` instead.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "pfnets"
+BROAD = {"Exception", "BaseException"}
+
+
+def _names(node: ast.expr | None) -> set[str]:
+    """The exception class names an ``except`` clause catches (empty for a bare one)."""
+    if node is None:
+        return set()
+    items = node.elts if isinstance(node, ast.Tuple) else [node]
+    return {n.id if isinstance(n, ast.Name) else ast.unparse(n) for n in items}
+
+
+def _swallows(handler: ast.ExceptHandler) -> bool:
+    """Whether the handler's body does nothing (``pass`` or ``...`` only)."""
+    return all(
+        isinstance(s, ast.Pass) or (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant))
+        for s in handler.body
+    )
+
+
+def offenders(source: str, name: str) -> list[str]:
+    """Every bare ``except:``, broad ``except ...: pass`` and broad except in a ``__del__``."""
+    found = []
+    tree = ast.parse(source, name)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ExceptHandler):
+            where = f"{name}:{node.lineno}"
+            if node.type is None:
+                found.append(f"{where}: bare except")
+            elif _names(node.type) & BROAD and _swallows(node):
+                found.append(f"{where}: broad except that swallows the error")
+        if isinstance(node, ast.FunctionDef) and node.name == "__del__":
+            for inner in ast.walk(node):
+                if isinstance(inner, ast.ExceptHandler) and (
+                    inner.type is None or _names(inner.type) & BROAD
+                ):
+                    found.append(f"{name}:{inner.lineno}: __del__ catches every exception")
+    return found
+
+
+def test_the_checker_finds_what_it_looks_for():
+    bad = (
+        "try:\n    f()\nexcept Exception:\n    pass\n"
+        "try:\n    f()\nexcept:\n    raise\n"
+        "class A:\n    def __del__(self):\n        try:\n            self.close()\n"
+        "        except (OSError, BaseException):\n            log()\n"
+    )
+    assert [o.split(": ", 1)[1] for o in offenders(bad, "x.py")] == [
+        "broad except that swallows the error",
+        "bare except",
+        "__del__ catches every exception",
+    ]
+    good = "try:\n    f()\nexcept Exception as e:\n    raise RuntimeError(e) from e\n"
+    assert offenders(good, "y.py") == []
+
+
+def test_no_swallowed_exceptions_in_the_package():
+    found = []
+    for path in sorted(SRC.rglob("*.py")):
+        found += offenders(path.read_text(), str(path.relative_to(SRC.parent)))
+    assert not found, found
