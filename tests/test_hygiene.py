@@ -10,6 +10,9 @@ what failed; resources are released by ``close()``, context managers or
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "pfnets"
@@ -73,3 +76,22 @@ def test_no_swallowed_exceptions_in_the_package():
     for path in sorted(SRC.rglob("*.py")):
         found += offenders(path.read_text(), str(path.relative_to(SRC.parent)))
     assert not found, found
+
+
+def test_viz_leaves_the_users_matplotlib_backend_alone(tmp_path):
+    """Importing pfnets.viz and drawing with it keeps the backend a user chose (here svg)."""
+    script = (
+        "import matplotlib, sys\n"
+        "before = matplotlib.get_backend()\n"
+        "import pfnets.viz as viz\n"
+        "viz.plot_learning_curve([{'loss': 1.0, 'rmse_cm': 2.0}] * 3, sys.argv[1])\n"
+        "print(before, matplotlib.get_backend())\n"
+    )
+    png = tmp_path / "curve.png"
+    env = {**os.environ, "MPLBACKEND": "svg", "PYTHONPATH": str(SRC.parent)}
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(png)], env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["svg", "svg"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

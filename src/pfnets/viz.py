@@ -2,24 +2,27 @@
 
 Plots use the map convention of ``docs/conventions.md``: ``origin='lower'``, x to the right,
 y up, extents in metres. Every figure is written atomically (temporary file,
-then rename).
+then rename). Figures are drawn on matplotlib's Agg canvas directly, never through
+``pyplot``, so importing this module leaves the user's matplotlib backend as it was.
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
-
-from pfnets.atomic import atomic_path  # noqa: E402
-from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan  # noqa: E402
+from pfnets.atomic import atomic_path
+from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan
 
 __all__ = [
+    "new_figure",
     "save_figure",
     "show_trajectory_item",
     "plot_error_over_time",
@@ -30,17 +33,31 @@ __all__ = [
 ]
 
 #: One colour per room category, in :data:`ROOM_CATEGORIES` order.
-ROOM_COLORS = plt.get_cmap("Set2")(np.arange(len(ROOM_CATEGORIES)))
+ROOM_COLORS = matplotlib.colormaps["Set2"](np.arange(len(ROOM_CATEGORIES)))
 
 
-def save_figure(fig: plt.Figure, path: str | Path, dpi: int = 110) -> Path:
-    """Save ``fig`` to ``path`` (format from the suffix) atomically, then close it."""
+def new_figure(**kwargs: object) -> Figure:
+    """A figure on its own Agg canvas (``kwargs`` go to :class:`~matplotlib.figure.Figure`),
+    outside pyplot: nothing to close, and no backend is selected."""
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
+    """Save ``fig`` to ``path`` (format from the suffix) atomically.
+
+    A figure made through pyplot (by a caller) is closed in pyplot afterwards;
+    pyplot is never imported here.
+    """
     path = Path(path)
     try:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
     finally:
-        plt.close(fig)
+        pyplot = sys.modules.get("matplotlib.pyplot")
+        if pyplot is not None:
+            pyplot.close(fig)
     return path
 
 
@@ -51,7 +68,7 @@ def _extent(item: dict) -> list[float]:
     return [x0, x0 + w * res, y0, y0 + h * res]
 
 
-def _draw_plan(ax: plt.Axes, plan: FloorPlan, furniture: bool = True) -> None:
+def _draw_plan(ax: Axes, plan: FloorPlan, furniture: bool = True) -> None:
     for d in plan.doors:
         r = d.rect
         ax.add_patch(Rectangle((r.x0, r.y0), r.width, r.height, color="tab:orange", lw=0))
@@ -77,7 +94,8 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
     sensors = [s for s in ("rgb", "depth", "lidar") if s in item]
     steps = np.linspace(0, len(poses) - 1, 4).round().astype(int)
     rows = 1 + len(sensors)
-    fig, axes = plt.subplots(rows, 4, figsize=(14, 3.4 * rows), squeeze=False)
+    fig = new_figure(figsize=(14, 3.4 * rows))
+    axes = fig.subplots(rows, 4, squeeze=False)
 
     ax = axes[0, 0]
     ax.imshow(walls, origin="lower", extent=extent, cmap="gray_r", vmin=0, vmax=1)
@@ -147,7 +165,8 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
 
 def plot_error_over_time(metrics: dict, path: str | Path) -> Path:
     """Mean position error per step of PF-net and Odometry-NF (``metrics`` of ``evaluate``)."""
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig = new_figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     for name, m, style in (
         ("PF-net", metrics, "g-"),
         ("Odometry-NF", metrics["odometry_nf"], "k--"),
@@ -164,7 +183,7 @@ def plot_error_over_time(metrics: dict, path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
-def _localization_axes(ax: plt.Axes, example: dict, t: int, zoom: bool = False) -> None:
+def _localization_axes(ax: Axes, example: dict, t: int, zoom: bool = False) -> None:
     batch = example["batch"]
     walls = batch["map"][0, 0].numpy()
     extent = _extent({k: v[0] for k, v in batch.items()})
@@ -190,7 +209,8 @@ def plot_localization(example: dict, path: str | Path, title: str = "") -> Path:
     """The paper's Figure 5: true path (red), particles (black), estimate (green) over time."""
     steps = len(example["estimates"])
     shown = sorted({0, min(steps - 1, 2), steps // 4, steps // 2, steps - 1})
-    fig, axes = plt.subplots(1, len(shown), figsize=(3.2 * len(shown), 3.4), squeeze=False)
+    fig = new_figure(figsize=(3.2 * len(shown), 3.4))
+    axes = fig.subplots(1, len(shown), squeeze=False)
     for ax, t in zip(axes[0], shown, strict=True):
         _localization_axes(ax, example, t)
     if title:
@@ -203,7 +223,8 @@ def animate_localization(example: dict, path: str | Path, fps: int = 8, every: i
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     steps = list(range(0, len(example["estimates"]), every))
-    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+    fig = new_figure(figsize=(4.5, 4.5))
+    ax = fig.subplots()
 
     def frame(i: int) -> None:
         ax.clear()
@@ -211,11 +232,8 @@ def animate_localization(example: dict, path: str | Path, fps: int = 8, every: i
 
     anim = FuncAnimation(fig, frame, frames=len(steps))
     path = Path(path)
-    try:
-        with atomic_path(path) as tmp:
-            anim.save(tmp, writer=PillowWriter(fps=fps), dpi=80)
-    finally:
-        plt.close(fig)
+    with atomic_path(path) as tmp:
+        anim.save(tmp, writer=PillowWriter(fps=fps), dpi=80)
     return path
 
 
@@ -230,7 +248,8 @@ def plot_learning_curve(
     moving average over 10 batches."""
     loss = np.array([r["loss"] for r in rows], dtype=float)
     rmse = np.array([r["rmse_cm"] for r in rows], dtype=float)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    fig = new_figure(figsize=(10, 3.5))
+    axes = fig.subplots(1, 2)
     for ax, values, label in ((axes[0], loss, loss_label), (axes[1], rmse, "RMSE (cm)")):
         ax.plot(values, ".", color="0.6", ms=3, label="per batch")
         if len(values) >= 10:
