@@ -9,9 +9,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
-from collections.abc import Sequence
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
+
+from pfnets.errors import ConfigError
 
 __all__ = ["main", "build_parser"]
 
@@ -23,40 +28,98 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _nonnegative_int(flag: str):
+# The argparse types below name no flag: argparse prefixes their message with
+# "argument --flag: ".
+
+
+def _integer(minimum: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``minimum``."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag}: expected an integer, got {text!r}") from None
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"{flag}: expected a count >= 0, got {value}")
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
         return value
 
     return parse
 
 
-def _nonnegative_float(flag: str):
+def _number(positive: bool) -> Callable[[str], float]:
+    """An argparse type: a number > 0 (``positive``) or >= 0."""
+
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag}: expected a number, got {text!r}") from None
-        if not value >= 0:
-            raise argparse.ArgumentTypeError(f"{flag}: expected a value >= 0, got {value}")
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (value > 0 if positive else value >= 0):
+            bound = "> 0" if positive else ">= 0"
+            raise argparse.ArgumentTypeError(f"expected a number {bound}, got {value}")
         return value
 
     return parse
 
 
-def _positive_int(flag: str):
-    def parse(text: str) -> int:
-        value = _nonnegative_int(flag)(text)
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{flag}: expected a count >= 1, got {value}")
-        return value
+def writable_output(text: str, directory: bool) -> str:
+    """``text`` when pfnets can write there: a directory (``directory``) or a file.
+
+    Checked before any work starts, by creating (and removing) a probe directory in
+    the nearest folder that exists: every pfnets file is written to a temporary name
+    beside its target and renamed, so that folder's permission is what counts.
+    Raises ConfigError naming the path otherwise.
+    """
+    path = Path(text)
+    if path.exists() and path.is_dir() != directory:
+        expected = "a directory" if directory else "a file, not a directory"
+        raise ConfigError(f"out: {text} exists and is not {expected}")
+    existing = path if directory else path.parent
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ConfigError(f"out: {text} cannot be created: {existing} is not a directory")
+    try:
+        probe = tempfile.mkdtemp(prefix=".pfnets-probe-", dir=existing)
+    except OSError as e:
+        raise ConfigError(f"out: {text} cannot be created ({existing}: {e.strerror})") from None
+    os.rmdir(probe)
+    return text
+
+
+def _output(directory: bool) -> Callable[[str], str]:
+    """An argparse type: a path pfnets can write (see :func:`writable_output`)."""
+
+    def parse(text: str) -> str:
+        try:
+            return writable_output(text, directory)
+        except ConfigError as e:
+            raise argparse.ArgumentTypeError(str(e).removeprefix("out: ")) from None
 
     return parse
+
+
+def _split_overrides(items: Sequence[str], *configs: type) -> tuple[list[str], ...]:
+    """``key=value`` items sorted by the config (a dataclass) each key belongs to.
+
+    One list per config, in order; a key of none of them is a ConfigError listing
+    every config's keys.
+    """
+    from dataclasses import fields
+
+    keys = [{f.name for f in fields(c)} for c in configs]
+    out: tuple[list[str], ...] = tuple([] for _ in configs)
+    for item in items:
+        key = item.split("=", 1)[0].strip()
+        owner = next((i for i, names in enumerate(keys) if key.split(".")[0] in names), None)
+        if owner is None and "=" in item:
+            valid = "; ".join(
+                f"{c.__name__}: {sorted(names)}" for c, names in zip(configs, keys, strict=True)
+            )
+            raise ConfigError(f"unknown config key {key!r}; valid keys: {valid}")
+        out[owner or 0].append(item)  # an item without '=' is reported by apply_overrides
+    return out
 
 
 def _cmd_data_generate(args: argparse.Namespace) -> int:
@@ -100,7 +163,7 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
     probe = TrajectoryDataset(args.dir, args.split, sensors=(), room_ids=True, generation=None)
     if not 0 <= args.index < len(probe):
         raise ValueError(f"--index: expected 0..{len(probe) - 1} for split {args.split}")
-    h = probe._index[args.index][0]
+    h = probe.houses_of_items()[args.index]
     sensors = tuple(probe.attrs(h)["sensors"])
     ds = TrajectoryDataset(args.dir, args.split, sensors=sensors, room_ids=True, generation=None)
     item = ds[args.index]
@@ -139,11 +202,26 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from pfnets.evaluate import evaluate, metrics_markdown, task_config
-    from pfnets.localization.classical import CLASSICAL_KINDS, classical_model
+    from dataclasses import replace
 
+    from pfnets.config import apply_overrides
+    from pfnets.evaluate import TASK_DEFAULTS, EvalConfig, evaluate, metrics_markdown, task_config
+    from pfnets.localization.classical import CLASSICAL_KINDS, ClassicalConfig, classical_model
+
+    eval_items, classical_items = _split_overrides(args.overrides, EvalConfig, ClassicalConfig)
+    keys = [item.split("=", 1)[0].strip() for item in eval_items]
+    # The task picks the defaults of every other field, so it is read first; the other
+    # key=value items apply after the flags, which are their aliases.
+    task, items = args.task, []
+    for key, item in zip(keys, eval_items, strict=True):
+        if key == "task" and "=" in item:
+            task = item.split("=", 1)[1].strip()
+        else:
+            items.append(item)
+    if task is None:
+        raise ConfigError(f"task: required (--task or task=), one of {list(TASK_DEFAULTS)}")
     config = task_config(
-        args.task,
+        task,
         particles=args.particles,
         steps=args.steps,
         seed=args.seed,
@@ -154,19 +232,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         resample=args.resample,
         sigma_t=args.sigma_t,
         sigma_r_deg=args.sigma_r_deg,
-        # Noise asked for by flag is applied even to a model that learned its own.
-        force_noise=args.sigma_t is not None or args.sigma_r_deg is not None or None,
     )
+    config = apply_overrides(config, items)
+    # Noise asked for explicitly is applied even to a model that learned its own.
+    asked = args.sigma_t is not None or args.sigma_r_deg is not None
+    if (asked or {"sigma_t", "sigma_r_deg"} & set(keys)) and "force_noise" not in keys:
+        config = replace(config, force_noise=True)
     model = args.model
     if model in CLASSICAL_KINDS:
         fields = {"sensor": args.sensor} if args.sensor else {}
-        model = classical_model(model, args.overrides, **fields)
-    elif args.sensor or args.overrides:
+        model = classical_model(model, classical_items, **fields)
+    elif args.sensor or classical_items:
         raise ValueError(
             f"--sensor and key=value settings are for the classical models "
-            f"{list(CLASSICAL_KINDS)}; a trained model reads the sensor it was trained on"
+            f"{list(CLASSICAL_KINDS)} (ClassicalConfig keys); a trained model reads the sensor "
+            f"it was trained on"
         )
-    out = args.out or f"runs/eval-{args.task}"
+    out = args.out or writable_output(f"runs/eval-{config.task}", directory=True)
     metrics = evaluate(model, args.data, config, out=out, progress=not args.quiet)
     print(json.dumps(metrics) if args.json else metrics_markdown(metrics) + f"\nreport: {out}")
     return 0
@@ -289,6 +371,7 @@ _FLAGS: dict[str, str] = {
     "split": "--split",
     "init": "--init",
     "beams, max_range, sigma_hit": "--beams, --sigma-hit",
+    "out": "--out",
 }
 
 
@@ -302,14 +385,17 @@ def _with_flag(message: str) -> str:
 
 def _add_data(sub: Any) -> None:
     """The ``data`` subcommands: generate, stats, show."""
+    from pfnets.data.config import PRESETS, SPLITS
+
     data = sub.add_parser("data", help="generate, summarize and draw trajectory datasets")
     dsub = data.add_subparsers(dest="data_command", required=True)
 
     gen = dsub.add_parser("generate", help="generate a dataset (train / valid / test splits)")
-    gen.add_argument("--preset", required=True, choices=("tiny", "small", "paper"))
-    gen.add_argument("--out", required=True, help="dataset directory")
-    gen.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
-    gen.add_argument("--workers", type=_positive_int("--workers"), default=1)
+    gen.add_argument("--preset", required=True, choices=tuple(PRESETS))
+    gen.add_argument("--out", required=True, type=_output(directory=True),
+                     help="dataset directory")  # fmt: skip
+    gen.add_argument("--seed", type=_integer(0), default=0)
+    gen.add_argument("--workers", type=_integer(1), default=1)
     gen.add_argument("--shard", default="0/1", help="I/N: make only units I, I+N, I+2N, ...")
     gen.add_argument("--json", action="store_true", help="end with a JSON summary")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -328,18 +414,26 @@ def _add_data(sub: Any) -> None:
 
     show = dsub.add_parser("show", help="draw a house, a trajectory and its sensor frames")
     show.add_argument("dir")
-    show.add_argument("--out", required=True, help="PNG file to write")
-    show.add_argument("--split", default="train", choices=("train", "valid", "test"))
-    show.add_argument("--index", type=_nonnegative_int("--index"), default=0)
+    show.add_argument("--out", required=True, type=_output(directory=False),
+                      help="PNG file to write")  # fmt: skip
+    show.add_argument("--split", default="train", choices=SPLITS)
+    show.add_argument("--index", type=_integer(0), default=0)
     show.set_defaults(func=_cmd_data_show)
 
 
 def _add_train_and_evaluate(sub: Any) -> None:
     """The ``train`` and ``evaluate`` subcommands."""
+    from pfnets.data.beliefs import TASKS
+    from pfnets.data.config import SPLITS
+    from pfnets.evaluate import SHIPPED_MODELS
+    from pfnets.localization.classical import CLASSICAL_KINDS
+    from pfnets.runtime import DEVICES
+
     tr = sub.add_parser("train", help="train PF-net end to end (the paper's recipe by default)")
     tr.add_argument("--config", help="YAML file of TrainConfig values (see configs/)")
     tr.add_argument("--data", help="dataset directory (overrides the config's data)")
-    tr.add_argument("--out", default="runs/train", help="run directory (checkpoints, logs)")
+    tr.add_argument("--out", default="runs/train", type=_output(directory=True),
+                    help="run directory (checkpoints, logs)")  # fmt: skip
     tr.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     tr.add_argument("--json", action="store_true")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -351,12 +445,17 @@ def _add_train_and_evaluate(sub: Any) -> None:
     )
     tr.set_defaults(func=_cmd_train)
 
-    ev = sub.add_parser("evaluate", help="evaluate a model and Odometry-NF (paper's protocol)")
+    ev = sub.add_parser(
+        "evaluate",
+        help="evaluate a model and Odometry-NF (paper's protocol)",
+        description="Every flag below is an alias of an EvalConfig key; key=value sets any "
+        "EvalConfig key (after the flags) and, for a classical filter, any ClassicalConfig key.",
+    )
     ev.add_argument(
         "--model",
         required=True,
-        help="a model file, a shipped name (rgb, depth), or a classical filter: beam, "
-        "likelihood-field",
+        help=f"a model file, a shipped name ({', '.join(SHIPPED_MODELS)}), or a classical "
+        f"filter: {', '.join(CLASSICAL_KINDS)}",
     )
     ev.add_argument(
         "--sensor",
@@ -367,20 +466,19 @@ def _add_train_and_evaluate(sub: Any) -> None:
         "overrides",
         nargs="*",
         metavar="key=value",
-        help="classical filter settings, e.g. sigma_hit=0.1 combine=amcl motion=amcl",
+        help="EvalConfig keys (e.g. particles=500 max_trajectories=20) and, for a classical "
+        "filter, ClassicalConfig keys (e.g. sigma_hit=0.1 combine=amcl motion=amcl)",
     )
     ev.add_argument("--data", required=True, help="dataset directory")
-    ev.add_argument(
-        "--task", required=True, choices=("tracking", "one-room", "two-rooms", "all-rooms")
-    )
-    ev.add_argument("--particles", type=_positive_int("--particles"))
-    ev.add_argument("--steps", type=_positive_int("--steps"), help="steps per trajectory")
+    ev.add_argument("--task", choices=TASKS, help="the task (or task=...)")
+    ev.add_argument("--particles", type=_integer(1))
+    ev.add_argument("--steps", type=_integer(1), help="steps per trajectory")
     ev.add_argument(
         "--max-trajectories",
-        type=_positive_int("--max-trajectories"),
+        type=_integer(1),
         help="evaluate N trajectories evenly spread over the split (default: all)",
     )
-    ev.add_argument("--batch-size", type=_positive_int("--batch-size"))
+    ev.add_argument("--batch-size", type=_integer(1))
     ev.add_argument(
         "--resample",
         action=argparse.BooleanOptionalAction,
@@ -389,18 +487,19 @@ def _add_train_and_evaluate(sub: Any) -> None:
     )
     ev.add_argument(
         "--sigma-t",
-        type=_nonnegative_float("--sigma-t"),
+        type=_number(positive=False),
         help="transition noise on x, y, metres (default: per task)",
     )
     ev.add_argument(
         "--sigma-r-deg",
-        type=_nonnegative_float("--sigma-r-deg"),
+        type=_number(positive=False),
         help="transition noise on the heading, degrees (default: per task)",
     )
-    ev.add_argument("--split", default="test", choices=("train", "valid", "test"))
-    ev.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
-    ev.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
-    ev.add_argument("--out", help="report directory (default runs/eval-TASK)")
+    ev.add_argument("--split", choices=SPLITS, help="default test")
+    ev.add_argument("--seed", type=_integer(0))
+    ev.add_argument("--device", choices=DEVICES, help="default auto")
+    ev.add_argument("--out", type=_output(directory=True),
+                    help="report directory (default runs/eval-TASK)")  # fmt: skip
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_cmd_evaluate)
@@ -408,11 +507,18 @@ def _add_train_and_evaluate(sub: Any) -> None:
 
 def _add_demo_and_bench(sub: Any) -> None:
     """The ``demo`` and ``bench`` subcommands."""
+    from pfnets.evaluate import SHIPPED_MODELS
+
     demo = sub.add_parser("demo", help="PF-net localizing a robot in a house generated on the spot")
-    demo.add_argument("--out", default="demo", help="output directory")
-    demo.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
-    demo.add_argument("--model", default="rgb", help="a model file or a shipped name")
-    demo.add_argument("--particles", type=_positive_int("--particles"), default=1000)
+    demo.add_argument("--out", default="demo", type=_output(directory=True),
+                      help="output directory")  # fmt: skip
+    demo.add_argument("--seed", type=_integer(0), default=0)
+    demo.add_argument(
+        "--model",
+        default="rgb",
+        help=f"a model file or a shipped name ({', '.join(SHIPPED_MODELS)})",
+    )
+    demo.add_argument("--particles", type=_integer(1), default=1000)
     demo.set_defaults(func=_cmd_demo)
 
     bench = sub.add_parser("bench", help="benchmarks of this machine (timings, not tests)")
@@ -431,12 +537,15 @@ def _add_demo_and_bench(sub: Any) -> None:
 
 def _add_real(sub: Any) -> None:
     """The real-robot subcommands: ``map build``, ``localize``, ``export``."""
+    from pfnets.evaluate import SHIPPED_MODELS
+
     mp = sub.add_parser("map", help="occupancy maps (ROS map_server format) from robot logs")
     msub = mp.add_subparsers(dest="map_command", required=True)
     build = msub.add_parser("build", help="map a CARMEN log's scans at their (corrected) poses")
     build.add_argument("--log", required=True, help="a CARMEN log (plain or .gz)")
-    build.add_argument("--out", required=True, help="the map's YAML file (the image goes beside)")
-    build.add_argument("--resolution", type=_nonnegative_float("--resolution"), default=0.05,
+    build.add_argument("--out", required=True, type=_output(directory=False),
+                       help="the map's YAML file (the image goes beside)")  # fmt: skip
+    build.add_argument("--resolution", type=_number(positive=True), default=0.05,
                        help="metres per pixel (default 0.05)")  # fmt: skip
     build.add_argument("--scans", choices=("even", "odd", "all"), default="even",
                        help="the scans mapped (default even: the odd ones stay unseen for "
@@ -451,22 +560,24 @@ def _add_real(sub: Any) -> None:
     loc.add_argument("--map", required=True, help="a ROS map_server YAML")
     loc.add_argument("--log", required=True, help="a CARMEN log (plain or .gz)")
     loc.add_argument("--model", default="likelihood-field",
-                     help="beam, likelihood-field (default) or a model file")  # fmt: skip
+                     help=f"beam, likelihood-field (default), a model file or a shipped name "
+                          f"({', '.join(SHIPPED_MODELS)})")  # fmt: skip
     loc.add_argument(
         "--init",
         choices=("tracking", "global"),
         default="tracking",
         help="tracking: around the first scan's pose; global: uniform",
     )
-    loc.add_argument("--particles", type=_positive_int("--particles"), default=None,
+    loc.add_argument("--particles", type=_integer(1), default=None,
                      help="K (default 2,000 tracking; 100,000 global, "
                           "thinned to 2,000 once the belief has gathered)")  # fmt: skip
-    loc.add_argument("--beams", type=_positive_int("--beams"), default=60,
+    loc.add_argument("--beams", type=_integer(1), default=60,
                      help="use about this many beams of each scan (default 60)")  # fmt: skip
-    loc.add_argument("--sigma-hit", type=_nonnegative_float("--sigma-hit"), default=None,
+    loc.add_argument("--sigma-hit", type=_number(positive=True), default=None,
                      help="metres (default 0.1 tracking, 0.3 global)")  # fmt: skip
-    loc.add_argument("--seed", type=_nonnegative_int("--seed"), default=0)
-    loc.add_argument("--out", default="runs/localize", help="output directory")
+    loc.add_argument("--seed", type=_integer(0), default=0)
+    loc.add_argument("--out", default="runs/localize", type=_output(directory=True),
+                     help="output directory")  # fmt: skip
     loc.add_argument("--skip-bad-lines", action="store_true",
                      help="skip (and count) malformed log lines instead of failing")  # fmt: skip
     loc.add_argument("--json", action="store_true", help="one line of JSON")
@@ -506,6 +617,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.func(args)
     except ValueError as e:  # pfnets' errors (PfnetsError) and bad values from libraries
         print(f"pfnets: error: {_with_flag(str(e))}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a file that could not be read or written, named by the error
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"pfnets: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("pfnets: interrupted", file=sys.stderr)
