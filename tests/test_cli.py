@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
-from pfnets.cli import main
+import pfnets
+from pfnets.cli import build_parser, main
 
 SMALL = [
     "train.houses=1",
@@ -88,3 +94,189 @@ def test_stats_and_show_of_missing_directory(tmp_path, capsys):
     assert code == 2 and "nope" in err
     code, _, err = run(capsys, "data", "show", str(tmp_path), "--out", str(tmp_path / "a.png"))
     assert code == 2 and "no house files" in err
+
+
+# ------------------------------------------------- bad input: output paths, counts
+
+
+def one_line(err: str) -> str:
+    """The error output, asserted to be exactly one line."""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+#: Every command with an --out, the other arguments it requires, and whether --out is a file.
+OUT_COMMANDS = [
+    (["data", "generate", "--preset", "tiny"], False),
+    (["data", "show", "DIR"], True),
+    (["train"], False),
+    (["evaluate", "--model", "rgb", "--data", "DIR", "--task", "tracking"], False),
+    (["localize", "--map", "m.yaml", "--log", "run.log"], False),
+    (["map", "build", "--log", "run.log"], True),
+    (["demo"], False),
+]
+
+
+@pytest.mark.parametrize(
+    ("argv", "is_file"), OUT_COMMANDS, ids=[" ".join(a[:2]) for a, _ in OUT_COMMANDS]
+)
+def test_an_output_that_cannot_be_created_is_one_line(tmp_path, capsys, argv, is_file):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    out = blocker / ("x.png" if is_file else "x")  # below a file: can never be created
+    argv = [str(tmp_path) if a == "DIR" else a for a in argv]
+    code, stdout, err = run(capsys, *argv, "--out", str(out))
+    line = one_line(err)
+    assert code == 2 and "--out" in line and str(out) in line and "not a directory" in line
+    assert stdout == ""
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs Linux's /proc")
+def test_generate_into_proc_is_one_line_not_a_traceback(tmp_path, capsys):
+    code, _, err = run(capsys, "data", "generate", "--preset", "tiny", "--out", "/proc/x")
+    line = one_line(err)
+    assert code == 2 and line.startswith("pfnets data generate: error: argument --out: /proc/x")
+
+
+def test_an_output_directory_that_is_a_file_is_refused(tmp_path, capsys):
+    target = tmp_path / "ds"
+    target.write_text("")
+    code, _, err = run(capsys, "data", "generate", "--preset", "tiny", "--out", str(target))
+    assert code == 2 and "is not a directory" in one_line(err)
+
+
+#: Every count flag, the arguments its command requires, and its least value.
+COUNT_FLAGS = [
+    (["data", "generate", "--preset", "tiny", "--out", "OUT"], "--workers", 1),
+    (["data", "generate", "--preset", "tiny", "--out", "OUT"], "--seed", 0),
+    (["data", "show", "DIR", "--out", "OUT.png"], "--index", 0),
+    (["evaluate", "--model", "rgb", "--data", "DIR", "--task", "tracking"], "--particles", 1),
+    (["evaluate", "--model", "rgb", "--data", "DIR", "--task", "tracking"], "--steps", 1),
+    (["evaluate", "--model", "rgb", "--data", "DIR"], "--max-trajectories", 1),
+    (["evaluate", "--model", "rgb", "--data", "DIR"], "--batch-size", 1),
+    (["evaluate", "--model", "rgb", "--data", "DIR"], "--seed", 0),
+    (["demo", "--out", "OUT"], "--particles", 1),
+    (["demo", "--out", "OUT"], "--seed", 0),
+    (["localize", "--map", "m.yaml", "--log", "run.log"], "--particles", 1),
+    (["localize", "--map", "m.yaml", "--log", "run.log"], "--beams", 1),
+    (["localize", "--map", "m.yaml", "--log", "run.log"], "--seed", 0),
+]
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag", "least"), COUNT_FLAGS, ids=[f"{a[0]} {f}" for a, f, _ in COUNT_FLAGS]
+)
+@pytest.mark.parametrize("below", [1, 6])
+def test_a_count_below_its_least_names_the_flag_once(tmp_path, capsys, argv, flag, least, below):
+    argv = [str(tmp_path / a) if a.startswith("OUT") else a for a in argv]
+    argv = [str(tmp_path) if a == "DIR" else a for a in argv]
+    value = least - below  # just below (0 for a count >= 1), and well below
+    code, _, err = run(capsys, *argv, flag, str(value))
+    line = one_line(err)
+    assert code == 2 and line.count(flag) == 1 and f"argument {flag}:" in line
+    assert f">= {least}, got {value}" in line
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (["map", "build", "--log", "run.log", "--out", "OUT.yaml"], "--resolution"),
+        (["localize", "--map", "m.yaml", "--log", "run.log"], "--sigma-hit"),
+    ],
+)
+def test_a_length_must_be_positive(tmp_path, capsys, argv, flag):
+    argv = [str(tmp_path / a) if a.startswith("OUT") else a for a in argv]
+    code, _, err = run(capsys, *argv, flag, "0")
+    line = one_line(err)
+    assert code == 2 and line.count(flag) == 1 and "> 0, got 0.0" in line
+
+
+# ------------------------------------------------------------------ pybullet banner
+
+
+def test_no_pybullet_banner_on_the_command_line(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(Path(pfnets.__file__).parents[1])}  # this pfnets
+    done = subprocess.run(
+        [sys.executable, "-m", "pfnets.cli", "data", "generate", "--preset", "tiny",
+         "--out", str(tmp_path / "ds"), "--quiet", "--json", *SMALL],
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "pybullet build time" not in done.stdout + done.stderr
+    assert json.loads(done.stdout)["steps"] == 3  # the JSON summary is the only output
+
+
+# ------------------------------------------------ choices and names from their owners
+
+
+def _option(parser, path: list[str], flag: str):
+    for name in path:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = sub.choices[name]
+    return next(a for a in parser._actions if flag in a.option_strings)
+
+
+def test_choices_come_from_the_modules_that_own_them():
+    from pfnets.data.beliefs import TASKS
+    from pfnets.data.config import PRESETS, SPLITS
+    from pfnets.evaluate import SHIPPED_MODELS
+    from pfnets.runtime import DEVICES
+
+    parser = build_parser()
+    assert _option(parser, ["evaluate"], "--task").choices is TASKS
+    assert _option(parser, ["evaluate"], "--split").choices is SPLITS
+    assert _option(parser, ["data", "show"], "--split").choices is SPLITS
+    assert _option(parser, ["evaluate"], "--device").choices is DEVICES
+    assert tuple(_option(parser, ["data", "generate"], "--preset").choices) == tuple(PRESETS)
+    for path in (["evaluate"], ["demo"], ["localize"]):
+        help_text = _option(parser, path, "--model").help
+        assert all(name in help_text for name in SHIPPED_MODELS), (path, help_text)
+
+
+# ------------------------------------------------------- evaluate: key=value overrides
+
+
+def _metrics(capsys, *argv):
+    code, stdout, err = run(capsys, "evaluate", "--quiet", "--json", *argv)
+    assert code == 0, err
+    return json.loads(stdout)
+
+
+def test_evaluate_takes_key_value_of_evalconfig(tiny_dataset, tmp_path, capsys):
+    data = ["--model", "beam", "--data", str(tiny_dataset)]
+    flags = _metrics(capsys, *data, "--task", "one-room", "--particles", "20", "--steps", "4",
+                     "--max-trajectories", "1", "--sigma-t", "0.02", "--sensor", "lidar",
+                     "--out", str(tmp_path / "a"), "sigma_hit=1.2", "combine=amcl")  # fmt: skip
+    keys = _metrics(capsys, *data, "task=one-room", "particles=20", "steps=4",
+                    "max_trajectories=1", "sigma_t=0.02", "sensor=lidar", "sigma_hit=1.2",
+                    "combine=amcl", "--out", str(tmp_path / "b"))  # fmt: skip
+    assert keys["config"] == flags["config"]
+    assert keys["config"]["particles"] == 20 and keys["config"]["force_noise"] is True
+    assert keys["model_config"] == flags["model_config"]
+    assert keys["model_config"]["sigma_hit"] == 1.2 and keys["model_config"]["sensor"] == "lidar"
+    assert keys["rmse_cm"] == flags["rmse_cm"]
+    # key=value applies after the flags; a trained model takes EvalConfig keys too.
+    later = _metrics(capsys, "--model", "rgb", "--data", str(tiny_dataset), "--task", "tracking",
+                     "--particles", "50", "particles=5", "steps=2", "batch_size=1",
+                     "--out", str(tmp_path / "c"))  # fmt: skip
+    assert (later["config"]["particles"], later["config"]["batch_size"]) == (5, 1)
+
+
+@pytest.mark.parametrize(
+    ("extra", "needles"),
+    [
+        (["colour=red"], ["'colour'", "EvalConfig", "ClassicalConfig", "particles", "sigma_hit"]),
+        (["task=tracking", "particles=many"], ["particles", "integer"]),
+        (["task=global"], ["--task", "global"]),
+    ],
+)
+def test_evaluate_bad_keys_are_one_line(tiny_dataset, capsys, extra, needles):
+    code, _, err = run(capsys, "evaluate", "--model", "beam", "--data", str(tiny_dataset), *extra)
+    line = one_line(err)
+    assert code == 2 and all(n in line for n in needles), line
+
+
+def test_evaluate_needs_a_task(tiny_dataset, capsys):
+    code, _, err = run(capsys, "evaluate", "--model", "beam", "--data", str(tiny_dataset))
+    assert code == 2 and "--task" in one_line(err) and "tracking" in err

@@ -15,7 +15,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-SRC = Path(__file__).resolve().parents[1] / "src" / "pfnets"
+import pfnets
+
+SRC = Path(pfnets.__file__).parent  # the package under test
 BROAD = {"Exception", "BaseException"}
 
 
@@ -95,3 +97,24 @@ def test_viz_leaves_the_users_matplotlib_backend_alone(tmp_path):
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["svg", "svg"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def private_uses(source: str) -> list[str]:
+    """Private names (``_x``, not dunders) read off another object or imported from a module."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_"):
+            owner = node.value.id if isinstance(node.value, ast.Name) else ""
+            if not node.attr.startswith("__") and owner != "self":
+                found.append(f"{ast.unparse(node)} (line {node.lineno})")
+        if isinstance(node, ast.ImportFrom):
+            found += [f"{node.module}.{a.name}" for a in node.names if a.name.startswith("_")]
+    return found
+
+
+def test_the_command_line_uses_only_public_names():
+    assert sorted(private_uses("x = probe._index[0]\nfrom m import _f\ny = self._z\n")) == [
+        "m._f",
+        "probe._index (line 1)",
+    ]
+    assert private_uses((SRC / "cli.py").read_text()) == []
