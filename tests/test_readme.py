@@ -1,9 +1,12 @@
-"""Every Python code block of the README runs, as a user would paste it.
+"""The README and every page of ``docs/``: their Python runs, their links resolve.
 
-Each block runs in a fresh namespace, in a temporary working directory where
-``data/small`` is the tiny test dataset (the README's examples read that path).
-A second check: the repository stands on its own (no citation of documents a
-user does not have) and numbers the paper's equations one way.
+Every Python code block of ``README.md`` and ``docs/*.md`` runs, as a user would
+paste it: each in a fresh namespace, in a temporary working directory where
+``data/small`` is the tiny test dataset (the examples read that path). The
+README stays a front page (at most 250 lines, the two set-up commands), every
+file it or a docs page names exists in the repository, and the repository
+stands on its own (no citation of documents a user does not have) and numbers
+the paper's equations one way.
 """
 
 from __future__ import annotations
@@ -15,20 +18,63 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-BLOCKS = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+PAGES = [README, *sorted((ROOT / "docs").rglob("*.md"))]
+BLOCKS = [
+    (page, i, code)
+    for page in PAGES
+    for i, code in enumerate(re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S))
+]
 
 
-def test_the_readme_has_python_examples():
-    assert len(BLOCKS) >= 4
+def _name(page: Path) -> str:
+    return str(page.relative_to(ROOT))
 
 
-@pytest.mark.parametrize("index", range(len(BLOCKS)))
-def test_readme_block_runs(index, tiny_dataset, tmp_path, monkeypatch):
+def test_the_readme_and_the_docs_have_python_examples():
+    pages = [_name(page) for page, _, _ in BLOCKS]
+    assert "README.md" in pages and len(BLOCKS) >= 6, pages
+
+
+@pytest.mark.parametrize(
+    ("page", "index", "code"), BLOCKS, ids=[f"{_name(p)}#{i}" for p, i, _ in BLOCKS]
+)
+def test_python_block_runs(page, index, code, tiny_dataset, tmp_path, monkeypatch):
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "small").symlink_to(tiny_dataset, target_is_directory=True)
     monkeypatch.chdir(tmp_path)
-    code = compile(BLOCKS[index], f"README.md python block {index}", "exec")
-    exec(code, {"__name__": f"readme_block_{index}"})
+    compiled = compile(code, f"{_name(page)} python block {index}", "exec")
+    exec(compiled, {"__name__": f"doc_block_{index}"})
+
+
+def test_the_readme_is_a_front_page():
+    text = README.read_text()
+    assert len(text.splitlines()) <= 250
+    for script in ("scripts/demo.sh", "scripts/test.sh"):
+        assert f"bash {script}" in text and (ROOT / script).is_file()
+    for page in re.findall(r"`(docs/[\w./-]+\.md)`", text):
+        assert (ROOT / page).is_file(), page
+    # Every docs page is listed on the front page.
+    listed = set(re.findall(r"`(docs/[\w-]+\.md)`", text))
+    assert {f"docs/{p.name}" for p in (ROOT / "docs").glob("*.md")} <= listed
+
+
+#: Backticked paths that name files of the repository (relative to its root).
+_CITED = re.compile(r"`((?:docs|results|src|scripts|examples|configs|tests)/[\w./-]+)`")
+
+
+def test_every_file_the_pages_name_exists():
+    missing = []
+    for page in PAGES:
+        text = page.read_text()
+        for target in re.findall(r"\]\(([^)\s]+)\)", text):  # markdown links and pictures
+            if "://" not in target and not target.startswith("#"):
+                if not (page.parent / target.split("#")[0]).exists():
+                    missing.append(f"{_name(page)}: {target}")
+        for target in _CITED.findall(text):
+            if not any(c in target for c in "*{}") and "NAME" not in target:
+                if not (ROOT / target.split("::")[0]).exists():
+                    missing.append(f"{_name(page)}: {target}")
+    assert not missing, missing
 
 
 def _repository_texts():
