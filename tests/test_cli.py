@@ -210,28 +210,48 @@ def test_no_pybullet_banner_on_the_command_line(tmp_path):
 # ------------------------------------------------ choices and names from their owners
 
 
-def _option(parser, path: list[str], flag: str):
+def _subparser(path: list[str]) -> argparse.ArgumentParser:
+    parser = build_parser()
     for name in path:
         sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
         parser = sub.choices[name]
-    return next(a for a in parser._actions if flag in a.option_strings)
+    return parser
 
 
-def test_choices_come_from_the_modules_that_own_them():
+def _option(path: list[str], flag: str) -> argparse.Action:
+    return next(a for a in _subparser(path)._actions if flag in a.option_strings)
+
+
+def test_choices_come_from_the_modules_that_own_them(capsys, monkeypatch):
     from pfnets.data.beliefs import TASKS
     from pfnets.data.config import PRESETS, SPLITS
     from pfnets.evaluate import SHIPPED_MODELS
+    from pfnets.localization.classical import CLASSICAL_KINDS
     from pfnets.runtime import DEVICES
 
-    parser = build_parser()
-    assert _option(parser, ["evaluate"], "--task").choices is TASKS
-    assert _option(parser, ["evaluate"], "--split").choices is SPLITS
-    assert _option(parser, ["data", "show"], "--split").choices is SPLITS
-    assert _option(parser, ["evaluate"], "--device").choices is DEVICES
-    assert tuple(_option(parser, ["data", "generate"], "--preset").choices) == tuple(PRESETS)
+    assert tuple(_option(["evaluate"], "--task").choices) == TASKS
+    assert tuple(_option(["evaluate"], "--split").choices) == SPLITS
+    assert tuple(_option(["data", "show"], "--split").choices) == SPLITS
+    assert tuple(_option(["evaluate"], "--device").choices) == DEVICES
+    assert tuple(_option(["data", "generate"], "--preset").choices) == tuple(PRESETS)
+    monkeypatch.setenv("COLUMNS", "1000")  # help on one line per flag: no wrapped names
     for path in (["evaluate"], ["demo"], ["localize"]):
-        help_text = _option(parser, path, "--model").help
-        assert all(name in help_text for name in SHIPPED_MODELS), (path, help_text)
+        model_help = next(line for line in _subparser(path).format_help().splitlines()
+                          if "--model" in line and "shipped" in line)  # fmt: skip
+        assert model_help.endswith("shipped: " + ", ".join(SHIPPED_MODELS)), model_help
+    assert ", ".join(CLASSICAL_KINDS) in _subparser(["evaluate"]).format_help()
+    code, _, err = run(capsys, "evaluate", "--model", "rgb", "--data", "d", "--task", "global")
+    assert code == 2 and all(repr(t) in err for t in TASKS)
+
+
+def test_building_the_parser_imports_neither_torch_nor_numba():
+    script = (
+        "import sys\nfrom pfnets.cli import build_parser\nbuild_parser()\n"
+        "print(sorted(m for m in ('torch', 'numba', 'pybullet') if m in sys.modules))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(pfnets.__file__).parents[1])}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout.strip() == "[]", done.stdout + done.stderr
 
 
 # ------------------------------------------------------- evaluate: key=value overrides

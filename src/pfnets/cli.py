@@ -8,6 +8,8 @@ the flag, file or key, and exit status 2.
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib
 import json
 import os
 import sys
@@ -26,6 +28,60 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class _Owned(Sequence[str]):
+    """Names another module defines (``module.attribute``), imported when first read.
+
+    Each list of names (tasks, splits, devices, presets, shipped models) is written
+    once, in the module that owns the concept; reading it lazily keeps building the
+    parser (and ``pfnets --help``) free of torch and numba. argparse reads it as
+    ``choices``; ``str()`` lists it in help text.
+    """
+
+    def __init__(self, module: str, attribute: str) -> None:
+        self.where = (module, attribute)
+
+    @functools.cached_property
+    def names(self) -> tuple[str, ...]:
+        module, attribute = self.where
+        return tuple(getattr(importlib.import_module(module), attribute))
+
+    def __getitem__(self, index: int) -> str:  # type: ignore[override]
+        return self.names[index]
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __str__(self) -> str:
+        return ", ".join(self.names)
+
+
+TASKS = _Owned("pfnets.data.beliefs", "TASKS")
+SPLITS = _Owned("pfnets.data.config", "SPLITS")
+PRESETS = _Owned("pfnets.data.config", "PRESETS")
+DEVICES = _Owned("pfnets.runtime", "DEVICES")
+SHIPPED_MODELS = _Owned("pfnets.evaluate", "SHIPPED_MODELS")
+CLASSICAL_KINDS = _Owned("pfnets.localization.classical", "CLASSICAL_KINDS")
+
+
+def _add_model_flag(parser: argparse.ArgumentParser, what: str, **kwargs: Any) -> None:
+    """``--model``: ``what`` it takes, then the shipped model names. The names are read
+    when help is shown: argparse fills ``%(name)s`` in help from the action's attributes,
+    so ``what`` may name the classical filters as ``%(classical)s``."""
+    action = parser.add_argument("--model", help=f"{what}; shipped: %(shipped)s", **kwargs)
+    action.shipped = SHIPPED_MODELS  # type: ignore[attr-defined]
+    action.classical = CLASSICAL_KINDS  # type: ignore[attr-defined]
+
+
+def _add_choice(
+    parser: argparse.ArgumentParser, flag: str, names: _Owned, what: str = "", **kwargs: Any
+) -> None:
+    """A flag whose value is one of ``names``. The metavar keeps argparse from reading
+    the names while it builds the parser; they are listed when help is shown."""
+    metavar = flag.lstrip("-").upper().replace("-", "_")
+    text = f"{what}; one of %(choices)s" if what else "one of %(choices)s"
+    parser.add_argument(flag, choices=names, metavar=metavar, help=text, **kwargs)
 
 
 # The argparse types below name no flag: argparse prefixes their message with
@@ -206,7 +262,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     from pfnets.config import apply_overrides
     from pfnets.evaluate import TASK_DEFAULTS, EvalConfig, evaluate, metrics_markdown, task_config
-    from pfnets.localization.classical import CLASSICAL_KINDS, ClassicalConfig, classical_model
+    from pfnets.localization.classical import ClassicalConfig, classical_model
 
     eval_items, classical_items = _split_overrides(args.overrides, EvalConfig, ClassicalConfig)
     keys = [item.split("=", 1)[0].strip() for item in eval_items]
@@ -372,6 +428,7 @@ _FLAGS: dict[str, str] = {
     "init": "--init",
     "beams, max_range, sigma_hit": "--beams, --sigma-hit",
     "out": "--out",
+    "sensor": "--sensor",
 }
 
 
@@ -385,13 +442,11 @@ def _with_flag(message: str) -> str:
 
 def _add_data(sub: Any) -> None:
     """The ``data`` subcommands: generate, stats, show."""
-    from pfnets.data.config import PRESETS, SPLITS
-
     data = sub.add_parser("data", help="generate, summarize and draw trajectory datasets")
     dsub = data.add_subparsers(dest="data_command", required=True)
 
     gen = dsub.add_parser("generate", help="generate a dataset (train / valid / test splits)")
-    gen.add_argument("--preset", required=True, choices=tuple(PRESETS))
+    _add_choice(gen, "--preset", PRESETS, required=True)
     gen.add_argument("--out", required=True, type=_output(directory=True),
                      help="dataset directory")  # fmt: skip
     gen.add_argument("--seed", type=_integer(0), default=0)
@@ -416,19 +471,13 @@ def _add_data(sub: Any) -> None:
     show.add_argument("dir")
     show.add_argument("--out", required=True, type=_output(directory=False),
                       help="PNG file to write")  # fmt: skip
-    show.add_argument("--split", default="train", choices=SPLITS)
+    _add_choice(show, "--split", SPLITS, "default train", default="train")
     show.add_argument("--index", type=_integer(0), default=0)
     show.set_defaults(func=_cmd_data_show)
 
 
 def _add_train_and_evaluate(sub: Any) -> None:
     """The ``train`` and ``evaluate`` subcommands."""
-    from pfnets.data.beliefs import TASKS
-    from pfnets.data.config import SPLITS
-    from pfnets.evaluate import SHIPPED_MODELS
-    from pfnets.localization.classical import CLASSICAL_KINDS
-    from pfnets.runtime import DEVICES
-
     tr = sub.add_parser("train", help="train PF-net end to end (the paper's recipe by default)")
     tr.add_argument("--config", help="YAML file of TrainConfig values (see configs/)")
     tr.add_argument("--data", help="dataset directory (overrides the config's data)")
@@ -448,19 +497,16 @@ def _add_train_and_evaluate(sub: Any) -> None:
     ev = sub.add_parser(
         "evaluate",
         help="evaluate a model and Odometry-NF (paper's protocol)",
-        description="Every flag below is an alias of an EvalConfig key; key=value sets any "
-        "EvalConfig key (after the flags) and, for a classical filter, any ClassicalConfig key.",
+        description="The flags from --task to --device are aliases of EvalConfig keys, "
+        "--sensor of ClassicalConfig's sensor; key=value sets any EvalConfig key (after the "
+        "flags) and, for a classical filter, any ClassicalConfig key.",
     )
-    ev.add_argument(
-        "--model",
-        required=True,
-        help=f"a model file, a shipped name ({', '.join(SHIPPED_MODELS)}), or a classical "
-        f"filter: {', '.join(CLASSICAL_KINDS)}",
+    _add_model_flag(
+        ev, "a model file, a shipped name, or a classical filter: %(classical)s", required=True
     )
     ev.add_argument(
         "--sensor",
-        choices=("lidar_w", "lidar"),
-        help="the scan a classical filter reads (default lidar_w)",
+        help="the scan a classical filter reads (ClassicalConfig's sensor, default lidar_w)",
     )
     ev.add_argument(
         "overrides",
@@ -470,7 +516,7 @@ def _add_train_and_evaluate(sub: Any) -> None:
         "filter, ClassicalConfig keys (e.g. sigma_hit=0.1 combine=amcl motion=amcl)",
     )
     ev.add_argument("--data", required=True, help="dataset directory")
-    ev.add_argument("--task", choices=TASKS, help="the task (or task=...)")
+    _add_choice(ev, "--task", TASKS, "the task (or task=...)")
     ev.add_argument("--particles", type=_integer(1))
     ev.add_argument("--steps", type=_integer(1), help="steps per trajectory")
     ev.add_argument(
@@ -495,9 +541,9 @@ def _add_train_and_evaluate(sub: Any) -> None:
         type=_number(positive=False),
         help="transition noise on the heading, degrees (default: per task)",
     )
-    ev.add_argument("--split", choices=SPLITS, help="default test")
+    _add_choice(ev, "--split", SPLITS, "default test")
     ev.add_argument("--seed", type=_integer(0))
-    ev.add_argument("--device", choices=DEVICES, help="default auto")
+    _add_choice(ev, "--device", DEVICES, "default auto")
     ev.add_argument("--out", type=_output(directory=True),
                     help="report directory (default runs/eval-TASK)")  # fmt: skip
     ev.add_argument("--json", action="store_true")
@@ -507,17 +553,11 @@ def _add_train_and_evaluate(sub: Any) -> None:
 
 def _add_demo_and_bench(sub: Any) -> None:
     """The ``demo`` and ``bench`` subcommands."""
-    from pfnets.evaluate import SHIPPED_MODELS
-
     demo = sub.add_parser("demo", help="PF-net localizing a robot in a house generated on the spot")
     demo.add_argument("--out", default="demo", type=_output(directory=True),
                       help="output directory")  # fmt: skip
     demo.add_argument("--seed", type=_integer(0), default=0)
-    demo.add_argument(
-        "--model",
-        default="rgb",
-        help=f"a model file or a shipped name ({', '.join(SHIPPED_MODELS)})",
-    )
+    _add_model_flag(demo, "a model file or a shipped name (default rgb)", default="rgb")
     demo.add_argument("--particles", type=_integer(1), default=1000)
     demo.set_defaults(func=_cmd_demo)
 
@@ -537,8 +577,6 @@ def _add_demo_and_bench(sub: Any) -> None:
 
 def _add_real(sub: Any) -> None:
     """The real-robot subcommands: ``map build``, ``localize``, ``export``."""
-    from pfnets.evaluate import SHIPPED_MODELS
-
     mp = sub.add_parser("map", help="occupancy maps (ROS map_server format) from robot logs")
     msub = mp.add_subparsers(dest="map_command", required=True)
     build = msub.add_parser("build", help="map a CARMEN log's scans at their (corrected) poses")
@@ -559,9 +597,8 @@ def _add_real(sub: Any) -> None:
     loc = sub.add_parser("localize", help="run a filter over a CARMEN log on a ROS map")
     loc.add_argument("--map", required=True, help="a ROS map_server YAML")
     loc.add_argument("--log", required=True, help="a CARMEN log (plain or .gz)")
-    loc.add_argument("--model", default="likelihood-field",
-                     help=f"beam, likelihood-field (default), a model file or a shipped name "
-                          f"({', '.join(SHIPPED_MODELS)})")  # fmt: skip
+    _add_model_flag(loc, "beam, likelihood-field (default), a model file or a shipped name",
+                    default="likelihood-field")  # fmt: skip
     loc.add_argument(
         "--init",
         choices=("tracking", "global"),
