@@ -119,7 +119,7 @@ def _number(positive: bool) -> Callable[[str], float]:
     return parse
 
 
-def writable_output(text: str, directory: bool) -> str:
+def _writable_output(text: str, directory: bool) -> str:
     """``text`` when pfnets can write there: a directory (``directory``) or a file.
 
     Checked before any work starts, by creating (and removing) a probe directory in
@@ -145,11 +145,11 @@ def writable_output(text: str, directory: bool) -> str:
 
 
 def _output(directory: bool) -> Callable[[str], str]:
-    """An argparse type: a path pfnets can write (see :func:`writable_output`)."""
+    """An argparse type: a path pfnets can write (see :func:`_writable_output`)."""
 
     def parse(text: str) -> str:
         try:
-            return writable_output(text, directory)
+            return _writable_output(text, directory)
         except ConfigError as e:
             raise argparse.ArgumentTypeError(str(e).removeprefix("out: ")) from None
 
@@ -261,7 +261,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from pfnets.config import apply_overrides
-    from pfnets.evaluate import TASK_DEFAULTS, EvalConfig, evaluate, metrics_markdown, task_config
+    from pfnets.evaluate import EvalConfig, evaluate, metrics_markdown, task_config
     from pfnets.localization.classical import ClassicalConfig, classical_model
 
     eval_items, classical_items = _split_overrides(args.overrides, EvalConfig, ClassicalConfig)
@@ -275,7 +275,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         else:
             items.append(item)
     if task is None:
-        raise ConfigError(f"task: required (--task or task=), one of {list(TASK_DEFAULTS)}")
+        raise ConfigError(f"task: required (--task or task=), one of {list(TASKS)}")
     config = task_config(
         task,
         particles=args.particles,
@@ -304,7 +304,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             f"{list(CLASSICAL_KINDS)} (ClassicalConfig keys); a trained model reads the sensor "
             f"it was trained on"
         )
-    out = args.out or writable_output(f"runs/eval-{config.task}", directory=True)
+    out = args.out or _writable_output(f"runs/eval-{config.task}", directory=True)
     metrics = evaluate(model, args.data, config, out=out, progress=not args.quiet)
     print(json.dumps(metrics) if args.json else metrics_markdown(metrics) + f"\nreport: {out}")
     return 0
