@@ -192,6 +192,14 @@ def test_a_length_must_be_positive(tmp_path, capsys, argv, flag):
     assert code == 2 and line.count(flag) == 1 and "> 0, got 0.0" in line
 
 
+@pytest.mark.parametrize("flag", ["--sigma-t", "--sigma-r-deg"])
+def test_a_noise_must_not_be_negative(tmp_path, capsys, flag):
+    argv = ["evaluate", "--model", "rgb", "--data", str(tmp_path), "--task", "one-room"]
+    code, _, err = run(capsys, *argv, flag, "-0.5")
+    line = one_line(err)
+    assert code == 2 and line.count(flag) == 1 and ">= 0, got -0.5" in line
+
+
 # ------------------------------------------------------------------ pybullet banner
 
 
