@@ -118,3 +118,21 @@ def test_the_command_line_uses_only_public_names():
         "probe._index (line 1)",
     ]
     assert private_uses((SRC / "cli.py").read_text()) == []
+
+
+def test_a_forgotten_scene_still_releases_its_pybullet_client(room_plan):
+    import gc
+
+    from pfnets.world.bullet import pybullet
+    from pfnets.world.scene import HouseScene
+
+    scene = HouseScene(room_plan, furniture=False)
+    client, textures = scene.client, Path(scene._texture_dir)
+    assert pybullet.getConnectionInfo(client)["isConnected"] and textures.is_dir()
+    del scene
+    gc.collect()
+    assert not pybullet.getConnectionInfo(client)["isConnected"] and not textures.exists()
+    with HouseScene(room_plan, furniture=False) as scene:
+        client = scene.client
+    scene.close()  # a second close does nothing
+    assert scene.client == -1 and not pybullet.getConnectionInfo(client)["isConnected"]
