@@ -208,6 +208,19 @@ class Belief:
         cos = (w * torch.cos(angles)).sum(1)
         return linear.index_copy(-1, idx, wrap_angle(torch.atan2(sin, cos)))
 
+    def covariance(self, angular: int | Sequence[int] = ()) -> Tensor:
+        """Weighted covariance (B, D, D) about :meth:`mean`: ``sum_k w_k r_k r_k^T`` with
+        residuals ``r_k = s_k - mean``, wrapped to [-pi, pi) in the ``angular``
+        dimensions (so a heading spread across the +-pi seam stays small). The
+        weighted (biased) form, as AMCL reports it. Differentiable."""
+        residuals = self.states - self.mean(angular).unsqueeze(1)
+        index = angular_index(angular, self.state_dim)
+        if index:
+            idx = torch.tensor(index, device=self.states.device)
+            residuals = residuals.index_copy(-1, idx, wrap_angle(residuals.index_select(-1, idx)))
+        w = self.weights().unsqueeze(-1)
+        return torch.einsum("bki,bkj->bij", w * residuals, residuals)
+
     def detach(self) -> Belief:
         """The same belief cut from the autograd graph (for truncated backpropagation)."""
         return Belief(self.states.detach(), self.log_weights.detach())
