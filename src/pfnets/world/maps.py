@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from pfnets.sampling import uniform_free_points
 from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan, Rect
 
 __all__ = [
@@ -455,20 +456,14 @@ class FreeSpace:
             room_id: None for the whole free space (door openings included), else one
                 room id or a sequence of them.
         """
-        if n < 0:
-            raise ValueError(f"sample: n must be >= 0, got {n}")
         mask = self.grid
         if room_id is not None:
             ids = [room_id] if isinstance(room_id, int | np.integer) else list(room_id)
             mask = mask & np.isin(self.room_ids, ids)
-        cells = np.flatnonzero(mask)
-        if cells.size == 0:
+        if not mask.any():
             raise ValueError(f"sample: no free space in room(s) {room_id}")
-        pick = cells[rng.integers(cells.size, size=n)]
-        v, u = np.divmod(pick, self.grid.shape[1])
-        # Uniform within the cell: every point of a free cell is free.
-        uv = np.stack([u, v], axis=-1) + rng.random((n, 2))
-        return uv * self.resolution + np.asarray(self.origin)
+        # Uniform within the cell (pixel convention as here): every point of a free cell is free.
+        return uniform_free_points(mask, n, rng, self.resolution, self.origin)
 
 
 def largest_component(free: np.ndarray) -> np.ndarray:
