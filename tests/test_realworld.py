@@ -322,6 +322,61 @@ def test_compiled_amcl_motion_matches_the_torch_model():
     np.testing.assert_allclose(out, moved[0].numpy(), atol=1e-5)
 
 
+def test_compiled_online_methods_equal_the_base_class_ones():
+    """The classical filters' compiled online_motion / online_scorer compute what the
+    base class's defaults (their torch modules on a batch of one) compute."""
+    from pfnets.localization.model import FilterSettings, LocalizationModel
+
+    grid = _room()
+    maps = grid.map_batch()
+    rng = np.random.default_rng(0)
+    states = np.stack(
+        [rng.uniform(-0.5, 4.5, 300), rng.uniform(-1.5, 1.5, 300), rng.uniform(-3, 3, 300)], 1
+    ).astype(np.float32)
+    scan = rng.uniform(0.3, 8.0, 9).astype(np.float32)
+    for kind in ("likelihood-field", "beam"):
+        still = {f"alpha{i}": 0.0 for i in range(1, 5)}
+        model = classical_model(
+            kind, sensor="lidar", beams=9, fov_deg=180.0, max_range=8.0, motion="amcl", **still
+        )
+        compiled = model.online_scorer(maps)
+        torch_path = LocalizationModel.online_scorer(model, maps)
+        want = torch_path(states, scan)
+        assert want.shape == (300,) and want.dtype == np.float64
+        np.testing.assert_allclose(compiled(states, scan), want, rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(compiled(states, {"lidar": scan}), want, rtol=1e-6, atol=1e-5)
+        settings = FilterSettings()
+        odometry = np.array([0.3, -0.05, 0.2])
+        moved = model.online_motion(settings, np.random.default_rng(1))(states, odometry)
+        base = LocalizationModel.online_motion(model, settings, np.random.default_rng(1))
+        assert moved.dtype == np.float32 and moved.flags.c_contiguous
+        np.testing.assert_allclose(moved, base(states, odometry), atol=1e-5)  # noise-free
+
+
+def test_localizer_draws_every_number_from_its_one_generator():
+    """Global initialization and a torch model's motion noise both come from loc.rng."""
+    from pfnets.sampling import uniform_free_poses
+
+    grid = _room()
+    paper = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    loc = Localizer(paper, grid, particles=300, transition_noise=(0.1, 0.1), seed=5)
+    loc.rng = np.random.default_rng(11)
+    loc.initialize_global()
+    want = uniform_free_poses(grid.free, 300, np.random.default_rng(11), 0.05, grid.origin)
+    np.testing.assert_array_equal(loc.belief.states[0].numpy(), want.astype(np.float32))
+
+    def run(reseed: int | None) -> np.ndarray:
+        loc = Localizer(paper, grid, particles=50, transition_noise=(0.1, 0.1), seed=3)
+        if reseed is not None:  # the torch noise's generator is seeded by the NumPy one
+            loc.rng = np.random.default_rng(reseed)
+            loc.set_model(paper)
+        loc.initialize((1.0, -1.0, 0.0), (0.0, 0.0, 0.0))
+        return np.stack([loc.update((0.2, 0.0, 0.1), None).pose for _ in range(3)])
+
+    np.testing.assert_array_equal(run(None), run(None))
+    assert not np.allclose(run(None), run(4)) and not np.allclose(run(4), run(5))
+
+
 def test_localizer_tracks_reinitializes_and_swaps_maps(tmp_path):
     grid = _room()
     truth, _ = _write_log(tmp_path / "run.log", grid, n=40)

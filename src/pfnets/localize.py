@@ -45,6 +45,7 @@ from pfnets.online import Localizer
 __all__ = [
     "LocalizeConfig",
     "LocalizeResult",
+    "LogModel",
     "localize_log",
     "localize_model",
     "scan_ranges",
@@ -56,7 +57,8 @@ __all__ = [
 #: A LIDAR PF-net's scan layout and map resolution (the simulator's: 54 beams, 2 cm).
 SIM_LIDAR_BEAMS = 54
 SIM_MAP_RESOLUTION = 0.02
-#: A learned model's motion noise per scan (sigma_t m, sigma_r rad).
+#: A learned model's motion noise per scan (sigma_t m, sigma_r rad): per scan, not per
+#: simulated step, as the logs' scans are ~0.75 m apart.
 LEARNED_NOISE = (0.1, math.radians(5.0))
 
 #: metres: a global run narrows its likelihood (sigma_hit 0.3 -> 0.1) once the belief's
@@ -205,19 +207,49 @@ def model_scans(ranges: np.ndarray, log: CarmenLog, model: LocalizationModel) ->
     return np.ascontiguousarray(np.minimum(ranges[:, nearest], model.config.lidar_max))
 
 
-def localize_model(config: LocalizeConfig, log: CarmenLog, n_beams: int) -> LocalizationModel:
-    """The model of ``config.model``: a classical filter set up for the log's scan layout
-    (``n_beams`` beams, every ``round(n_beams / config.beams)``-th used, AMCL's motion
-    with ``config.alphas``), or the model file loaded."""
+@dataclass(frozen=True)
+class LogModel:
+    """A model set up for one log: what :func:`localize_log` runs.
+
+    Attributes:
+        model: the model.
+        ranges: (N, n) float32, the log's scans as the model reads them.
+        grid: the map at the resolution the model reads.
+        transition_noise: (sigma_t m, sigma_r rad) per scan for a model that takes the
+            task's noise (None: its own, as the classical filters' AMCL motion).
+        narrowed: the model a global run switches to once its belief has gathered
+            (position spread under ``NARROW_SPREAD``), or None to keep ``model``.
+    """
+
+    model: LocalizationModel
+    ranges: np.ndarray
+    grid: OccupancyMap
+    transition_noise: tuple[float, float] | None = None
+    narrowed: LocalizationModel | None = None
+
+
+def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -> LogModel:
+    """The model of ``config.model`` set up for ``log`` on ``grid``.
+
+    A classical kind: the filter for the log's scan layout (every
+    ``round(n / config.beams)``-th of its n beams, AMCL's motion with
+    ``config.alphas``), reading :func:`scan_ranges` on ``grid``; a default global run
+    narrows it to the tracking sigma_hit once the belief has gathered. A model file
+    (a LIDAR PF-net trained in simulation): its own beam layout (:func:`model_scans`)
+    on ``grid`` at its training resolution, with ``LEARNED_NOISE``.
+    """
     from pfnets.evaluate import resolve_model
     from pfnets.localization.classical import classical_model
     from pfnets.localization.model import load_model
 
+    ranges = scan_ranges(log, config)
+    n_beams = ranges.shape[1]
+    # The one place the model's name is read: a classical kind or a model file.
     if config.model in CLASSICAL_KINDS:
         fov, _ = scan_layout(log)
         a1, a2, a3, a4 = config.alphas
         mixture = {"z_hit": config.z_hit, "z_rand": config.z_rand}
-        return classical_model(
+        model = classical_model(
             config.model,
             config.overrides,
             **(mixture if config.model == "likelihood-field" else {}),
@@ -233,13 +265,22 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, n_beams: int) -> Loca
             alpha3=a3,
             alpha4=a4,
         )
+        narrow = config.init == "global" and config.sigma_hit is None
+        tracking = replace(config, init="tracking")
+        narrowed = localize_model(tracking, log, grid).model if narrow else None
+        return LogModel(model, ranges, grid, narrowed=narrowed)
     model, _ = load_model(resolve_model(config.model))
     if tuple(model.sensors) not in (("lidar",), ("lidar_w",)):
         raise ConfigError(
             f"model: {config.model} reads {list(model.sensors)}; a laser log needs a LIDAR "
             f"model (sensor lidar or lidar_w), beam or likelihood-field"
         )
-    return model
+    return LogModel(
+        model,
+        model_scans(ranges, log, model),
+        grid.resampled(SIM_MAP_RESOLUTION),
+        transition_noise=LEARNED_NOISE,
+    )
 
 
 def localize_log(
@@ -251,21 +292,16 @@ def localize_log(
     """Filter ``log`` on ``grid`` with ``config``; returns the estimates and metrics."""
     if len(log.scans) < 2:
         raise LogFileError(f"{log.path}: needs at least 2 scans, got {len(log.scans)}")
-    ranges = scan_ranges(log, config)
-    model = localize_model(config, log, ranges.shape[1])
-    learned = model.kind not in CLASSICAL_KINDS
-    if learned:  # a PF-net reads its own beam layout, on a map at its training resolution
-        ranges = model_scans(ranges, log, model)
-        grid = grid.resampled(SIM_MAP_RESOLUTION)
+    setup = localize_model(config, log, grid)
+    sensor = setup.model.sensors[0]
     motions = log.motions()
     truth = log.poses() if log.corrected else None
     k = config.particle_count
     loc = Localizer(
-        model,
-        grid,
+        setup.model,
+        setup.grid,
         particles=k,
-        # Per scan, not per simulated step: the logs' scans are ~0.75 m apart.
-        transition_noise=LEARNED_NOISE if learned else None,
+        transition_noise=setup.transition_noise,
         resample_ess=config.resample_ess,
         seed=config.seed,
     )
@@ -276,19 +312,15 @@ def localize_log(
     n = len(log.scans)
     est, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
     ess, secs = np.zeros(n), np.zeros(n)
-    # The default global run narrows its likelihood once the belief has gathered.
-    narrow = config.init == "global" and config.sigma_hit is None and not learned
-    narrowed_at = None
+    narrowed, narrowed_at = setup.narrowed, None
     for t in tqdm(range(n), desc=f"localize {log.path.name}", disable=not progress, leave=False):
-        reading = {model.sensors[0]: ranges[t]} if learned else ranges[t]
-        e = loc.update(motions[t] if t else None, reading)
+        e = loc.update(motions[t] if t else None, {sensor: setup.ranges[t]})
         est[t], cov[t], ess[t], secs[t] = e.pose, e.covariance, e.ess, e.seconds
-        if narrow and math.sqrt(e.covariance[0, 0] + e.covariance[1, 1]) < NARROW_SPREAD:
-            tracking = replace(config, init="tracking")
-            loc.set_model(localize_model(tracking, log, ranges.shape[1]))
+        if narrowed and math.sqrt(e.covariance[0, 0] + e.covariance[1, 1]) < NARROW_SPREAD:
+            loc.set_model(narrowed)
             if config.shrink_to is not None and config.shrink_to < loc.particles:
                 loc.resample(config.shrink_to)
-            narrow, narrowed_at = False, t
+            narrowed, narrowed_at = None, t
     result = LocalizeResult(
         est,
         cov,

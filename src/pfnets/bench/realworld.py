@@ -27,7 +27,7 @@ def bench_realworld(ks: tuple[int, ...] = (1000, 10000), scans: int = 200) -> di
     """The figures above, on the ACES and MIT CSAIL logs (``scans`` updates per K)."""
     from pfnets.errors import PfnetsError
     from pfnets.io import read_carmen
-    from pfnets.localize import LocalizeConfig, localize_log, localize_model, scan_ranges
+    from pfnets.localize import LocalizeConfig, localize_log, localize_model
     from pfnets.mapping import build_map
     from pfnets.online import Localizer
 
@@ -38,17 +38,16 @@ def bench_realworld(ks: tuple[int, ...] = (1000, 10000), scans: int = 200) -> di
     for name in names:
         log = read_carmen(EXAMPLES / f"{name}-corrected.log.gz")
         grid = build_map(log)
-        ranges = scan_ranges(log, LocalizeConfig())
         motions = log.motions()
         for kind in ("likelihood-field", "beam"):
-            model = localize_model(LocalizeConfig(model=kind), log, ranges.shape[1])
+            setup = localize_model(LocalizeConfig(model=kind), log, grid)
             per_k = out["localizer_ms_per_update"].setdefault(kind, {}).setdefault(name, {})
             for k in ks:
-                loc = Localizer(model, grid, particles=k)
+                loc = Localizer(setup.model, setup.grid, particles=k)
                 loc.initialize(log.scans[0].pose, (0.1, 0.1, 0.05))
                 times = [
-                    loc.update(motions[t] if t else None, ranges[t]).seconds
-                    for t in range(min(scans, len(ranges)))
+                    loc.update(motions[t] if t else None, setup.ranges[t]).seconds
+                    for t in range(min(scans, len(setup.ranges)))
                 ]
                 per_k[str(k)] = round(float(np.median(times[1:]) * 1e3), 3)
             m = localize_log(log, grid, LocalizeConfig(model=kind), progress=False).metrics

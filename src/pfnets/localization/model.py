@@ -11,6 +11,9 @@ evaluation, the demo and the scripts use nothing else:
   transition noise, what to do when every particle is ruled out) and a
   generator for its random draws;
 - how it scores poses alone: :meth:`~LocalizationModel.observation_model`;
+- how one robot's belief moves and is weighed online, on NumPy arrays:
+  :meth:`~LocalizationModel.online_motion`, :meth:`~LocalizationModel.online_scorer`
+  (what :class:`~pfnets.online.Localizer` runs);
 - how it is saved and loaded: :func:`save_model` / :func:`load_model`. A model
   file records the model's ``kind`` and the version of that kind's layout; the
   registry (:func:`register_model`) maps kinds to classes, so a file of an
@@ -27,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -248,6 +252,48 @@ class LocalizationModel(nn.Module):
             on_degenerate=settings.on_degenerate,
         )
 
+    # ------------------------------------------------------- online: one robot, NumPy
+    def online_motion(
+        self, settings: FilterSettings, rng: np.random.Generator
+    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """``motion(states (K, 3) float32, odometry (3,) float64) -> (K, 3) float32``: one
+        robot's particles (no batch) moved by the odometry (dx m, dy m, dtheta rad in the
+        robot frame at the previous pose), with the noise of ``settings``.
+
+        Every draw comes from ``rng``. By default :meth:`transition_model` on a batch of
+        one; its torch noise comes from a ``torch.Generator`` seeded here by one draw
+        ``rng.integers(2**63)``, so the NumPy generator stays the single seeded source.
+        A model with a compiled motion overrides this.
+        """
+        generator = torch.Generator().manual_seed(int(rng.integers(2**63)))
+        transition = self.transition_model(settings, generator)
+
+        def motion(states: np.ndarray, odometry: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                moved = transition(
+                    torch.from_numpy(states)[None], torch.from_numpy(odometry).float()[None]
+                )
+            return np.ascontiguousarray(moved[0].numpy(), dtype=np.float32)
+
+        return motion
+
+    def online_scorer(self, maps: MapBatch) -> Callable[[np.ndarray, Any], np.ndarray]:
+        """``score(states (K, 3) float32, reading) -> (K,) float64`` log-likelihoods of one
+        robot's particles on the one map of ``maps`` (B = 1), ``reading`` one step's
+        observation without the batch dimension (arrays, or a dict {sensor: frame}).
+
+        By default :meth:`observation_model` on a batch of one (prepared once here). A
+        model with a compiled observation model overrides this.
+        """
+        observation = self.observation_model(maps)
+
+        def score(states: np.ndarray, reading: Any) -> np.ndarray:
+            with torch.no_grad():
+                ll = observation(torch.from_numpy(states)[None], _batch_of_one(reading))
+            return ll[0].double().numpy()
+
+        return score
+
     # ----------------------------------------------------------------------- training
     def regularized_parameters(self) -> list[Tensor]:
         """The weights an L2 penalty covers (the paper: every kernel); none by default."""
@@ -258,6 +304,13 @@ class LocalizationModel(nn.Module):
     def from_config(cls, config: Mapping[str, Any]) -> LocalizationModel:
         """A fresh model from a config dict (as a model file stores it)."""
         return cls(from_dict(cls.config_class, dict(config)))
+
+
+def _batch_of_one(reading: Any) -> Any:
+    """One reading with a batch dimension of 1 added (arrays, or dicts of them), float32."""
+    if isinstance(reading, Mapping):
+        return {k: _batch_of_one(v) for k, v in reading.items()}
+    return torch.as_tensor(np.asarray(reading, np.float32))[None]
 
 
 _REGISTRY: dict[str, type[LocalizationModel]] = {}

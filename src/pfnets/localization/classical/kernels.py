@@ -25,14 +25,14 @@ import numpy as np
 from numba import njit, prange
 from scipy import ndimage
 
+from pfnets.filtering.numpy_belief import wrap
+
 __all__ = [
     "beam_log_likelihood",
     "field_log_likelihood",
     "cast_rays",
     "distance_grid",
     "amcl_motion",
-    "belief_summary",
-    "systematic_indices",
     "warm_up",
 ]
 
@@ -260,11 +260,6 @@ def field_log_likelihood(field, origin_x, origin_y, res, states, cos_b, sin_b, r
         out[i] = total if combine == _COMBINE_PRODUCT else math.log(1.0 + total)
 
 
-@njit(cache=True, inline="always")
-def _wrap(a):  # pragma: no cover (compiled)
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
-
-
 @njit(fastmath=True, cache=True)
 def amcl_motion(states, dx, dy, dtheta, a1, a2, a3, a4, eps, out):
     """AMCL's odometry motion model on K poses (the same maths as
@@ -273,9 +268,9 @@ def amcl_motion(states, dx, dy, dtheta, a1, a2, a3, a4, eps, out):
     """
     trans = math.hypot(dx, dy)
     rot1 = 0.0 if trans < 0.01 else math.atan2(dy, dx)
-    rot2 = _wrap(dtheta - rot1)
-    n1 = min(abs(_wrap(rot1)), abs(_wrap(rot1 - math.pi)))
-    n2 = min(abs(_wrap(rot2)), abs(_wrap(rot2 - math.pi)))
+    rot2 = wrap(dtheta - rot1)
+    n1 = min(abs(wrap(rot1)), abs(wrap(rot1 - math.pi)))
+    n2 = min(abs(wrap(rot2)), abs(wrap(rot2 - math.pi)))
     s_rot1 = math.sqrt(a1 * n1 * n1 + a2 * trans * trans)
     s_trans = math.sqrt(a3 * trans * trans + a4 * (n1 * n1 + n2 * n2))
     s_rot2 = math.sqrt(a1 * n2 * n2 + a2 * trans * trans)
@@ -284,71 +279,7 @@ def amcl_motion(states, dx, dy, dtheta, a1, a2, a3, a4, eps, out):
         t = trans + s_trans * eps[i, 1]
         out[i, 0] = states[i, 0] + t * math.cos(heading)
         out[i, 1] = states[i, 1] + t * math.sin(heading)
-        out[i, 2] = _wrap(heading + rot2 + s_rot2 * eps[i, 2])
-
-
-@njit(fastmath=True, cache=True)
-def belief_summary(states, log_w, mean, cov):  # pragma: no cover (compiled)
-    """Normalize ``log_w`` (K,) float64 in place and summarize the belief of ``states``
-    (K, 3) in one pass each: the weighted mean (3,) into ``mean`` (circular in the
-    heading), the weighted covariance about it (3, 3) into ``cov`` (heading residuals
-    wrapped); returns the effective sample size 1 / sum w^2. All -inf log-weights
-    (every particle ruled out) become uniform."""
-    k = states.shape[0]
-    top = -np.inf
-    for i in range(k):
-        top = max(top, log_w[i])
-    if not np.isfinite(top):
-        for i in range(k):
-            log_w[i] = -math.log(k)
-        top = log_w[0]
-    total = 0.0
-    for i in range(k):
-        total += math.exp(log_w[i] - top)
-    shift = top + math.log(total)
-    sx = sy = ss = sc = sq = 0.0
-    for i in range(k):
-        log_w[i] -= shift
-        w = math.exp(log_w[i])
-        sx += w * states[i, 0]
-        sy += w * states[i, 1]
-        ss += w * math.sin(states[i, 2])
-        sc += w * math.cos(states[i, 2])
-        sq += w * w
-    mean[0], mean[1], mean[2] = sx, sy, math.atan2(ss, sc)
-    for a in range(3):
-        for b in range(3):
-            cov[a, b] = 0.0
-    for i in range(k):
-        w = math.exp(log_w[i])
-        d0 = states[i, 0] - mean[0]
-        d1 = states[i, 1] - mean[1]
-        d2 = _wrap(states[i, 2] - mean[2])
-        cov[0, 0] += w * d0 * d0
-        cov[0, 1] += w * d0 * d1
-        cov[0, 2] += w * d0 * d2
-        cov[1, 1] += w * d1 * d1
-        cov[1, 2] += w * d1 * d2
-        cov[2, 2] += w * d2 * d2
-    cov[1, 0], cov[2, 0], cov[2, 1] = cov[0, 1], cov[0, 2], cov[1, 2]
-    return 1.0 / sq
-
-
-@njit(cache=True)
-def systematic_indices(log_w, offset, out):  # pragma: no cover (compiled)
-    """Systematic resampling of normalized ``log_w`` (K,): ``out`` (M,) int64 the indices
-    picked by the grid (offset + i) / M, ``offset`` uniform in [0, 1); M may differ from
-    K (a belief resampled to another particle count)."""
-    k = log_w.shape[0]
-    m = out.shape[0]
-    j = 0
-    cumulative = math.exp(log_w[0])
-    for i in range(m):
-        position = (offset + i) / m
-        while cumulative < position and j < k - 1:
-            j += 1
-            cumulative += math.exp(log_w[j])
-        out[i] = j
+        out[i, 2] = wrap(heading + rot2 + s_rot2 * eps[i, 2])
 
 
 def warm_up() -> None:
@@ -367,6 +298,3 @@ def warm_up() -> None:
     )
     amcl_motion(states, 0.1, 0.0, 0.1, 0.1, 0.1, 0.1, 0.1, np.zeros((1, 3), np.float32),
                 np.empty_like(states))  # fmt: skip
-    log_w = np.zeros(1)
-    belief_summary(states, log_w, np.empty(3), np.empty((3, 3)))
-    systematic_indices(log_w, 0.5, np.empty(1, np.int64))

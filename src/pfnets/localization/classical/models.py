@@ -26,7 +26,7 @@ Shapes: states (B, K, 3) (x m, y m, theta rad); one step's scan (B, n) metres.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -241,10 +241,7 @@ class ScanObservation(nn.Module):
     def forward(self, states: Tensor, scans: Tensor | dict[str, Tensor]) -> Tensor:
         """states (B, K, 3), one step's scans (B, n) -> log-likelihoods (B, K)."""
         c = self.config
-        if isinstance(scans, dict):
-            if c.sensor not in scans:
-                raise KeyError(f"the {self.model} model needs observation[{c.sensor!r}]")
-            scans = scans[c.sensor]
+        scans = self.scan_of(scans)
         check_shape("states", states, (self.batch_size, None, 3), "(B, K, 3)")
         check_shape(f"{c.sensor} scans", scans, (self.batch_size, c.beams), "(B, beams)")
         pose = states.detach().cpu().float().numpy()
@@ -253,6 +250,15 @@ class ScanObservation(nn.Module):
         for b in range(self.batch_size):  # one map per batch element: a compiled call each
             self.score(b, np.ascontiguousarray(pose[b]), ranges[b], out[b])
         return torch.from_numpy(out).to(states.device, states.dtype)
+
+    def scan_of(self, reading: Any) -> Any:
+        """The sensor's scan(s) in ``reading``: the scans themselves, or a dict holding them
+        under the sensor's name."""
+        if not isinstance(reading, Mapping):
+            return reading
+        if self.config.sensor not in reading:
+            raise KeyError(f"the {self.model} model needs observation[{self.config.sensor!r}]")
+        return reading[self.config.sensor]
 
     def score(self, b: int, states: np.ndarray, scan: np.ndarray, out: np.ndarray) -> None:
         """NumPy form for one map: ``states`` (K, 3) float32 contiguous on map ``b``, the
@@ -345,6 +351,40 @@ class _ClassicalPF(LocalizationModel):
     def observation_model(self, maps: MapBatch) -> ScanObservation:
         """The observation model on ``maps`` (distance transforms computed here, once)."""
         return ScanObservation(self.config, self.observation_kind, maps)
+
+    def online_motion(
+        self, settings: FilterSettings, rng: np.random.Generator
+    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """AMCL's motion as the compiled ``kernels.amcl_motion`` (standard normals
+        ``rng.standard_normal((K, 3), float32)`` per call); the paper's motion as the
+        base class runs it."""
+        c = self.config
+        if c.motion != "amcl":
+            return super().online_motion(settings, rng)
+        alphas = (c.alpha1, c.alpha2, c.alpha3, c.alpha4)
+
+        def motion(states: np.ndarray, odometry: np.ndarray) -> np.ndarray:
+            eps = rng.standard_normal(states.shape, dtype=np.float32)
+            out = np.empty_like(states)
+            kernels.amcl_motion(states, *odometry, *alphas, eps, out)
+            return out
+
+        return motion
+
+    def online_scorer(self, maps: MapBatch) -> Callable[[np.ndarray, Any], np.ndarray]:
+        """The compiled :meth:`ScanObservation.score` on the one map of ``maps``; the
+        reading is the scan (beams,) metres or a dict holding it under the sensor's name."""
+        observation = self.observation_model(maps)
+        if maps.batch_size != 1:
+            raise ValueError(f"maps: expected one map, got a batch of {maps.batch_size}")
+
+        def score(states: np.ndarray, reading: Any) -> np.ndarray:
+            out = np.empty(len(states), np.float32)
+            scan = np.asarray(observation.scan_of(reading), np.float32)
+            observation.score(0, states, scan, out)
+            return out.astype(np.float64)
+
+        return score
 
     def particle_filter(
         self,
