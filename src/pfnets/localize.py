@@ -316,7 +316,8 @@ def localize_log(
     for t in tqdm(range(n), desc=f"localize {log.path.name}", disable=not progress, leave=False):
         e = loc.update(motions[t] if t else None, {sensor: setup.ranges[t]})
         est[t], cov[t], ess[t], secs[t] = e.pose, e.covariance, e.ess, e.seconds
-        if narrowed and math.sqrt(e.covariance[0, 0] + e.covariance[1, 1]) < NARROW_SPREAD:
+        spread = math.sqrt(e.covariance[0, 0] + e.covariance[1, 1])
+        if narrowed is not None and spread < NARROW_SPREAD:
             loc.set_model(narrowed)
             if config.shrink_to is not None and config.shrink_to < loc.particles:
                 loc.resample(config.shrink_to)

@@ -72,35 +72,34 @@ def _moments(states, log_w, angular, mean, cov):  # pragma: no cover (compiled)
     ``states`` (K, D) under normalized ``log_w`` (K,); ``angular`` (D,) bool marks the
     dimensions averaged as angles. Returns the ESS ``1 / sum w^2``."""
     k, d = states.shape
-    sin = np.zeros(d)
-    cos = np.zeros(d)
-    mean[:] = 0.0
+    w = np.empty(k)
     sq = 0.0
     for i in range(k):
-        w = math.exp(log_w[i])
-        for a in range(d):
-            if angular[a]:
-                sin[a] += w * math.sin(states[i, a])
-                cos[a] += w * math.cos(states[i, a])
-            else:
-                mean[a] += w * states[i, a]
-        sq += w * w
+        w[i] = math.exp(log_w[i])
+        sq += w[i] * w[i]
+    residual = np.empty((d, k))  # one row per dimension: each loop below runs down a row
     for a in range(d):
         if angular[a]:
-            mean[a] = wrap(math.atan2(sin[a], cos[a]))
-    cov[:, :] = 0.0
-    residual = np.empty(d)
-    for i in range(k):
-        w = math.exp(log_w[i])
-        for a in range(d):
-            r = states[i, a] - mean[a]
-            residual[a] = wrap(r) if angular[a] else r
-        for a in range(d):
-            for b in range(a, d):
-                cov[a, b] += w * residual[a] * residual[b]
+            sin = cos = 0.0
+            for i in range(k):
+                sin += w[i] * math.sin(states[i, a])
+                cos += w[i] * math.cos(states[i, a])
+            mean[a] = wrap(math.atan2(sin, cos))
+            for i in range(k):
+                residual[a, i] = wrap(states[i, a] - mean[a])
+        else:
+            total = 0.0
+            for i in range(k):
+                total += w[i] * states[i, a]
+            mean[a] = total
+            for i in range(k):
+                residual[a, i] = states[i, a] - mean[a]
     for a in range(d):
-        for b in range(a):
-            cov[a, b] = cov[b, a]
+        for b in range(a, d):
+            total = 0.0
+            for i in range(k):
+                total += w[i] * residual[a, i] * residual[b, i]
+            cov[a, b] = cov[b, a] = total
     return 1.0 / sq
 
 
