@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 from pfnets.errors import ConfigError
 from pfnets.filtering import Belief, numpy_belief
@@ -92,7 +92,7 @@ class Localizer:
         self.states = np.ascontiguousarray(states, dtype=np.float32)
         self.log_weights = np.full(len(states), -math.log(len(states)))
 
-    def initialize(self, pose: Sequence[float], std: Sequence[float] = (0.1, 0.1, 0.05)) -> None:
+    def initialize(self, pose: ArrayLike, std: ArrayLike = (0.1, 0.1, 0.05)) -> None:
         """A Gaussian belief around ``pose`` (x m, y m, theta rad) with ``std`` (m, m, rad)."""
         self._reset(gaussian_poses(pose, std, self.particles, self.rng))
 
@@ -101,7 +101,7 @@ class Localizer:
         g = self.grid
         self._reset(uniform_free_poses(g.free, self.particles, self.rng, g.resolution, g.origin))
 
-    def update(self, odometry: Sequence[float] | np.ndarray | None, observation: Any) -> Estimate:
+    def update(self, odometry: ArrayLike | None, observation: Any) -> Estimate:
         """Move by ``odometry`` (dx m, dy m, dtheta rad, robot frame; None: no motion), weigh
         by ``observation`` (one reading, no batch: a scan (n,) metres or {sensor: frame};
         None: none), resample if due; the :class:`Estimate` is of the weighted belief."""

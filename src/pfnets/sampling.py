@@ -20,9 +20,9 @@ reproducible.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pfnets.geometry import wrap_angle
 
@@ -66,14 +66,13 @@ def uniform_free_poses(
     return np.concatenate([xy, theta], 1)
 
 
-def gaussian_poses(
-    pose: Sequence[float], std: Sequence[float], n: int, rng: np.random.Generator
-) -> np.ndarray:
+def gaussian_poses(pose: ArrayLike, std: ArrayLike, n: int, rng: np.random.Generator) -> np.ndarray:
     """(n, 3) float64 poses ``pose + std * rng.standard_normal((n, 3))`` around ``pose``
     (x m, y m, theta rad) with ``std`` (m, m, rad), headings wrapped to [-pi, pi)."""
     mean, sd = np.asarray(pose, np.float64), np.asarray(std, np.float64)
     if mean.shape != (3,) or sd.shape != (3,) or (sd < 0).any():
-        raise ValueError(f"pose and std: expected 3 values each (std >= 0), got {pose}, {std}")
+        got = f"got {mean.tolist()}, {sd.tolist()}"
+        raise ValueError(f"pose and std: expected 3 values each (std >= 0), {got}")
     states = mean + sd * rng.standard_normal((n, 3))
     states[:, 2] = wrap_angle(states[:, 2])
     return states

@@ -241,11 +241,11 @@ class ScanObservation(nn.Module):
     def forward(self, states: Tensor, scans: Tensor | dict[str, Tensor]) -> Tensor:
         """states (B, K, 3), one step's scans (B, n) -> log-likelihoods (B, K)."""
         c = self.config
-        scans = self.scan_of(scans)
+        scan: Tensor = self.scan_of(scans)
         check_shape("states", states, (self.batch_size, None, 3), "(B, K, 3)")
-        check_shape(f"{c.sensor} scans", scans, (self.batch_size, c.beams), "(B, beams)")
+        check_shape(f"{c.sensor} scans", scan, (self.batch_size, c.beams), "(B, beams)")
         pose = states.detach().cpu().float().numpy()
-        ranges = scans.detach().cpu().float().numpy()
+        ranges = scan.detach().cpu().float().numpy()
         out = np.empty(pose.shape[:2], np.float32)
         for b in range(self.batch_size):  # one map per batch element: a compiled call each
             self.score(b, np.ascontiguousarray(pose[b]), ranges[b], out[b])
