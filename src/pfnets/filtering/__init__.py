@@ -16,7 +16,10 @@ Modules: :mod:`~pfnets.filtering.belief` (the weighted particle set),
 :mod:`~pfnets.filtering.resampling` (resamplers and the resampling schedule),
 :mod:`~pfnets.filtering.filter` (model protocols and the filter),
 :mod:`~pfnets.filtering.losses` (eq. 9 and the mixture NLL),
-:mod:`~pfnets.filtering.recovery` (random-particle injection, KLD-sampling). The SE(2) helpers
+:mod:`~pfnets.filtering.recovery` (random-particle injection, KLD-sampling),
+:mod:`~pfnets.filtering.numpy_belief` (the belief's normalization, summary and systematic
+resampling for one robot on NumPy arrays, compiled; imported on its own, as it needs
+numba). The SE(2) helpers
 of :mod:`pfnets.geometry` are re-exported. Shapes: B batch, K particles,
 T time, D state.
 
