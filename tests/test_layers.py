@@ -15,7 +15,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "pfnets"
 
 #: Top-level units of ``pfnets`` (a subpackage or a module) by layer.
 LAYERS: list[set[str]] = [
-    {"pfnets", "errors", "atomic", "config", "runtime", "geometry", "metrics"},
+    {"pfnets", "errors", "atomic", "config", "runtime", "geometry", "metrics", "sampling"},
     {"filtering", "world", "io"},
     {"data", "localization", "mapping", "viz"},
     {"training", "evaluate", "online"},

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from pfnets.errors import ConfigError
 from pfnets.world.floorplan import generate_house
 from pfnets.world.maps import (
     MAP_CHANNELS,
@@ -252,9 +253,9 @@ def test_free_space_sampling(house: FloorPlan) -> None:
     assert abs(share - cells) < 4 * np.sqrt(cells * (1 - cells) / 20000) + 0.01
     np.testing.assert_array_equal(free.sample(np.random.default_rng(5), 10),
                                   free.sample(np.random.default_rng(5), 10))  # fmt: skip
-    with pytest.raises(ValueError, match="no free space"):
+    with pytest.raises(ConfigError, match="no free space"):
         free.sample(rng, 1, room_id=999)
-    with pytest.raises(ValueError, match="n must be"):
+    with pytest.raises(ConfigError, match="n: expected a count >= 0"):
         free.sample(rng, -1)
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from test_maps import two_rooms
 
+from pfnets.errors import ConfigError, ShapeError
 from pfnets.sampling import gaussian_poses, uniform_free_points, uniform_free_poses
 from pfnets.world.maps import FreeSpace
 
@@ -51,12 +52,12 @@ def test_points_and_poses_follow_the_pixel_convention() -> None:
 
 def test_bad_requests_raise() -> None:
     rng = np.random.default_rng(0)
-    with pytest.raises(ValueError, match=r"has no free pixel"):
+    with pytest.raises(ConfigError, match=r"has no free pixel"):
         uniform_free_points(np.zeros((3, 3), bool), 2, rng, 0.1, (0.0, 0.0))
-    with pytest.raises(ValueError, match="n must be >= 0"):
+    with pytest.raises(ConfigError, match="n: expected a count >= 0"):
         uniform_free_poses(np.ones((3, 3), bool), -1, rng, 0.1, (0.0, 0.0))
     assert uniform_free_poses(np.ones((3, 3), bool), 0, rng, 0.1, (0.0, 0.0)).shape == (0, 3)
-    with pytest.raises(ValueError, match="3 values each"):
+    with pytest.raises(ShapeError, match="3 values each"):
         gaussian_poses((0.0, 0.0), (0.1, 0.1, 0.1), 5, rng)
 
 

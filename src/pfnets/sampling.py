@@ -25,6 +25,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from pfnets.errors import ConfigError, ShapeError
 from pfnets.geometry import wrap_angle
 
 __all__ = ["uniform_free_points", "uniform_free_poses", "gaussian_poses"]
@@ -40,13 +41,13 @@ def uniform_free_points(
     """(n, 2) float64 points (x m, y m) uniform over the True pixels of ``free`` (H, W).
 
     Draws ``rng.integers`` (n,) for the pixels, then ``rng.random`` (n, 2) for the
-    positions inside them. Raises ValueError for n < 0 or a grid with no free pixel.
+    positions inside them. Raises ConfigError for n < 0 or a grid with no free pixel.
     """
     if n < 0:
-        raise ValueError(f"sample: n must be >= 0, got {n}")
+        raise ConfigError(f"n: expected a count >= 0, got {n}")
     cells = np.flatnonzero(free)  # row-major: pixel (v, u) is v * W + u
     if cells.size == 0:
-        raise ValueError(f"free: the grid {free.shape} has no free pixel to sample from")
+        raise ConfigError(f"free: the grid {free.shape} has no free pixel to sample from")
     v, u = np.divmod(cells[rng.integers(cells.size, size=n)], free.shape[1])
     # Uniform within the pixel: every point of a free pixel is free.
     uv = np.stack([u, v], axis=-1) + rng.random((n, 2))
@@ -73,7 +74,7 @@ def gaussian_poses(pose: ArrayLike, std: ArrayLike, n: int, rng: np.random.Gener
     mean, sd = np.asarray(pose, np.float64), np.asarray(std, np.float64)
     if mean.shape != (3,) or sd.shape != (3,) or (sd < 0).any():
         got = f"got {mean.tolist()}, {sd.tolist()}"
-        raise ValueError(f"pose and std: expected 3 values each (std >= 0), {got}")
+        raise ShapeError(f"pose and std: expected 3 values each (std >= 0), {got}")
     states = mean + sd * rng.standard_normal((n, 3))
     states[:, 2] = wrap_angle(states[:, 2])
     return states

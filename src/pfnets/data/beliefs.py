@@ -106,7 +106,4 @@ def initial_particles(
         rooms = [room] + ([int(rng.choice(others))] if others else [])
     else:
         rooms = [r.id for r in plan.rooms]
-    xy = free.sample(rng, k, room_id=rooms)
-    states = np.concatenate([xy, rng.uniform(-math.pi, math.pi, (k, 1))], axis=1)
-    states[:, 2] = wrap_angle(states[:, 2])
-    return states
+    return free.sample_poses(rng, k, room_id=rooms)

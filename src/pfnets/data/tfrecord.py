@@ -37,7 +37,6 @@ The conversion from the authors' conventions (``docs/tfrecord.md``):
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -59,6 +58,7 @@ from pfnets.data.house3d import (
 from pfnets.data.records import index_tfrecord, read_record
 from pfnets.errors import ConfigError, DatasetError
 from pfnets.geometry import wrap_angle
+from pfnets.sampling import uniform_free_poses
 from pfnets.world.maps import MAP_CHANNELS, map_channel_count
 
 __all__ = ["TFRecordTrajectoryDataset", "tfrecord_files"]
@@ -322,11 +322,8 @@ class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
         u, v = np.floor((np.asarray(pose[:2], np.float64) + res / 2) / res).astype(np.int64)
         if not (0 <= v < ids.shape[0] and 0 <= u < ids.shape[1]):
             raise DatasetError(f"{self._where(house, 'map_roomid')}: the pose lies off the map")
-        rows, cols = np.nonzero(ids == ids[v, u])
-        pick = rng.integers(0, rows.size, k)
-        xy = (np.stack([cols[pick], rows[pick]], 1) + rng.uniform(0, 1, (k, 2))) * res - res / 2
-        theta = wrap_angle(rng.uniform(-math.pi, math.pi, (k, 1)))
-        return np.concatenate([xy, theta], 1)
+        # The files' pixel centres lie on multiples of res: the pixel grid starts at -res/2.
+        return uniform_free_poses(ids == ids[v, u], k, rng, res, (-res / 2, -res / 2))
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         if not 0 <= i < len(self._index):

@@ -25,7 +25,7 @@ import numpy as np
 from scipy import ndimage
 
 from pfnets.errors import ConfigError, ShapeError
-from pfnets.sampling import uniform_free_points
+from pfnets.sampling import uniform_free_points, uniform_free_poses
 from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan, Rect
 
 __all__ = [
@@ -457,14 +457,27 @@ class FreeSpace:
             room_id: None for the whole free space (door openings included), else one
                 room id or a sequence of them.
         """
+        # Uniform within the cell (pixel convention as here): every point of a free cell is free.
+        return uniform_free_points(self._mask(room_id), n, rng, self.resolution, self.origin)
+
+    def sample_poses(
+        self,
+        rng: np.random.Generator,
+        n: int,
+        room_id: int | Sequence[int] | None = None,
+    ) -> np.ndarray:
+        """(n, 3) poses (x m, y m, theta rad): :meth:`sample`'s points, then headings
+        uniform in [-pi, pi) (:func:`pfnets.sampling.uniform_free_poses`)."""
+        return uniform_free_poses(self._mask(room_id), n, rng, self.resolution, self.origin)
+
+    def _mask(self, room_id: int | Sequence[int] | None) -> np.ndarray:
         mask = self.grid
         if room_id is not None:
             ids = [room_id] if isinstance(room_id, int | np.integer) else list(room_id)
             mask = mask & np.isin(self.room_ids, ids)
         if not mask.any():
-            raise ValueError(f"sample: no free space in room(s) {room_id}")
-        # Uniform within the cell (pixel convention as here): every point of a free cell is free.
-        return uniform_free_points(mask, n, rng, self.resolution, self.origin)
+            raise ConfigError(f"room_id: no free space in room(s) {room_id}")
+        return mask
 
 
 def largest_component(free: np.ndarray) -> np.ndarray:
