@@ -17,6 +17,7 @@ from pfnets.errors import LogFileError, MapFileError
 from pfnets.geometry import compose, relative
 from pfnets.io import OccupancyMap, read_carmen, read_ros_map, write_ros_map
 from pfnets.localization.classical import AMCLOdometryMotion, classical_model, kernels
+from pfnets.localization.model import MapBatch
 from pfnets.localize import LocalizeConfig, localize_log, write_outputs
 from pfnets.mapping import MappingConfig, build_map
 from pfnets.online import Localizer
@@ -328,7 +329,7 @@ def test_compiled_online_methods_equal_the_base_class_ones():
     from pfnets.localization.model import FilterSettings, LocalizationModel
 
     grid = _room()
-    maps = grid.map_batch()
+    maps = MapBatch.from_grid(grid.walls, grid.resolution, grid.origin)
     rng = np.random.default_rng(0)
     states = np.stack(
         [rng.uniform(-0.5, 4.5, 300), rng.uniform(-1.5, 1.5, 300), rng.uniform(-3, 3, 300)], 1

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 from pfnets.errors import ConfigError
 from pfnets.filtering import Belief, numpy_belief
 from pfnets.io.rosmap import OccupancyMap
-from pfnets.localization.model import FilterSettings, LocalizationModel
+from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch
 from pfnets.sampling import gaussian_poses, uniform_free_poses
 
 __all__ = ["Estimate", "Localizer"]
@@ -75,7 +75,10 @@ class Localizer:
 
     def set_map(self, grid: OccupancyMap) -> None:
         """Use ``grid`` from the next update on (the belief kept: re-initialize if need be)."""
-        self.grid, self.score = grid, self.model.online_scorer(grid.map_batch())
+        self.grid, self.score = (
+            grid,
+            self.model.online_scorer(MapBatch.from_grid(grid.walls, grid.resolution, grid.origin)),
+        )
 
     def _current(self) -> tuple[np.ndarray, np.ndarray]:
         if self.states is None or self.log_weights is None:

@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 import yaml
 from PIL import Image, UnidentifiedImageError
 
@@ -104,19 +103,6 @@ class OccupancyMap:
         u = np.minimum(((np.arange(cols) + 0.5) * resolution / self.resolution).astype(int), w - 1)
         occ = np.ascontiguousarray(self.occupancy[v[:, None], u[None, :]])
         return OccupancyMap(occ, resolution, self.origin, self.occupied_thresh, self.free_thresh)
-
-    def map_batch(self) -> Any:
-        """The walls as a one-map :class:`~pfnets.localization.model.MapBatch` (the channel
-        the classical filters and the LIDAR PF-nets read)."""
-        from pfnets.localization.model import MapBatch
-
-        walls = torch.from_numpy(self.walls.astype(np.float32))[None, None]
-        return MapBatch(
-            walls,
-            torch.tensor([list(self.shape)], dtype=torch.int64),
-            torch.tensor([self.resolution], dtype=torch.float32),
-            torch.tensor([list(self.origin)], dtype=torch.float32),
-        )
 
 
 def _field(doc: dict, name: str, path: Path, kind: type, lo: float | None = None) -> Any:

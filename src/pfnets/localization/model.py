@@ -37,7 +37,7 @@ from torch import Tensor, nn
 import pfnets
 from pfnets.atomic import atomic_torch_save
 from pfnets.config import ConfigError, from_dict, to_dict
-from pfnets.errors import ModelFileError
+from pfnets.errors import ModelFileError, ShapeError
 from pfnets.filtering import ParticleFilter, Resampler, Systematic
 from pfnets.filtering.belief import check_shape
 
@@ -99,6 +99,23 @@ class MapBatch:
         if missing:
             raise KeyError(f"batch has no {missing}; expected the dataset keys {list(_MAP_KEYS)}")
         return cls(*(batch[k] for k in _MAP_KEYS))
+
+    @classmethod
+    def from_grid(
+        cls, walls: np.ndarray, resolution: float, origin: tuple[float, float]
+    ) -> MapBatch:
+        """A one-map batch of the walls channel from a (H, W) grid (True or 1 where a wall
+        is), ``resolution`` metres per pixel and the ``origin`` (x, y) metres of pixel (0, 0)'s
+        lower-left corner, row 0 at the bottom: e.g. an ``OccupancyMap``'s ``walls``, which
+        the classical filters and the LIDAR PF-nets read."""
+        if walls.ndim != 2:
+            raise ShapeError(f"walls: expected a (H, W) grid, got {walls.shape}")
+        return cls(
+            torch.from_numpy(np.asarray(walls, np.float32))[None, None],
+            torch.tensor([list(walls.shape)], dtype=torch.int64),
+            torch.tensor([resolution], dtype=torch.float32),
+            torch.tensor([list(origin)], dtype=torch.float32),
+        )
 
     def as_batch(self) -> dict[str, Tensor]:
         """The four tensors under their dataset batch keys."""
