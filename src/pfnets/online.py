@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
-from pfnets.errors import ConfigError
+from pfnets.errors import ConfigError, check_count
 from pfnets.filtering import Belief, numpy_belief
 from pfnets.io.rosmap import OccupancyMap
 from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch
@@ -56,10 +56,10 @@ class Localizer:
         resample_ess: float = 0.5,
         seed: int = 0,
     ) -> None:
-        if particles < 1 or not 0 < resample_ess <= 1:
-            msg = f"got {particles}, {resample_ess}"
-            raise ConfigError(f"particles, resample_ess: expected >= 1 and in (0, 1], {msg}")
-        self.particles, self.resample_ess, self.grid = particles, resample_ess, grid
+        if not 0 < resample_ess <= 1:
+            raise ConfigError(f"resample_ess: expected a share in (0, 1], got {resample_ess}")
+        self.particles, self.resample_ess = check_count("particles", particles), resample_ess
+        self.grid = grid
         self.transition_noise, self.rng = transition_noise, np.random.default_rng(seed)
         self.states: np.ndarray | None = None
         self.log_weights: np.ndarray | None = None
@@ -75,10 +75,8 @@ class Localizer:
 
     def set_map(self, grid: OccupancyMap) -> None:
         """Use ``grid`` from the next update on (the belief kept: re-initialize if need be)."""
-        self.grid, self.score = (
-            grid,
-            self.model.online_scorer(MapBatch.from_grid(grid.walls, grid.resolution, grid.origin)),
-        )
+        maps = MapBatch.from_grid(grid.walls, grid.resolution, grid.origin)
+        self.grid, self.score = grid, self.model.online_scorer(maps)
 
     def _current(self) -> tuple[np.ndarray, np.ndarray]:
         if self.states is None or self.log_weights is None:
