@@ -56,7 +56,7 @@ def test_bad_task_and_counts(house):
     rng = np.random.default_rng(2)
     with pytest.raises(ValueError, match="^task: expected one of"):
         initial_particles("kidnapped", np.zeros(3), 10, rng)
-    with pytest.raises(ValueError, match="^particles: expected a positive count"):
+    with pytest.raises(ValueError, match="^particles: expected an integer >= 1"):
         initial_particles("tracking", np.zeros(3), 0, rng)
     with pytest.raises(ValueError, match="floor plan"):
         initial_particles("one-room", np.zeros(3), 10, rng)

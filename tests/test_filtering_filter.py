@@ -336,7 +336,7 @@ def test_truncated_bptt_detaches_between_segments() -> None:
     assert later is None
     assert torch.all(later_controls[:, :3] == 0) and torch.all(later_controls[:, 6:] == 0)
     assert torch.all(later_controls[:, 3:6].abs().sum(-1) > 0)
-    with pytest.raises(ValueError, match="segment_length must be a positive int"):
+    with pytest.raises(ValueError, match="segment_length: expected an integer >= 1"):
         pf.run_truncated(Belief(initial), controls, observations, segment_length=0)
 
 

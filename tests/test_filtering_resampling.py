@@ -190,7 +190,7 @@ def test_bad_arguments_raise() -> None:
     with pytest.raises(TypeError, match="base must be a hard resampler"):
         Soft(0.5, base=Soft(0.5))  # type: ignore[arg-type]
     belief = Belief(torch.zeros(1, 4, 1))
-    with pytest.raises(ValueError, match="num_particles must be a positive int"):
+    with pytest.raises(ValueError, match="num_particles: expected an integer >= 1"):
         Systematic()(belief, num_particles=0)
     with pytest.raises(DegenerateBeliefError, match="all log-weights are -inf"):
         Systematic()(Belief(torch.zeros(1, 4, 1), torch.full((1, 4), -math.inf)))
@@ -230,7 +230,7 @@ def test_schedule() -> None:
     assert isinstance(mask, torch.Tensor) and mask.tolist() == [False, True]
     with pytest.raises(ValueError, match="at most one of every"):
         Schedule(every=2, ess_threshold=0.5)
-    with pytest.raises(ValueError, match="every must be a positive int"):
+    with pytest.raises(ValueError, match="every: expected an integer >= 1"):
         Schedule(every=0)
     with pytest.raises(ValueError, match="ess_threshold must be in"):
         Schedule(ess_threshold=1.5)

@@ -33,7 +33,7 @@ from pfnets.atomic import atomic_write_text
 from pfnets.config import to_dict
 from pfnets.data import Dataset, collate_trajectories, open_dataset
 from pfnets.data.beliefs import TASKS
-from pfnets.errors import ConfigError, ModelFileError
+from pfnets.errors import ConfigError, ModelFileError, check_count
 from pfnets.filtering import Belief
 from pfnets.localization.model import (
     FilterSettings,
@@ -88,11 +88,10 @@ class EvalConfig:
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ConfigError(f"task: expected one of {list(TASKS)}, got {self.task!r}")
-        for name in ("particles", "batch_size"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name}: expected a positive count, got {getattr(self, name)}")
-        if self.steps is not None and self.steps < 1:
-            raise ConfigError(f"steps: expected a positive count, got {self.steps}")
+        check_count("particles", self.particles)
+        check_count("batch_size", self.batch_size)
+        if self.steps is not None:
+            check_count("steps", self.steps)
         if not (self.sigma_t >= 0 and self.sigma_r_deg >= 0):
             raise ConfigError(
                 f"sigma_t, sigma_r_deg: expected values >= 0, got {self.sigma_t}, "

@@ -34,7 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pfnets.atomic import atomic_path, atomic_write_csv, atomic_write_text
-from pfnets.errors import ConfigError, LogFileError
+from pfnets.errors import ConfigError, LogFileError, check_count
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
 from pfnets.localization.classical import CLASSICAL_KINDS
@@ -122,9 +122,8 @@ class LocalizeConfig:
         if self.score not in ("odd", "even", "all"):
             raise ConfigError(f"score: expected odd, even or all, got {self.score!r}")
         for name in ("particles", "shrink_to"):
-            value = getattr(self, name)
-            if value is not None and value < 1:
-                raise ConfigError(f"{name}: expected >= 1, got {value}")
+            if getattr(self, name) is not None:
+                check_count(name, getattr(self, name))
         if (
             self.beams < 1
             or not self.max_range > 0

@@ -21,7 +21,7 @@ from typing import TypeVar
 import numpy as np
 import torch
 
-from pfnets.errors import ConfigError
+from pfnets.errors import ConfigError, check_count
 from pfnets.geometry import wrap_angle
 from pfnets.world.floorplan import room_graph
 from pfnets.world.maps import FreeSpace, room_at
@@ -90,8 +90,7 @@ def initial_particles(
     """
     if task not in TASKS:
         raise ConfigError(f"task: expected one of {list(TASKS)}, got {task!r}")
-    if k < 1:
-        raise ConfigError(f"particles: expected a positive count, got {k}")
+    check_count("particles", k)
     pose = np.asarray(pose, dtype=np.float64)
     if task == "tracking":
         return tracking_states(pose[None], k, rng.standard_normal, sigma_xy, sigma_theta_deg)[0]

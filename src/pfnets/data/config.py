@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from pfnets.errors import check_count
 from pfnets.world.details import DetailConfig
 from pfnets.world.fitout import FitOutConfig
 from pfnets.world.floorplan import FloorPlanConfig
@@ -39,8 +40,7 @@ class SplitConfig:
             raise ValueError(
                 f"trajectories ({self.trajectories}) must be >= houses ({self.houses})"
             )
-        if self.steps < 1:
-            raise ValueError(f"steps must be >= 1, got {self.steps}")
+        check_count("steps", self.steps)
 
     def trajectories_in(self, house: int) -> int:
         """How many trajectories house ``house`` (0-based) holds."""

@@ -21,6 +21,7 @@ from pfnets.data.beliefs import TASKS, initial_particles
 from pfnets.data.cache import ProcessCache
 from pfnets.data.config import SPLITS
 from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
+from pfnets.errors import check_count
 from pfnets.world.maps import MAP_CHANNELS, FreeSpace, map_channel_count, room_type_planes
 from pfnets.world.plan import FloorPlan
 from pfnets.world.sensors import SENSOR_NAMES
@@ -93,8 +94,8 @@ class TrajectoryDataset(torch.utils.data.Dataset):
                 f"map_channels: expected a non-empty subset of {list(MAP_CHANNELS)}, got "
                 f"{list(map_channels)}"
             )
-        if segment_length is not None and segment_length < 1:
-            raise ValueError(f"segment_length: expected a positive integer, got {segment_length}")
+        if segment_length is not None:
+            check_count("segment_length", segment_length)
         self.root = Path(root)
         self.split = split
         self.sensors = tuple(sensors)

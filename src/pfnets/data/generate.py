@@ -35,6 +35,7 @@ from pfnets.data.files import (
     open_house_file,
     write_house_file,
 )
+from pfnets.errors import check_count
 from pfnets.world.floorplan import generate_house
 from pfnets.world.maps import FreeSpace, rasterize
 from pfnets.world.motion import random_trajectory
@@ -221,8 +222,7 @@ def generate_dataset(
     from tqdm import tqdm
 
     root = Path(root)
-    if workers < 1:
-        raise ValueError(f"--workers: expected a positive count, got {workers}")
+    check_count("workers", workers)
     _check_manifest(root, config, seed)
     units = plan_units(config, shard)
     todo = [u for u in units if not _is_complete(house_path(root, u.split, u.index))]

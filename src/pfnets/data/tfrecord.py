@@ -56,7 +56,7 @@ from pfnets.data.house3d import (
     full_scale,
 )
 from pfnets.data.records import index_tfrecord, read_record
-from pfnets.errors import ConfigError, DatasetError
+from pfnets.errors import ConfigError, DatasetError, check_count
 from pfnets.geometry import wrap_angle
 from pfnets.sampling import uniform_free_poses
 from pfnets.world.maps import MAP_CHANNELS, map_channel_count
@@ -134,8 +134,8 @@ class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
                 f"{list(map_channels)}"
             )
         for name, value in (("segment_length", segment_length), ("steps", steps)):
-            if value is not None and value < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {value}")
+            if value is not None:
+                check_count(name, value)
         if resolution <= 0 or depth_scale <= 0 or image_size < 1:
             raise ValueError("resolution, depth_scale and image_size must be positive")
         if isinstance(paths, str | Path):

@@ -51,13 +51,6 @@ def check_shape(name: str, tensor: Tensor, expected: Sequence[int | None], what:
         raise ValueError(f"expected {name} of shape {what} = {want}, got {shape}")
 
 
-def check_positive_int(name: str, value: object) -> int:
-    """Return ``value`` if it is an int >= 1 (not a bool), else raise ``ValueError``."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return value
-
-
 def angular_index(angular: int | Sequence[int], dim: int) -> list[int]:
     """The sorted, distinct state dimensions (in [0, D)) listed in ``angular``.
 

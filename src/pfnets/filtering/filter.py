@@ -35,10 +35,10 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import torch
 from torch import Tensor, nn
 
+from pfnets.errors import check_count
 from pfnets.filtering.belief import (
     Belief,
     OnDegenerate,
-    check_positive_int,
     check_shape,
     normalize_log_weights,
 )
@@ -406,7 +406,7 @@ class ParticleFilter(nn.Module):
                 loss = losses.pose_mse(...)  # on seg.estimates / targets[:, seg.start:seg.stop]
                 opt.zero_grad(); loss.backward(); opt.step()
         """
-        check_positive_int("segment_length", segment_length)
+        check_count("segment_length", segment_length)
         length = _sequence_length(belief.batch_size, controls=controls, observations=observations)
 
         def segments(belief: Belief) -> Iterator[Segment]:

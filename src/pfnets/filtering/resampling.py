@@ -49,7 +49,8 @@ from typing import Any, Protocol, cast, runtime_checkable
 import torch
 from torch import Tensor
 
-from pfnets.filtering.belief import Belief, check_positive_int, normalize_log_weights
+from pfnets.errors import check_count
+from pfnets.filtering.belief import Belief, normalize_log_weights
 
 __all__ = [
     "Resampler",
@@ -86,7 +87,7 @@ class Resampler(Protocol):
 def _output_size(belief: Belief, num_particles: int | None) -> int:
     if num_particles is None:
         return belief.num_particles
-    return check_positive_int("num_particles", num_particles)
+    return check_count("num_particles", num_particles)
 
 
 def _uniform(shape: tuple[int, ...], generator: torch.Generator | None, like: Tensor) -> Tensor:
@@ -382,7 +383,7 @@ class Schedule:
                 f"ess_threshold={self.ess_threshold!r}"
             )
         if self.every is not None:
-            check_positive_int("every", self.every)
+            check_count("every", self.every)
         if self.ess_threshold is not None and not 0.0 <= self.ess_threshold <= 1.0:
             raise ValueError(f"ess_threshold must be in [0, 1], got {self.ess_threshold!r}")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from pfnets.errors import ConfigError
+from pfnets.errors import ConfigError, check_count
 from pfnets.localization.pfnet import PFNetConfig
 from pfnets.runtime import DEVICES
 from pfnets.training.distributed import MODES
@@ -108,8 +108,7 @@ class TrainConfig:
             "nce_near",
             "nce_far",
         ):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+            check_count(name, getattr(self, name))
         parse_objectives(self.objectives)
         if self.house_group < 0 or (self.house_group and self.batch_size % self.house_group):
             raise ConfigError(

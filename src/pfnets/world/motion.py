@@ -24,7 +24,7 @@ from typing import Protocol
 
 import numpy as np
 
-from pfnets.errors import ConfigError
+from pfnets.errors import ConfigError, check_count
 from pfnets.geometry import compose, relative, wrap_angle
 
 __all__ = ["MotionConfig", "Trajectory", "FreeSpaceLike", "random_trajectory"]
@@ -105,8 +105,7 @@ def random_trajectory(
     Returns:
         A :class:`Trajectory` whose every pose lies in ``free``.
     """
-    if steps < 1:
-        raise ConfigError(f"steps must be >= 1, got {steps}")
+    check_count("steps", steps)
     if start is None:
         xy = free.sample(rng, 1)[0]
         start = np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
