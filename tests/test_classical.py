@@ -253,3 +253,13 @@ def test_a_classical_filter_with_injection_runs_the_task(tiny_dataset):
     states = batch["poses"][:, :1].expand(2, 100, 3).contiguous()
     estimates, _ = filter_trajectories(model, batch, states, config, torch.Generator())
     assert estimates.shape == (2, 8, 3) and torch.isfinite(estimates).all()
+
+
+def test_defaults_are_the_settings_tuned_on_the_houses():
+    """``pfnets evaluate --model beam`` runs the tuned filter; ROS's is one override away."""
+    beam, field = classical_model("beam").config, classical_model("likelihood-field").config
+    assert (beam.sigma_hit, beam.combine) == (1.2, "amcl")
+    assert (field.sigma_hit, field.combine) == (0.4, "amcl")
+    ros = classical_model("beam", ["sigma_hit=0.2", "combine=product"]).config
+    assert (ros.sigma_hit, ros.combine, ros.z_hit, ros.z_rand) == (0.2, "product", 0.95, 0.05)
+    assert BeamModelPF().config == beam and LikelihoodFieldPF().config == field

@@ -89,6 +89,8 @@ class LocalizeConfig:
             particles near the true pose of a 20,000-particle uniform belief alive
             through the first scans, where 0.1 m collapses the belief onto a wrong
             place, and the narrow one tracks more closely once the pose is found).
+        combine: how beam likelihoods combine: ``product``, as tuned on the real logs (the
+            simulated houses' tuned ``amcl`` is the classical models' own default).
         alphas: the odometry noise (AMCL's alpha1..alpha4).
         init_std: tracking's initial spread (m, m, rad).
         resample_ess: resample when ESS < this x K.
@@ -108,6 +110,7 @@ class LocalizeConfig:
     z_hit: float = 0.5
     z_rand: float = 0.5
     sigma_hit: float | None = None
+    combine: str = "product"
     alphas: tuple[float, float, float, float] = (0.02, 0.01, 0.02, 0.01)
     init_std: tuple[float, float, float] = (0.1, 0.1, 0.05)
     resample_ess: float = 0.5
@@ -258,6 +261,7 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
             max_range=config.max_range,
             beam_step=max(1, round(n_beams / config.beams)),
             sigma_hit=config.hit_sigma,
+            combine=config.combine,
             motion="amcl",
             alpha1=a1,
             alpha2=a2,

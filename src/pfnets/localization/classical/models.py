@@ -45,6 +45,8 @@ from pfnets.localization.pfnet import PFNetTransition
 
 __all__ = [
     "ClassicalConfig",
+    "BeamConfig",
+    "LikelihoodFieldConfig",
     "BeamModelPF",
     "LikelihoodFieldPF",
     "AMCLOdometryMotion",
@@ -71,7 +73,11 @@ class ClassicalConfig:
             the simulated LIDAR's).
         beam_step: use every ``beam_step``-th beam (AMCL's ``max_beams``).
         z_hit, z_short, z_max, z_rand, sigma_hit (m), lambda_short (1/m): the beam
-            model (ROS 1 defaults); the likelihood field uses z_hit, z_rand, sigma_hit.
+            model (ROS 1 defaults but sigma_hit); the likelihood field uses z_hit, z_rand,
+            sigma_hit. Each kind's own config (:class:`BeamConfig`,
+            :class:`LikelihoodFieldConfig`) sets sigma_hit and ``combine`` to what was
+            tuned on the simulated houses; ``sigma_hit=0.2 combine=product`` gives the
+            ROS / textbook model.
         max_obstacle_dist: the likelihood field's distance cap, metres.
         combine: ``product`` (sum of log p) or ``amcl`` (log(1 + sum p^3)).
         motion: ``paper`` (the task's noise) or ``amcl`` (alpha1..alpha4).
@@ -149,6 +155,25 @@ class ClassicalConfig:
                 "z_rand, z_max: must be > 0 with combine=product (a log of 0 otherwise), got "
                 f"{self.z_rand}, {self.z_max}"
             )
+
+
+@dataclass(frozen=True)
+class BeamConfig(ClassicalConfig):
+    """The beam model's defaults: sigma_hit 1.2 m and AMCL's combination, tuned on the
+    simulated houses' valid split (80.1 % one-room on LIDAR-W over the 820 test
+    trajectories; ROS's 0.2 m with the product reached 42.5 % on 40 of them)."""
+
+    sigma_hit: float = 1.2
+    combine: str = "amcl"
+
+
+@dataclass(frozen=True)
+class LikelihoodFieldConfig(ClassicalConfig):
+    """The likelihood field's defaults: sigma_hit 0.4 m and AMCL's combination, tuned on
+    the simulated houses' valid split (80.6 % one-room on LIDAR-W, 820 test trajectories)."""
+
+    sigma_hit: float = 0.4
+    combine: str = "amcl"
 
 
 def _wall_grids(maps: MapBatch) -> list[np.ndarray]:
@@ -330,7 +355,7 @@ class _ClassicalPF(LocalizationModel):
 
     def __init__(self, config: ClassicalConfig | None = None) -> None:
         super().__init__()
-        self.config = config or ClassicalConfig()
+        self.config = config or self.config_class()
         kernels.warm_up()
 
     @property
@@ -420,6 +445,8 @@ class _ClassicalPF(LocalizationModel):
 class BeamModelPF(_ClassicalPF):
     """Monte-Carlo localization with AMCL's beam model (kind ``beam``)."""
 
+    config_class = BeamConfig
+
     kind = "beam"
     observation_kind = "beam"
 
@@ -428,17 +455,22 @@ class BeamModelPF(_ClassicalPF):
 class LikelihoodFieldPF(_ClassicalPF):
     """Monte-Carlo localization with AMCL's likelihood field (kind ``likelihood-field``)."""
 
+    config_class = LikelihoodFieldConfig
+
     kind = "likelihood-field"
     observation_kind = "field"
 
 
 def classical_model(kind: str, overrides: Sequence[str] = (), **fields: Any) -> LocalizationModel:
     """A classical filter of ``kind`` (``beam``, ``likelihood-field``) from config fields
-    and ``key=value`` overrides: ``classical_model("beam", ["sigma_hit=0.1"], sensor="lidar")``."""
+    and ``key=value`` overrides over the kind's tuned defaults (:class:`BeamConfig`,
+    :class:`LikelihoodFieldConfig`): ``classical_model("beam", ["sigma_hit=0.1"],
+    sensor="lidar")``; ``sigma_hit=0.2 combine=product`` is ROS's model."""
     from pfnets.config import apply_overrides
     from pfnets.localization.model import model_class
 
     if kind not in CLASSICAL_KINDS:
         raise ConfigError(f"model: expected one of {list(CLASSICAL_KINDS)}, got {kind!r}")
-    config = apply_overrides(ClassicalConfig(**fields), overrides)
-    return model_class(kind)(config)
+    cls = model_class(kind)
+    config = apply_overrides(cls.config_class(**fields), overrides)
+    return cls(config)
