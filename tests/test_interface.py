@@ -281,7 +281,7 @@ def test_atomic_writes_keep_the_old_file_when_a_write_fails(tmp_path):
 
 
 def test_map_channels_are_counted_from_one_definition(tiny_dataset):
-    from pfnets.localization import MAP_MODES, map_channel_count
+    from pfnets.localization import MAP_MODES, map_mode_channels
     from pfnets.world.maps import MAP_CHANNELS, room_type_planes
     from pfnets.world.maps import map_channel_count as count_names
     from pfnets.world.plan import ROOM_CATEGORIES
@@ -289,7 +289,7 @@ def test_map_channels_are_counted_from_one_definition(tiny_dataset):
     assert MAP_CHANNELS == {"walls": 1, "doors": 1, "rooms": len(ROOM_CATEGORIES)}
     for mode, names in MAP_MODES.items():
         ds = TrajectoryDataset(tiny_dataset, "test", sensors=(), map_channels=names)
-        assert map_channel_count(mode) == count_names(names) == ds.channels
+        assert map_mode_channels(mode) == count_names(names) == ds.channels
         assert ds[0]["map"].shape[0] == ds.channels
     planes = room_type_planes(torch.tensor([[0b101, 0b10000000]], dtype=torch.uint8).numpy())
     assert planes.shape == (8, 1, 2) and planes[:, 0, 0].tolist() == [1, 0, 1, 0, 0, 0, 0, 0]

@@ -31,7 +31,7 @@ from pfnets.localization import (
     encode_observation,
     lidar_image,
     local_maps,
-    map_channel_count,
+    map_mode_channels,
 )
 from pfnets.localization.layers import (
     LayerNorm2d,
@@ -55,7 +55,7 @@ def model(seed: int = 0, **overrides) -> PFNetObservation:
 
 
 def setup(batch=2, particles=6, sensor="rgb", mode="walls", seed=0):
-    maps = random_map(batch, 300, map_channel_count(mode), seed)
+    maps = random_map(batch, 300, map_mode_channels(mode), seed)
     g = torch.Generator().manual_seed(seed)
     states = torch.rand(batch, particles, 3, generator=g) * torch.tensor([6.0, 6.0, 6.28])
     return maps, states, random_observation(sensor, batch, seed=seed)
@@ -185,7 +185,7 @@ def test_parameter_count_is_the_papers():
 def test_every_sensor_and_map_mode(sensor, mode):
     net = build_pfnet(sensor=sensor, map_mode=mode)
     maps, states, obs = setup(batch=2, particles=3, sensor=sensor, mode=mode)
-    assert maps.map.shape[1] == net.config.map_channels == map_channel_count(mode)
+    assert maps.map.shape[1] == net.config.map_channels == map_mode_channels(mode)
     out = net.observation.bind(maps)(states, obs)
     assert out.shape == (2, 3) and torch.isfinite(out).all()
     assert net.config.dataset_map_channels == MAP_MODES[mode]

@@ -141,7 +141,7 @@ def _bench_observation(
         bound = net.observation_model(maps)
         if config.map_features == "global":
             # Once per map (not per step): timed apart, then cached for the steps.
-            volume_s = _time(lambda: bound._unique_volume(), 2, 1)[0]
+            volume_s = _time(lambda: bound.compute_volume(), 2, 1)[0]
             bound.volume()
         move = net.transition_model(FilterSettings())
         for k in ks:

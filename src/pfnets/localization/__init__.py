@@ -6,7 +6,9 @@
   :class:`FilterSettings` (a task's resampling and transition noise), the
   registry of model kinds and the model files.
 - :mod:`~pfnets.localization.pfnet`: PF-net, kind ``pfnet`` (transition and
-  observation models, config and builder).
+  observation models, config and builder); its fast variant's observation model
+  is :mod:`~pfnets.localization.pfnet_fast`, the tensor code of both
+  :mod:`~pfnets.localization.pfnet_core`.
 - :mod:`~pfnets.localization.odometry`: Odometry-NF, kind ``odometry-nf``.
 - :mod:`~pfnets.localization.classical`: ROS AMCL's beam model (kind ``beam``)
   and likelihood field (kind ``likelihood-field``).
@@ -62,8 +64,9 @@ from pfnets.localization.pfnet import (
     PFNetTransition,
     SeededTransition,
     build_pfnet,
-    map_channel_count,
+    map_mode_channels,
 )
+from pfnets.localization.pfnet_fast import BoundFastObservation, FastPFNetObservation
 
 __all__ = [
     "FilterSettings",
@@ -96,7 +99,9 @@ __all__ = [
     "PFNetTransition",
     "SeededTransition",
     "build_pfnet",
-    "map_channel_count",
+    "map_mode_channels",
+    "FastPFNetObservation",
+    "BoundFastObservation",
     "OdometryNF",
     "OdometryNFConfig",
     "BeamModelPF",

@@ -1,13 +1,14 @@
 """The fast PF-net's per-particle work at inference, fused in one numba kernel.
 
 What :func:`~pfnets.localization.map_features.sample_windows` and
-:meth:`~pfnets.localization.pfnet.PFNetObservation.joint_features` compute with
-torch (and differentiate, for training), this kernel computes without building
+:func:`~pfnets.localization.pfnet_core.pointwise_head` compute with torch (and
+differentiate, for training), this kernel computes without building
 any (K, 8, 14, 14) intermediate: per particle, each of the 196 window anchors is
 read bilinearly from the two heading bins around the particle's heading, mixed
 by the pointwise joint layer with the element's observation half, and max-pooled
 and summed into the log-likelihood on the fly. Parallel over particles; no
-gradient (the torch path is used whenever autograd records). Equal to the torch
+gradient: ``PFNetConfig.backend`` says when it runs (``"auto"``: on CPU when no
+gradient is required; :mod:`~pfnets.localization.pfnet_fast`). Equal to the torch
 path up to float rounding (``tests/test_map_features.py``).
 
 Geometry: for a particle (x, y, theta) and bin angle a, the lattice coordinates
@@ -33,10 +34,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["fast_log_likelihood"]
+from pfnets.localization.pfnet_core import FAST_POOLED_SIDE as _POOLED
+from pfnets.localization.pfnet_core import FEATURES as _FEATURES
 
-_FEATURES = 14
-_POOLED = 6
+__all__ = ["fast_log_likelihood"]
 
 
 @njit(parallel=True, fastmath=True, cache=True)

@@ -28,6 +28,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from pfnets.localization.pfnet_core import patches
+
 __all__ = [
     "ParallelConv",
     "LayerNorm2d",
@@ -194,11 +196,10 @@ class LocallyConnected2d(nn.Module):
     def patches(x: Tensor, kernel: int) -> Tensor:
         """im2col: (N, C, H, W) -> (P, N, C * kernel^2), columns ordered (c, dy, dx).
 
-        Position-major so that :func:`torch.bmm` over positions needs no further copy.
+        Position-major so that :func:`torch.bmm` over positions needs no further copy
+        (:func:`~pfnets.localization.pfnet_core.patches`).
         """
-        n, c = x.shape[:2]
-        cols = x.unfold(2, kernel, 1).unfold(3, kernel, 1)  # (N, C, oh, ow, k, k), a view
-        return cols.permute(2, 3, 0, 1, 4, 5).reshape(-1, n, c * kernel * kernel)
+        return patches(x, kernel)
 
     def forward(self, x: Tensor, relu: bool = True) -> Tensor:
         """(N, C, H, W) -> (N, F, out_h, out_w)."""

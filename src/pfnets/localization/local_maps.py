@@ -31,6 +31,9 @@ bilinear sample then reads the mean of the scaled map over the cell-sized square
 around the sample point; a 10 cm wall gives at least 5/16 of a wall everywhere
 along it. The filter runs once per map (:func:`prepare_map`), not per particle.
 
+The computations are those of :mod:`~pfnets.localization.pfnet_core` (written once,
+shared with the exports); this module adds the input checks and :class:`PreparedMap`.
+
 Speed: all B*K windows come from one ``grid_sample`` call on the (B, C, H, W)
 map, with the K grids of each element stacked as (B, K*size, size, 2); the
 global map is never expanded or copied per particle.
@@ -38,14 +41,18 @@ global map is never expanded or copied per particle.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pfnets.filtering.belief import check_shape
+from pfnets.localization import pfnet_core as core
+from pfnets.localization.pfnet_core import (
+    LOCAL_MAP_CELL,
+    LOCAL_MAP_SIZE,
+    box_filter_taps,
+    local_map_grid,
+)
 
 __all__ = [
     "LOCAL_MAP_SIZE",
@@ -57,12 +64,6 @@ __all__ = [
     "local_maps",
     "LocalMaps",
 ]
-
-LOCAL_MAP_SIZE = 28
-"""Local map side in cells (the paper's 28)."""
-
-LOCAL_MAP_CELL = 0.16
-"""Local map cell side in metres: 28 * 0.16 m = 4.48 m, the paper's window."""
 
 
 @dataclass(frozen=True)
@@ -88,23 +89,6 @@ class PreparedMap:
     def channels(self) -> int:
         """C."""
         return self.maps.shape[1]
-
-
-def box_filter_taps(width: Tensor) -> Tensor:
-    """1-D taps of a centred box filter ``width`` pixels wide, one row per width: (N, T).
-
-    ``width`` (N,) in pixels (> 0). Tap ``d`` (offset from the centre pixel, -n..n,
-    T = 2n + 1 for the widest) weighs the overlap of pixel [d - 1/2, d + 1/2] with the
-    box [-width/2, width/2], divided by ``width``: each row sums to 1, and a width of 8
-    gives (1/2, 1, ..., 1, 1/2) / 8 on 9 taps. Convolving a piecewise-constant image
-    with these taps gives its exact mean over the box centred on each pixel centre.
-    """
-    half = width.double() / 2
-    n = max(int(math.ceil(float(half.max()) - 0.5)), 0)
-    d = torch.arange(-n, n + 1, dtype=torch.float64, device=width.device)
-    lo = torch.maximum(d - 0.5, -half[:, None])
-    hi = torch.minimum(d + 0.5, half[:, None])
-    return ((hi - lo).clamp_min(0) / width.double()[:, None]).to(torch.float32)
 
 
 def _check_map_inputs(
@@ -155,60 +139,8 @@ def prepare_map(
     taps follow its own resolution).
     """
     _check_map_inputs(map, map_size, map_resolution, map_origin)
-    batch, channels, height, width = map.shape
-    rows = torch.arange(height, device=map.device)
-    cols = torch.arange(width, device=map.device)
-    valid = (rows[None, :, None] < map_size[:, 0, None, None]) & (
-        cols[None, None, :] < map_size[:, 1, None, None]
-    )
-    mask = valid[:, None].to(map.dtype)
-    scaled = (2.0 * map - 1.0) * mask
-    resolution = map_resolution.to(map.dtype)
-    taps = box_filter_taps(cell / resolution.to(torch.float64)).to(map.dtype)  # (B, T)
-    if taps.shape[1] > 1:
-        # Depthwise over the B*C planes: element b's channels all use element b's taps.
-        weight = taps.repeat_interleave(channels, 0)[:, None, None, :]  # (B*C, 1, 1, T)
-        pad = taps.shape[1] // 2
-        planes = scaled.reshape(1, batch * channels, height, width)
-        planes = F.conv2d(planes, weight, padding=(0, pad), groups=batch * channels)
-        planes = F.conv2d(planes, weight.transpose(2, 3), padding=(pad, 0), groups=batch * channels)
-        # Mask again: the filter bleeds the map into the padding, by an amount that would
-        # depend on how much padding the batch gives this element (none at the tensor's edge).
-        scaled = planes.reshape(batch, channels, height, width) * mask
-    return PreparedMap(scaled.contiguous(), resolution, map_origin.to(map.dtype), float(cell))
-
-
-def local_map_grid(
-    states: Tensor,
-    map_shape: tuple[int, int],
-    map_resolution: Tensor,
-    map_origin: Tensor,
-    size: int = LOCAL_MAP_SIZE,
-    cell: float = LOCAL_MAP_CELL,
-) -> Tensor:
-    """The ``grid_sample`` grid of every particle's local map, stacked: (B, K*size, size, 2).
-
-    ``states`` (B, K, 3) world poses (m, m, rad); ``map_shape`` the (H, W) of the map
-    tensor (padding included); ``map_resolution`` (B,); ``map_origin`` (B, 2).
-    Grid rows k*size .. (k+1)*size - 1 are particle k's local rows 0 .. size-1 (see
-    the module's convention). Coordinates are normalized for ``align_corners=False``:
-    pixel u spans [u, u+1) and -1 / +1 are the outer edges of the tensor.
-    """
-    batch, particles, _ = states.shape
-    height, width = map_shape
-    dtype, device = states.dtype, states.device
-    index = torch.arange(size, dtype=dtype, device=device)
-    forward = ((size - 0.5) - index)[:, None] * cell  # (size, 1): distance ahead of row i
-    left = ((size - 1) / 2 - index)[None, :] * cell  # (1, size): distance left of column j
-    x, y, theta = (states[..., i, None, None] for i in range(3))  # (B, K, 1, 1)
-    cos, sin = torch.cos(theta), torch.sin(theta)
-    world_x = x + forward * cos - left * sin  # (B, K, size, size)
-    world_y = y + forward * sin + left * cos
-    scale = 2.0 / map_resolution.to(dtype)[:, None, None, None]
-    origin = map_origin.to(dtype)[:, None, None, None, :]
-    grid_x = (world_x - origin[..., 0]) * scale / width - 1.0
-    grid_y = (world_y - origin[..., 1]) * scale / height - 1.0
-    return torch.stack([grid_x, grid_y], -1).reshape(batch, particles * size, size, 2)
+    scaled = core.prepare_map(map, map_size, map_resolution, float(cell))
+    return PreparedMap(scaled, map_resolution.to(map.dtype), map_origin.to(map.dtype), float(cell))
 
 
 def local_maps(
@@ -233,16 +165,9 @@ def local_maps(
     """
     check_shape("states", states, (prepared.batch_size, None, 3), "(B, K, 3)")
     batch, particles, _ = states.shape
-    channels, height, width = prepared.maps.shape[1:]
-    grid = local_map_grid(
-        states, (height, width), prepared.resolution, prepared.origin, size, prepared.cell
-    )
-    out = F.grid_sample(
-        prepared.maps.to(states.dtype),
-        grid,
-        mode="bilinear",
-        padding_mode="zeros",
-        align_corners=False,
+    channels = prepared.channels
+    out = core.sample_local_maps(
+        prepared.maps, prepared.resolution, prepared.origin, states, size, prepared.cell
     )
     if stacked:
         return out

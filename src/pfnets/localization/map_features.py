@@ -44,7 +44,6 @@ metres, radians.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,8 +52,15 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pfnets.filtering.belief import check_shape
+from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import ParallelConv, as_channels_last, max_pool_same
 from pfnets.localization.local_maps import PreparedMap, local_maps
+from pfnets.localization.pfnet_core import (
+    FEATURES,
+    LOCAL_MAP_SIZE,
+    RECEPTIVE_MARGIN,
+    window_points,
+)
 
 __all__ = [
     "ChannelNorm",
@@ -65,16 +71,6 @@ __all__ = [
     "sample_windows",
     "window_points",
 ]
-
-#: Cells of 16 cm that a feature's receptive field reaches beyond its own pooled
-#: cell: conv 7x7 dilation 3 (9), max-pool (1), conv 5x5 at the 32 cm grid (4).
-RECEPTIVE_MARGIN = 14
-
-_FEATURES = 14  # side of the feature window (32 cm cells)
-_WINDOW = 28  # side of the local map window (16 cm cells)
-#: Features at the lattice's edge that the second convolution's zero padding reaches
-#: (its 5x5 kernel: 2, and one more for the pooling's end).
-_RING = 3
 
 
 class ChannelNorm(nn.Module):
@@ -130,7 +126,7 @@ class GlobalMapBranch(nn.Module):
             raise ValueError(f"margin must be even, got {margin}")
         out = self(windows)
         m = margin // 2
-        return out[:, :, m : m + _FEATURES, m : m + _FEATURES]
+        return out[:, :, m : m + FEATURES, m : m + FEATURES]
 
 
 @dataclass
@@ -171,31 +167,6 @@ class FeatureVolume:
         return 2 * self.volume.shape[-1]
 
 
-def lattice_geometry(prepared: PreparedMap, map_size: Tensor, cell: float) -> tuple[Tensor, int]:
-    """The lattices' centre (B, 2) and side S (even, cells) covering every map of the batch.
-
-    The lattice of any heading holds the whole map plus the features' receptive
-    margin (``RECEPTIVE_MARGIN`` cells: features anchored further out see only empty
-    space, which reads 0, and are all equal) plus a ring of ``_RING`` features that
-    the second convolution's zero padding reaches. Anchors beyond that read the
-    empty-space feature (:func:`sample_windows` clamps to inside the ring).
-    """
-    res = prepared.resolution
-    extent = map_size.flip(-1).to(res.dtype) * res[:, None]  # (B, 2) metres (x, y)
-    centre = prepared.origin + extent / 2
-    half = float(extent.norm(dim=-1).max()) / 2 + (RECEPTIVE_MARGIN + 2 * _RING + 2) * cell
-    side = 2 * int(math.ceil(half / cell))
-    return centre, side
-
-
-def _bin_axes(bins: int, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
-    """Forward and left unit vectors (bins, 2) of each heading bin theta_j = 2 pi j / bins."""
-    theta = torch.arange(bins, dtype=torch.float64, device=device) * (2 * math.pi / bins)
-    fwd = torch.stack([theta.cos(), theta.sin()], -1)
-    left = torch.stack([-theta.sin(), theta.cos()], -1)
-    return fwd.to(dtype), left.to(dtype)
-
-
 def feature_volume(
     branch: GlobalMapBranch,
     prepared: PreparedMap,
@@ -218,45 +189,12 @@ def feature_volume(
     if bins < 1:
         raise ValueError(f"orientation bins must be >= 1, got {bins}")
     cell = prepared.cell
-    dtype, device = prepared.maps.dtype, prepared.maps.device
-    batch, channels, height, width = prepared.maps.shape
-    centre, side = lattice_geometry(prepared, map_size, cell)
-    fwd, left = _bin_axes(bins, dtype, device)
-    # Lattice cell (i, j) of bin k: forward (S/2 - i - 1/2) cell, left (S/2 - j - 1/2) cell.
-    offs = (side / 2 - 0.5 - torch.arange(side, dtype=dtype, device=device)) * cell
-    pts = (
-        centre[:, None, None, None, :]
-        + offs[None, None, :, None, None] * fwd[None, :, None, None, :]
-        + offs[None, None, None, :, None] * left[None, :, None, None, :]
-    )  # (B, bins, S, S, 2)
-    res = prepared.resolution[:, None, None, None, None]
-    size = torch.tensor([width, height], dtype=dtype, device=device)
-    grid = (pts - prepared.origin[:, None, None, None, :]) / res * (2.0 / size) - 1.0
-    lattices = F.grid_sample(
-        prepared.maps, grid.reshape(batch, bins * side, side, 2), "bilinear", "zeros", False
-    )  # (B, C, bins*S, S)
-    lattices = lattices.reshape(batch, channels, bins, side, side).transpose(1, 2)
-    lattices = lattices.reshape(batch * bins, channels, side, side)
-    feats = torch.cat([branch(lattices[i : i + chunk]) for i in range(0, batch * bins, chunk)])
-    feats = feats.reshape(batch, bins, *feats.shape[1:]).transpose(1, 2)  # (B, F, bins, P, P)
-    volume = torch.cat([feats, feats[:, :, :1]], 2).contiguous()
-    return FeatureVolume(volume, centre, cell, bins)
-
-
-def window_points(states: Tensor, cell: float) -> Tensor:
-    """World (x, y) of each particle's 14 x 14 feature anchors: (B, K, 14, 14, 2).
-
-    Feature (p, q) of a particle summarizes its local map's cells 2p..2p+2 x
-    2q..2q+2 and is anchored at the centre of cell (2p, 2q): forward
-    (27.5 - 2p) cell, left (13.5 - 2q) cell in the robot frame.
-    """
-    check_shape("states", states, (None, None, 3), "(B, K, 3)")
-    idx = torch.arange(_FEATURES, dtype=states.dtype, device=states.device)
-    forward = ((_WINDOW - 0.5) - 2 * idx)[:, None] * cell
-    left = ((_WINDOW - 1) / 2 - 2 * idx)[None, :] * cell
-    x, y, theta = (states[..., i, None, None] for i in range(3))
-    cos, sin = theta.cos(), theta.sin()
-    return torch.stack([x + forward * cos - left * sin, y + forward * sin + left * cos], -1)
+    centre, side = core.lattice_geometry(prepared.resolution, prepared.origin, map_size, cell)
+    lattices = core.rotated_lattices(
+        prepared.maps, prepared.resolution, prepared.origin, centre, side, bins, cell
+    )
+    feats = torch.cat([branch(lattices[i : i + chunk]) for i in range(0, len(lattices), chunk)])
+    return FeatureVolume(core.stack_volume(feats, bins), centre, cell, bins)
 
 
 def sample_windows(volume: FeatureVolume, states: Tensor) -> Tensor:
@@ -269,52 +207,22 @@ def sample_windows(volume: FeatureVolume, states: Tensor) -> Tensor:
     per distinct map (elements that share a map read it together, so the backward
     pass fills one gradient image per map, not per element).
     """
+    check_shape("states", states, (None, None, 3), "(B, K, 3)")
     batch, particles = states.shape[:2]
+    bins, cell = volume.bins, volume.cell
     if volume.index is None:
-        return _sample(volume.volume, volume.centre, volume, states)
-    out = states.new_empty(batch, particles, volume.volume.shape[1], _FEATURES, _FEATURES)
+        return core.sample_windows(volume.volume, volume.centre, states, bins, cell)
+    out = states.new_empty(batch, particles, volume.volume.shape[1], FEATURES, FEATURES)
     for u in range(volume.volume.shape[0]):
         members = (volume.index == u).nonzero().flatten()
         if members.numel() == 0:
             continue
         joined = states[members].reshape(1, -1, 3)
-        got = _sample(volume.volume[u : u + 1], volume.centre[u : u + 1], volume, joined)
+        got = core.sample_windows(
+            volume.volume[u : u + 1], volume.centre[u : u + 1], joined, bins, cell
+        )
         out = out.index_copy(0, members, got.reshape(len(members), particles, *got.shape[1:]))
     return out.reshape(batch * particles, *out.shape[2:])
-
-
-def _sample(vol: Tensor, centre: Tensor, volume: FeatureVolume, states: Tensor) -> Tensor:
-    """:func:`sample_windows` for a volume with one row per element of ``states``."""
-    batch, particles = states.shape[:2]
-    nf, depth, pside = vol.shape[1], vol.shape[2], vol.shape[-1]
-    bins, cell, side = volume.bins, volume.cell, volume.side
-    pts = window_points(states, cell) - centre[:, None, None, None, :]  # (B, K, 14, 14, 2)
-    z = torch.remainder(states[..., 2], 2 * math.pi) * (bins / (2 * math.pi))  # (B, K)
-    low = z.detach().floor().clamp(0, bins - 1)
-    frac = z - low  # the gradient w.r.t. the heading flows through the blend
-    slots = torch.stack([low, low + 1], -1)  # (B, K, 2)
-    angle = slots * (2 * math.pi / bins)
-    fwd = torch.stack([angle.cos(), angle.sin()], -1)  # (B, K, 2, 2)
-    lft = torch.stack([-angle.sin(), angle.cos()], -1)
-    forward = torch.einsum("bkpqd,bksd->bkspq", pts, fwd)
-    leftward = torch.einsum("bkpqd,bksd->bkspq", pts, lft)
-    p = (side / 2 - 0.5 - forward / cell) / 2
-    q = (side / 2 - 0.5 - leftward / cell) / 2
-    # Beyond the map's reach every feature is the empty-space one: clamp inside the ring.
-    p = p.clamp(_RING, pside - 1 - _RING)
-    q = q.clamp(_RING, pside - 1 - _RING)
-    # The bins' lattices stacked vertically as one (B, F, (bins+1)*P, P) image: a 2-D
-    # bilinear read at row slot*P + p never mixes two bins (p stays inside the ring),
-    # and 2-D grid_sample is several times faster on CPU than the 3-D one.
-    rows = p + slots[..., None, None] * pside
-    image = vol.reshape(batch, nf, depth * pside, pside).to(states.dtype)
-    grid = torch.stack([q * (2.0 / (pside - 1)) - 1, rows * (2.0 / (depth * pside - 1)) - 1], -1)
-    grid = grid.reshape(batch, particles * 2 * _FEATURES, _FEATURES, 2)
-    out = F.grid_sample(image, grid, "bilinear", "zeros", True)  # (B, F, K*2*14, 14)
-    out = out.reshape(batch, nf, particles, 2, _FEATURES, _FEATURES)
-    w = frac[:, None, :, None, None]
-    blended = out[:, :, :, 0] * (1 - w) + out[:, :, :, 1] * w  # (B, F, K, 14, 14)
-    return blended.transpose(1, 2).reshape(batch * particles, nf, _FEATURES, _FEATURES)
 
 
 def reference_windows(
@@ -326,7 +234,7 @@ def reference_windows(
     window whose bottom edge lies ``margin`` cells behind the particle; the
     central 28 x 28 cells are its local map.
     """
-    size = _WINDOW + 2 * margin
+    size = LOCAL_MAP_SIZE + 2 * margin
     x, y, theta = states.unbind(-1)
     back = margin * prepared.cell
     shifted = torch.stack([x - back * theta.cos(), y - back * theta.sin(), theta], -1)

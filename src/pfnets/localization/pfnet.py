@@ -1,4 +1,11 @@
-"""PF-net for localization: the transition model and the observation model (paper section 4).
+"""PF-net for localization: the transition model and the faithful observation model (section 4).
+
+This module holds the paper's PF-net (``map_features="local"``), the config of
+both variants, and what they share (transition, observation branch, dense
+output: :class:`ObservationModel`); the fast variant (``map_features="global"``)
+is :mod:`~pfnets.localization.pfnet_fast`. The tensor code of both (maps, local
+maps, windows, joint layers, head) is :mod:`~pfnets.localization.pfnet_core`,
+written once and shared with the exports (:mod:`pfnets.export`).
 
 The layers, conventions and our departures from the authors' code are written
 out in ``docs/network.md``; the summary:
@@ -50,7 +57,7 @@ Binding: a map batch (:class:`~pfnets.localization.model.MapBatch`) is prepared
 :class:`BoundObservation`, a plain ``observation(states, observation) ->
 log_likelihood`` model for :class:`~pfnets.filtering.ParticleFilter`.
 :class:`PFNet` is the :class:`~pfnets.localization.model.LocalizationModel` of
-kind ``pfnet`` that joins both models.
+kind ``pfnet`` that joins both models (either variant, chosen by the config).
 Shapes: B batch, K particles; poses (x m, y m, theta rad) in the world frame.
 """
 
@@ -60,15 +67,16 @@ import contextlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from pfnets.errors import ConfigError
 from pfnets.filtering.belief import check_shape
 from pfnets.geometry import wrap_angle
+from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import (
     LayerNorm2d,
     LocallyConnected2d,
@@ -77,27 +85,36 @@ from pfnets.localization.layers import (
     init_kernel,
     max_pool_same,
 )
-from pfnets.localization.local_maps import LOCAL_MAP_CELL, PreparedMap, local_maps, prepare_map
-from pfnets.localization.map_features import (
-    FeatureVolume,
-    GlobalMapBranch,
-    feature_volume,
-    sample_windows,
-)
+from pfnets.localization.local_maps import PreparedMap, prepare_map
 from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
 from pfnets.localization.observations import check_sensor, encode_observation, sensor_channels
-from pfnets.world.maps import map_channel_count as _count_channels
+from pfnets.localization.pfnet_core import (
+    FEATURES,
+    JOINT_CHANNELS,
+    LOCAL_MAP_CELL,
+    LOCAL_MAP_SIZE,
+    MAP_FEATURES,
+    OBS_FEATURES,
+    POOLED_SIDE,
+)
+from pfnets.world.maps import map_channel_count
+
+if TYPE_CHECKING:
+    from pfnets.localization.pfnet_fast import BoundFastObservation, FastPFNetObservation
 
 __all__ = [
     "MAP_MODES",
     "PFNetConfig",
     "PFNetTransition",
+    "ObservationBranch",
+    "ObservationModel",
     "PFNetObservation",
     "BoundObservation",
     "SeededTransition",
     "PFNet",
     "build_pfnet",
-    "map_channel_count",
+    "map_mode_channels",
+    "BACKENDS",
 ]
 
 MAP_MODES: dict[str, tuple[str, ...]] = {
@@ -108,15 +125,15 @@ MAP_MODES: dict[str, tuple[str, ...]] = {
 }
 """Map mode -> the dataset's ``map_channels`` (``TrajectoryDataset(map_channels=...)``)."""
 
-_LOCAL_SIZE = 28  # local map cells (paper), giving 14x14 map features
-_FEATURES = 14  # side of the map and observation feature grids
+BACKENDS = ("torch", "numba", "auto")
+"""Values of ``PFNetConfig.backend``: where the fast variant's per-particle part runs."""
 
 
-def map_channel_count(mode: str) -> int:
+def map_mode_channels(mode: str) -> int:
     """Channels of a map mode: walls 1, walls+doors 2, walls+rooms 9, walls+doors+rooms 10."""
     if mode not in MAP_MODES:
         raise ValueError(f"unknown map mode {mode!r}; expected one of {list(MAP_MODES)}")
-    return _count_channels(MAP_MODES[mode])
+    return map_channel_count(MAP_MODES[mode])
 
 
 @dataclass(frozen=True)
@@ -141,15 +158,22 @@ class PFNetConfig:
         bf16: run the per-particle convolutions and matmuls under bfloat16 autocast
             (AMX on this CPU): an opt-in inference fast path, not the faithful float32
             one (log-likelihoods differ by ~1e-2; see the tests for the bound).
-        map_features: ``"local"`` (the paper's: the map branch on every particle's
-            local map, every step) or ``"global"`` (the fast variant,
-            :mod:`~pfnets.localization.map_features`: a translation-equivariant map
-            branch run once per map at ``orientation_bins`` headings, its features
-            sampled per particle). The two are different networks (their layer
-            norms differ); a model file records which.
+        map_features: ``"local"`` (the paper's, :class:`PFNetObservation`: the map
+            branch on every particle's local map, every step) or ``"global"`` (the
+            fast variant, :class:`~pfnets.localization.pfnet_fast.FastPFNetObservation`:
+            a translation-equivariant map branch run once per map at
+            ``orientation_bins`` headings, its features sampled per particle). The
+            two are different networks (their layer norms and joint layers differ);
+            a model file records which.
         orientation_bins: headings of the global map features (360 / bins degrees apart).
         observation_width: the observation branch's first-layer filters as a share of
             the paper's 384 (1.0); 0.25 costs ~4x less to train.
+        backend: where the fast variant's per-particle part (window sampling and
+            joint layer) runs: ``"torch"`` (differentiable, any device), ``"numba"``
+            (the fused CPU kernel of :mod:`~pfnets.localization.fast_kernels`, no
+            gradient: a call that needs one, or on another device, raises
+            ConfigError) or ``"auto"`` (numba on CPU when no gradient is required,
+            else torch). The faithful variant runs torch only (``"numba"`` is refused).
     """
 
     sensor: str = "rgb"
@@ -167,10 +191,11 @@ class PFNetConfig:
     map_features: str = "local"
     orientation_bins: int = 16
     observation_width: float = 1.0
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
         check_sensor(self.sensor)
-        map_channel_count(self.map_mode)
+        map_mode_channels(self.map_mode)
         if self.sigma_t < 0 or self.sigma_r < 0:
             raise ValueError(
                 f"sigmas must be >= 0, got sigma_t={self.sigma_t}, sigma_r={self.sigma_r}"
@@ -190,6 +215,13 @@ class PFNetConfig:
             raise ValueError(f"orientation_bins must be >= 1, got {self.orientation_bins}")
         if self.depth_max <= 0 or self.lidar_max <= 0 or not 0 < self.lidar_fov_deg <= 360:
             raise ValueError("depth_max and lidar_max must be > 0 and lidar_fov_deg in (0, 360]")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {list(BACKENDS)}, got {self.backend!r}")
+        if self.backend == "numba" and self.map_features != "global":
+            raise ConfigError(
+                "backend 'numba' is the fast variant's kernel: it needs map_features='global', "
+                f"got {self.map_features!r}"
+            )
 
     @property
     def observation_channels(self) -> int:
@@ -199,7 +231,7 @@ class PFNetConfig:
     @property
     def map_channels(self) -> int:
         """Channels of the map (walls 1, +doors 2, +rooms 9, all 10)."""
-        return map_channel_count(self.map_mode)
+        return map_mode_channels(self.map_mode)
 
     @property
     def dataset_map_channels(self) -> tuple[str, ...]:
@@ -332,19 +364,20 @@ class _MapBranch(nn.Module):
         super().__init__()
         specs1 = [(24, 3, 1), (16, 5, 1), (8, 7, 1), (8, 7, 2), (8, 7, 3)]
         self.conv1 = ParallelConv(channels, specs1, merge)
-        self.norm1 = LayerNorm2d(64, 28, 28)
+        self.norm1 = LayerNorm2d(64, LOCAL_MAP_SIZE, LOCAL_MAP_SIZE)
         self.conv2 = ParallelConv(64, [(4, 3, 1), (4, 5, 1)], merge)
-        self.norm2 = LayerNorm2d(8, 14, 14)
+        self.norm2 = LayerNorm2d(MAP_FEATURES, FEATURES, FEATURES)
 
     def forward(self, x: Tensor) -> Tensor:
         x = max_pool_same(self.norm1(self.conv1(x)))
         return self.norm2(self.conv2(x))
 
 
-class _ObservationBranch(nn.Module):
+class ObservationBranch(nn.Module):
     """Observation image (B, C, 56, 56) -> observation features (B, 16, 14, 14).
 
     ``width`` scales the first layer's filters (the paper's 128, 128, 64, 64 at 1).
+    Both variants use it.
     """
 
     def __init__(self, channels: int, merge: bool, width: float = 1.0) -> None:
@@ -355,51 +388,33 @@ class _ObservationBranch(nn.Module):
         ]
         wide = sum(f for f, _, _ in specs1)
         self.conv1 = ParallelConv(channels, specs1, merge)
-        self.norm1 = LayerNorm2d(wide, 28, 28)
-        self.conv2 = ParallelConv(wide, [(16, 3, 1)], merge)
-        self.norm2 = LayerNorm2d(16, 14, 14)
+        self.norm1 = LayerNorm2d(wide, 2 * FEATURES, 2 * FEATURES)
+        self.conv2 = ParallelConv(wide, [(OBS_FEATURES, 3, 1)], merge)
+        self.norm2 = LayerNorm2d(OBS_FEATURES, FEATURES, FEATURES)
 
     def forward(self, x: Tensor) -> Tensor:
         x = self.norm1(max_pool_same(self.conv1(x)))
         return self.norm2(max_pool_same(self.conv2(x)))
 
 
-class PFNetObservation(nn.Module):
-    """PF-net's observation model: log f(o | s) for K particles on a map (see the module).
+class ObservationModel(nn.Module):
+    """What both PF-net observation models share: config, observation branch, dense output.
 
-    Call as ``model(states (B, K, 3), observation, prepared) -> (B, K)`` with a map
-    from :meth:`prepare_map`, or bind the map once: ``model.bind(...)(states, obs)``.
-    ``observation``: the sensor's tensor or a dict with the dataset's keys (see
-    :mod:`pfnets.localization.observations`). Parameters (rgb, walls): ~1.7 M.
+    Subclasses (:class:`PFNetObservation`, the faithful variant, and
+    :class:`~pfnets.localization.pfnet_fast.FastPFNetObservation`) add their map
+    branch, joint layers and ``bind``. ``pooled`` is the dense layer's input size.
     """
 
-    def __init__(self, config: PFNetConfig | None = None) -> None:
+    joint_layers: list[LocallyConnected2d]
+
+    def __init__(self, config: PFNetConfig, map_branch: nn.Module, pooled: int) -> None:
         super().__init__()
-        self.config = config = config or PFNetConfig()
-        self.map_branch: nn.Module = (
-            GlobalMapBranch(config.map_channels, config.merge_convs)
-            if config.map_features == "global"
-            else _MapBranch(config.map_channels, config.merge_convs)
-        )
+        self.config = config
+        self.map_branch = map_branch
         # Merging does not pay on the observation branch (3 input channels; measured).
-        self.observation_branch = _ObservationBranch(
+        self.observation_branch = ObservationBranch(
             config.observation_channels, merge=False, width=config.observation_width
         )
-        grid = (_FEATURES, _FEATURES)
-        self.joint_layers: list[LocallyConnected2d]
-        if config.map_features == "global":
-            # The fast variant's joint layer: one untied 1x1 layer (24 -> 16 at each of
-            # the 14 x 14 positions), so its per-particle part is 196 x 8 x 16 MACs
-            # instead of 144 x 200 x 16; then max-pool 3/2 'valid' (6 x 6) and dense.
-            self.joint1 = LocallyConnected2d(24, 16, grid, 1)
-            self.joint_layers = [self.joint1]
-            pooled = 6 * 6 * 16
-        else:
-            # The two joint layers on the concatenated 8 map + 16 observation channels.
-            self.joint3 = LocallyConnected2d(24, 8, grid, 3)
-            self.joint5 = LocallyConnected2d(24, 8, (_FEATURES + 2, _FEATURES + 2), 5)
-            self.joint_layers = [self.joint3, self.joint5]
-            pooled = 5 * 5 * 16
         self.dense = nn.Linear(pooled, 1)
         init_kernel(self.dense.weight, pooled)
         nn.init.zeros_(self.dense.bias)
@@ -415,7 +430,6 @@ class PFNetObservation(nn.Module):
                 out.extend(conv.weights)
         return [*out, *(layer.weight for layer in self.joint_layers), self.dense.weight]
 
-    # ----------------------------------------------------------------------------- maps
     def prepare_map(self, maps: MapBatch) -> PreparedMap:
         """Check, scale and filter a map batch once (:func:`~.local_maps.prepare_map`)."""
         if maps.channels != self.config.map_channels:
@@ -425,23 +439,6 @@ class PFNetObservation(nn.Module):
             )
         return prepare_map(maps.map, maps.size, maps.resolution, maps.origin, LOCAL_MAP_CELL)
 
-    def bind(self, maps: MapBatch) -> BoundObservation:
-        """This model with a map batch attached: ``bound(states, observation) -> (B, K)``.
-
-        ``maps``: map (B, C, H, W) in {0, 1}, size (B, 2) int (valid H, W),
-        resolution (B,) m/pixel, origin (B, 2) m, e.g. ``MapBatch.from_batch(batch)``
-        of a dataset batch. The map is prepared here, once; the global variant's
-        feature volume is computed on first use (see :class:`BoundObservation`).
-        """
-        return BoundObservation(self, self.prepare_map(maps), maps.size)
-
-    def feature_volume(self, prepared: PreparedMap, map_size: Tensor) -> FeatureVolume:
-        """The global variant's map features at every heading bin (once per map)."""
-        if self.config.map_features != "global":
-            raise ValueError("feature_volume needs map_features='global'")
-        return feature_volume(self.map_branch, prepared, map_size, self.config.orientation_bins)
-
-    # ------------------------------------------------------------------------- branches
     def encode(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
         """The sensor reading as the (B, C, 56, 56) image in [-1, 1] (checked)."""
         c = self.config
@@ -460,20 +457,73 @@ class PFNetObservation(nn.Module):
             image = as_channels_last(image)
         return self.observation_branch(image)
 
+    def checked_features(
+        self, states: Tensor, observation: Tensor | Mapping[str, Tensor], batch: int, channels: int
+    ) -> Tensor:
+        """:meth:`observation_features` after checking ``states`` (batch, K, 3) and the map's
+        ``channels`` against the config."""
+        check_shape("states", states, (batch, None, 3), "(B, K, 3)")
+        if channels != self.config.map_channels:
+            raise ValueError(
+                f"expected a map with {self.config.map_channels} channels for map mode "
+                f"{self.config.map_mode}, got {channels}"
+            )
+        obs = self.observation_features(observation)
+        if obs.shape[0] != states.shape[0]:
+            raise ValueError(
+                f"observation batch {obs.shape[0]} does not match states batch {states.shape[0]}"
+            )
+        return obs
+
+
+class PFNetObservation(ObservationModel):
+    """The faithful PF-net's observation model: log f(o | s) for K particles (see the module).
+
+    Call as ``model(states (B, K, 3), observation, prepared) -> (B, K)`` with a map
+    from :meth:`prepare_map`, or bind the map once: ``model.bind(maps)(states, obs)``.
+    ``observation``: the sensor's tensor or a dict with the dataset's keys (see
+    :mod:`pfnets.localization.observations`). Parameters (rgb, walls): ~1.7 M.
+    Its layers: ``map_branch`` (per particle, layer norms over each 28 x 28 local
+    map), ``observation_branch``, ``joint3`` and ``joint5`` (locally connected),
+    ``dense``. The fast variant is
+    :class:`~pfnets.localization.pfnet_fast.FastPFNetObservation`.
+    """
+
+    def __init__(self, config: PFNetConfig | None = None) -> None:
+        config = config or PFNetConfig()
+        if config.map_features != "local":
+            raise ConfigError(
+                f"map_features: PFNetObservation is the faithful variant ('local'), got "
+                f"{config.map_features!r} (the fast one is pfnet_fast.FastPFNetObservation)"
+            )
+        super().__init__(
+            config,
+            _MapBranch(config.map_channels, config.merge_convs),
+            POOLED_SIDE * POOLED_SIDE * JOINT_CHANNELS,
+        )
+        # The two joint layers on the concatenated 8 map + 16 observation channels.
+        inputs, half = MAP_FEATURES + OBS_FEATURES, JOINT_CHANNELS // 2
+        self.joint3 = LocallyConnected2d(inputs, half, (FEATURES, FEATURES), 3)
+        self.joint5 = LocallyConnected2d(inputs, half, (FEATURES + 2, FEATURES + 2), 5)
+        self.joint_layers = [self.joint3, self.joint5]
+
+    def bind(self, maps: MapBatch) -> BoundObservation:
+        """This model with a map batch attached: ``bound(states, observation) -> (B, K)``.
+
+        ``maps``: map (B, C, H, W) in {0, 1}, size (B, 2) int (valid H, W),
+        resolution (B,) m/pixel, origin (B, 2) m, e.g. ``MapBatch.from_batch(batch)``
+        of a dataset batch. The map is prepared here, once.
+        """
+        return BoundObservation(self, self.prepare_map(maps))
+
     def local_maps(self, prepared: PreparedMap, states: Tensor) -> Tensor:
         """(B*K, C, 28, 28) local maps, particle-major, in the map branch's memory format."""
-        batch, particles = states.shape[:2]
-        stacked = local_maps(prepared, states, _LOCAL_SIZE, stacked=True)  # (B, C, K*28, 28)
+        stacked = core.sample_local_maps(
+            prepared.maps, prepared.resolution, prepared.origin, states, LOCAL_MAP_SIZE,
+            prepared.cell,
+        )  # fmt: skip
         stacked = stacked.to(self.dense.weight.dtype)
-        channels = stacked.shape[1]
-        size = _LOCAL_SIZE
-        if channels == 1:  # (B, 1, K*28, 28) is already (B*K, 1, 28, 28) in both formats
-            return stacked.reshape(batch * particles, 1, size, size)
-        maps = stacked.reshape(batch, channels, particles, size, size)
-        if self.config.channels_last:
-            maps = maps.permute(0, 2, 3, 4, 1).reshape(batch * particles, size, size, channels)
-            return maps.permute(0, 3, 1, 2)
-        return maps.transpose(1, 2).reshape(batch * particles, channels, size, size)
+        return core.particle_major(stacked, states.shape[1], self.config.channels_last)
 
     def map_features(self, local_maps: Tensor) -> Tensor:
         """(N, C, 28, 28) local maps -> (N, 8, 14, 14) map features (the map branch)."""
@@ -481,72 +531,28 @@ class PFNetObservation(nn.Module):
             local_maps = as_channels_last(local_maps)
         return self.map_branch(local_maps)
 
-    def _pointwise_halves(self, observation_features: Tensor) -> tuple[Tensor, Tensor]:
-        """The global variant's joint layer split by input: its map half (196, 8, 16) and
-        its observation half plus bias, once per element, (196, B, 16)."""
-        weight = self.joint1.weight.reshape(_FEATURES * _FEATURES, 24, 16)
-        obs_cols = observation_features.flatten(2).permute(2, 0, 1)  # (196, B, 16)
-        return weight[:, :8], torch.baddbmm(self.joint1.bias[:, None, :], obs_cols, weight[:, 8:])
-
-    def fused_joint(
-        self, volume: FeatureVolume, states: Tensor, observation_features: Tensor
-    ) -> Tensor:
-        """:func:`sample_windows` and :meth:`joint_features` in one numba kernel (CPU,
-        no gradient; :mod:`~pfnets.localization.fast_kernels`): (B, K)."""
-        from pfnets.localization.fast_kernels import fast_log_likelihood
-        from pfnets.localization.map_features import _RING
-
-        batch = states.shape[0]
-        map_weight, obs_half = self._pointwise_halves(observation_features)
-        rows = volume.index if volume.index is not None else torch.arange(batch)
-        out = fast_log_likelihood(
-            volume.channels_last(),
-            volume.centre.float().numpy(),
-            rows.numpy().astype(np.int64),
-            states.float().contiguous().numpy(),
-            obs_half.transpose(0, 1).float().contiguous().numpy(),
-            map_weight.float().contiguous().numpy(),
-            self.dense.weight.reshape(6, 6, 16).float().contiguous().numpy(),
-            float(self.dense.bias),
-            float(volume.cell),
-            _RING,
+    def joint_weights(self, channels: slice) -> tuple[Tensor, Tensor]:
+        """Both joint layers as one 5x5 layer on ``channels`` of the padded input:
+        weight (P, c*25, 16) and bias (P, 16) (:func:`~.pfnet_core.joint_weights`)."""
+        j3, j5 = self.joint3, self.joint5
+        return core.joint_weights(
+            j3.weight, j3.bias, j5.weight, j5.bias, channels.start, channels.stop
         )
-        return torch.from_numpy(out).to(states.dtype)
-
-    def _joint_weights(self, channels: slice) -> tuple[Tensor, Tensor]:
-        """Both joint layers as one 5x5 layer on ``channels`` of the padded input.
-
-        Returns the weight (P, c*25, 16) (3x3 kernel zero-padded to 5x5, outputs
-        0..7 from the 3x3 layer, 8..15 from the 5x5 one) and the bias (P, 16).
-        """
-        w3 = F.pad(self.joint3.weight[:, channels], (0, 0, 1, 1, 1, 1))
-        weight = torch.cat([w3, self.joint5.weight[:, channels]], -1)
-        bias = torch.cat([self.joint3.bias, self.joint5.bias], -1)
-        return weight.reshape(weight.shape[0], -1, 16), bias
 
     def observation_half(self, observation_features: Tensor) -> Tensor:
         """(P=144, B, 16): the joint layers' sum over the 16 observation channels, plus bias.
 
         Computed once per batch element; every particle of the element shares it.
         """
-        weight, bias = self._joint_weights(slice(8, 24))
-        cols = LocallyConnected2d.patches(F.pad(observation_features, (1, 1, 1, 1)), 5)
-        return torch.baddbmm(bias[:, None, :], cols, weight)
+        weight, bias = self.joint_weights(slice(MAP_FEATURES, MAP_FEATURES + OBS_FEATURES))
+        return core.observation_half(observation_features, weight, bias)
 
     def head(self, map_features: Tensor, observation_half: Tensor, map_weight: Tensor) -> Tensor:
-        """The rest of the joint part for N particles: (N, 8, 14, 14), (P, N, 16) -> (N,).
-
-        ``observation_half`` holds each particle's row of :meth:`observation_half`;
-        ``map_weight`` is the map channels' joint weight (P, 200, 16).
-        """
-        n = map_features.shape[0]
-        cols = LocallyConnected2d.patches(F.pad(map_features, (1, 1, 1, 1)), 5)  # (P, N, 200)
-        out = torch.bmm(cols, map_weight).add_(observation_half).relu_()  # (P, N, 16)
-        # (P, N, 16) -> (N, 16, 12, 12) for pooling; then flatten as (h, w, c).
-        side = math.isqrt(out.shape[0])
-        out = out.view(side, side, n, 16).permute(2, 3, 0, 1)
-        pooled = F.max_pool2d(out, 3, 2)  # 'valid': (N, 16, 5, 5)
-        return self.dense(pooled.permute(0, 2, 3, 1).reshape(n, -1)).view(n)
+        """The rest of the joint part for N particles: (N, 8, 14, 14), (P, N, 16) -> (N,)
+        (:func:`~.pfnet_core.head`; ``map_weight`` the map channels' weight (P, 200, 16))."""
+        return core.head(
+            map_features, observation_half, map_weight, self.dense.weight, self.dense.bias
+        )
 
     def joint(self, local_maps: Tensor, observation_features: Tensor) -> Tensor:
         """Local maps (B*K, C, 28, 28), observation features (B, 16, 14, 14) -> (B, K).
@@ -560,7 +566,7 @@ class PFNetObservation(nn.Module):
         total = local_maps.shape[0]
         particles = total // batch
         obs_half = self.observation_half(observation_features)  # (P, B, 16)
-        map_weight, _ = self._joint_weights(slice(0, 8))
+        map_weight, _ = self.joint_weights(slice(0, MAP_FEATURES))
         element = torch.arange(total, device=local_maps.device) // particles
         chunk = self.config.chunk_size or total
         # Opt-in inference fast path: the per-particle convolutions and matmuls in bf16.
@@ -581,55 +587,11 @@ class PFNetObservation(nn.Module):
             ]
         return (out[0] if len(out) == 1 else torch.cat(out)).view(batch, particles)
 
-    def joint_features(self, map_features: Tensor, observation_features: Tensor) -> Tensor:
-        """The global variant's joint part: map features (B*K, 8, 14, 14) sampled from a
-        feature volume, observation features (B, 16, 14, 14) -> (B, K).
-
-        ``relu(W_p [m_p; o_p] + b_p)`` at each of the 196 positions p, max-pool 3/2,
-        dense. The observation half ``W_p^o o_p + b_p`` is computed once per batch
-        element; per particle only the 8 map channels are multiplied.
-        """
-        batch = observation_features.shape[0]
-        total = map_features.shape[0]
-        particles = total // batch
-        map_weight, obs_half = self._pointwise_halves(observation_features)
-        obs_half = obs_half.repeat_interleave(particles, 1)  # (196, B*K, 16)
-        cols = map_features.flatten(2).permute(2, 0, 1)  # (196, B*K, 8)
-        out = torch.baddbmm(obs_half, cols, map_weight).relu_()
-        out = out.view(_FEATURES, _FEATURES, total, 16).permute(2, 3, 0, 1)
-        pooled = F.max_pool2d(out, 3, 2)  # 'valid': (B*K, 16, 6, 6)
-        return self.dense(pooled.permute(0, 2, 3, 1).reshape(total, -1)).view(batch, particles)
-
-    # -------------------------------------------------------------------------- forward
     def forward(
-        self,
-        states: Tensor,
-        observation: Tensor | Mapping[str, Tensor],
-        prepared: PreparedMap,
-        volume: FeatureVolume | None = None,
+        self, states: Tensor, observation: Tensor | Mapping[str, Tensor], prepared: PreparedMap
     ) -> Tensor:
-        """Log-likelihoods (B, K) of ``observation`` for particles ``states`` (B, K, 3).
-
-        The global variant reads its map features from ``volume`` (from
-        :meth:`feature_volume`; computed here when None).
-        """
-        check_shape("states", states, (prepared.batch_size, None, 3), "(B, K, 3)")
-        if prepared.channels != self.config.map_channels:
-            raise ValueError(
-                f"expected a map with {self.config.map_channels} channels for map mode "
-                f"{self.config.map_mode}, got {prepared.channels}"
-            )
-        obs = self.observation_features(observation)
-        if obs.shape[0] != states.shape[0]:
-            raise ValueError(
-                f"observation batch {obs.shape[0]} does not match states batch {states.shape[0]}"
-            )
-        if self.config.map_features == "global":
-            if volume is None:
-                raise ValueError("the global map-feature variant needs a feature volume")
-            if not torch.is_grad_enabled() and states.device.type == "cpu":
-                return self.fused_joint(volume, states, obs)
-            return self.joint_features(sample_windows(volume, states), obs)
+        """Log-likelihoods (B, K) of ``observation`` for particles ``states`` (B, K, 3)."""
+        obs = self.checked_features(states, observation, prepared.batch_size, prepared.channels)
         return self.joint(self.local_maps(prepared, states), obs)
 
 
@@ -639,75 +601,16 @@ class BoundObservation(nn.Module):
     The :class:`~pfnets.filtering.ObservationModel` to give a ParticleFilter. The
     model is a submodule (its parameters are this module's); the prepared map is a
     plain attribute, not state: bind again for the next map batch.
-
-    The global variant's feature volume is computed at the first call and reused
-    until a backward pass goes through it (its graph is then freed) or the map
-    branch's parameters change (an optimizer step updates them in place): each
-    truncated-BPTT segment of training differentiates through a volume of the
-    current weights. Without gradients (evaluation) one volume serves every step.
     """
 
-    def __init__(
-        self, model: PFNetObservation, prepared: PreparedMap, map_size: Tensor | None = None
-    ) -> None:
+    def __init__(self, model: PFNetObservation, prepared: PreparedMap) -> None:
         super().__init__()
         self.model = model
         self.prepared = prepared
-        self.map_size = map_size
-        self._volume: FeatureVolume | None = None
-        self._key: tuple[Any, ...] | None = None
-
-    def volume(self) -> FeatureVolume | None:
-        """The feature volume of the current weights (global variant), else None."""
-        if self.model.config.map_features != "global":
-            return None
-        if self.map_size is None:
-            raise ValueError("the global variant needs the maps' sizes: bind with a MapBatch")
-        params = list(self.model.map_branch.parameters())
-        key = (torch.is_grad_enabled(), *((id(p), p._version) for p in params))
-        if self._volume is None or key != self._key:
-            volume = self._unique_volume()
-            if volume.volume.requires_grad:
-                # A backward pass through it frees its graph: the next call computes a
-                # new one (each truncated-BPTT segment gets its own).
-                volume.volume.register_hook(self._forget)
-            self._volume, self._key = volume, key
-        return self._volume
-
-    def _forget(self, grad: Tensor) -> None:
-        self._volume = None
-
-    def _unique_volume(self) -> FeatureVolume:
-        """The volume computed once per distinct map of the batch (runs of one house)."""
-        prep, size = self.prepared, self.map_size
-        assert size is not None
-        first: list[int] = []
-        index: list[int] = []
-        for b in range(prep.batch_size):
-            for u, f in enumerate(first):
-                if (
-                    torch.equal(size[b], size[f])
-                    and torch.equal(prep.origin[b], prep.origin[f])
-                    and torch.equal(prep.resolution[b], prep.resolution[f])
-                    and torch.equal(prep.maps[b], prep.maps[f])
-                ):
-                    index.append(u)
-                    break
-            else:
-                index.append(len(first))
-                first.append(b)
-        if len(first) == prep.batch_size:
-            return self.model.feature_volume(prep, size)
-        pick = torch.tensor(first, device=size.device)
-        sub = PreparedMap(prep.maps[pick], prep.resolution[pick], prep.origin[pick], prep.cell)
-        vol = self.model.feature_volume(sub, size[pick])
-        return FeatureVolume(
-            vol.volume, vol.centre, vol.cell, vol.bins, torch.tensor(index, device=size.device)
-        )
 
     def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
         """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""
-        return self.model(states, observation, self.prepared, self.volume())
+        return self.model(states, observation, self.prepared)
 
 
 @register_model
@@ -718,7 +621,10 @@ class PFNet(LocalizationModel):
     ``generator`` is the transition noise's default random source (None: torch's
     global one); :meth:`particle_filter` takes a generator per run instead.
     ``state_dict()`` holds both models' parameters (``transition.*``,
-    ``observation.*``).
+    ``observation.*``). Both variants are this kind: ``config.map_features`` picks
+    the observation model's class (``"local"``: :class:`PFNetObservation`,
+    ``"global"``: :class:`~pfnets.localization.pfnet_fast.FastPFNetObservation`), so
+    every model file keeps its layout.
     """
 
     kind = "pfnet"
@@ -733,7 +639,14 @@ class PFNet(LocalizationModel):
         self.transition = PFNetTransition(
             config.sigma_t, config.sigma_r, config.learn_sigmas, generator
         )
-        self.observation = PFNetObservation(config)
+        self.observation: PFNetObservation | FastPFNetObservation
+        if config.map_features == "global":
+            # Imported here: pfnet_fast builds on this module's config and base classes.
+            from pfnets.localization.pfnet_fast import FastPFNetObservation
+
+            self.observation = FastPFNetObservation(config)
+        else:
+            self.observation = PFNetObservation(config)
 
     @property
     def sensors(self) -> tuple[str, ...]:
@@ -763,7 +676,7 @@ class PFNet(LocalizationModel):
             transition = PFNetTransition(*noise).to(device)
         return transition.seeded(generator)
 
-    def observation_model(self, maps: MapBatch) -> BoundObservation:
+    def observation_model(self, maps: MapBatch) -> BoundObservation | BoundFastObservation:
         """The observation model bound to ``maps`` (prepared once)."""
         return self.observation.bind(maps)
 

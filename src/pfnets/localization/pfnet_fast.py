@@ -1,0 +1,246 @@
+"""The fast PF-net's observation model (``PFNetConfig(map_features="global")``).
+
+The faithful PF-net (:mod:`~pfnets.localization.pfnet`) runs its map branch on
+every particle's local map, every step. This variant runs a translation-equivariant
+map branch (:class:`~pfnets.localization.map_features.GlobalMapBranch`) once per
+map at ``orientation_bins`` headings into a feature volume
+(:func:`~pfnets.localization.map_features.feature_volume`); per particle and step
+it only samples its 14 x 14 feature window from the volume and applies one
+pointwise joint layer (an untied 1x1 layer, 24 -> 16 at each of the 14 x 14
+positions: 196 x 8 x 16 MACs per particle instead of 144 x 200 x 16), max-pool
+3/2 'valid' (6 x 6) and the dense output. Layers: ``map_branch``,
+``observation_branch``, ``joint1``, ``dense`` (the state-dict keys of every fast
+model file).
+
+Backends (``PFNetConfig.backend``) of the per-particle part:
+
+- ``"torch"``: :func:`~pfnets.localization.pfnet_core.sample_windows` and
+  :func:`~pfnets.localization.pfnet_core.pointwise_head`, differentiable, any device;
+- ``"numba"``: the same in one fused CPU kernel
+  (:func:`~pfnets.localization.fast_kernels.fast_log_likelihood`), no gradient,
+  equal to torch up to float rounding (~5e-6); a call that needs a gradient
+  (grad mode on and the states, the volume or a parameter requiring one) or
+  whose states are not on the CPU raises :class:`~pfnets.errors.ConfigError`;
+- ``"auto"`` (default): numba when the states are on the CPU and no gradient is
+  required, torch otherwise (training differentiates; evaluation under
+  ``torch.no_grad()`` takes the kernel).
+
+Shapes: B batch, K particles. Units: metres, radians.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from pfnets.errors import ConfigError
+from pfnets.localization import pfnet_core as core
+from pfnets.localization.layers import LocallyConnected2d
+from pfnets.localization.local_maps import PreparedMap
+from pfnets.localization.map_features import (
+    FeatureVolume,
+    GlobalMapBranch,
+    feature_volume,
+    sample_windows,
+)
+from pfnets.localization.model import MapBatch
+from pfnets.localization.pfnet import ObservationModel, PFNetConfig
+from pfnets.localization.pfnet_core import (
+    FAST_POOLED_SIDE,
+    FEATURES,
+    JOINT_CHANNELS,
+    MAP_FEATURES,
+    OBS_FEATURES,
+    RING,
+)
+
+__all__ = ["FastPFNetObservation", "BoundFastObservation"]
+
+
+class FastPFNetObservation(ObservationModel):
+    """The fast PF-net's observation model: log f(o | s) from a feature volume (see the module).
+
+    Call as ``model(states (B, K, 3), observation, volume) -> (B, K)`` with a volume
+    from :meth:`feature_volume`, or bind the maps once: ``model.bind(maps)(states,
+    obs)``. ``observation`` as :class:`~pfnets.localization.pfnet.PFNetObservation`'s.
+    """
+
+    def __init__(self, config: PFNetConfig | None = None) -> None:
+        config = config or PFNetConfig(map_features="global")
+        if config.map_features != "global":
+            raise ConfigError(
+                f"map_features: FastPFNetObservation is the fast variant ('global'), got "
+                f"{config.map_features!r} (the faithful one is pfnet.PFNetObservation)"
+            )
+        pooled = FAST_POOLED_SIDE * FAST_POOLED_SIDE * JOINT_CHANNELS
+        super().__init__(config, GlobalMapBranch(config.map_channels, config.merge_convs), pooled)
+        self.joint1 = LocallyConnected2d(
+            MAP_FEATURES + OBS_FEATURES, JOINT_CHANNELS, (FEATURES, FEATURES), 1
+        )
+        self.joint_layers = [self.joint1]
+
+    def bind(self, maps: MapBatch) -> BoundFastObservation:
+        """This model with a map batch attached: ``bound(states, observation) -> (B, K)``.
+
+        The map is prepared here, once; the feature volume is computed on first use
+        (see :class:`BoundFastObservation`).
+        """
+        return BoundFastObservation(self, self.prepare_map(maps), maps.size)
+
+    def feature_volume(self, prepared: PreparedMap, map_size: Tensor) -> FeatureVolume:
+        """The map features at every heading bin (once per map; differentiable)."""
+        return feature_volume(self.map_branch, prepared, map_size, self.config.orientation_bins)
+
+    def pointwise_halves(self, observation_features: Tensor) -> tuple[Tensor, Tensor]:
+        """The joint layer's map half (196, 8, 16) and its observation half plus bias,
+        once per element, (196, B, 16) (:func:`~.pfnet_core.pointwise_halves`)."""
+        return core.pointwise_halves(self.joint1.weight, self.joint1.bias, observation_features)
+
+    def joint_features(self, windows: Tensor, observation_features: Tensor) -> Tensor:
+        """The torch backend's joint part: windows (B*K, 8, 14, 14) sampled from a feature
+        volume, observation features (B, 16, 14, 14) -> (B, K)."""
+        batch = observation_features.shape[0]
+        map_weight, obs_half = self.pointwise_halves(observation_features)
+        out = core.pointwise_head(windows, obs_half, map_weight, self.dense.weight, self.dense.bias)
+        return out.view(batch, -1)
+
+    def fused_joint(
+        self, volume: FeatureVolume, states: Tensor, observation_features: Tensor
+    ) -> Tensor:
+        """The numba backend: window sampling and :meth:`joint_features` in one kernel
+        (:mod:`~pfnets.localization.fast_kernels`; CPU, no gradient): (B, K)."""
+        from pfnets.localization.fast_kernels import fast_log_likelihood
+
+        batch = states.shape[0]
+        map_weight, obs_half = self.pointwise_halves(observation_features)
+        rows = volume.index if volume.index is not None else torch.arange(batch)
+        dense = self.dense.weight.reshape(FAST_POOLED_SIDE, FAST_POOLED_SIDE, JOINT_CHANNELS)
+        out = fast_log_likelihood(
+            volume.channels_last(),
+            volume.centre.float().numpy(),
+            rows.numpy().astype(np.int64),
+            states.float().contiguous().numpy(),
+            obs_half.transpose(0, 1).float().contiguous().numpy(),
+            map_weight.float().contiguous().numpy(),
+            dense.float().contiguous().numpy(),
+            float(self.dense.bias),
+            float(volume.cell),
+            RING,
+        )
+        return torch.from_numpy(out).to(states.dtype)
+
+    def backend_for(self, states: Tensor, volume: FeatureVolume) -> str:
+        """``"torch"`` or ``"numba"``: what ``config.backend`` selects for this call.
+
+        A gradient is required when grad mode is on and the states, the volume or
+        any parameter requires one. ``"numba"`` then (or off the CPU) raises
+        :class:`~pfnets.errors.ConfigError`.
+        """
+        needs_grad = torch.is_grad_enabled() and (
+            states.requires_grad
+            or volume.volume.requires_grad
+            or any(p.requires_grad for p in self.parameters())
+        )
+        on_cpu = states.device.type == "cpu"
+        backend = self.config.backend
+        if backend == "auto":
+            return "numba" if on_cpu and not needs_grad else "torch"
+        if backend == "numba":
+            if needs_grad:
+                raise ConfigError(
+                    "backend: 'numba' computes no gradient, but this call requires one (grad "
+                    "mode on and states, volume or parameters requiring grad); use 'torch' or "
+                    "'auto', or call under torch.no_grad()"
+                )
+            if not on_cpu:
+                raise ConfigError(
+                    f"backend: 'numba' runs on the CPU, got states on {states.device}; use "
+                    "'torch' or 'auto'"
+                )
+        return backend
+
+    def forward(
+        self, states: Tensor, observation: Tensor | Mapping[str, Tensor], volume: FeatureVolume
+    ) -> Tensor:
+        """Log-likelihoods (B, K) of ``observation`` for particles ``states`` (B, K, 3),
+        their map features read from ``volume`` (:meth:`feature_volume`)."""
+        batch = len(volume.index) if volume.index is not None else volume.volume.shape[0]
+        channels = self.config.map_channels  # the volume was made by this model's branch
+        obs = self.checked_features(states, observation, batch, channels)
+        if self.backend_for(states, volume) == "numba":
+            return self.fused_joint(volume, states, obs)
+        return self.joint_features(sample_windows(volume, states), obs)
+
+
+class BoundFastObservation(nn.Module):
+    """A :class:`FastPFNetObservation` with a prepared map batch: ``(states, observation)
+    -> (B, K)``, the :class:`~pfnets.filtering.ObservationModel` to give a ParticleFilter.
+
+    The feature volume is computed at the first call and reused until a backward
+    pass goes through it (its graph is then freed) or the map branch's parameters
+    change (an optimizer step updates them in place): each truncated-BPTT segment
+    of training differentiates through a volume of the current weights. Without
+    gradients (evaluation) one volume serves every step.
+    """
+
+    def __init__(
+        self, model: FastPFNetObservation, prepared: PreparedMap, map_size: Tensor
+    ) -> None:
+        super().__init__()
+        self.model = model
+        self.prepared = prepared
+        self.map_size = map_size
+        self._volume: FeatureVolume | None = None
+        self._key: tuple[Any, ...] | None = None
+
+    def volume(self) -> FeatureVolume:
+        """The feature volume of the current weights (cached, see the class)."""
+        params = list(self.model.map_branch.parameters())
+        key = (torch.is_grad_enabled(), *((id(p), p._version) for p in params))
+        if self._volume is None or key != self._key:
+            volume = self.compute_volume()
+            if volume.volume.requires_grad:
+                # A backward pass through it frees its graph: the next call computes a
+                # new one (each truncated-BPTT segment gets its own).
+                volume.volume.register_hook(self._forget)
+            self._volume, self._key = volume, key
+        return self._volume
+
+    def _forget(self, grad: Tensor) -> None:
+        self._volume = None
+
+    def compute_volume(self) -> FeatureVolume:
+        """A new volume (not cached), computed once per distinct map of the batch (runs
+        of one house share it: :attr:`FeatureVolume.index`)."""
+        prep, size = self.prepared, self.map_size
+        first: list[int] = []
+        index: list[int] = []
+        for b in range(prep.batch_size):
+            for u, f in enumerate(first):
+                if (
+                    torch.equal(size[b], size[f])
+                    and torch.equal(prep.origin[b], prep.origin[f])
+                    and torch.equal(prep.resolution[b], prep.resolution[f])
+                    and torch.equal(prep.maps[b], prep.maps[f])
+                ):
+                    index.append(u)
+                    break
+            else:
+                index.append(len(first))
+                first.append(b)
+        if len(first) == prep.batch_size:
+            return self.model.feature_volume(prep, size)
+        pick = torch.tensor(first, device=size.device)
+        sub = PreparedMap(prep.maps[pick], prep.resolution[pick], prep.origin[pick], prep.cell)
+        vol = self.model.feature_volume(sub, size[pick])
+        return FeatureVolume(
+            vol.volume, vol.centre, vol.cell, vol.bins, torch.tensor(index, device=size.device)
+        )
+
+    def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""
+        return self.model(states, observation, self.volume())
