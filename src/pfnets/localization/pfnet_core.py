@@ -451,7 +451,11 @@ def pointwise_head(
     """
     total = windows.shape[0]
     particles = total // observation_half.shape[1]
-    obs_half = observation_half.repeat_interleave(particles, 1)  # (196, B*K, 16)
+    # Each element's row repeated for its K particles, (196, B*K, 16): expand + reshape,
+    # the copy repeat_interleave makes (whose ONNX translation fails on a dynamic K).
+    positions, batch, channels = observation_half.shape
+    obs_half = observation_half[:, :, None].expand(positions, batch, particles, channels)
+    obs_half = obs_half.reshape(positions, batch * particles, channels)
     cols = windows.flatten(2).permute(2, 0, 1)  # (196, B*K, 8)
     out = torch.baddbmm(obs_half, cols, map_weight).relu_()
     out = out.view(features, features, total, out.shape[2]).permute(2, 3, 0, 1)
