@@ -262,13 +262,14 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from pfnets.export import export_main
 
-    summary = export_main(args.model, args.out, check=args.check)
+    summary = export_main(args.model, args.out, format=args.format, check=args.check)
     if args.json:
         print(json.dumps(summary))
         return 0
+    fmt = {"torchscript": "TorchScript", "onnx": "ONNX (per-step graph)"}[summary["format"]]
     print(
         f"wrote {summary['path']}: the {summary['variant']} {summary['sensor']} PF-net's "
-        f"observation model, TorchScript (metadata: {summary['metadata']})"
+        f"observation model, {fmt} (metadata: {summary['metadata']})"
     )
     for particles, diff in summary.get("max_abs_diff", {}).items():
         print(f"check at K = {particles}: max |log-likelihood - eager| = {diff:.2g}")
@@ -475,9 +476,12 @@ def _add_real(sub: Any) -> None:
                      help="classical model settings, e.g. z_rand=0.1")  # fmt: skip
     loc.set_defaults(func=_cmd_localize)
 
-    ex = sub.add_parser("export", help="export a model's observation model to TorchScript")
+    ex = sub.add_parser("export", help="export a model's observation model to TorchScript or ONNX")
     ex.add_argument("--model", required=True, help="a model file or a shipped name")
-    ex.add_argument("--out", required=True, help="the TorchScript file to write (FILE.pt)")
+    ex.add_argument("--out", required=True, help="the file to write (FILE.pt or FILE.onnx)")
+    ex.add_argument("--format", choices=["torchscript", "onnx"], default=None,
+                    help="default: from the --out suffix (.pt, .onnx); a contradicting "
+                    "suffix is refused")  # fmt: skip
     ex.add_argument("--check", action="store_true", help="compare the file with the eager model")
     ex.add_argument("--json", action="store_true", help="one line of JSON")
     ex.set_defaults(func=_cmd_export)

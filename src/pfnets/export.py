@@ -161,7 +161,7 @@ def export_format(path: str | Path, format: str | None = None) -> str:
     if format is None and named is None:
         raise ConfigError(f"out: {path} has no .pt or .onnx suffix; pass --format")
     if format is not None and named is not None and named != format:
-        raise ConfigError(f"out: {path} names a {named} file, but --format is {format}")
+        raise ConfigError(f"out: {path} is named as {named} ({suffix}), but --format is {format}")
     return format or str(named)
 
 
