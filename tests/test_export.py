@@ -1,9 +1,9 @@
-"""The TorchScript export of PF-net's observation model (``pfnets.export``).
+"""The TorchScript and ONNX exports of PF-net's observation model (``pfnets.export``).
 
 The shipped faithful (``rgb``) and fast (``fast-depth``) models are exported once
-per module, loaded back with plain ``torch.jit.load`` and compared with the eager
-model's own interface (``observation_model(maps)``) on maps, particle counts and
-batch sizes other than the ones the branches were traced with.
+per module, loaded back with plain ``torch.jit.load`` (or onnxruntime) and compared
+with the eager model's own interface (``observation_model(maps)``) on maps, particle
+counts and batch sizes other than the ones the branches were traced with.
 """
 
 from __future__ import annotations
@@ -13,16 +13,19 @@ import json
 import pytest
 import torch
 
-from pfnets.errors import PfnetsError
+from pfnets.cli import main as cli_main
+from pfnets.errors import ConfigError, PfnetsError
 from pfnets.evaluate import resolve_model
 from pfnets.export import (
     METADATA_FILE,
     check_export,
     example_inputs,
     example_maps,
+    export_format,
     export_main,
     export_observation_model,
     load_metadata,
+    map_features,
 )
 from pfnets.localization.model import MapBatch, load_model
 from pfnets.localization.pfnet import build_pfnet
@@ -32,6 +35,8 @@ from pfnets.localization.pfnet import build_pfnet
 pytestmark = pytest.mark.filterwarnings(r"ignore:.*torch\.jit:DeprecationWarning")
 
 ATOL = 1e-4
+#: The ONNX graph runs other kernels (onnxruntime's); measured ~5e-6 (rgb), ~1e-6 (fast-depth).
+ONNX_ATOL = 1e-4
 MODELS = {"rgb": "faithful", "fast-depth": "fast"}
 
 
@@ -132,8 +137,12 @@ def test_bad_inputs_give_clear_errors(exported, maps):
 
 def test_unsupported_exports_are_refused(tmp_path, maps):
     model = build_pfnet(sensor="depth")
-    with pytest.raises(PfnetsError, match="only 'torchscript'"):
-        export_observation_model(model, maps, tmp_path / "m.onnx", format="onnx")
+    with pytest.raises(ConfigError, match=r"m\.onnx is named as onnx \(\.onnx\), but --format"):
+        export_observation_model(model, maps, tmp_path / "m.onnx", format="torchscript")
+    with pytest.raises(ConfigError, match=r"m\.pt is named as torchscript"):
+        export_observation_model(model, maps, tmp_path / "m.pt", format="onnx")
+    with pytest.raises(ConfigError, match="no .pt or .onnx suffix; pass --format"):
+        export_observation_model(model, maps, tmp_path / "m.bin")
     with pytest.raises(PfnetsError, match="sensor 'lidar' cannot be exported"):
         export_observation_model(build_pfnet(sensor="lidar"), maps, tmp_path / "l.pt")
     two = build_pfnet(sensor="depth", map_mode="walls+doors")
@@ -146,5 +155,66 @@ def test_export_main_writes_and_checks(tmp_path):
     out = tmp_path / "rgb.pt"
     summary = export_main("rgb", str(out), check=True, particles=20)
     assert summary["path"] == str(out) and summary["variant"] == "faithful"
+    assert summary["format"] == "torchscript"
     assert set(summary["max_abs_diff"]) == {20, 7}
     assert max(summary["max_abs_diff"].values()) < ATOL
+
+
+def test_format_follows_the_suffix_unless_given():
+    assert (
+        export_format("a/rgb.pt") == "torchscript" and export_format("rgb.ts.pt") == "torchscript"
+    )
+    assert export_format("rgb.ONNX") == "onnx"
+    assert export_format("rgb.bin", "onnx") == "onnx"  # no suffix of either: as told
+    with pytest.raises(ConfigError, match="expected one of"):
+        export_format("rgb.pt", "tflite")
+
+
+def test_cli_refuses_a_contradicting_suffix(tmp_path, capsys):
+    out = tmp_path / "rgb.onnx"
+    code = cli_main(["export", "--model", "rgb", "--out", str(out), "--format", "torchscript"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "is named as onnx" in err
+    assert list(tmp_path.iterdir()) == []  # never a file of one format under the other's name
+
+
+# ------------------------------------------------------------------------------- ONNX
+@pytest.fixture(scope="module", params=list(MODELS))
+def onnx_exported(request, maps, tmp_path_factory):
+    """(name, eager model, path of its ONNX export)."""
+    pytest.importorskip("onnxruntime")
+    name = request.param
+    model, _ = load_model(resolve_model(name))
+    path = tmp_path_factory.mktemp("onnx") / f"{name}.onnx"
+    assert export_observation_model(model, maps, path, source=name) == path
+    return name, model, path
+
+
+def test_onnx_matches_eager_for_other_particle_counts_batches_and_maps(onnx_exported, maps):
+    import onnxruntime
+
+    name, model, path = onnx_exported
+    gen = torch.Generator().manual_seed(5)
+    one = example_maps(batch=1, height=70, width=140, resolution=0.025)
+    for batch, particles in ((maps, 50), (maps, 7), (one, 5)):
+        states, observation = example_inputs(model, batch, particles, gen)
+        assert check_export(model, path, batch, states, observation, ONNX_ATOL) < ONNX_ATOL
+    # The graph alone, as a robot runs it: onnxruntime on the features of map_features.
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == ["features", "frame", "states", "observation"]
+    features, frame = map_features(model, one)
+    feed = {"features": features.numpy(), "frame": frame.numpy()}
+    feed |= {"states": states.numpy(), "observation": observation.numpy()}
+    got = torch.from_numpy(session.run(None, feed)[0])
+    ref = model.observation_model(one)(states, observation).detach()
+    assert got.shape == (1, 5) and (got - ref).abs().max().item() < ONNX_ATOL
+    assert (got.max() - got.min()).item() > 1e-2  # not a constant
+
+
+def test_onnx_metadata(onnx_exported):
+    name, model, path = onnx_exported
+    meta = load_metadata(path)
+    assert meta == json.loads(path.with_name(path.name + ".json").read_text())
+    assert meta["file_format"] == "onnx" and meta["model"]["variant"] == MODELS[name]
+    assert meta["graph"].startswith("(features, frame, states, observation)")
+    assert sorted(p.name for p in path.parent.iterdir()) == [path.name, path.name + ".json"]

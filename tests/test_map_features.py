@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from pfnets.bench.pfnet import random_map, random_observation
+from pfnets.errors import ConfigError
 from pfnets.localization.local_maps import LOCAL_MAP_CELL, prepare_map
 from pfnets.localization.map_features import (
     GlobalMapBranch,
@@ -20,7 +21,8 @@ from pfnets.localization.map_features import (
     reference_windows,
     sample_windows,
 )
-from pfnets.localization.pfnet import PFNet, PFNetConfig
+from pfnets.localization.pfnet import PFNet, PFNetConfig, PFNetObservation
+from pfnets.localization.pfnet_fast import FastPFNetObservation
 
 BINS = 16
 
@@ -169,3 +171,91 @@ def test_global_variant_rejects_bad_settings() -> None:
         PFNetConfig(map_features="global", orientation_bins=0)
     with pytest.raises(ValueError, match="observation_width"):
         PFNetConfig(observation_width=0)
+
+
+# ------------------------------------------------------------------ backends (config)
+def _backend_setup(backend: str):
+    torch.manual_seed(7)
+    net = PFNet(PFNetConfig(map_features="global", orientation_bins=8, backend=backend)).eval()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    maps = random_map(2, 300, seed=8)
+    g = torch.Generator().manual_seed(9)
+    states = torch.cat(
+        [6 * torch.rand(2, 40, 2, generator=g), torch.rand(2, 40, 1, generator=g) * 12 - 6], -1
+    )
+    return net, net.observation_model(maps), states, random_observation("rgb", 2, seed=8)
+
+
+def _spy_kernel(monkeypatch) -> list[int]:
+    """Count the calls of the numba kernel (and still run it)."""
+    from pfnets.localization import fast_kernels
+
+    calls: list[int] = []
+    kernel = fast_kernels.fast_log_likelihood
+
+    def counted(*args):
+        calls.append(1)
+        return kernel(*args)
+
+    monkeypatch.setattr(fast_kernels, "fast_log_likelihood", counted)
+    return calls
+
+
+@pytest.mark.parametrize("grad", [False, True])
+def test_backend_selects_what_it_says(monkeypatch, grad: bool) -> None:
+    """torch: never the kernel; numba: always (refused with a gradient); auto: the kernel
+    exactly when on the CPU and no gradient is required. The grad mode alone never
+    overrides an explicit setting."""
+    calls = _spy_kernel(monkeypatch)
+    results = {}
+    for backend in ("torch", "numba", "auto"):
+        net, bound, states, obs = _backend_setup(backend)
+        volume = bound.volume()
+        before = len(calls)
+        with torch.set_grad_enabled(grad):
+            if backend == "numba" and grad:
+                with pytest.raises(ConfigError, match="'numba' computes no gradient"):
+                    bound(states, obs)
+                continue
+            results[backend] = bound(states, obs).detach()
+            chosen = net.observation.backend_for(states, volume)
+        used = "numba" if len(calls) > before else "torch"
+        expected = {"torch": "torch", "numba": "numba", "auto": "torch" if grad else "numba"}
+        assert used == chosen == expected[backend], (backend, grad)
+    # The backends agree to float rounding.
+    for backend, got in results.items():
+        assert (got - results["torch"]).abs().max() < 1e-5, backend
+
+
+def test_auto_takes_the_kernel_with_grad_mode_on_but_nothing_to_differentiate(monkeypatch):
+    calls = _spy_kernel(monkeypatch)
+    net, bound, states, obs = _backend_setup("auto")
+    net.requires_grad_(False)
+    with torch.enable_grad():
+        bound(states, obs)
+        assert len(calls) == 1
+        bound(states.clone().requires_grad_(), obs)  # a gradient w.r.t. the poses: torch
+    assert len(calls) == 1
+
+
+def test_backend_settings_are_checked() -> None:
+    with pytest.raises(ConfigError, match="backend must be one of"):
+        PFNetConfig(map_features="global", backend="cuda")
+    with pytest.raises(ConfigError, match="needs map_features='global'"):
+        PFNetConfig(backend="numba")  # the faithful variant has no kernel
+    assert PFNetConfig().backend == "auto"
+
+
+def test_each_variant_is_its_own_class() -> None:
+    fast = PFNet(PFNetConfig(map_features="global")).observation
+    faithful = PFNet(PFNetConfig()).observation
+    assert isinstance(fast, FastPFNetObservation) and not isinstance(fast, PFNetObservation)
+    assert isinstance(faithful, PFNetObservation) and not isinstance(faithful, FastPFNetObservation)
+    assert hasattr(fast, "joint1") and not hasattr(fast, "joint3")
+    assert hasattr(faithful, "joint3") and not hasattr(faithful, "joint1")
+    with pytest.raises(ConfigError, match="faithful variant"):
+        PFNetObservation(PFNetConfig(map_features="global"))
+    with pytest.raises(ConfigError, match="fast variant"):
+        FastPFNetObservation(PFNetConfig())
