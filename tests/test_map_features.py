@@ -259,3 +259,15 @@ def test_each_variant_is_its_own_class() -> None:
         PFNetObservation(PFNetConfig(map_features="global"))
     with pytest.raises(ConfigError, match="fast variant"):
         FastPFNetObservation(PFNetConfig())
+
+
+def test_parameter_order_is_the_model_files_and_checkpoints_order() -> None:
+    """Optimizer checkpoints index parameters by position: both classes register the map
+    branch, the observation branch, the joint layers and the dense layer in that order."""
+    for config, joints in (
+        (PFNetConfig(), ["joint3", "joint5"]),
+        (PFNetConfig(map_features="global"), ["joint1"]),
+    ):
+        names = [n.split(".")[1] for n, _ in PFNet(config).named_parameters()]
+        order = list(dict.fromkeys(n for n in names if n))
+        assert order == ["map_branch", "observation_branch", *joints, "dense"]

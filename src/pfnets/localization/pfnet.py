@@ -401,13 +401,16 @@ class ObservationModel(nn.Module):
     """What both PF-net observation models share: config, observation branch, dense output.
 
     Subclasses (:class:`PFNetObservation`, the faithful variant, and
-    :class:`~pfnets.localization.pfnet_fast.FastPFNetObservation`) add their map
-    branch, joint layers and ``bind``. ``pooled`` is the dense layer's input size.
+    :class:`~pfnets.localization.pfnet_fast.FastPFNetObservation`) give their map
+    branch and joint layers (``joints``: attribute name -> layer) and add ``bind``;
+    ``pooled`` is the dense layer's input size.
     """
 
-    joint_layers: list[LocallyConnected2d]
+    joint_layers: list[nn.Module]
 
-    def __init__(self, config: PFNetConfig, map_branch: nn.Module, pooled: int) -> None:
+    def __init__(
+        self, config: PFNetConfig, map_branch: nn.Module, joints: dict[str, nn.Module], pooled: int
+    ) -> None:
         super().__init__()
         self.config = config
         self.map_branch = map_branch
@@ -415,6 +418,11 @@ class ObservationModel(nn.Module):
         self.observation_branch = ObservationBranch(
             config.observation_channels, merge=False, width=config.observation_width
         )
+        # Registered in this order (map branch, observation branch, joint layers, dense):
+        # parameters() keeps the order of the model files and of optimizer checkpoints.
+        for name, layer in joints.items():
+            self.add_module(name, layer)
+        self.joint_layers = list(joints.values())
         self.dense = nn.Linear(pooled, 1)
         init_kernel(self.dense.weight, pooled)
         nn.init.zeros_(self.dense.bias)
@@ -496,16 +504,19 @@ class PFNetObservation(ObservationModel):
                 f"map_features: PFNetObservation is the faithful variant ('local'), got "
                 f"{config.map_features!r} (the fast one is pfnet_fast.FastPFNetObservation)"
             )
+        # The two joint layers on the concatenated 8 map + 16 observation channels.
+        inputs, half = MAP_FEATURES + OBS_FEATURES, JOINT_CHANNELS // 2
+        self.joint3: LocallyConnected2d
+        self.joint5: LocallyConnected2d
         super().__init__(
             config,
             _MapBranch(config.map_channels, config.merge_convs),
+            {
+                "joint3": LocallyConnected2d(inputs, half, (FEATURES, FEATURES), 3),
+                "joint5": LocallyConnected2d(inputs, half, (FEATURES + 2, FEATURES + 2), 5),
+            },
             POOLED_SIDE * POOLED_SIDE * JOINT_CHANNELS,
         )
-        # The two joint layers on the concatenated 8 map + 16 observation channels.
-        inputs, half = MAP_FEATURES + OBS_FEATURES, JOINT_CHANNELS // 2
-        self.joint3 = LocallyConnected2d(inputs, half, (FEATURES, FEATURES), 3)
-        self.joint5 = LocallyConnected2d(inputs, half, (FEATURES + 2, FEATURES + 2), 5)
-        self.joint_layers = [self.joint3, self.joint5]
 
     def bind(self, maps: MapBatch) -> BoundObservation:
         """This model with a map batch attached: ``bound(states, observation) -> (B, K)``.

@@ -76,12 +76,14 @@ class FastPFNetObservation(ObservationModel):
                 f"map_features: FastPFNetObservation is the fast variant ('global'), got "
                 f"{config.map_features!r} (the faithful one is pfnet.PFNetObservation)"
             )
-        pooled = FAST_POOLED_SIDE * FAST_POOLED_SIDE * JOINT_CHANNELS
-        super().__init__(config, GlobalMapBranch(config.map_channels, config.merge_convs), pooled)
-        self.joint1 = LocallyConnected2d(
+        # The pointwise joint layer: 24 -> 16 at each of the 14 x 14 positions.
+        joint = LocallyConnected2d(
             MAP_FEATURES + OBS_FEATURES, JOINT_CHANNELS, (FEATURES, FEATURES), 1
         )
-        self.joint_layers = [self.joint1]
+        self.joint1: LocallyConnected2d
+        pooled = FAST_POOLED_SIDE * FAST_POOLED_SIDE * JOINT_CHANNELS
+        branch = GlobalMapBranch(config.map_channels, config.merge_convs)
+        super().__init__(config, branch, {"joint1": joint}, pooled)
 
     def bind(self, maps: MapBatch) -> BoundFastObservation:
         """This model with a map batch attached: ``bound(states, observation) -> (B, K)``.
