@@ -406,10 +406,14 @@ class ObservationModel(nn.Module):
     ``pooled`` is the dense layer's input size.
     """
 
-    joint_layers: list[nn.Module]
+    joint_layers: list[LocallyConnected2d]
 
     def __init__(
-        self, config: PFNetConfig, map_branch: nn.Module, joints: dict[str, nn.Module], pooled: int
+        self,
+        config: PFNetConfig,
+        map_branch: nn.Module,
+        joints: dict[str, LocallyConnected2d],
+        pooled: int,
     ) -> None:
         super().__init__()
         self.config = config
