@@ -44,7 +44,7 @@ from pfnets.localization.model import (
 )
 from pfnets.localization.odometry import OdometryNF
 from pfnets.metrics import localization_metrics
-from pfnets.runtime import resolve_device, seeded_generator
+from pfnets.runtime import FILTER_STREAM, resolve_device, seeded_generator
 
 __all__ = [
     "EvalConfig",
@@ -271,12 +271,16 @@ def evaluate(
         states = _initial_beliefs(ds, config, batch, indices)
         tick = time.perf_counter()
         estimates, beliefs = filter_trajectories(
-            net, batch, states, config, seeded_generator(device, config.seed, first, 99),
+            net, batch, states, config, seeded_generator(device, config.seed, first, FILTER_STREAM),
             return_beliefs=first == 0,
         )  # fmt: skip
         filter_seconds += time.perf_counter() - tick
         odo, _ = filter_trajectories(
-            odometry_nf, batch, states, config, seeded_generator(device, config.seed, first, 99)
+            odometry_nf,
+            batch,
+            states,
+            config,
+            seeded_generator(device, config.seed, first, FILTER_STREAM),
         )
         if first == 0:
             example.update(

@@ -353,7 +353,11 @@ def check_export(
 
 
 def example_maps(
-    batch: int = 2, height: int = 100, width: int = 120, resolution: float = 0.02, channels: int = 1
+    batch: int = 2,
+    height: int = 100,
+    width: int = 120,
+    resolution: float = MapConfig.resolution,
+    channels: int = 1,
 ) -> MapBatch:
     """Simple maps for checks: a closed room with a partition wall, (B, channels, H, W)
     (every channel the walls). Element b is the room shrunk by 10 b pixels on each

@@ -41,6 +41,7 @@ from pfnets.localization.classical import CLASSICAL_KINDS
 from pfnets.localization.model import LocalizationModel
 from pfnets.mapping import scan_indices
 from pfnets.online import Localizer
+from pfnets.world.maps import MapConfig
 
 __all__ = [
     "LocalizeConfig",
@@ -55,8 +56,6 @@ __all__ = [
 
 
 #: A LIDAR PF-net's scan layout and map resolution (the simulator's: 54 beams, 2 cm).
-SIM_LIDAR_BEAMS = 54
-SIM_MAP_RESOLUTION = 0.02
 #: A learned model's motion noise per scan (sigma_t m, sigma_r rad): per scan, not per
 #: simulated step, as the logs' scans are ~0.75 m apart.
 LEARNED_NOISE = (0.1, math.radians(5.0))
@@ -198,13 +197,13 @@ def scan_ranges(log: CarmenLog, config: LocalizeConfig) -> np.ndarray:
 def model_scans(ranges: np.ndarray, log: CarmenLog, model: LocalizationModel) -> np.ndarray:
     """(N, n) the log's scans (:func:`scan_ranges`) as a LIDAR PF-net trained in simulation
     reads them: resampled to its beam layout (the nearest real beam to each of its
-    ``SIM_LIDAR_BEAMS`` beams over its ``lidar_fov_deg``, beam 0 leftmost) and capped at
+    ``lidar_beams`` beams over its ``lidar_fov_deg``, beam 0 leftmost) and capped at
     its ``lidar_max``. (Classical filters read :func:`scan_ranges` as they are.)"""
     from pfnets.geometry import scan_angles
 
     fov, _ = scan_layout(log)
     real = scan_angles(ranges.shape[1], fov)  # descending, as the reversed scans
-    want = scan_angles(SIM_LIDAR_BEAMS, model.config.lidar_fov_deg)
+    want = scan_angles(model.config.lidar_beams, model.config.lidar_fov_deg)
     nearest = np.abs(real[None, :] - want[:, None]).argmin(1)
     return np.ascontiguousarray(np.minimum(ranges[:, nearest], model.config.lidar_max))
 
@@ -281,7 +280,7 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
     return LogModel(
         model,
         model_scans(ranges, log, model),
-        grid.resampled(SIM_MAP_RESOLUTION),
+        grid.resampled(MapConfig.resolution),
         transition_noise=LEARNED_NOISE,
     )
 

@@ -12,7 +12,23 @@ import torch
 
 from pfnets.errors import ConfigError
 
-__all__ = ["DEVICES", "resolve_device", "seeded_generator"]
+__all__ = [
+    "DEVICES",
+    "EPOCH_ORDER_STREAM",
+    "FILTER_STREAM",
+    "VALIDATION_EPOCH",
+    "resolve_device",
+    "seeded_generator",
+]
+
+#: Stream keys: the last element of a seed key, naming what a stream draws, so that two
+#: uses of one seed never share draws. Training's epoch order of trajectories:
+EPOCH_ORDER_STREAM = 17
+#: Evaluation's filter (transition noise, resampling) of the batch starting at item i:
+#: ``seeded_generator(device, seed, i, FILTER_STREAM)``.
+FILTER_STREAM = 99
+#: The "epoch" of validation batches' keys, apart from every real epoch.
+VALIDATION_EPOCH = 10**6
 
 #: Accepted device names.
 DEVICES: tuple[str, ...] = ("auto", "cpu", "cuda")

@@ -1,7 +1,7 @@
 """Timings of the classical observation models: particle-beam evaluations per second.
 
-One observation update of K particles against one 54-beam scan on a generated
-house's walls-only map (B = 1), the beam model with its ray casting included,
+One observation update of K particles against one scan of the simulated LIDAR
+(54 beams) on a generated house's walls-only map (B = 1), the beam model with its ray casting included,
 the likelihood field with its distance lookups; the map's distance transforms
 (computed once per map, when the model is bound) are timed apart as
 ``bind_ms``. Particles are uniform over the house's free floor, headings
@@ -17,8 +17,12 @@ import numpy as np
 import torch
 
 from pfnets.bench.common import time_call
+from pfnets.world.sensor_config import SensorConfig
 
 __all__ = ["bench_classical"]
+
+#: The simulated LIDAR's beam count (the scans the benchmark scores).
+BEAMS = SensorConfig.lidar_beams
 
 
 def _house_maps(seed: int) -> tuple[Any, Any]:
@@ -35,7 +39,7 @@ def _house_maps(seed: int) -> tuple[Any, Any]:
         torch.tensor([m.resolution]),
         torch.tensor([m.origin], dtype=torch.float32),
     )
-    return maps, FreeSpace.from_plan(plan, robot_radius=0.2)
+    return maps, FreeSpace.from_plan(plan)
 
 
 def bench_classical(
@@ -47,7 +51,7 @@ def bench_classical(
 
     maps, free = _house_maps(seed)
     rng = np.random.default_rng(seed)
-    out: dict[str, Any] = {"map_pixels": list(maps.map.shape[-2:]), "beams": 54}
+    out: dict[str, Any] = {"map_pixels": list(maps.map.shape[-2:]), "beams": BEAMS}
     for name, cls in (("beam", BeamModelPF), ("likelihood_field", LikelihoodFieldPF)):
         model = cls()
         bind = time_call(lambda m=model: m.observation_model(maps), 3, 1)
@@ -59,9 +63,9 @@ def bench_classical(
                 np.concatenate([xy, rng.uniform(-math.pi, math.pi, (k, 1))], 1)[None],
                 dtype=torch.float32,
             )
-            scan = torch.from_numpy(rng.uniform(0.5, 10.0, (1, 54)).astype(np.float32))
+            scan = torch.from_numpy(rng.uniform(0.5, 10.0, (1, BEAMS)).astype(np.float32))
             timing = time_call(lambda f=observe, s=states, z=scan: f(s, {"lidar_w": z}), repeats, 2)
-            rates[k] = round(k * 54 / timing["median_s"])
+            rates[k] = round(k * BEAMS / timing["median_s"])
         out[name] = {"evals_per_s": rates, "bind_ms": round(1000 * bind["median_s"], 1)}
         out[f"{name}_evals_per_s"] = rates[max(ks)]
     out["torch_threads"] = torch.get_num_threads()

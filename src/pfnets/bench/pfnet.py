@@ -28,6 +28,8 @@ import torch
 from pfnets.bench.common import cpuinfo_field, time_call
 from pfnets.localization.model import FilterSettings, MapBatch
 from pfnets.localization.pfnet import PFNet, PFNetConfig
+from pfnets.world.maps import MapConfig
+from pfnets.world.sensor_config import SensorConfig
 
 __all__ = [
     "bench_observation",
@@ -49,7 +51,10 @@ def random_map(batch: int, side: int, channels: int = 1, seed: int = 0) -> MapBa
         m[:, 0, offset::150, :] = 1
         m[:, 0, :, offset::150] = 1
     return MapBatch(
-        m, torch.tensor([[side, side]] * batch), torch.full((batch,), 0.02), torch.zeros(batch, 2)
+        m,
+        torch.tensor([[side, side]] * batch),
+        torch.full((batch,), MapConfig.resolution),
+        torch.zeros(batch, 2),
     )
 
 
@@ -65,7 +70,7 @@ def random_observation(
     if sensor in ("depth", "rgbd"):
         out["depth"] = torch.rand(*lead, 1, 56, 56, generator=g) * 10.0
     if sensor in ("lidar", "lidar_w"):
-        out[sensor] = 0.5 + torch.rand(*lead, 54, generator=g) * 9.5
+        out[sensor] = 0.5 + torch.rand(*lead, SensorConfig.lidar_beams, generator=g) * 9.5
     return out
 
 
@@ -145,7 +150,7 @@ def _bench_observation(
             bound.volume()
         move = net.transition_model(FilterSettings())
         for k in ks:
-            states = _uniform_states(1, k, map_side * 0.02, seed)
+            states = _uniform_states(1, k, map_side * MapConfig.resolution, seed)
 
             def step(states: torch.Tensor = states) -> torch.Tensor:
                 return bound(move(states, control), observation)
@@ -221,7 +226,7 @@ def _bench_train_iteration(
         net.parameters(), lr=train_config.lr, alpha=train_config.rmsprop_decay, eps=1e-10
     )
     update = optimizer_step(net, optimizer, train_config.l2)
-    extent = map_side * 0.02
+    extent = map_side * MapConfig.resolution
     odometry = torch.zeros(batch, steps, 3)
     odometry[..., 0] = 0.3
     data = {

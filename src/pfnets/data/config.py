@@ -14,7 +14,7 @@ from pfnets.world.details import DetailConfig
 from pfnets.world.fitout import FitOutConfig
 from pfnets.world.floorplan import FloorPlanConfig
 from pfnets.world.furniture import FurnitureConfig
-from pfnets.world.maps import MapConfig
+from pfnets.world.maps import ROBOT_RADIUS, MapConfig
 from pfnets.world.motion import MotionConfig
 from pfnets.world.sensors import SENSOR_NAMES, SensorConfig
 
@@ -58,7 +58,7 @@ class DatasetConfig:
     valid: SplitConfig = SplitConfig(1, 4, 24)
     test: SplitConfig = SplitConfig(2, 4, 100)
     sensors: tuple[str, ...] = SENSOR_NAMES
-    robot_radius: float = 0.2
+    robot_radius: float = ROBOT_RADIUS
     #: Resolution of the collision grid used to keep trajectories free, metres.
     collision_resolution: float = 0.02
     map: MapConfig = field(default_factory=MapConfig)

@@ -22,7 +22,13 @@ from pfnets.data.cache import ProcessCache
 from pfnets.data.config import SPLITS
 from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
 from pfnets.errors import check_count
-from pfnets.world.maps import MAP_CHANNELS, FreeSpace, map_channel_count, room_type_planes
+from pfnets.world.maps import (
+    MAP_CHANNELS,
+    ROBOT_RADIUS,
+    FreeSpace,
+    map_channel_count,
+    room_type_planes,
+)
 from pfnets.world.plan import FloorPlan
 from pfnets.world.sensors import SENSOR_NAMES
 
@@ -49,7 +55,7 @@ def split_files(root: str | Path, split: str) -> list[Path]:
 
 #: The robot's free space that the room tasks' initial beliefs sample: a robot of 20 cm
 #: radius, on a 5 cm grid.
-BELIEF_ROBOT_RADIUS = 0.2
+BELIEF_ROBOT_RADIUS = ROBOT_RADIUS
 BELIEF_RESOLUTION = 0.05
 
 

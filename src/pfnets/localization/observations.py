@@ -40,6 +40,7 @@ from torch import Tensor
 
 from pfnets.filtering.belief import check_shape
 from pfnets.localization.local_maps import LOCAL_MAP_CELL, LOCAL_MAP_SIZE
+from pfnets.world.sensor_config import SensorConfig
 
 __all__ = [
     "SENSORS",
@@ -133,9 +134,9 @@ def encode_observation(
     sensor: str,
     observation: Tensor | Mapping[str, Tensor],
     *,
-    depth_max: float = 10.0,
-    lidar_fov: float = math.radians(60.0),
-    lidar_max: float = 10.0,
+    depth_max: float = SensorConfig.depth_max,
+    lidar_fov: float = math.radians(SensorConfig.lidar_fov_deg),
+    lidar_max: float = SensorConfig.lidar_max,
 ) -> Tensor:
     """One step's sensor reading -> the observation image (B, C, 56, 56) float32 in [-1, 1].
 

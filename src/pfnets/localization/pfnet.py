@@ -98,6 +98,7 @@ from pfnets.localization.pfnet_core import (
     POOLED_SIDE,
 )
 from pfnets.world.maps import map_channel_count
+from pfnets.world.sensor_config import SensorConfig
 
 if TYPE_CHECKING:
     from pfnets.localization.pfnet_fast import BoundFastObservation, FastPFNetObservation
@@ -148,7 +149,9 @@ class PFNetConfig:
         sigma_r: transition noise std on theta, radians (paper: 0, or 5 degrees).
         learn_sigmas: make sigma_t, sigma_r trainable (softplus-parameterized; both > 0).
         depth_max: metres mapped to +1 by the depth scaling (the sensor's range).
-        lidar_fov_deg, lidar_max: the LIDAR's field of view (degrees) and max range (m).
+        lidar_beams, lidar_fov_deg, lidar_max: the LIDAR's beam count, field of view
+            (degrees) and max range (m), recorded so that a real scan can be resampled to
+            the layout the model was trained on (the simulated sensors' by default).
         merge_convs: in the map branch, run parallel convolutions of equal dilation as
             one convolution with zero-padded kernels (faster, equal up to rounding).
         channels_last: run both branches in channels-last memory (faster, equal up to
@@ -181,9 +184,10 @@ class PFNetConfig:
     sigma_t: float = 0.0
     sigma_r: float = 0.0
     learn_sigmas: bool = False
-    depth_max: float = 10.0
-    lidar_fov_deg: float = 60.0
-    lidar_max: float = 10.0
+    depth_max: float = SensorConfig.depth_max
+    lidar_beams: int = SensorConfig.lidar_beams
+    lidar_fov_deg: float = SensorConfig.lidar_fov_deg
+    lidar_max: float = SensorConfig.lidar_max
     merge_convs: bool = True
     channels_last: bool = True
     chunk_size: int | None = 64

@@ -28,7 +28,7 @@ import torch
 from pfnets.config import ConfigError
 from pfnets.data import Dataset, collate_trajectories, open_dataset
 from pfnets.localization.model import LocalizationModel, model_class
-from pfnets.runtime import seeded_generator
+from pfnets.runtime import EPOCH_ORDER_STREAM, VALIDATION_EPOCH, seeded_generator
 from pfnets.training import distributed
 from pfnets.training.checkpoints import RunFiles, RunState, restore, resumed_config
 from pfnets.training.config import TrainConfig
@@ -72,7 +72,9 @@ class _EpochSampler(torch.utils.data.Sampler[int]):
         world_size: int = 1,
     ) -> None:
         g = torch.Generator()
-        g.manual_seed(int(np.random.SeedSequence([seed, epoch, 17]).generate_state(1)[0]))
+        g.manual_seed(
+            int(np.random.SeedSequence([seed, epoch, EPOCH_ORDER_STREAM]).generate_state(1)[0])
+        )
         order = torch.randperm(n, generator=g).tolist()
         if group > 0 and houses is not None:
             by_house: dict[int, list[int]] = {}
@@ -431,8 +433,8 @@ def evaluate_loss(
     for (i, _), batch in zip(numbered, loader, strict=True):
         index = batch.pop("index")
         batch = _to(batch, device)
-        initial = _initial(batch, index, config, config.seed, 10**6)
-        gen = seeded_generator(device, config.seed, 10**6, i)
+        initial = _initial(batch, index, config, config.seed, VALIDATION_EPOCH)
+        gen = seeded_generator(device, config.seed, VALIDATION_EPOCH, i)
         stats = run_batch(model, batch, config, gen, initial=initial)
         b = batch["poses"].shape[0]
         loss += stats["loss"] * b

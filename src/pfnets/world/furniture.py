@@ -29,7 +29,7 @@ import numpy as np
 from scipy import ndimage
 
 from pfnets.errors import ConfigError
-from pfnets.world.maps import ClearanceGrid, MapConfig
+from pfnets.world.maps import ROBOT_RADIUS, ClearanceGrid, MapConfig
 from pfnets.world.plan import Box3, FloorPlan, Furniture, Rect, Room
 
 __all__ = [
@@ -62,7 +62,7 @@ class FurnitureConfig:
     """Knobs of :func:`furnish`. Lengths in metres."""
 
     #: The robot whose free space must stay connected, and the grid it is checked on.
-    robot_radius: float = 0.2
+    robot_radius: float = ROBOT_RADIUS
     check_resolution: float = 0.05
     #: Keep-out zone in front of each door (both sides), and beyond its jambs.
     door_clearance: float = 0.6

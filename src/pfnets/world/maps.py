@@ -29,6 +29,7 @@ from pfnets.sampling import uniform_free_points, uniform_free_poses
 from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan, Rect
 
 __all__ = [
+    "ROBOT_RADIUS",
     "MapConfig",
     "HouseMap",
     "rasterize",
@@ -65,6 +66,11 @@ def room_type_planes(room_types: np.ndarray) -> np.ndarray:
     """
     bits = np.arange(MAP_CHANNELS["rooms"], dtype=np.uint8)
     return (np.asarray(room_types, np.uint8)[None] >> bits[:, None, None]) & 1
+
+
+#: The simulated robot's radius, metres: the free space its trajectories keep to, the
+#: furniture's connectivity check and the room tasks' initial beliefs all use it.
+ROBOT_RADIUS = 0.2
 
 
 @dataclass(frozen=True)
@@ -408,7 +414,7 @@ class FreeSpace:
     def from_plan(
         cls,
         plan: FloorPlan,
-        robot_radius: float = 0.2,
+        robot_radius: float = ROBOT_RADIUS,
         resolution: float = 0.05,
         include_furniture: bool = True,
         connected: bool = True,

@@ -42,6 +42,7 @@ from pfnets.geometry import scan_angles, wrap_angle
 from pfnets.localization.classical import kernels
 from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
 from pfnets.localization.pfnet import PFNetTransition
+from pfnets.world.sensor_config import SensorConfig
 
 __all__ = [
     "ClassicalConfig",
@@ -89,9 +90,9 @@ class ClassicalConfig:
     """
 
     sensor: str = "lidar_w"
-    beams: int = 54
-    fov_deg: float = 60.0
-    max_range: float = 10.0
+    beams: int = SensorConfig.lidar_beams
+    fov_deg: float = SensorConfig.lidar_fov_deg
+    max_range: float = SensorConfig.lidar_max
     beam_step: int = 1
     z_hit: float = 0.95
     z_short: float = 0.1
