@@ -1,8 +1,8 @@
 """Timings of the classical observation models: particle-beam evaluations per second.
 
 One observation update of K particles against one scan of the simulated LIDAR
-(54 beams) on a generated house's walls-only map (B = 1), the beam model with its ray casting included,
-the likelihood field with its distance lookups; the map's distance transforms
+(54 beams) on a generated house's walls-only map (B = 1), the beam model with its
+ray casting included, the likelihood field with its distance lookups; the map's distance transforms
 (computed once per map, when the model is bound) are timed apart as
 ``bind_ms``. Particles are uniform over the house's free floor, headings
 uniform; the scan is a real ray cast from a free pose. Reported, never asserted.
