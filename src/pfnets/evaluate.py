@@ -278,7 +278,7 @@ def evaluate(
         odo, _ = filter_trajectories(
             odometry_nf, batch, states, config, seeded_generator(device, config.seed, first, 99)
         )
-        if first == 0:
+        if beliefs is not None:  # the first batch's (return_beliefs)
             example.update(
                 {
                     "batch": {k: v[:1].cpu() for k, v in batch.items()},

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 import numpy as np
@@ -36,7 +37,7 @@ __all__ = [
 ROOM_COLORS = matplotlib.colormaps["Set2"](np.arange(len(ROOM_CATEGORIES)))
 
 
-def new_figure(**kwargs: object) -> Figure:
+def new_figure(**kwargs: Any) -> Figure:
     """A figure on its own Agg canvas (``kwargs`` go to :class:`~matplotlib.figure.Figure`),
     outside pyplot: nothing to close, and no backend is selected."""
     fig = Figure(**kwargs)
@@ -61,11 +62,12 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
     return path
 
 
-def _extent(item: dict) -> list[float]:
+def _extent(item: dict) -> tuple[float, float, float, float]:
+    """The map's (left, right, bottom, top) in metres, as ``imshow``'s ``extent``."""
     h, w = item["map"].shape[-2:]
     res = float(item["map_resolution"])
     x0, y0 = (float(v) for v in item["map_origin"])
-    return [x0, x0 + w * res, y0, y0 + h * res]
+    return x0, x0 + w * res, y0, y0 + h * res
 
 
 def _draw_plan(ax: Axes, plan: FloorPlan, furniture: bool = True) -> None:
@@ -136,9 +138,9 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
     ]
     ax.text(0, 0.9, "\n".join(t for t in text if t), va="top", fontsize=10)
 
-    for r, name in enumerate(sensors, start=1):
+    for row, name in enumerate(sensors, start=1):
         for c, t in enumerate(steps):
-            ax = axes[r, c]
+            ax = axes[row, c]
             if name == "rgb":
                 ax.imshow(item["rgb"][t].permute(1, 2, 0).numpy())
                 ax.set_title(f"rgb, step {t}")

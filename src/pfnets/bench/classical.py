@@ -11,6 +11,7 @@ uniform; the scan is a real ray cast from a free pose. Reported, never asserted.
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -50,7 +51,7 @@ def bench_classical(
     out: dict[str, Any] = {"map_pixels": list(maps.map.shape[-2:]), "beams": 54}
     for name, cls in (("beam", BeamModelPF), ("likelihood_field", LikelihoodFieldPF)):
         model = cls()
-        bind = time_call(lambda m=model: m.observation_model(maps), 3, 1)
+        bind = time_call(partial(model.observation_model, maps), 3, 1)
         observe = model.observation_model(maps)
         rates: dict[int, float] = {}
         for k in ks:
@@ -60,7 +61,7 @@ def bench_classical(
                 dtype=torch.float32,
             )
             scan = torch.from_numpy(rng.uniform(0.5, 10.0, (1, 54)).astype(np.float32))
-            timing = time_call(lambda f=observe, s=states, z=scan: f(s, {"lidar_w": z}), repeats, 2)
+            timing = time_call(partial(observe, states, {"lidar_w": scan}), repeats, 2)
             rates[k] = round(k * 54 / timing["median_s"])
         out[name] = {"evals_per_s": rates, "bind_ms": round(1000 * bind["median_s"], 1)}
         out[f"{name}_evals_per_s"] = rates[max(ks)]

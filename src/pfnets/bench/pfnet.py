@@ -21,6 +21,7 @@ import math
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
+from functools import partial
 from typing import Any
 
 import torch
@@ -28,6 +29,7 @@ import torch
 from pfnets.bench.common import cpuinfo_field, time_call
 from pfnets.localization.model import FilterSettings, MapBatch
 from pfnets.localization.pfnet import PFNet, PFNetConfig
+from pfnets.localization.pfnet_fast import BoundFastObservation
 
 __all__ = [
     "bench_observation",
@@ -139,7 +141,7 @@ def _bench_observation(
     volume_s = None
     with torch.inference_mode():
         bound = net.observation_model(maps)
-        if config.map_features == "global":
+        if isinstance(bound, BoundFastObservation):  # map_features "global"
             # Once per map (not per step): timed apart, then cached for the steps.
             volume_s = _time(lambda: bound.compute_volume(), 2, 1)[0]
             bound.volume()
@@ -152,7 +154,7 @@ def _bench_observation(
 
             med, low = _time(step, repeats, warmup)
             median[k], best[k] = 1e3 * med / k, 1e3 * low / k
-            transition[k] = 1e3 * _time(lambda s=states: move(s, control), 5, 1)[0]
+            transition[k] = 1e3 * _time(partial(move, states, control), 5, 1)[0]
     return {
         "sensor": sensor,
         "map_mode": config.map_mode,

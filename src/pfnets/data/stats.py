@@ -20,13 +20,26 @@ def dataset_stats(root: str | Path) -> dict:
     if not root.is_dir():
         raise DatasetError(f"{root}: no such dataset directory")
     out: dict = {"root": str(root), "splits": {}}
-    totals = {"houses": 0, "rooms": 0, "trajectories": 0, "steps": 0, "bytes": 0}
+    # Counts (int) and, once filled in, means and ratios (float).
+    totals: dict[str, int | float] = {
+        "houses": 0,
+        "rooms": 0,
+        "trajectories": 0,
+        "steps": 0,
+        "bytes": 0,
+    }
     building, room = [], []
     for split in SPLITS:
         files = sorted((root / split).glob("house-*.h5"))
         if not files:
             continue
-        s = {"houses": 0, "rooms": 0, "trajectories": 0, "steps": 0, "bytes": 0}
+        s: dict[str, int | float] = {
+            "houses": 0,
+            "rooms": 0,
+            "trajectories": 0,
+            "steps": 0,
+            "bytes": 0,
+        }
         b_areas, r_areas = [], []
         for path in files:
             with open_house_file(path) as f:

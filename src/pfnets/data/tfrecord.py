@@ -230,7 +230,7 @@ class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
     def _decode_map(self, r: int, ex: dict[str, FeatureValue]) -> dict[str, torch.Tensor]:
         walls = self._map_image(ex, r, "map_wall")
         shape = walls.shape
-        layers = []
+        layers: list[np.ndarray] = []
         for name in self.map_channels:
             feature = {"walls": "map_wall", "doors": "map_door", "rooms": "map_roomtype"}[name]
             img = walls if name == "walls" else self._map_image(ex, r, feature)
@@ -276,7 +276,7 @@ class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
                 f"{self.steps_per_trajectory} steps"
             )
         s = self.image_size
-        out = []
+        out: list[np.ndarray] = []
         for t in range(start, stop):
             where = f"{self._where(r, name)}: frame {t}"
             if name == "rgb":

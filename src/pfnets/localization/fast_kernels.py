@@ -252,24 +252,24 @@ def fast_log_likelihood(
             for j in range(_POOLED):
                 # 3x3 max over 16 channels held in 16 scalars (vectorizes), then the
                 # dense layer's share of this pooled cell.
-                at = ((2 * i) * _FEATURES + 2 * j) * 16
+                corner = ((2 * i) * _FEATURES + 2 * j) * 16
                 m0, m1, m2, m3, m4, m5, m6, m7, m8, m9, m10, m11, m12, m13, m14, m15 = (
-                    flat_joint[at + 0],
-                    flat_joint[at + 1],
-                    flat_joint[at + 2],
-                    flat_joint[at + 3],
-                    flat_joint[at + 4],
-                    flat_joint[at + 5],
-                    flat_joint[at + 6],
-                    flat_joint[at + 7],
-                    flat_joint[at + 8],
-                    flat_joint[at + 9],
-                    flat_joint[at + 10],
-                    flat_joint[at + 11],
-                    flat_joint[at + 12],
-                    flat_joint[at + 13],
-                    flat_joint[at + 14],
-                    flat_joint[at + 15],
+                    flat_joint[corner + 0],
+                    flat_joint[corner + 1],
+                    flat_joint[corner + 2],
+                    flat_joint[corner + 3],
+                    flat_joint[corner + 4],
+                    flat_joint[corner + 5],
+                    flat_joint[corner + 6],
+                    flat_joint[corner + 7],
+                    flat_joint[corner + 8],
+                    flat_joint[corner + 9],
+                    flat_joint[corner + 10],
+                    flat_joint[corner + 11],
+                    flat_joint[corner + 12],
+                    flat_joint[corner + 13],
+                    flat_joint[corner + 14],
+                    flat_joint[corner + 15],
                 )
                 for di in range(3):
                     for dj in range(3):

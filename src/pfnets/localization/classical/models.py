@@ -391,7 +391,8 @@ class _ClassicalPF(LocalizationModel):
         def motion(states: np.ndarray, odometry: np.ndarray) -> np.ndarray:
             eps = rng.standard_normal(states.shape, dtype=np.float32)
             out = np.empty_like(states)
-            kernels.amcl_motion(states, *odometry, *alphas, eps, out)
+            dx, dy, dtheta = odometry
+            kernels.amcl_motion(states, dx, dy, dtheta, *alphas, eps, out)
             return out
 
         return motion
