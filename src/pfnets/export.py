@@ -45,7 +45,7 @@ from pfnets.errors import ConfigError, ModelFileError, PfnetsError
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.model import LocalizationModel, MapBatch
 from pfnets.localization.observations import IMAGE_SIZE
-from pfnets.localization.pfnet import ObservationModel, PFNet
+from pfnets.localization.pfnet import ObservationModel, PFNet, PFNetObservation
 from pfnets.localization.pfnet_export import ExportModule, FastExport, export_module
 from pfnets.localization.pfnet_fast import FastPFNetObservation
 from pfnets.world.maps import MapConfig
@@ -78,11 +78,13 @@ def _jit_quietly() -> Iterator[None]:
 
 
 # ------------------------------------------------------------------------- public API
-def _observation_of(model: LocalizationModel | ObservationModel) -> ObservationModel:
+def _observation_of(
+    model: LocalizationModel | ObservationModel,
+) -> PFNetObservation | FastPFNetObservation:
     """The PF-net observation model of ``model`` (a PFNet or its observation model)."""
     if isinstance(model, PFNet):
         return model.observation
-    if isinstance(model, ObservationModel):
+    if isinstance(model, (PFNetObservation, FastPFNetObservation)):  # the two variants
         return model
     kind = f" of kind {model.kind!r}" if isinstance(model, LocalizationModel) else ""
     raise PfnetsError(
@@ -90,7 +92,9 @@ def _observation_of(model: LocalizationModel | ObservationModel) -> ObservationM
     )
 
 
-def _float32_copy(obs: ObservationModel) -> ObservationModel:
+def _float32_copy(
+    obs: PFNetObservation | FastPFNetObservation,
+) -> PFNetObservation | FastPFNetObservation:
     """A float32, eval-mode, gradient-free copy on the torch backend (bf16 off)."""
     twin = type(obs)(replace(obs.config, bf16=False, backend="torch"))
     twin.load_state_dict(obs.state_dict())
@@ -110,7 +114,7 @@ def _metadata(obs: ObservationModel, maps: MapBatch | None, source: str | None, 
         "frame (B, 3): origin x m, y m, resolution m/pixel"
     )
     image = {"rgb": "RGB 0..255", "depth": "depth m"}.get(c.sensor, "RGB 0..255 + depth m")
-    model = {"kind": "pfnet", "variant": "fast" if fast else "faithful"}
+    model: dict[str, Any] = {"kind": "pfnet", "variant": "fast" if fast else "faithful"}
     for key in ("map_features", "sensor", "map_mode", "orientation_bins", "depth_max"):
         model[key] = getattr(c, key)
     model["map_channels"] = list(c.dataset_map_channels)
@@ -208,7 +212,8 @@ def _save_onnx(module: ExportModule, path: Path, text: str, example: tuple[Tenso
             output_names=["log_likelihood"],
         )  # fmt: skip
     with atomic_path(path) as tmp:
-        program.save(str(tmp))
+        # dynamo=True always returns a program (the stub's None is the legacy exporter's).
+        program.save(str(tmp))  # type: ignore[union-attr]
         proto = onnx.load(str(tmp))
         onnx.helper.set_model_props(proto, {METADATA_FILE: text})
         onnx.save(proto, str(tmp))

@@ -100,6 +100,7 @@ from pfnets.localization.pfnet_core import (
 from pfnets.world.maps import map_channel_count
 
 if TYPE_CHECKING:
+    from pfnets.localization.map_features import GlobalMapBranch
     from pfnets.localization.pfnet_fast import BoundFastObservation, FastPFNetObservation
 
 __all__ = [
@@ -407,11 +408,12 @@ class ObservationModel(nn.Module):
     """
 
     joint_layers: list[LocallyConnected2d]
+    map_branch: _MapBranch | GlobalMapBranch
 
     def __init__(
         self,
         config: PFNetConfig,
-        map_branch: nn.Module,
+        map_branch: _MapBranch | GlobalMapBranch,
         joints: dict[str, LocallyConnected2d],
         pooled: int,
     ) -> None:
@@ -434,9 +436,9 @@ class ObservationModel(nn.Module):
     def extra_repr(self) -> str:
         return f"sensor={self.config.sensor!r}, map_mode={self.config.map_mode!r}"
 
-    def kernels(self) -> list[nn.Parameter]:
+    def kernels(self) -> list[Tensor]:
         """The convolution, locally-connected and dense weights (what the paper's L2 covers)."""
-        out: list[nn.Parameter] = []
+        out: list[Tensor] = []
         for branch in (self.map_branch, self.observation_branch):
             for conv in (branch.conv1, branch.conv2):
                 out.extend(conv.weights)
@@ -683,8 +685,7 @@ class PFNet(LocalizationModel):
         sigmas are kept unless ``settings.force_noise``.
         """
         noise = settings.transition_noise
-        own = noise is None or (self.config.learn_sigmas and not settings.force_noise)
-        if own:
+        if noise is None or (self.config.learn_sigmas and not settings.force_noise):
             transition = self.transition
         else:
             device = self.transition.raw_sigmas.device

@@ -25,6 +25,7 @@ and kept as modules for ONNX. Input checks are one-line ValueErrors (a
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
@@ -102,6 +103,21 @@ class ExportModule(nn.Module):
     the dense output, the metadata and the input checks. ``trace``: trace the
     branches (TorchScript); else keep them as modules (ONNX traces the whole)."""
 
+    if TYPE_CHECKING:
+        # For type checkers only: TorchScript reads a module's class annotations (and
+        # rejects postponed ones such as these).
+        dense_weight: Tensor  # buffers (register_buffer)
+        dense_bias: Tensor
+
+        # Each variant defines these two (the interface of the module docstring).
+        def map_features(
+            self, map: Tensor, map_size: Tensor, map_resolution: Tensor, map_origin: Tensor
+        ) -> tuple[Tensor, Tensor]: ...
+
+        def log_likelihood(
+            self, features: Tensor, frame: Tensor, states: Tensor, observation: Tensor
+        ) -> Tensor: ...
+
     def __init__(self, obs: ObservationModel, metadata: str, trace: bool) -> None:
         super().__init__()
         config = obs.config
@@ -163,6 +179,11 @@ class ExportModule(nn.Module):
 
 class FaithfulExport(ExportModule):
     """The faithful observation model: prepared map, per-particle local maps and branch."""
+
+    if TYPE_CHECKING:  # buffers, for type checkers only (see ExportModule)
+        map_weight: Tensor
+        obs_weight: Tensor
+        joint_bias: Tensor
 
     def __init__(self, obs: PFNetObservation, metadata: str, trace: bool) -> None:
         super().__init__(obs, metadata, trace)
@@ -226,6 +247,10 @@ class FaithfulExport(ExportModule):
 class FastExport(ExportModule):
     """The fast observation model: feature volume once per map, windows per particle."""
 
+    if TYPE_CHECKING:  # buffers, for type checkers only (see ExportModule)
+        joint_weight: Tensor
+        joint_bias: Tensor
+
     def __init__(self, obs: FastPFNetObservation, metadata: str, trace: bool) -> None:
         super().__init__(obs, metadata, trace)
         self.bins = obs.config.orientation_bins
@@ -270,9 +295,12 @@ class FastExport(ExportModule):
         return out.view(batch, states.shape[1])
 
 
-def export_module(obs: ObservationModel, metadata: str, trace: bool) -> ExportModule:
+def export_module(
+    obs: PFNetObservation | FastPFNetObservation, metadata: str, trace: bool
+) -> ExportModule:
     """The export module of ``obs`` (a float32 eval copy, see ``pfnets.export``), in eval
     mode; ``trace``: trace its branches (for TorchScript)."""
-    cls = FastExport if isinstance(obs, FastPFNetObservation) else FaithfulExport
     with torch.no_grad():
-        return cls(obs, metadata, trace).eval()  # type: ignore[arg-type]
+        if isinstance(obs, FastPFNetObservation):
+            return FastExport(obs, metadata, trace).eval()
+        return FaithfulExport(obs, metadata, trace).eval()

@@ -81,6 +81,7 @@ class FastPFNetObservation(ObservationModel):
             MAP_FEATURES + OBS_FEATURES, JOINT_CHANNELS, (FEATURES, FEATURES), 1
         )
         self.joint1: LocallyConnected2d
+        self.map_branch: GlobalMapBranch
         pooled = FAST_POOLED_SIDE * FAST_POOLED_SIDE * JOINT_CHANNELS
         branch = GlobalMapBranch(config.map_channels, config.merge_convs)
         super().__init__(config, branch, {"joint1": joint}, pooled)
