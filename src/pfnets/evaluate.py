@@ -282,7 +282,7 @@ def evaluate(
             config,
             seeded_generator(device, config.seed, first, FILTER_STREAM),
         )
-        if first == 0:
+        if beliefs is not None:  # the first batch's (return_beliefs)
             example.update(
                 {
                     "batch": {k: v[:1].cpu() for k, v in batch.items()},
