@@ -13,7 +13,7 @@ import torch
 
 from pfnets.cli import build_parser, main
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.errors import ConfigError, ModelFileError, PfnetsError
+from pfnets.errors import ConfigError, ModelFileError, PfnetsError, ShapeError
 from pfnets.evaluate import filter_trajectories, task_config
 from pfnets.geometry import compose
 from pfnets.localization import (
@@ -133,9 +133,9 @@ def test_map_batch_travels_as_one_object(depth_batch):
     assert maps.batch_size == 2 and maps.channels == 1
     assert set(maps.as_batch()) == {"map", "map_size", "map_resolution", "map_origin"}
     assert torch.equal(MapBatch.from_batch(maps.as_batch()).map, maps.map)
-    with pytest.raises(KeyError, match="map_origin"):
+    with pytest.raises(ConfigError, match="map_origin"):
         MapBatch.from_batch({k: v for k, v in depth_batch.items() if k != "map_origin"})
-    with pytest.raises(ValueError, match=r"expected map_size of shape \(B, 2\)"):
+    with pytest.raises(ShapeError, match=r"expected map_size of shape \(B, 2\)"):
         MapBatch(maps.map, maps.size[:1], maps.resolution, maps.origin)
 
 

@@ -18,6 +18,7 @@ from pfnets.bench.pfnet import (
     random_map,
     random_observation,
 )
+from pfnets.errors import PfnetsError
 from pfnets.filtering import Belief, ParticleFilter
 from pfnets.geometry import compose, wrap_angle
 from pfnets.localization import (
@@ -417,7 +418,7 @@ def test_bad_inputs_one_line_errors():
         ),
     ]
     for call, message in cases:
-        with pytest.raises((ValueError, KeyError)) as info:
+        with pytest.raises(PfnetsError) as info:
             call()
         text = str(info.value)
         assert "\n" not in text

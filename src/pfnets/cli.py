@@ -218,7 +218,9 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
 
     probe = TrajectoryDataset(args.dir, args.split, sensors=(), room_ids=True, generation=None)
     if not 0 <= args.index < len(probe):
-        raise ValueError(f"--index: expected 0..{len(probe) - 1} for split {args.split}")
+        raise ConfigError(
+            f"--index: expected 0..{len(probe) - 1} for split {args.split}, got {args.index}"
+        )
     h = probe.houses_of_items()[args.index]
     sensors = tuple(probe.attrs(h)["sensors"])
     ds = TrajectoryDataset(args.dir, args.split, sensors=sensors, room_ids=True, generation=None)
@@ -299,7 +301,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         fields = {"sensor": args.sensor} if args.sensor else {}
         model = classical_model(model, classical_items, **fields)
     elif args.sensor or classical_items:
-        raise ValueError(
+        raise ConfigError(
             f"--sensor and key=value settings are for the classical models "
             f"{list(CLASSICAL_KINDS)} (ClassicalConfig keys); a trained model reads the sensor "
             f"it was trained on"

@@ -127,7 +127,7 @@ def build_map(
     """The occupancy map of ``log``'s scans at their poses (the corrected poses of a
     corrected log), the scans chosen by ``config.scans`` or explicit ``indices``.
 
-    Raises ValueError when the log has no scan or the scans differ in beam layout.
+    Raises LogFileError when the log has no scan or the scans differ in beam layout.
     """
     if not log.scans:
         raise LogFileError(f"{log.path}: no laser scans to build a map from")

@@ -14,6 +14,8 @@ from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from typing import Generic, TypeVar
 
+from pfnets.errors import check_count
+
 __all__ = ["ProcessCache"]
 
 K = TypeVar("K", bound=Hashable)
@@ -26,8 +28,8 @@ class ProcessCache(Generic[K, V]):
     (a fork)."""
 
     def __init__(self, capacity: int | None = None) -> None:
-        if capacity is not None and capacity < 0:
-            raise ValueError(f"capacity: expected a count >= 0 or None, got {capacity}")
+        if capacity is not None:
+            check_count("capacity", capacity, minimum=0)
         self.capacity = capacity
         self._entries: OrderedDict[K, V] = OrderedDict()
         self._pid = os.getpid()

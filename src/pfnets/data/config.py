@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from pfnets.errors import check_count
+from pfnets.errors import ConfigError, check_count
 from pfnets.world.details import DetailConfig
 from pfnets.world.fitout import FitOutConfig
 from pfnets.world.floorplan import FloorPlanConfig
@@ -34,10 +34,9 @@ class SplitConfig:
 
     def __post_init__(self) -> None:
         for name in ("houses", "trajectories", "steps"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+            check_count(name, getattr(self, name), minimum=0)
         if self.houses and self.trajectories < self.houses:
-            raise ValueError(
+            raise ConfigError(
                 f"trajectories ({self.trajectories}) must be >= houses ({self.houses})"
             )
         check_count("steps", self.steps)
@@ -72,17 +71,17 @@ class DatasetConfig:
     def __post_init__(self) -> None:
         unknown = [s for s in self.sensors if s not in SENSOR_NAMES]
         if unknown or not self.sensors:
-            raise ValueError(
+            raise ConfigError(
                 f"sensors: expected a non-empty subset of {list(SENSOR_NAMES)}, "
                 f"got {list(self.sensors)}"
             )
         if self.robot_radius <= 0:
-            raise ValueError(f"robot_radius must be > 0, got {self.robot_radius}")
+            raise ConfigError(f"robot_radius must be > 0, got {self.robot_radius}")
 
     def split(self, name: str) -> SplitConfig:
         """The config of split ``name`` (one of :data:`SPLITS`)."""
         if name not in SPLITS:
-            raise ValueError(f"unknown split {name!r}; expected one of {SPLITS}")
+            raise ConfigError(f"unknown split {name!r}; expected one of {SPLITS}")
         return getattr(self, name)
 
 
@@ -108,7 +107,7 @@ PRESETS: dict[str, DatasetConfig] = {
 
 
 def preset(name: str) -> DatasetConfig:
-    """The preset called ``name``; an unknown name raises ValueError listing the valid ones."""
+    """The preset called ``name``; an unknown name raises ConfigError listing the valid ones."""
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+        raise ConfigError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
     return replace(PRESETS[name])

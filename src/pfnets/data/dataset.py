@@ -21,7 +21,7 @@ from pfnets.data.beliefs import TASKS, initial_particles
 from pfnets.data.cache import ProcessCache
 from pfnets.data.config import SPLITS
 from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
-from pfnets.errors import check_count
+from pfnets.errors import ConfigError, check_count
 from pfnets.world.maps import MAP_CHANNELS, FreeSpace, map_channel_count, room_type_planes
 from pfnets.world.plan import FloorPlan
 from pfnets.world.sensors import SENSOR_NAMES
@@ -39,7 +39,7 @@ __all__ = [
 def split_files(root: str | Path, split: str) -> list[Path]:
     """The house files of ``split`` under ``root``, sorted; raises DatasetError when none."""
     if split not in SPLITS:
-        raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
+        raise ConfigError(f"split: expected one of {SPLITS}, got {split!r}")
     folder = Path(root) / split
     files = sorted(folder.glob("house-*.h5"))
     if not files:
@@ -87,10 +87,10 @@ class TrajectoryDataset(torch.utils.data.Dataset):
     ) -> None:
         bad = [s for s in sensors if s not in SENSOR_NAMES]
         if bad:
-            raise ValueError(f"sensors: unknown {bad}; expected some of {list(SENSOR_NAMES)}")
+            raise ConfigError(f"sensors: unknown {bad}; expected some of {list(SENSOR_NAMES)}")
         bad = [c for c in map_channels if c not in MAP_CHANNELS]
         if bad or not map_channels:
-            raise ValueError(
+            raise ConfigError(
                 f"map_channels: expected a non-empty subset of {list(MAP_CHANNELS)}, got "
                 f"{list(map_channels)}"
             )

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from pfnets.errors import ConfigError, DatasetError
+from pfnets.errors import ConfigError, DatasetError, InputTypeError
 
 __all__ = ["Example", "FeatureValue", "missing_extra", "decode_example", "encode_example"]
 
@@ -140,7 +140,7 @@ def _fill(feature: Any, name: str, value: Any) -> None:
         feature.bytes_list.SetInParent()
         feature.bytes_list.value.extend(bytes(v) for v in value)
     else:
-        raise TypeError(
+        raise InputTypeError(
             f"feature {name!r}: expected bytes, a sequence of bytes or a numeric numpy array, "
             f"got {type(value).__name__}"
         )

@@ -12,7 +12,7 @@ from typing import Any
 from pfnets.data.config import SPLITS
 from pfnets.data.dataset import TrajectoryDataset
 from pfnets.data.protocol import Dataset
-from pfnets.errors import DatasetError
+from pfnets.errors import ConfigError, DatasetError
 
 __all__ = ["open_dataset", "TFRECORD_SUFFIXES"]
 
@@ -38,7 +38,7 @@ def open_dataset(root: str | Path, split: str, **kwargs: Any) -> Dataset:
         ConfigError: TFRecord files, and the ``tfrecord`` extra is not installed.
     """
     if split not in SPLITS:
-        raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
+        raise ConfigError(f"split: expected one of {SPLITS}, got {split!r}")
     root = Path(root)
     folder = root / split
     if any(folder.glob("house-*.h5")):

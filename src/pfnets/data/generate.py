@@ -35,7 +35,7 @@ from pfnets.data.files import (
     open_house_file,
     write_house_file,
 )
-from pfnets.errors import check_count
+from pfnets.errors import ConfigError, check_count
 from pfnets.world.floorplan import generate_house
 from pfnets.world.maps import FreeSpace, rasterize
 from pfnets.world.motion import random_trajectory
@@ -74,13 +74,13 @@ def house_seed(seed: int, split: str, index: int) -> int:
 
 
 def parse_shard(text: str) -> tuple[int, int]:
-    """Parse ``I/N`` (0 <= I < N) into (I, N); raises ValueError naming the flag."""
+    """Parse ``I/N`` (0 <= I < N) into (I, N); raises ConfigError naming the flag."""
     try:
         i, n = (int(v) for v in text.split("/"))
     except ValueError:
-        raise ValueError(f"--shard: expected I/N such as 0/4, got {text!r}") from None
+        raise ConfigError(f"--shard: expected I/N such as 0/4, got {text!r}") from None
     if n < 1 or not 0 <= i < n:
-        raise ValueError(f"--shard: expected 0 <= I < N, got {text!r}")
+        raise ConfigError(f"--shard: expected 0 <= I < N, got {text!r}")
     return i, n
 
 

@@ -123,13 +123,13 @@ class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
     ) -> None:
         bad = [s for s in sensors if s not in TFRECORD_SENSORS]
         if bad:
-            raise ValueError(
+            raise ConfigError(
                 f"sensors: {bad} are not in the authors' files; expected some of "
                 f"{list(TFRECORD_SENSORS)}"
             )
         bad = [c for c in map_channels if c not in MAP_CHANNELS]
         if bad or not map_channels:
-            raise ValueError(
+            raise ConfigError(
                 f"map_channels: expected a non-empty subset of {list(MAP_CHANNELS)}, got "
                 f"{list(map_channels)}"
             )
@@ -137,7 +137,10 @@ class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
             if value is not None:
                 check_count(name, value)
         if resolution <= 0 or depth_scale <= 0 or image_size < 1:
-            raise ValueError("resolution, depth_scale and image_size must be positive")
+            raise ConfigError(
+                "resolution, depth_scale and image_size must be positive, got "
+                f"{resolution}, {depth_scale}, {image_size}"
+            )
         if isinstance(paths, str | Path):
             paths = [paths]
         self.files: list[Path] = [f for p in paths for f in tfrecord_files(p)]

@@ -23,6 +23,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
+from pfnets.errors import ConfigError, InputTypeError, PfnetsError, ShapeError
 from pfnets.geometry import wrap_angle
 
 __all__ = ["Belief", "DegenerateBeliefError", "OnDegenerate"]
@@ -32,23 +33,26 @@ OnDegenerate = Literal["raise", "uniform"]
 ``"raise"`` a :class:`DegenerateBeliefError`, or reset its weights to ``"uniform"``."""
 
 
-class DegenerateBeliefError(ValueError):
+class DegenerateBeliefError(PfnetsError):
     """Raised when a belief's weights cannot be normalized (all -inf, NaN or +inf)."""
 
 
 def check_shape(name: str, tensor: Tensor, expected: Sequence[int | None], what: str) -> None:
-    """Raise ``ValueError`` unless ``tensor`` has ``expected`` shape (``None`` matches any size).
+    """Raise ``ShapeError`` unless ``tensor`` has ``expected`` shape (``None`` matches any size).
 
-    ``what`` names the axes, e.g. ``"(B, K, D)"``; the message carries both shapes.
+    ``what`` names the axes, e.g. ``"(B, K, D)"``; the message carries both shapes. A
+    non-tensor raises ``InputTypeError``.
     """
     if not isinstance(tensor, Tensor):
-        raise TypeError(f"expected {name} to be a torch.Tensor {what}, got {type(tensor).__name__}")
+        raise InputTypeError(
+            f"expected {name} to be a torch.Tensor {what}, got {type(tensor).__name__}"
+        )
     shape = tuple(tensor.shape)
     if len(shape) != len(expected) or any(
         e is not None and e != s for e, s in zip(expected, shape, strict=False)
     ):
         want = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
-        raise ValueError(f"expected {name} of shape {what} = {want}, got {shape}")
+        raise ShapeError(f"expected {name} of shape {what} = {want}, got {shape}")
 
 
 def angular_index(angular: int | Sequence[int], dim: int) -> list[int]:
@@ -76,7 +80,7 @@ def normalize_log_weights(log_weights: Tensor, on_degenerate: OnDegenerate = "ra
     "lost track" reset and keeps the states as they are.
     """
     if on_degenerate not in ("raise", "uniform"):
-        raise ValueError(f"on_degenerate must be 'raise' or 'uniform', got {on_degenerate!r}")
+        raise ConfigError(f"on_degenerate must be 'raise' or 'uniform', got {on_degenerate!r}")
     num_particles = log_weights.shape[-1]
     invalid = torch.isnan(log_weights) | torch.isposinf(log_weights)
     if invalid.any():
@@ -113,7 +117,7 @@ class Belief:
     be normalized; :meth:`normalized` returns a belief whose weights sum to one.
     A belief is a value: methods return new beliefs and never modify this one.
 
-    The constructor checks shapes, dtypes and devices (``ValueError``/``TypeError``);
+    The constructor checks shapes, dtypes and devices (``ShapeError``/``InputTypeError``);
     every method that uses the weights raises :class:`DegenerateBeliefError` instead
     of returning NaN when they are NaN, +inf or all -inf.
     """
@@ -126,18 +130,20 @@ class Belief:
     def __init__(self, states: Tensor, log_weights: Tensor | None = None) -> None:
         check_shape("states", states, (None, None, None), "(B, K, D)")
         if not states.is_floating_point():
-            raise TypeError(f"expected floating-point states, got {states.dtype}")
+            raise InputTypeError(f"expected floating-point states, got {states.dtype}")
         batch, num_particles, _ = states.shape
         if num_particles == 0:
-            raise ValueError("a belief needs at least one particle, got K=0")
+            raise ShapeError("a belief needs at least one particle, got K=0")
         if log_weights is None:
             log_weights = states.new_full((batch, num_particles), -math.log(num_particles))
         else:
             check_shape("log_weights", log_weights, (batch, num_particles), "(B, K)")
             if not log_weights.is_floating_point():
-                raise TypeError(f"expected floating-point log_weights, got {log_weights.dtype}")
+                raise InputTypeError(
+                    f"expected floating-point log_weights, got {log_weights.dtype}"
+                )
             if log_weights.device != states.device:
-                raise ValueError(
+                raise ConfigError(
                     f"states and log_weights must be on one device, got {states.device} "
                     f"and {log_weights.device}"
                 )

@@ -35,9 +35,10 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import torch
 from torch import Tensor, nn
 
-from pfnets.errors import check_count
+from pfnets.errors import ConfigError, InputTypeError, ShapeError, check_count
 from pfnets.filtering.belief import (
     Belief,
+    DegenerateBeliefError,
     OnDegenerate,
     check_shape,
     normalize_log_weights,
@@ -127,7 +128,7 @@ def _at_time(data: Any, index: int | slice) -> Any:
         return {key: _at_time(value, index) for key, value in data.items()}
     if isinstance(data, (tuple, list)):
         return type(data)(_at_time(value, index) for value in data)
-    raise TypeError(
+    raise InputTypeError(
         f"expected a tensor (B, T, ...) or a tuple, list or dict of them, got {type(data).__name__}"
     )
 
@@ -139,7 +140,7 @@ def _leaves(data: Any) -> list[Tensor]:
         return [leaf for value in data.values() for leaf in _leaves(value)]
     if isinstance(data, (tuple, list)):
         return [leaf for value in data for leaf in _leaves(value)]
-    raise TypeError(
+    raise InputTypeError(
         f"expected a tensor (B, T, ...) or a tuple, list or dict of them, got {type(data).__name__}"
     )
 
@@ -152,24 +153,26 @@ def _sequence_length(batch_size: int, **sequences: Any) -> int:
             continue
         for leaf in _leaves(data):
             if leaf.dim() < 2 or leaf.shape[0] != batch_size:
-                raise ValueError(
+                raise ShapeError(
                     f"expected {name} of shape (B, T, ...) with B={batch_size}, "
                     f"got {tuple(leaf.shape)}"
                 )
             lengths.setdefault(name, leaf.shape[1])
             if leaf.shape[1] != lengths[name]:
-                raise ValueError(f"tensors in {name} differ in length T: {tuple(leaf.shape)}")
+                raise ShapeError(f"tensors in {name} differ in length T: {tuple(leaf.shape)}")
     if not lengths:
-        raise ValueError("run needs controls or observations (B, T, ...), got neither")
+        raise ConfigError("run needs controls or observations (B, T, ...), got neither")
     if len(set(lengths.values())) > 1:
-        raise ValueError(f"controls and observations differ in length T: {lengths}")
+        raise ShapeError(f"controls and observations differ in length T: {lengths}")
     return next(iter(lengths.values()))
 
 
 def _check_finite(what: str, states: Tensor) -> None:
     if not torch.isfinite(states).all():
         bad = (~torch.isfinite(states)).flatten(1).any(-1).nonzero().flatten().tolist()
-        raise ValueError(f"{what} non-finite (NaN or inf) states in batch elements {bad}")
+        raise DegenerateBeliefError(
+            f"{what} non-finite (NaN or inf) states in batch elements {bad}"
+        )
 
 
 class ParticleFilter(nn.Module):
@@ -206,9 +209,11 @@ class ParticleFilter(nn.Module):
     ) -> None:
         super().__init__()
         if resampler is not None and not isinstance(resampler, Resampler):
-            raise TypeError(f"resampler must be callable as a Resampler or None, got {resampler!r}")
+            raise InputTypeError(
+                f"resampler must be callable as a Resampler or None, got {resampler!r}"
+            )
         if on_degenerate not in ("raise", "uniform"):
-            raise ValueError(f"on_degenerate must be 'raise' or 'uniform', got {on_degenerate!r}")
+            raise ConfigError(f"on_degenerate must be 'raise' or 'uniform', got {on_degenerate!r}")
         self.transition = transition
         self.observation = observation
         self.resampler = resampler
@@ -241,7 +246,7 @@ class ParticleFilter(nn.Module):
         invalid = torch.isnan(log_likelihood) | torch.isposinf(log_likelihood)
         if invalid.any():
             bad = invalid.any(-1).nonzero().flatten().tolist()
-            raise ValueError(
+            raise DegenerateBeliefError(
                 f"observation model returned NaN or +inf log-likelihoods in batch elements {bad}"
             )
         log_weights = belief.log_weights + log_likelihood

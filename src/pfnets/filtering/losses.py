@@ -27,6 +27,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from pfnets.errors import ConfigError
 from pfnets.filtering.belief import angular_index, check_shape, normalize_log_weights
 from pfnets.geometry import wrap_angle
 
@@ -118,6 +119,6 @@ def mixture_nll(
     log_w, errors = _normalized_errors(states, log_weights, target, angular)
     sigma = _per_dim(bandwidth, states.shape[-1], states, "bandwidth")
     if not bool((sigma > 0).all()):
-        raise ValueError(f"bandwidth must be positive, got {sigma.tolist()}")
+        raise ConfigError(f"bandwidth must be positive, got {sigma.tolist()}")
     log_kernel = -0.5 * (errors / sigma).square() - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
     return -torch.logsumexp(log_w + log_kernel.sum(-1), -1)

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from pfnets.errors import ConfigError, ShapeError, check_count
 from pfnets.filtering.belief import DegenerateBeliefError, angular_index
 
 __all__ = ["Summary", "normalize", "summarize", "systematic", "wrap", "warm_up"]
@@ -127,7 +128,7 @@ def _checked(log_weights: np.ndarray) -> np.ndarray:
     """A float64 copy (K,) of ``log_weights``; NaN or +inf raise."""
     log_w = np.array(log_weights, np.float64)
     if log_w.ndim != 1 or not len(log_w):
-        raise ValueError(f"log_weights: expected (K,) with K >= 1, got shape {log_w.shape}")
+        raise ShapeError(f"log_weights: expected (K,) with K >= 1, got shape {log_w.shape}")
     if np.isnan(log_w).any() or np.isposinf(log_w).any():
         raise DegenerateBeliefError("log-weights contain NaN or +inf; check the observation model")
     return log_w
@@ -163,7 +164,7 @@ def summarize(
     """Normalize ``log_weights`` (K,) and summarize the belief of ``states`` (K, D);
     ``angular`` lists the dimensions that are angles (radians), as in ``Belief.mean``."""
     if states.ndim != 2 or states.shape[0] != np.shape(log_weights)[0]:
-        raise ValueError(
+        raise ShapeError(
             f"states, log_weights: expected (K, D) and (K,), got {states.shape}, "
             f"{np.shape(log_weights)}"
         )
@@ -179,10 +180,9 @@ def summarize(
 def systematic(log_weights: np.ndarray, offset: float, num_particles: int) -> np.ndarray:
     """(N,) int64 sorted ancestor indices of systematic resampling of normalized
     ``log_weights`` (K,) with the uniform ``offset`` in [0, 1) (N may differ from K)."""
-    if num_particles < 1 or not 0.0 <= offset < 1.0:
-        raise ValueError(
-            f"num_particles, offset: expected >= 1 and in [0, 1), got {num_particles}, {offset}"
-        )
+    check_count("num_particles", num_particles)
+    if not 0.0 <= offset < 1.0:
+        raise ConfigError(f"offset: expected a number in [0, 1), got {offset}")
     out = np.empty(num_particles, np.int64)
     _systematic(np.ascontiguousarray(log_weights, np.float64), float(offset), out)
     return out

@@ -31,6 +31,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from pfnets.errors import ConfigError, check_count
 from pfnets.filtering.belief import Belief
 from pfnets.geometry import wrap_angle
 
@@ -82,7 +83,7 @@ class Injection:
         alpha_fast: float = 0.1,
     ) -> None:
         if not 0 < alpha_slow < alpha_fast <= 1:
-            raise ValueError(
+            raise ConfigError(
                 f"expected 0 < alpha_slow < alpha_fast <= 1, got {alpha_slow}, {alpha_fast}"
             )
         self.base, self.sample, self.monitor = base, sample, monitor
@@ -174,13 +175,14 @@ class KLDSampling:
         max_particles: int = 5000,
         angular: tuple[int, ...] = (),
     ) -> None:
-        if not 1 <= min_particles <= max_particles:
-            raise ValueError(
+        check_count("min_particles", min_particles)
+        if max_particles < min_particles:
+            raise ConfigError(
                 f"expected 1 <= min_particles <= max_particles, got {min_particles}, "
                 f"{max_particles}"
             )
         if epsilon <= 0 or any(b <= 0 for b in bin_size):
-            raise ValueError(f"epsilon and bin sizes must be > 0, got {epsilon}, {bin_size}")
+            raise ConfigError(f"epsilon and bin sizes must be > 0, got {epsilon}, {bin_size}")
         self.base, self.bin_size, self.epsilon, self.z = base, tuple(bin_size), epsilon, z
         self.min_particles, self.max_particles = min_particles, max_particles
         self.angular = tuple(angular)

@@ -49,7 +49,7 @@ from typing import Any, Protocol, cast, runtime_checkable
 import torch
 from torch import Tensor
 
-from pfnets.errors import check_count
+from pfnets.errors import ConfigError, InputTypeError, check_count
 from pfnets.filtering.belief import Belief, normalize_log_weights
 
 __all__ = [
@@ -271,7 +271,7 @@ def _log(x: float) -> float:
 def _resolve_base(base: HardResampler | str) -> HardResampler:
     resolved = get(base) if isinstance(base, str) else base
     if not isinstance(resolved, HardResampler):
-        raise TypeError(
+        raise InputTypeError(
             "base must be a hard resampler (Multinomial, Systematic, Stratified, Residual) "
             f"or its name, got {resolved!r}"
         )
@@ -303,9 +303,9 @@ class Soft:
     def __post_init__(self) -> None:
         alpha = self.alpha
         if isinstance(alpha, bool) or not isinstance(alpha, numbers.Real):
-            raise TypeError(f"alpha must be a real number in [0, 1], got {alpha!r}")
+            raise InputTypeError(f"alpha must be a real number in [0, 1], got {alpha!r}")
         if not 0.0 <= float(alpha) <= 1.0:  # also rejects NaN
-            raise ValueError(f"alpha must be in [0, 1], got {alpha!r}")
+            raise ConfigError(f"alpha must be in [0, 1], got {alpha!r}")
         object.__setattr__(self, "alpha", float(alpha))
         object.__setattr__(self, "base", _resolve_base(self.base))
 
@@ -377,7 +377,7 @@ class Schedule:
 
     def __post_init__(self) -> None:
         if self.every is not None and self.ess_threshold is not None:
-            raise ValueError(
+            raise ConfigError(
                 "give at most one of every (resample every n steps) and ess_threshold "
                 f"(resample when ESS/K < threshold), got every={self.every!r} and "
                 f"ess_threshold={self.ess_threshold!r}"
@@ -385,7 +385,7 @@ class Schedule:
         if self.every is not None:
             check_count("every", self.every)
         if self.ess_threshold is not None and not 0.0 <= self.ess_threshold <= 1.0:
-            raise ValueError(f"ess_threshold must be in [0, 1], got {self.ess_threshold!r}")
+            raise ConfigError(f"ess_threshold must be in [0, 1], got {self.ess_threshold!r}")
 
     def due(self, belief: Belief, t: int) -> bool | Tensor:
         """Whether to resample at step ``t``: a bool for all of the batch, or a (B,) bool mask."""
@@ -412,17 +412,19 @@ def names() -> tuple[str, ...]:
 def get(name: str, **kwargs: Any) -> Resampler:
     """A resampler by name, e.g. ``get("soft", alpha=0.5, base="systematic")``.
 
-    Raises ``ValueError`` listing the valid names when ``name`` is unknown.
+    Raises ``ConfigError`` listing the valid names when ``name`` is unknown.
     """
     try:
         factory = _REGISTRY[name]
     except KeyError:
-        raise ValueError(f"unknown resampler {name!r}; valid names: {', '.join(names())}") from None
+        raise ConfigError(
+            f"unknown resampler {name!r}; valid names: {', '.join(names())}"
+        ) from None
     return factory(**kwargs)
 
 
 def register(name: str, factory: Callable[..., Resampler]) -> None:
     """Make ``get(name, **kwargs)`` return ``factory(**kwargs)``; names must be new."""
     if name in _REGISTRY:
-        raise ValueError(f"resampler name {name!r} is already registered")
+        raise ConfigError(f"resampler name {name!r} is already registered")
     _REGISTRY[name] = factory

@@ -28,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from pfnets.errors import ConfigError
 from pfnets.localization.pfnet_core import patches
 
 __all__ = [
@@ -77,8 +78,9 @@ class ParallelConv(nn.Module):
         super().__init__()
         for filters, kernel, dilation in specs:
             if kernel % 2 != 1 or filters < 1 or dilation < 1:
-                raise ValueError(
-                    f"ParallelConv needs odd kernels, got {(filters, kernel, dilation)}"
+                raise ConfigError(
+                    "ParallelConv: expected (filters >= 1, an odd kernel, dilation >= 1), "
+                    f"got {(filters, kernel, dilation)}"
                 )
         self.specs = tuple(tuple(s) for s in specs)
         self.merge = merge
@@ -178,7 +180,7 @@ class LocallyConnected2d(nn.Module):
         self.kernel = kernel
         self.out_size = (in_size[0] - kernel + 1, in_size[1] - kernel + 1)
         if min(self.out_size) < 1:
-            raise ValueError(f"LocallyConnected2d: kernel {kernel} larger than input {in_size}")
+            raise ConfigError(f"LocallyConnected2d: kernel {kernel} larger than input {in_size}")
         positions = self.out_size[0] * self.out_size[1]
         self.weight = nn.Parameter(
             torch.empty(positions, in_channels, kernel, kernel, out_channels)

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 from torch import Tensor, nn
 
+from pfnets.errors import ConfigError, InputTypeError
 from pfnets.filtering.belief import check_shape
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.pfnet_core import (
@@ -97,22 +98,22 @@ def _check_map_inputs(
     check_shape("map", map, (None, None, None, None), "(B, C, H, W)")
     batch, _, height, width = map.shape
     if not map.is_floating_point():
-        raise TypeError(f"expected a floating-point map (B, C, H, W), got {map.dtype}")
+        raise InputTypeError(f"expected a floating-point map (B, C, H, W), got {map.dtype}")
     check_shape("map_size", map_size, (batch, 2), "(B, 2)")
     check_shape("map_resolution", map_resolution, (batch,), "(B,)")
     check_shape("map_origin", map_origin, (batch, 2), "(B, 2)")
     if map_size.is_floating_point() or map_size.is_complex():
-        raise TypeError(
+        raise InputTypeError(
             f"expected integer map_size (B, 2) = (H, W) in pixels, got {map_size.dtype}"
         )
     too_big = (map_size[:, 0] > height) | (map_size[:, 1] > width) | (map_size < 1).any(1)
     if too_big.any():
-        raise ValueError(
+        raise ConfigError(
             f"map_size must be within 1..(H, W) = ({height}, {width}) of the map tensor, got "
             f"{map_size[too_big].tolist()} in batch elements {too_big.nonzero().flatten().tolist()}"
         )
     if not (map_resolution > 0).all():
-        raise ValueError(f"map_resolution must be > 0 m/pixel, got {map_resolution.tolist()}")
+        raise ConfigError(f"map_resolution must be > 0 m/pixel, got {map_resolution.tolist()}")
 
 
 def prepare_map(
@@ -184,7 +185,7 @@ class LocalMaps(nn.Module):
     def __init__(self, size: int = LOCAL_MAP_SIZE, cell: float = LOCAL_MAP_CELL) -> None:
         super().__init__()
         if size < 1 or cell <= 0:
-            raise ValueError(f"LocalMaps needs size >= 1 and cell > 0, got {size}, {cell}")
+            raise ConfigError(f"LocalMaps needs size >= 1 and cell > 0, got {size}, {cell}")
         self.size = size
         self.cell = cell
 
@@ -200,7 +201,7 @@ class LocalMaps(nn.Module):
     def forward(self, prepared: PreparedMap, states: Tensor) -> Tensor:
         """:func:`local_maps`: (B, K, C, size, size)."""
         if abs(prepared.cell - self.cell) > 1e-9:
-            raise ValueError(
+            raise ConfigError(
                 f"map was prepared for cell {prepared.cell} m, this LocalMaps uses {self.cell} m"
             )
         return local_maps(prepared, states, self.size)

@@ -51,6 +51,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from pfnets.errors import ConfigError, check_count
 from pfnets.filtering.belief import check_shape
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import ParallelConv, as_channels_last, max_pool_same
@@ -123,7 +124,7 @@ class GlobalMapBranch(nn.Module):
         ``margin >= RECEPTIVE_MARGIN`` never see the windows' zero padding.
         """
         if margin % 2:
-            raise ValueError(f"margin must be even, got {margin}")
+            raise ConfigError(f"margin must be even, got {margin}")
         out = self(windows)
         m = margin // 2
         return out[:, :, m : m + FEATURES, m : m + FEATURES]
@@ -186,8 +187,7 @@ def feature_volume(
 
     Returns a :class:`FeatureVolume`. Differentiable w.r.t. the branch's parameters.
     """
-    if bins < 1:
-        raise ValueError(f"orientation bins must be >= 1, got {bins}")
+    check_count("bins", bins)
     cell = prepared.cell
     centre, side = core.lattice_geometry(prepared.resolution, prepared.origin, map_size, cell)
     lattices = core.rotated_lattices(

@@ -37,7 +37,7 @@ from torch import Tensor, nn
 import pfnets
 from pfnets.atomic import atomic_torch_save
 from pfnets.config import ConfigError, from_dict, to_dict
-from pfnets.errors import ModelFileError, ShapeError
+from pfnets.errors import InputTypeError, ModelFileError, ShapeError
 from pfnets.filtering import ParticleFilter, Resampler, Systematic
 from pfnets.filtering.belief import check_shape
 
@@ -97,7 +97,9 @@ class MapBatch:
         ``map_origin``, as :func:`~pfnets.data.dataset.collate_trajectories` gives them)."""
         missing = [k for k in _MAP_KEYS if k not in batch]
         if missing:
-            raise KeyError(f"batch has no {missing}; expected the dataset keys {list(_MAP_KEYS)}")
+            raise ConfigError(
+                f"batch has no {missing}; expected the dataset keys {list(_MAP_KEYS)}"
+            )
         return cls(*(batch[k] for k in _MAP_KEYS))
 
     @classmethod
@@ -337,9 +339,9 @@ def register_model(cls: type[LocalizationModel]) -> type[LocalizationModel]:
     """Class decorator: make ``cls`` loadable from model files of kind ``cls.kind``."""
     kind = getattr(cls, "kind", None)
     if not isinstance(kind, str) or not kind:
-        raise TypeError(f"{cls.__name__} needs a class attribute kind (a non-empty string)")
+        raise InputTypeError(f"{cls.__name__} needs a class attribute kind (a non-empty string)")
     if kind in _REGISTRY and _REGISTRY[kind] is not cls:
-        raise ValueError(f"model kind {kind!r} is already registered by {_REGISTRY[kind]}")
+        raise ConfigError(f"model kind {kind!r} is already registered by {_REGISTRY[kind]}")
     _REGISTRY[kind] = cls
     return cls
 

@@ -38,6 +38,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from pfnets.errors import ConfigError, InputTypeError, ShapeError
 from pfnets.filtering.belief import check_shape
 from pfnets.localization.local_maps import LOCAL_MAP_CELL, LOCAL_MAP_SIZE
 
@@ -58,9 +59,9 @@ SENSORS: dict[str, int] = {"rgb": 3, "depth": 1, "rgbd": 4, "lidar": 1, "lidar_w
 
 
 def check_sensor(sensor: str) -> str:
-    """``sensor`` if it is one of :data:`SENSORS`, else a ``ValueError`` listing them."""
+    """``sensor`` if it is one of :data:`SENSORS`, else a ``ConfigError`` listing them."""
     if sensor not in SENSORS:
-        raise ValueError(f"unknown sensor {sensor!r}; expected one of {list(SENSORS)}")
+        raise ConfigError(f"unknown sensor {sensor!r}; expected one of {list(SENSORS)}")
     return sensor
 
 
@@ -72,7 +73,7 @@ def sensor_channels(sensor: str) -> int:
 def _pick(observation: Any, key: str, sensor: str) -> Tensor:
     if isinstance(observation, Mapping):
         if key not in observation:
-            raise KeyError(
+            raise ConfigError(
                 f"sensor {sensor} needs observation[{key!r}], got keys {sorted(observation)}"
             )
         return observation[key]
@@ -101,10 +102,10 @@ def lidar_image(
     pixel holds a beam's endpoint (beams at ``max_range`` hit nothing); every endpoint
     is drawn, so a beam narrower than a pixel at short range is not lost. Else 0.
     """
-    if not ranges.is_floating_point() or ranges.dim() != 2:
-        raise ValueError(
-            f"expected lidar ranges (B, n) float metres, got {tuple(ranges.shape)} {ranges.dtype}"
-        )
+    if ranges.dim() != 2:
+        raise ShapeError(f"ranges: expected lidar ranges (B, n) metres, got {tuple(ranges.shape)}")
+    if not ranges.is_floating_point():
+        raise InputTypeError(f"ranges: expected float lidar ranges (B, n), got {ranges.dtype}")
     batch, beams = ranges.shape
     pixel = extent / size
     step = fov / beams
@@ -140,7 +141,7 @@ def encode_observation(
     """One step's sensor reading -> the observation image (B, C, 56, 56) float32 in [-1, 1].
 
     ``observation`` as the module docstring lists (a tensor, or a mapping with the
-    dataset's keys). Raises a one-line ``ValueError`` naming the expected shape.
+    dataset's keys). Raises a one-line ``ShapeError`` naming the expected shape.
     """
     check_sensor(sensor)
     if sensor == "rgb":

@@ -73,7 +73,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from pfnets.errors import ConfigError
+from pfnets.errors import ConfigError, ShapeError, check_count
 from pfnets.filtering.belief import check_shape
 from pfnets.geometry import wrap_angle
 from pfnets.localization import pfnet_core as core
@@ -132,7 +132,7 @@ BACKENDS = ("torch", "numba", "auto")
 def map_mode_channels(mode: str) -> int:
     """Channels of a map mode: walls 1, walls+doors 2, walls+rooms 9, walls+doors+rooms 10."""
     if mode not in MAP_MODES:
-        raise ValueError(f"unknown map mode {mode!r}; expected one of {list(MAP_MODES)}")
+        raise ConfigError(f"unknown map mode {mode!r}; expected one of {list(MAP_MODES)}")
     return map_channel_count(MAP_MODES[mode])
 
 
@@ -197,24 +197,28 @@ class PFNetConfig:
         check_sensor(self.sensor)
         map_mode_channels(self.map_mode)
         if self.sigma_t < 0 or self.sigma_r < 0:
-            raise ValueError(
+            raise ConfigError(
                 f"sigmas must be >= 0, got sigma_t={self.sigma_t}, sigma_r={self.sigma_r}"
             )
         if self.learn_sigmas and (self.sigma_t <= 0 or self.sigma_r <= 0):
-            raise ValueError(
+            raise ConfigError(
                 "learn_sigmas needs initial sigma_t > 0 and sigma_r > 0 (softplus cannot "
                 f"reach 0), got sigma_t={self.sigma_t}, sigma_r={self.sigma_r}"
             )
-        if self.chunk_size is not None and self.chunk_size < 1:
-            raise ValueError(f"chunk_size must be None or >= 1, got {self.chunk_size}")
+        if self.chunk_size is not None:
+            check_count("chunk_size", self.chunk_size)
         if self.map_features not in ("local", "global"):
-            raise ValueError(f"map_features must be 'local' or 'global', got {self.map_features!r}")
+            raise ConfigError(
+                f"map_features must be 'local' or 'global', got {self.map_features!r}"
+            )
         if not 0 < self.observation_width <= 4:
-            raise ValueError(f"observation_width must be in (0, 4], got {self.observation_width}")
-        if self.orientation_bins < 1:
-            raise ValueError(f"orientation_bins must be >= 1, got {self.orientation_bins}")
+            raise ConfigError(f"observation_width must be in (0, 4], got {self.observation_width}")
+        check_count("orientation_bins", self.orientation_bins)
         if self.depth_max <= 0 or self.lidar_max <= 0 or not 0 < self.lidar_fov_deg <= 360:
-            raise ValueError("depth_max and lidar_max must be > 0 and lidar_fov_deg in (0, 360]")
+            raise ConfigError(
+                "depth_max and lidar_max must be > 0 and lidar_fov_deg in (0, 360], got "
+                f"{self.depth_max}, {self.lidar_max}, {self.lidar_fov_deg}"
+            )
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {list(BACKENDS)}, got {self.backend!r}")
         if self.backend == "numba" and self.map_features != "global":
@@ -279,12 +283,12 @@ class PFNetTransition(nn.Module):
     ) -> None:
         super().__init__()
         if sigma_t < 0 or sigma_r < 0:
-            raise ValueError(f"sigmas must be >= 0, got sigma_t={sigma_t}, sigma_r={sigma_r}")
+            raise ConfigError(f"sigmas must be >= 0, got sigma_t={sigma_t}, sigma_r={sigma_r}")
         self.learn_sigmas = learn_sigmas
         self.generator = generator
         if learn_sigmas:
             if sigma_t <= 0 or sigma_r <= 0:
-                raise ValueError(
+                raise ConfigError(
                     f"learn_sigmas needs sigma_t > 0 and sigma_r > 0, got {sigma_t}, {sigma_r}"
                 )
             raw = [_inverse_softplus(sigma_t), _inverse_softplus(sigma_r)]
@@ -445,7 +449,7 @@ class ObservationModel(nn.Module):
     def prepare_map(self, maps: MapBatch) -> PreparedMap:
         """Check, scale and filter a map batch once (:func:`~.local_maps.prepare_map`)."""
         if maps.channels != self.config.map_channels:
-            raise ValueError(
+            raise ShapeError(
                 f"expected map (B, {self.config.map_channels}, H, W) for map mode "
                 f"{self.config.map_mode}, got {tuple(maps.map.shape)}"
             )
@@ -476,13 +480,13 @@ class ObservationModel(nn.Module):
         ``channels`` against the config."""
         check_shape("states", states, (batch, None, 3), "(B, K, 3)")
         if channels != self.config.map_channels:
-            raise ValueError(
+            raise ShapeError(
                 f"expected a map with {self.config.map_channels} channels for map mode "
                 f"{self.config.map_mode}, got {channels}"
             )
         obs = self.observation_features(observation)
         if obs.shape[0] != states.shape[0]:
-            raise ValueError(
+            raise ShapeError(
                 f"observation batch {obs.shape[0]} does not match states batch {states.shape[0]}"
             )
         return obs

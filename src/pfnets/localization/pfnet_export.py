@@ -18,7 +18,7 @@ files. Their interface (``docs/export.md``)::
 
 The convolutional branches are traced for TorchScript (their inner sizes are
 fixed by the architecture; a trace keeps the batch and the lattice side dynamic)
-and kept as modules for ONNX. Input checks are one-line ValueErrors (a
+and kept as modules for ONNX. Input checks are one-line pfnets errors (a
 ``torch.jit.Error`` once scripted). Shapes: B batch, K particles, C map channels.
 """
 
@@ -29,6 +29,7 @@ import warnings
 import torch
 from torch import Tensor, nn
 
+from pfnets.errors import ConfigError, InputTypeError, ShapeError
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import as_channels_last
 from pfnets.localization.observations import IMAGE_SIZE
@@ -42,7 +43,7 @@ _UNITS = {"rgb": "rgb 0..255", "depth": "depth m", "rgbd": "rgb 0..255 + depth m
 
 # ------------------------------------------------------------ input checks (scripted)
 def _check_shape(name: str, tensor: Tensor, expected: list[int], what: str) -> None:
-    """Raise ValueError unless ``tensor`` has ``expected`` shape (-1 matches any size)."""
+    """Raise ShapeError unless ``tensor`` has ``expected`` shape (-1 matches any size)."""
     ok = tensor.dim() == len(expected)
     if ok:
         for i in range(len(expected)):
@@ -51,7 +52,7 @@ def _check_shape(name: str, tensor: Tensor, expected: list[int], what: str) -> N
     if not ok:
         want = "(" + ", ".join(["*" if e < 0 else str(e) for e in expected]) + ")"
         got = "(" + ", ".join([str(s) for s in tensor.shape]) + ")"
-        raise ValueError("expected " + name + " of shape " + what + " = " + want + ", got " + got)
+        raise ShapeError("expected " + name + " of shape " + what + " = " + want + ", got " + got)
 
 
 def _check_maps(map: Tensor, size: Tensor, res: Tensor, origin: Tensor, channels: int) -> None:
@@ -59,18 +60,18 @@ def _check_maps(map: Tensor, size: Tensor, res: Tensor, origin: Tensor, channels
     _check_shape("map ({0, 1})", map, [-1, channels, -1, -1], "(B, C, H, W)")
     batch, height, width = map.shape[0], map.shape[2], map.shape[3]
     if not map.is_floating_point():
-        raise ValueError("expected a floating-point map in {0, 1}, got an integer tensor")
+        raise InputTypeError("expected a floating-point map in {0, 1}, got an integer tensor")
     _check_shape("map_size (H, W pixels)", size, [batch, 2], "(B, 2)")
     if size.is_floating_point():
-        raise ValueError("expected an integer map_size (B, 2) in pixels, got a float tensor")
+        raise InputTypeError("expected an integer map_size (B, 2) in pixels, got a float tensor")
     _check_shape("map_resolution (m/pixel)", res, [batch], "(B,)")
     _check_shape("map_origin (x, y m)", origin, [batch, 2], "(B, 2)")
     if bool(((size[:, 0] > height) | (size[:, 1] > width) | (size < 1).any(1)).any()):
-        raise ValueError(
+        raise ConfigError(
             "map_size must be within 1..(H, W) = (" + str(height) + ", " + str(width) + ")"
         )
     if not bool((res > 0).all()):
-        raise ValueError("map_resolution must be > 0 m/pixel")
+        raise ConfigError("map_resolution must be > 0 m/pixel")
 
 
 # ------------------------------------------------------------------------ the modules
@@ -150,7 +151,7 @@ class ExportModule(nn.Module):
         _check_shape("frame (from map_features)", frame, [batch, 3], "(B, 3)")
         _check_shape("states (x m, y m, theta rad)", states, [batch, -1, 3], "(B, K, 3)")
         if states.shape[1] < 1:
-            raise ValueError("expected at least one particle in states (B, K, 3), got K = 0")
+            raise ShapeError("expected at least one particle in states (B, K, 3), got K = 0")
         return states.to(frame.device, torch.float32)
 
     def forward(

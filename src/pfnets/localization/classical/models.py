@@ -35,7 +35,7 @@ import torch
 from scipy import ndimage
 from torch import Tensor, nn
 
-from pfnets.errors import ConfigError
+from pfnets.errors import ConfigError, ShapeError
 from pfnets.filtering import Injection, KLDSampling, LikelihoodMonitor, ParticleFilter
 from pfnets.filtering.belief import check_shape
 from pfnets.geometry import scan_angles, wrap_angle
@@ -282,7 +282,10 @@ class ScanObservation(nn.Module):
         if not isinstance(reading, Mapping):
             return reading
         if self.config.sensor not in reading:
-            raise KeyError(f"the {self.model} model needs observation[{self.config.sensor!r}]")
+            raise ConfigError(
+                f"the {self.model} model needs observation[{self.config.sensor!r}], "
+                f"got keys {sorted(reading)}"
+            )
         return reading[self.config.sensor]
 
     def score(self, b: int, states: np.ndarray, scan: np.ndarray, out: np.ndarray) -> None:
@@ -290,7 +293,7 @@ class ScanObservation(nn.Module):
         full ``scan`` (beams,) metres -> log-likelihoods into ``out`` (K,) float32."""
         c, g = self.config, self.grids
         if scan.shape != (c.beams,):  # the kernels do not check bounds
-            raise ValueError(f"{c.sensor} scan: expected ({c.beams},) ranges, got {scan.shape}")
+            raise ShapeError(f"{c.sensor} scan: expected ({c.beams},) ranges, got {scan.shape}")
         ranges = np.ascontiguousarray(scan[:: c.beam_step], dtype=np.float32)
         combine = 0 if c.combine == "product" else 1
         args = (g.origin[b, 0], g.origin[b, 1], g.resolution[b], states, self.cos_b, self.sin_b,
@@ -401,7 +404,7 @@ class _ClassicalPF(LocalizationModel):
         reading is the scan (beams,) metres or a dict holding it under the sensor's name."""
         observation = self.observation_model(maps)
         if maps.batch_size != 1:
-            raise ValueError(f"maps: expected one map, got a batch of {maps.batch_size}")
+            raise ShapeError(f"maps: expected one map, got a batch of {maps.batch_size}")
 
         def score(states: np.ndarray, reading: Any) -> np.ndarray:
             out = np.empty(len(states), np.float32)
