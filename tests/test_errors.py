@@ -61,3 +61,77 @@ def test_check_count_accepts_numpy_integers():
 
     assert check_count("steps", np.int64(3)) == 3
     assert check_count("workers", 0, minimum=0) == 0
+
+
+# --------------------------------------------- each kind of check raises its own type
+
+
+def test_shape_checks_raise_shape_error_naming_argument_and_shapes():
+    import torch
+
+    from pfnets.filtering import Belief
+    from pfnets.filtering.belief import check_shape
+
+    with pytest.raises(ShapeError, match=r"^expected states of shape \(B, K, 3\) = \(2, \*, 3\), "
+                       r"got \(2, 5\)$"):  # fmt: skip
+        check_shape("states", torch.zeros(2, 5), (2, None, 3), "(B, K, 3)")
+    with pytest.raises(ShapeError, match="K=0"):
+        Belief(torch.zeros(2, 0, 3))
+
+
+def test_type_checks_raise_input_type_error():
+    import numpy as np
+    import torch
+
+    from pfnets.filtering import Belief
+
+    with pytest.raises(
+        InputTypeError, match=r"states to be a torch\.Tensor \(B, K, D\), got ndarray"
+    ):
+        Belief(np.zeros((2, 4, 3)))
+    with pytest.raises(InputTypeError, match="floating-point states, got torch.int64"):
+        Belief(torch.zeros(2, 4, 3, dtype=torch.int64))
+
+
+def test_missing_dict_keys_are_config_errors_not_key_errors():
+    import torch
+
+    from pfnets.localization import MapBatch, encode_observation
+
+    with pytest.raises(ConfigError, match=r"batch has no \['map_origin'\]"):
+        MapBatch.from_batch({"map": torch.zeros(1, 1, 4, 4)} | {
+            "map_size": torch.tensor([[4, 4]]), "map_resolution": torch.tensor([0.1])})  # fmt: skip
+    with pytest.raises(ConfigError, match=r"needs observation\['depth'\], got keys \['rgb'\]"):
+        encode_observation("depth", {"rgb": torch.zeros(1, 3, 56, 56)})
+
+
+def test_counts_and_settings_are_config_errors():
+    from pfnets.data.cache import ProcessCache
+    from pfnets.filtering.numpy_belief import systematic
+    from pfnets.filtering.recovery import KLDSampling
+    from pfnets.filtering.resampling import Systematic
+    from pfnets.localization import PFNetConfig
+
+    with pytest.raises(ConfigError, match=r"^orientation_bins: expected an integer >= 1, got 0$"):
+        PFNetConfig(orientation_bins=0)
+    with pytest.raises(ConfigError, match=r"^chunk_size: expected an integer >= 1, got 0$"):
+        PFNetConfig(chunk_size=0)
+    with pytest.raises(ConfigError, match=r"^capacity: expected an integer >= 0, got -1$"):
+        ProcessCache(capacity=-1)
+    with pytest.raises(ConfigError, match=r"^offset: expected a number in \[0, 1\), got 1\.0$"):
+        systematic(__import__("numpy").zeros(3), 1.0, 3)
+    with pytest.raises(ConfigError, match=r"^min_particles: expected an integer >= 1, got 0$"):
+        KLDSampling(Systematic(), (0.5, 0.5), min_particles=0)
+    with pytest.raises(ConfigError, match=r"lidar_fov_deg in \(0, 360\], got 10\.0, 10\.0, 400$"):
+        PFNetConfig(lidar_fov_deg=400)
+
+
+def test_degenerate_beliefs_are_pfnets_errors():
+    import torch
+
+    from pfnets.filtering import DegenerateBeliefError
+    from pfnets.filtering.belief import normalize_log_weights
+
+    assert issubclass(DegenerateBeliefError, PfnetsError)
+    with pytest.raises(PfnetsError, match="all log-weights are -inf"):
+        normalize_log_weights(torch.full((1, 3), float("-inf")))
