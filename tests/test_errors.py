@@ -135,3 +135,19 @@ def test_degenerate_beliefs_are_pfnets_errors():
     assert issubclass(DegenerateBeliefError, PfnetsError)
     with pytest.raises(PfnetsError, match="all log-weights are -inf"):
         normalize_log_weights(torch.full((1, 3), float("-inf")))
+
+
+def test_config_messages_carry_the_values():
+    from pfnets.mapping import MappingConfig
+    from pfnets.world.motion import MotionConfig
+    from pfnets.world.sensors import SensorConfig
+
+    # image_size 0 was a ZeroDivisionError in the render_size check.
+    with pytest.raises(ConfigError, match=r"^image_size: expected an integer >= 1, got 0$"):
+        SensorConfig(image_size=0)
+    with pytest.raises(ConfigError, match=r"^lidar_beams: expected an integer >= 1, got 0$"):
+        SensorConfig(lidar_beams=0)
+    with pytest.raises(ConfigError, match=r"got 0\.6, 0\.5$"):
+        MappingConfig(free_thresh=0.6, occupied_thresh=0.5)
+    with pytest.raises(ConfigError, match=r"forward_min <= forward_max, got 0\.5, 0\.2$"):
+        MotionConfig(forward_min=0.5, forward_max=0.2)

@@ -127,7 +127,7 @@ def test_bad_inputs_give_clear_errors(exported, maps):
     module = torch.jit.load(str(path))
     states, observation = example_inputs(model, maps, 4)
     # The scripted checks raise the eager ones' types (named in the TorchScript error).
-    with pytest.raises(torch.jit.Error, match=r"ShapeError: expected observation .* = \(2, \d, 56,"):
+    with pytest.raises(torch.jit.Error, match=r"ShapeError: expected observation .* = \(2, \d, 56"):
         _call(module, maps, states, observation[:, :, :50])
     with pytest.raises(torch.jit.Error, match=r"states .* = \(2, \*, 3\), got \(1, 4, 3\)"):
         _call(module, maps, states[:1], observation)

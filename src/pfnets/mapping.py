@@ -65,9 +65,15 @@ class MappingConfig:
                 f"{self.resolution}, {self.usable_range}, {self.margin}"
             )
         if not (self.log_odds_hit > 0 > self.log_odds_free and self.clamp > 0):
-            raise ConfigError("log_odds_hit > 0 > log_odds_free and clamp > 0 expected")
+            raise ConfigError(
+                "log_odds_hit, log_odds_free, clamp: expected log_odds_hit > 0 > log_odds_free "
+                f"and clamp > 0, got {self.log_odds_hit}, {self.log_odds_free}, {self.clamp}"
+            )
         if not 0 <= self.free_thresh < self.occupied_thresh <= 1:
-            raise ConfigError("expected 0 <= free_thresh < occupied_thresh <= 1")
+            raise ConfigError(
+                "free_thresh, occupied_thresh: expected 0 <= free_thresh < occupied_thresh <= 1, "
+                f"got {self.free_thresh}, {self.occupied_thresh}"
+            )
 
 
 def scan_indices(count: int, which: str) -> np.ndarray:

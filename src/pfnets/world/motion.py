@@ -62,9 +62,15 @@ class MotionConfig:
         if not 0.0 <= self.p_forward <= 1.0:
             raise ConfigError(f"MotionConfig.p_forward must be in [0, 1], got {self.p_forward}")
         if not 0.0 < self.forward_min <= self.forward_max:
-            raise ConfigError("MotionConfig needs 0 < forward_min <= forward_max")
+            raise ConfigError(
+                "MotionConfig needs 0 < forward_min <= forward_max, got "
+                f"{self.forward_min}, {self.forward_max}"
+            )
         if not 0.0 < self.turn_min_deg <= self.turn_max_deg:
-            raise ConfigError("MotionConfig needs 0 < turn_min_deg <= turn_max_deg")
+            raise ConfigError(
+                "MotionConfig needs 0 < turn_min_deg <= turn_max_deg, got "
+                f"{self.turn_min_deg}, {self.turn_max_deg}"
+            )
         for name in ("noise_trans", "noise_trans_floor", "noise_rot", "noise_rot_floor"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"MotionConfig.{name} must be >= 0, got {getattr(self, name)}")

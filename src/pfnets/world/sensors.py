@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pfnets.errors import ConfigError
+from pfnets.errors import ConfigError, check_count
 from pfnets.geometry import scan_angles
 from pfnets.world.bullet import pybullet
 from pfnets.world.maps import room_at
@@ -59,13 +59,13 @@ class SensorConfig:
     light_diffuse: float = 0.45
 
     def __post_init__(self) -> None:
+        check_count("image_size", self.image_size)  # before the modulo, which 0 would break
+        check_count("lidar_beams", self.lidar_beams)
         if self.render_size % self.image_size != 0:
             raise ConfigError(
                 f"SensorConfig.render_size must be a multiple of image_size={self.image_size}, "
                 f"got {self.render_size}"
             )
-        if self.image_size <= 0 or self.lidar_beams <= 0:
-            raise ConfigError("SensorConfig.image_size and lidar_beams must be positive")
 
 
 @dataclass
