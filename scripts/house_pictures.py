@@ -22,7 +22,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 
 from pfnets.viz import save_figure  # noqa: E402
 from pfnets.world.floorplan import generate_house  # noqa: E402
-from pfnets.world.maps import FreeSpace, rasterize  # noqa: E402
+from pfnets.world.house_maps import FreeSpace, rasterize  # noqa: E402
 from pfnets.world.scene import HouseScene  # noqa: E402
 from pfnets.world.sensors import SensorConfig, Sensors  # noqa: E402
 

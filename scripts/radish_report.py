@@ -23,7 +23,7 @@ from pathlib import Path
 
 from pfnets.atomic import atomic_write_text
 from pfnets.io import read_carmen, read_ros_map
-from pfnets.localize import LocalizeConfig, localize_log, write_outputs
+from pfnets.robot.log_localization import LocalizeConfig, localize_log, write_outputs
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "radish"
 LOGS = {"aces": "ACES building (UT Austin)", "csail": "MIT CSAIL building"}

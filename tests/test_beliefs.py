@@ -9,7 +9,7 @@ import pytest
 
 from pfnets.data.beliefs import initial_particles, room_of
 from pfnets.world.floorplan import generate_house, room_graph
-from pfnets.world.maps import FreeSpace
+from pfnets.world.house_maps import FreeSpace
 
 
 @pytest.fixture(scope="module")

@@ -22,7 +22,7 @@ from pfnets.data.generate import generate_dataset, plan_units
 from pfnets.data.stats import dataset_stats
 from pfnets.errors import ConfigError
 from pfnets.geometry import compose, wrap_angle
-from pfnets.world.maps import FreeSpace
+from pfnets.world.house_maps import FreeSpace
 from pfnets.world.plan import FloorPlan
 
 

@@ -138,7 +138,7 @@ def test_degenerate_beliefs_are_pfnets_errors():
 
 
 def test_config_messages_carry_the_values():
-    from pfnets.mapping import MappingConfig
+    from pfnets.robot.log_mapping import MappingConfig
     from pfnets.world.motion import MotionConfig
     from pfnets.world.sensors import SensorConfig
 

@@ -25,7 +25,7 @@ from pfnets.evaluate import (
 )
 from pfnets.geometry import compose
 from pfnets.localization import OdometryNF, PFNetConfig, build_pfnet, save_model
-from pfnets.world.maps import FreeSpace
+from pfnets.world.house_maps import FreeSpace
 
 
 @pytest.fixture(scope="module")

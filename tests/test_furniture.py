@@ -10,7 +10,7 @@ from scipy import ndimage
 
 from pfnets.world.floorplan import generate_floorplan, generate_house
 from pfnets.world.furniture import FILLERS, KINDS, RECIPES, FurnitureConfig, furnish
-from pfnets.world.maps import FreeSpace, rasterize, room_at
+from pfnets.world.house_maps import FreeSpace, rasterize, room_at
 from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan, Rect
 
 SEEDS = range(16)

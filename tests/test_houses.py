@@ -20,7 +20,7 @@ from pfnets.data.files import GENERATION, DatasetError
 from pfnets.world.fitout import STRUCTURE, FitOutConfig
 from pfnets.world.floorplan import FloorPlanConfig, generate_floorplan, generate_house
 from pfnets.world.furniture import FurnitureConfig, door_zones
-from pfnets.world.maps import FreeSpace, rasterize, room_at
+from pfnets.world.house_maps import FreeSpace, rasterize, room_at
 from pfnets.world.plan import FloorPlan, Light
 from pfnets.world.scene import HouseScene
 from pfnets.world.sensors import Sensors

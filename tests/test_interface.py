@@ -282,8 +282,8 @@ def test_atomic_writes_keep_the_old_file_when_a_write_fails(tmp_path):
 
 def test_map_channels_are_counted_from_one_definition(tiny_dataset):
     from pfnets.localization import MAP_MODES, map_mode_channels
-    from pfnets.world.maps import MAP_CHANNELS, room_type_planes
-    from pfnets.world.maps import map_channel_count as count_names
+    from pfnets.world.house_maps import MAP_CHANNELS, room_type_planes
+    from pfnets.world.house_maps import map_channel_count as count_names
     from pfnets.world.plan import ROOM_CATEGORIES
 
     assert MAP_CHANNELS == {"walls": 1, "doors": 1, "rooms": len(ROOM_CATEGORIES)}
@@ -302,7 +302,7 @@ def test_which_room_holds_a_point_has_one_answer(room_plan):
     import numpy as np
 
     from pfnets.data.beliefs import room_of
-    from pfnets.world.maps import room_at
+    from pfnets.world.house_maps import room_at
 
     inside, door, far = [3.0, 2.0], [-0.05, 2.0], [100.0, 100.0]
     points = np.array([inside, door, far])

@@ -17,9 +17,9 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "pfnets"
 LAYERS: list[set[str]] = [
     {"pfnets", "errors", "atomic", "config", "runtime", "geometry", "metrics", "sampling"},
     {"filtering", "world", "io"},
-    {"data", "localization", "mapping", "viz"},
-    {"training", "evaluate", "online"},
-    {"localize", "export"},
+    {"data", "localization", "viz"},
+    {"training", "evaluate"},
+    {"robot", "export"},
     {"bench", "demo"},
     {"cli"},
 ]

@@ -10,7 +10,7 @@ from scipy import ndimage
 
 from pfnets.errors import ConfigError
 from pfnets.world.floorplan import generate_house
-from pfnets.world.maps import (
+from pfnets.world.house_maps import (
     MAP_CHANNELS,
     FreeSpace,
     HouseMap,

@@ -9,7 +9,7 @@ import pytest
 from tests_support import clearance
 
 from pfnets.geometry import compose
-from pfnets.world.maps import FreeSpace
+from pfnets.world.house_maps import FreeSpace
 from pfnets.world.motion import MotionConfig, random_trajectory
 
 RADIUS = 0.2

@@ -18,9 +18,9 @@ from pfnets.geometry import compose, relative
 from pfnets.io import OccupancyMap, read_carmen, read_ros_map, write_ros_map
 from pfnets.localization.classical import AMCLOdometryMotion, classical_model, kernels
 from pfnets.localization.model import MapBatch
-from pfnets.localize import LocalizeConfig, localize_log, write_outputs
-from pfnets.mapping import MappingConfig, build_map
-from pfnets.online import Localizer
+from pfnets.robot.localizer import Localizer
+from pfnets.robot.log_localization import LocalizeConfig, localize_log, write_outputs
+from pfnets.robot.log_mapping import MappingConfig, build_map
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "radish"
 
@@ -543,7 +543,7 @@ def test_a_lidar_pfnet_runs_on_a_log_and_other_models_are_refused(tmp_path):
     from pfnets.errors import ConfigError
     from pfnets.localization.model import save_model
     from pfnets.localization.pfnet import PFNet, PFNetConfig
-    from pfnets.localize import model_scans, scan_ranges
+    from pfnets.robot.log_localization import model_scans, scan_ranges
 
     grid = _room()
     _write_log(tmp_path / "run.log", grid, n=8, beams=181)

@@ -12,7 +12,7 @@ from test_maps import two_rooms
 
 from pfnets.errors import ConfigError, ShapeError
 from pfnets.sampling import gaussian_poses, uniform_free_points, uniform_free_poses
-from pfnets.world.maps import FreeSpace
+from pfnets.world.house_maps import FreeSpace
 
 
 def test_free_space_sample_stream_is_unchanged() -> None:

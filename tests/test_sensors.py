@@ -63,7 +63,7 @@ def test_furniture_in_depth_not_in_map(room_plan):
         _, bare = Sensors(scene).camera(pose)
     assert depth[28, 28] == pytest.approx(2.2, abs=0.03)
     assert bare[28, 28] == pytest.approx(3.0, abs=0.03)  # the wall at y = 4 behind it
-    from pfnets.world.maps import rasterize
+    from pfnets.world.house_maps import rasterize
 
     walls = rasterize(room_plan).walls
     bare_walls = rasterize(room_plan.without_furniture()).walls

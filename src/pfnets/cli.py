@@ -340,7 +340,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_map_build(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, write_ros_map
-    from pfnets.mapping import MappingConfig, build_map, scan_indices
+    from pfnets.robot.log_mapping import MappingConfig, build_map, scan_indices
 
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
     config = MappingConfig(resolution=args.resolution, scans=args.scans)
@@ -366,7 +366,7 @@ def _cmd_map_build(args: argparse.Namespace) -> int:
 
 def _cmd_localize(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, read_ros_map
-    from pfnets.localize import LocalizeConfig, localize_log, write_outputs
+    from pfnets.robot.log_localization import LocalizeConfig, localize_log, write_outputs
 
     grid = read_ros_map(args.map)
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)

@@ -48,7 +48,7 @@ from pfnets.localization.observations import IMAGE_SIZE
 from pfnets.localization.pfnet import ObservationModel, PFNet, PFNetObservation
 from pfnets.localization.pfnet_export import ExportModule, FastExport, export_module
 from pfnets.localization.pfnet_fast import FastPFNetObservation
-from pfnets.world.maps import MapConfig
+from pfnets.world.house_maps import MapConfig
 
 __all__ = [
     "EXPORT_FORMAT", "EXPORT_VERSION", "METADATA_FILE", "EXPORT_SENSORS", "FORMATS",

@@ -1,9 +1,9 @@
 """Initial particles: uniform over a grid's free pixels (the one sampler of "anywhere
 free") or Gaussian around a pose.
 
-Used for a global initial belief (:meth:`pfnets.online.Localizer.initialize_global`)
+Used for a global initial belief (:meth:`pfnets.robot.localizer.Localizer.initialize_global`)
 and for a trajectory's start and a belief's particles in data generation
-(:meth:`pfnets.world.maps.FreeSpace.sample`); the authors' one-room particles of the
+(:meth:`pfnets.world.house_maps.FreeSpace.sample`); the authors' one-room particles of the
 TFRecord reader are the same draws with origin (-res / 2, -res / 2) (pixel centres on
 multiples of res). It imports nothing of pfnets but :mod:`pfnets.geometry`, so any
 layer may use it.

@@ -30,7 +30,7 @@ from pfnets.bench.common import cpuinfo_field, time_call
 from pfnets.localization.model import FilterSettings, MapBatch
 from pfnets.localization.pfnet import PFNet, PFNetConfig
 from pfnets.localization.pfnet_fast import BoundFastObservation
-from pfnets.world.maps import MapConfig
+from pfnets.world.house_maps import MapConfig
 from pfnets.world.sensor_config import SensorConfig
 
 __all__ = [

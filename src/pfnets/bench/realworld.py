@@ -1,6 +1,6 @@
 """Timings on the real laser logs shipped in the repository (``examples/radish``).
 
-- ``localizer_ms_per_update``: one :meth:`~pfnets.online.Localizer.update` (motion,
+- ``localizer_ms_per_update``: one :meth:`~pfnets.robot.localizer.Localizer.update` (motion,
   scan, belief summary, resampling when due) keyed by model and K (1,000 and
   10,000), median over the log's scans, tracking from the first scan's pose;
 - ``localize_ms_per_scan``: what ``pfnets localize`` reports (mean per scan) for each
@@ -27,9 +27,9 @@ def bench_realworld(ks: tuple[int, ...] = (1000, 10000), scans: int = 200) -> di
     """The figures above, on the ACES and MIT CSAIL logs (``scans`` updates per K)."""
     from pfnets.errors import PfnetsError
     from pfnets.io import read_carmen
-    from pfnets.localize import LocalizeConfig, localize_log, localize_model
-    from pfnets.mapping import build_map
-    from pfnets.online import Localizer
+    from pfnets.robot.localizer import Localizer
+    from pfnets.robot.log_localization import LocalizeConfig, localize_log, localize_model
+    from pfnets.robot.log_mapping import build_map
 
     names = ("aces", "csail")
     if not all((EXAMPLES / f"{n}-corrected.log.gz").is_file() for n in names):

@@ -24,7 +24,7 @@ import torch
 from pfnets.errors import ConfigError, check_count
 from pfnets.geometry import wrap_angle
 from pfnets.world.floorplan import room_graph
-from pfnets.world.maps import FreeSpace, room_at
+from pfnets.world.house_maps import FreeSpace, room_at
 from pfnets.world.plan import FloorPlan
 
 __all__ = ["TASKS", "room_of", "tracking_states", "initial_particles"]
@@ -37,7 +37,7 @@ Poses = TypeVar("Poses", np.ndarray, torch.Tensor)
 def room_of(plan: FloorPlan, xy: np.ndarray) -> int:
     """Id of the room containing point ``xy`` (2,), or of the nearest room (e.g. in a door).
 
-    :func:`~pfnets.world.maps.room_at` with ``nearest=True``, for one point.
+    :func:`~pfnets.world.house_maps.room_at` with ``nearest=True``, for one point.
     """
     return int(room_at(plan, np.asarray(xy, np.float64)[None], nearest=True)[0])
 

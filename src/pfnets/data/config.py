@@ -14,7 +14,7 @@ from pfnets.world.details import DetailConfig
 from pfnets.world.fitout import FitOutConfig
 from pfnets.world.floorplan import FloorPlanConfig
 from pfnets.world.furniture import FurnitureConfig
-from pfnets.world.maps import ROBOT_RADIUS, MapConfig
+from pfnets.world.house_maps import ROBOT_RADIUS, MapConfig
 from pfnets.world.motion import MotionConfig
 from pfnets.world.sensors import SENSOR_NAMES, SensorConfig
 

@@ -22,7 +22,7 @@ from pfnets.data.cache import ProcessCache
 from pfnets.data.config import SPLITS
 from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
 from pfnets.errors import ConfigError, check_count
-from pfnets.world.maps import (
+from pfnets.world.house_maps import (
     MAP_CHANNELS,
     ROBOT_RADIUS,
     FreeSpace,

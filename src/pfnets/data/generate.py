@@ -37,7 +37,7 @@ from pfnets.data.files import (
 )
 from pfnets.errors import ConfigError, check_count
 from pfnets.world.floorplan import generate_house
-from pfnets.world.maps import FreeSpace, rasterize
+from pfnets.world.house_maps import FreeSpace, rasterize
 from pfnets.world.motion import random_trajectory
 from pfnets.world.plan import FloorPlan
 from pfnets.world.scene import HouseScene

@@ -59,7 +59,7 @@ from pfnets.data.records import index_tfrecord, read_record
 from pfnets.errors import ConfigError, DatasetError, check_count
 from pfnets.geometry import wrap_angle
 from pfnets.sampling import uniform_free_poses
-from pfnets.world.maps import MAP_CHANNELS, map_channel_count
+from pfnets.world.house_maps import MAP_CHANNELS, map_channel_count
 
 __all__ = ["TFRecordTrajectoryDataset", "tfrecord_files"]
 
@@ -88,7 +88,7 @@ class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
     Args:
         paths: TFRecord files, or folders of them (see :func:`tfrecord_files`).
         sensors: which of :data:`~pfnets.data.house3d.TFRECORD_SENSORS` to return.
-        map_channels: which of :data:`~pfnets.world.maps.MAP_CHANNELS` to stack into ``map``
+        map_channels: which of :data:`~pfnets.world.house_maps.MAP_CHANNELS` to stack into ``map``
             (``doors`` needs ``map_door``, ``rooms`` ``map_roomtype`` in the records).
         segment_length: cut each trajectory into consecutive segments of this many steps
             (a remainder shorter than it is dropped); None for whole trajectories.

@@ -1,6 +1,6 @@
 """The belief's operations for one robot in NumPy: compiled twins of the torch ones.
 
-An online filter (:class:`~pfnets.online.Localizer`) holds one belief of K
+An online filter (:class:`~pfnets.robot.localizer.Localizer`) holds one belief of K
 particles, no batch, and updates it once per reading: there the torch
 operations' per-call overhead dominates, so these kernels (numba) do the same
 maths on NumPy arrays:

@@ -13,7 +13,7 @@ evaluation, the demo and the scripts use nothing else:
 - how it scores poses alone: :meth:`~LocalizationModel.observation_model`;
 - how one robot's belief moves and is weighed online, on NumPy arrays:
   :meth:`~LocalizationModel.online_motion`, :meth:`~LocalizationModel.online_scorer`
-  (what :class:`~pfnets.online.Localizer` runs);
+  (what :class:`~pfnets.robot.localizer.Localizer` runs);
 - how it is saved and loaded: :func:`save_model` / :func:`load_model`. A model
   file records the model's ``kind`` and the version of that kind's layout; the
   registry (:func:`register_model`) maps kinds to classes, so a file of an

@@ -97,7 +97,7 @@ from pfnets.localization.pfnet_core import (
     OBS_FEATURES,
     POOLED_SIDE,
 )
-from pfnets.world.maps import map_channel_count
+from pfnets.world.house_maps import map_channel_count
 from pfnets.world.sensor_config import SensorConfig
 
 if TYPE_CHECKING:

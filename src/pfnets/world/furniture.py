@@ -14,7 +14,7 @@ A candidate pose is kept only if the piece lies inside its room, keeps
 ``spacing`` from the other pieces, stays out of every door's clearance zone
 (``door_clearance`` deep on both sides of the opening), and leaves the free
 space of a robot of ``robot_radius`` (on a conservative ``check_resolution``
-grid, :class:`~pfnets.world.maps.ClearanceGrid`) as connected as it was, with
+grid, :class:`~pfnets.world.house_maps.ClearanceGrid`) as connected as it was, with
 every door passable and every room keeping ``min_free_fraction`` of its empty
 free area. Otherwise another pose is tried, and after ``attempts`` the piece is
 dropped: furniture can never cut a room off.
@@ -29,7 +29,7 @@ import numpy as np
 from scipy import ndimage
 
 from pfnets.errors import ConfigError
-from pfnets.world.maps import ROBOT_RADIUS, ClearanceGrid, MapConfig
+from pfnets.world.house_maps import ROBOT_RADIUS, ClearanceGrid, MapConfig
 from pfnets.world.plan import Box3, FloorPlan, Furniture, Rect, Room
 
 __all__ = [

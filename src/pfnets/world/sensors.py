@@ -20,7 +20,7 @@ import numpy as np
 
 from pfnets.errors import ConfigError
 from pfnets.world.bullet import pybullet
-from pfnets.world.maps import room_at
+from pfnets.world.house_maps import room_at
 from pfnets.world.plan import Light
 from pfnets.world.scene import FURNITURE, WALLS, HouseScene
 from pfnets.world.sensor_config import SENSOR_NAMES, SensorConfig, SensorFrame, lidar_angles

@@ -1,6 +1,6 @@
 """Localize along a recorded robot log on a map: ``pfnets localize``.
 
-:func:`localize_log` runs a :class:`~pfnets.online.Localizer` over a CARMEN log:
+:func:`localize_log` runs a :class:`~pfnets.robot.localizer.Localizer` over a CARMEN log:
 the log's raw odometry (:meth:`~pfnets.io.carmen.CarmenLog.motions`) moves the
 particles, every scan weighs them. The filter is one of the classical ones
 (``beam``, ``likelihood-field``) set up for the log's scan layout, or a trained
@@ -39,9 +39,9 @@ from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
 from pfnets.localization.classical import CLASSICAL_KINDS
 from pfnets.localization.model import LocalizationModel
-from pfnets.mapping import scan_indices
-from pfnets.online import Localizer
-from pfnets.world.maps import MapConfig
+from pfnets.robot.localizer import Localizer
+from pfnets.robot.log_mapping import scan_indices
+from pfnets.world.house_maps import MapConfig
 
 __all__ = [
     "LocalizeConfig",
