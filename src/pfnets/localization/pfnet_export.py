@@ -157,10 +157,16 @@ class ExportModule(nn.Module):
             x = torch.cat([x[:, :3] / 127.5 - 1.0, x[:, 3:] * self.depth_scale - 1.0], 1)
         return self.observation_branch(x)
 
-    def prepared(self, map: Tensor, map_size: Tensor, map_resolution: Tensor) -> Tensor:
-        """:func:`~.pfnet_core.prepare_map` of checked inputs, float32."""
+    def prepared(
+        self, map: Tensor, map_size: Tensor, map_resolution: Tensor, map_origin: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """The maps checked, then :func:`~.pfnet_core.prepare_map`: the prepared map
+        (B, C, H, W) float32 with the resolution (B,) and origin (B, 2) in its dtype."""
+        _check_maps(map, map_size, map_resolution, map_origin, self.map_channels)
         size = map_size.to(map.device)
-        return core.prepare_map(map.to(torch.float32), size, map_resolution, self.cell)
+        prepared = core.prepare_map(map.to(torch.float32), size, map_resolution, self.cell)
+        res = map_resolution.to(prepared.device, prepared.dtype)
+        return prepared, res, map_origin.to(prepared.device, prepared.dtype)
 
     def check_step(self, frame: Tensor, states: Tensor, batch: int) -> Tensor:
         """Checked ``states`` (B, K, 3) as float32 (``frame`` (B, 3) checked too)."""
@@ -205,12 +211,8 @@ class FaithfulExport(ExportModule):
         self, map: Tensor, map_size: Tensor, map_resolution: Tensor, map_origin: Tensor
     ) -> tuple[Tensor, Tensor]:
         """Once per map: the prepared map (B, C, H, W) and its frame (B, 3)."""
-        _check_maps(map, map_size, map_resolution, map_origin, self.map_channels)
-        prepared = self.prepared(map, map_size, map_resolution)
-        res = map_resolution.to(prepared.device, prepared.dtype)
-        return prepared, torch.cat(
-            [map_origin.to(prepared.device, prepared.dtype), res[:, None]], 1
-        )
+        prepared, res, origin = self.prepared(map, map_size, map_resolution, map_origin)
+        return prepared, torch.cat([origin, res[:, None]], 1)
 
     @torch.jit.export
     def log_likelihood(
@@ -266,10 +268,7 @@ class FastExport(ExportModule):
         self, map: Tensor, map_size: Tensor, map_resolution: Tensor, map_origin: Tensor
     ) -> tuple[Tensor, Tensor]:
         """Once per map: the feature volume (B, 8, bins + 1, P, P) and its frame (B, 3)."""
-        _check_maps(map, map_size, map_resolution, map_origin, self.map_channels)
-        prepared = self.prepared(map, map_size, map_resolution)
-        res = map_resolution.to(prepared.device, prepared.dtype)
-        origin = map_origin.to(prepared.device, prepared.dtype)
+        prepared, res, origin = self.prepared(map, map_size, map_resolution, map_origin)
         cell = self.cell
         centre, side = core.lattice_geometry(res, origin, map_size.to(prepared.device), cell)
         lattices = core.rotated_lattices(prepared, res, origin, centre, side, self.bins, cell)
