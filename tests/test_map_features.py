@@ -21,7 +21,7 @@ from pfnets.localization.map_features import (
     reference_windows,
     sample_windows,
 )
-from pfnets.localization.pfnet import PFNet, PFNetConfig, PFNetObservation
+from pfnets.localization.pfnet import PFNetConfig, PFNetObservation, build_pfnet
 from pfnets.localization.pfnet_fast import FastPFNetObservation
 
 BINS = 16
@@ -103,7 +103,7 @@ def test_volume_close_to_per_particle_branch_anywhere(setup, offset, tolerance) 
 def test_shared_maps_give_the_same_windows(setup) -> None:
     """Elements sharing a map read one volume row; the windows do not change."""
     maps, *_ = setup
-    net = PFNet(PFNetConfig(map_features="global", orientation_bins=4)).eval()
+    net = build_pfnet(PFNetConfig(map_features="global", orientation_bins=4)).eval()
     two = type(maps)(
         maps.map.repeat(2, 1, 1, 1),
         maps.size.repeat(2, 1),
@@ -128,7 +128,7 @@ def test_shared_maps_give_the_same_windows(setup) -> None:
 
 def test_fused_kernel_matches_torch_path() -> None:
     torch.manual_seed(3)
-    net = PFNet(PFNetConfig(map_features="global", orientation_bins=8)).eval()
+    net = build_pfnet(PFNetConfig(map_features="global", orientation_bins=8)).eval()
     with torch.no_grad():
         for p in net.parameters():
             p.add_(0.05 * torch.randn_like(p))
@@ -150,7 +150,7 @@ def test_fused_kernel_matches_torch_path() -> None:
 
 def test_volume_is_recomputed_after_an_update_and_reused_otherwise() -> None:
     torch.manual_seed(6)
-    net = PFNet(PFNetConfig(map_features="global", orientation_bins=4))
+    net = build_pfnet(PFNetConfig(map_features="global", orientation_bins=4))
     maps = random_map(1, 200)
     bound = net.observation_model(maps)
     first = bound.volume()
@@ -176,7 +176,7 @@ def test_global_variant_rejects_bad_settings() -> None:
 # ------------------------------------------------------------------ backends (config)
 def _backend_setup(backend: str):
     torch.manual_seed(7)
-    net = PFNet(PFNetConfig(map_features="global", orientation_bins=8, backend=backend)).eval()
+    net = build_pfnet(map_features="global", orientation_bins=8, backend=backend).eval()
     with torch.no_grad():
         for p in net.parameters():
             p.add_(0.05 * torch.randn_like(p))
@@ -249,8 +249,8 @@ def test_backend_settings_are_checked() -> None:
 
 
 def test_each_variant_is_its_own_class() -> None:
-    fast = PFNet(PFNetConfig(map_features="global")).observation
-    faithful = PFNet(PFNetConfig()).observation
+    fast = build_pfnet(PFNetConfig(map_features="global")).observation
+    faithful = build_pfnet(PFNetConfig()).observation
     assert isinstance(fast, FastPFNetObservation) and not isinstance(fast, PFNetObservation)
     assert isinstance(faithful, PFNetObservation) and not isinstance(faithful, FastPFNetObservation)
     assert hasattr(fast, "joint1") and not hasattr(fast, "joint3")
@@ -268,6 +268,6 @@ def test_parameter_order_is_the_model_files_and_checkpoints_order() -> None:
         (PFNetConfig(), ["joint3", "joint5"]),
         (PFNetConfig(map_features="global"), ["joint1"]),
     ):
-        names = [n.split(".")[1] for n, _ in PFNet(config).named_parameters()]
+        names = [n.split(".")[1] for n, _ in build_pfnet(config).named_parameters()]
         order = list(dict.fromkeys(n for n in names if n))
         assert order == ["map_branch", "observation_branch", *joints, "dense"]

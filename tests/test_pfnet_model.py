@@ -447,3 +447,38 @@ def test_bf16_training_step_runs_on_cpu():
     )
     assert train["bf16_autocast"] is True and train["train_iteration_s"] > 0
     assert set(cpu_bf16_features()) <= {"avx512_bf16", "amx_bf16", "amx_tile"}
+
+
+def test_fast_pfnet_is_its_own_kind_and_old_files_convert(tmp_path):
+    """The fast PF-net is the kind pfnet-fast; a shipped file of kind pfnet with
+    map_features=global loads as it, and a converted (re-saved) file gives bitwise-equal
+    weights and log-likelihoods."""
+    from pfnets.evaluate import resolve_model
+    from pfnets.export import example_maps
+    from pfnets.localization.model import load_model, save_model
+    from pfnets.localization.pfnet import PFNet, PFNetConfig, build_pfnet
+    from pfnets.localization.pfnet_fast import FastPFNet
+
+    path = resolve_model("fast-depth")
+    assert torch.load(path, weights_only=False)["kind"] == "pfnet"  # the old layout
+    old, _ = load_model(path)
+    assert isinstance(old, FastPFNet) and old.kind == "pfnet-fast"
+    converted = save_model(tmp_path / "fast-depth.pt", old)
+    assert torch.load(converted, weights_only=False)["kind"] == "pfnet-fast"
+    new, _ = load_model(converted)
+    assert type(new) is FastPFNet
+    for (k1, a), (k2, b) in zip(old.state_dict().items(), new.state_dict().items(), strict=True):
+        assert k1 == k2 and torch.equal(a, b)
+    maps = example_maps(batch=1, channels=1)
+    g = torch.Generator().manual_seed(3)
+    states = torch.rand(1, 40, 3, generator=g) * torch.tensor([2.0, 1.8, 6.0]) + 0.1
+    depth = torch.rand(1, 1, 56, 56, generator=g) * 4
+    with torch.no_grad():
+        want = old.observation_model(maps)(states, {"depth": depth})
+        got = new.observation_model(maps)(states, {"depth": depth})
+    assert torch.equal(want, got)
+    # The faithful kind refuses the fast config, and build_pfnet picks the kind.
+    with pytest.raises(PfnetsError, match="map_features"):
+        PFNet(PFNetConfig(map_features="global"))
+    assert type(build_pfnet(map_features="global")) is FastPFNet
+    assert type(build_pfnet()) is PFNet

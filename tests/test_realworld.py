@@ -415,7 +415,7 @@ def test_localizer_tracks_reinitializes_and_swaps_maps(tmp_path):
 
 def test_localizer_runs_any_model_through_its_torch_modules():
     """A model without the compiled path (the paper's motion model; a PF-net) runs too."""
-    from pfnets.localization.pfnet import PFNet, PFNetConfig
+    from pfnets.localization.pfnet import PFNetConfig, build_pfnet
 
     grid = _room()
     model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
@@ -423,7 +423,7 @@ def test_localizer_runs_any_model_through_its_torch_modules():
     loc.initialize((1.0, -1.0, 0.0), (0.0, 0.0, 0.0))
     e = loc.update((0.5, 0.0, 0.0), np.full(5, 3.0, np.float32))
     np.testing.assert_allclose(e.pose, [1.5, -1.0, 0.0], atol=1e-5)  # noise-free motion
-    net = PFNet(PFNetConfig(sensor="depth")).eval()
+    net = build_pfnet(PFNetConfig(sensor="depth")).eval()
     loc = Localizer(net, grid, particles=20, seed=0)
     loc.initialize_global()
     states = loc.belief.states[0].numpy()
@@ -542,14 +542,14 @@ def test_a_lidar_pfnet_runs_on_a_log_and_other_models_are_refused(tmp_path):
     its field of view (nearest real beam), the map to its 2 cm; an RGB model refused."""
     from pfnets.errors import ConfigError
     from pfnets.localization.model import save_model
-    from pfnets.localization.pfnet import PFNet, PFNetConfig
+    from pfnets.localization.pfnet import PFNetConfig, build_pfnet
     from pfnets.robot.log_localization import model_scans, scan_ranges
 
     grid = _room()
     _write_log(tmp_path / "run.log", grid, n=8, beams=181)
     log = read_carmen(tmp_path / "run.log")
     torch.manual_seed(0)
-    net = PFNet(PFNetConfig(sensor="lidar_w", map_features="global", observation_width=0.25))
+    net = build_pfnet(PFNetConfig(sensor="lidar_w", map_features="global", observation_width=0.25))
     save_model(tmp_path / "lidar.pt", net)
     ranges = scan_ranges(log, LocalizeConfig())
     scans = model_scans(ranges, log, net)

@@ -324,7 +324,7 @@ def evaluate(
 def _method_name(metrics: dict[str, Any]) -> str:
     """How reports name the evaluated method: PF-net, or the model's kind."""
     kind = metrics.get("model_kind", "pfnet")
-    return "PF-net" if kind == "pfnet" else kind
+    return {"pfnet": "PF-net", "pfnet-fast": "PF-net (fast)"}.get(kind, kind)
 
 
 def metrics_markdown(metrics: dict[str, Any]) -> str:

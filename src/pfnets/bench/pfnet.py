@@ -28,7 +28,7 @@ import torch
 
 from pfnets.bench.common import cpuinfo_field, time_call
 from pfnets.localization.model import FilterSettings, MapBatch
-from pfnets.localization.pfnet import PFNet, PFNetConfig
+from pfnets.localization.pfnet import PFNetConfig, build_pfnet
 from pfnets.localization.pfnet_fast import BoundFastObservation
 from pfnets.world.house_maps import MapConfig
 from pfnets.world.sensor_config import SensorConfig
@@ -136,7 +136,7 @@ def _bench_observation(
 
     config = replace(config or PFNetConfig(), sensor=sensor, sigma_t=0.04, sigma_r=0.087)
     torch.manual_seed(seed)
-    net = PFNet(config).eval()
+    net = build_pfnet(config).eval()
     maps = random_map(1, map_side, config.map_channels, seed)
     observation = random_observation(sensor, 1, seed=seed)
     control = torch.tensor([[0.3, 0.0, 0.1]])

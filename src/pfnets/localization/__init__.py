@@ -66,7 +66,7 @@ from pfnets.localization.pfnet import (
     build_pfnet,
     map_mode_channels,
 )
-from pfnets.localization.pfnet_fast import BoundFastObservation, FastPFNetObservation
+from pfnets.localization.pfnet_fast import BoundFastObservation, FastPFNet, FastPFNetObservation
 
 __all__ = [
     "FilterSettings",
@@ -100,6 +100,7 @@ __all__ = [
     "SeededTransition",
     "build_pfnet",
     "map_mode_channels",
+    "FastPFNet",
     "FastPFNetObservation",
     "BoundFastObservation",
     "OdometryNF",

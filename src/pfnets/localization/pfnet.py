@@ -73,6 +73,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from pfnets.config import from_dict
 from pfnets.errors import ConfigError, ShapeError, check_count
 from pfnets.filtering.belief import check_shape
 from pfnets.geometry import wrap_angle
@@ -646,32 +647,41 @@ class PFNet(LocalizationModel):
     ``generator`` is the transition noise's default random source (None: torch's
     global one); :meth:`particle_filter` takes a generator per run instead.
     ``state_dict()`` holds both models' parameters (``transition.*``,
-    ``observation.*``). Both variants are this kind: ``config.map_features`` picks
-    the observation model's class (``"local"``: :class:`PFNetObservation`,
-    ``"global"``: :class:`~pfnets.localization.pfnet_fast.FastPFNetObservation`), so
-    every model file keeps its layout.
+    ``observation.*``). This kind is the faithful network (``map_features="local"``,
+    :class:`PFNetObservation`); the fast one (``"global"``) is the kind ``pfnet-fast``,
+    :class:`~pfnets.localization.pfnet_fast.FastPFNet`, with the same layout of weights.
     """
 
     kind = "pfnet"
     kind_version = 1
     config_class = PFNetConfig
+    #: The ``map_features`` of this kind's config.
+    map_features = "local"
 
     def __init__(
         self, config: PFNetConfig | None = None, generator: torch.Generator | None = None
     ) -> None:
         super().__init__()
-        self.config = config = config or PFNetConfig()
+        self.config = config = config or PFNetConfig(map_features=self.map_features)
+        if config.map_features != self.map_features:
+            raise ConfigError(
+                f"map_features: the kind {self.kind} is map_features={self.map_features!r}, "
+                f"got {config.map_features!r} (build_pfnet picks the kind of a config)"
+            )
         self.transition = PFNetTransition(
             config.sigma_t, config.sigma_r, config.learn_sigmas, generator
         )
-        self.observation: PFNetObservation | FastPFNetObservation
-        if config.map_features == "global":
-            # Imported here: pfnet_fast builds on this module's config and base classes.
-            from pfnets.localization.pfnet_fast import FastPFNetObservation
+        self.observation: PFNetObservation | FastPFNetObservation = self._observation(config)
 
-            self.observation = FastPFNetObservation(config)
-        else:
-            self.observation = PFNetObservation(config)
+    def _observation(self, config: PFNetConfig) -> PFNetObservation | FastPFNetObservation:
+        return PFNetObservation(config)
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> LocalizationModel:
+        """A fresh model of a file's config; files of kind ``pfnet`` written before the fast
+        PF-net had its own kind (``map_features="global"``) become that kind (same weights)."""
+        parsed = from_dict(PFNetConfig, dict(config))
+        return build_pfnet(parsed) if cls is PFNet else cls(parsed)
 
     @property
     def sensors(self) -> tuple[str, ...]:
@@ -715,6 +725,14 @@ def build_pfnet(
     generator: torch.Generator | None = None,
     **overrides: Any,
 ) -> PFNet:
-    """PF-net from a config, with field overrides: ``build_pfnet(sensor="depth")``."""
+    """PF-net from a config, with field overrides: ``build_pfnet(sensor="depth")``; the
+    kind its ``map_features`` says (``local``: :class:`PFNet`, ``global``:
+    :class:`~pfnets.localization.pfnet_fast.FastPFNet`)."""
     config = config or PFNetConfig()
-    return PFNet(replace(config, **overrides) if overrides else config, generator)
+    config = replace(config, **overrides) if overrides else config
+    if config.map_features == "global":
+        # Imported here: pfnet_fast builds on this module's config and base classes.
+        from pfnets.localization.pfnet_fast import FastPFNet
+
+        return FastPFNet(config, generator)
+    return PFNet(config, generator)

@@ -47,8 +47,8 @@ from pfnets.localization.map_features import (
     feature_volume,
     sample_windows,
 )
-from pfnets.localization.model import MapBatch
-from pfnets.localization.pfnet import ObservationModel, PFNetConfig
+from pfnets.localization.model import MapBatch, register_model
+from pfnets.localization.pfnet import ObservationModel, PFNet, PFNetConfig
 from pfnets.localization.pfnet_core import (
     FAST_POOLED_SIDE,
     FEATURES,
@@ -58,7 +58,7 @@ from pfnets.localization.pfnet_core import (
     RING,
 )
 
-__all__ = ["FastPFNetObservation", "BoundFastObservation"]
+__all__ = ["FastPFNet", "FastPFNetObservation", "BoundFastObservation"]
 
 
 class FastPFNetObservation(ObservationModel):
@@ -247,3 +247,18 @@ class BoundFastObservation(nn.Module):
     def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
         """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""
         return self.model(states, observation, self.volume())
+
+
+@register_model
+class FastPFNet(PFNet):
+    """The fast PF-net, kind ``pfnet-fast`` (``map_features="global"``): PF-net's
+    transition with :class:`FastPFNetObservation`. Its weights have the faithful kind's
+    layout of names; model files of kind ``pfnet`` with ``map_features="global"``
+    (written before this kind existed) load as this kind."""
+
+    kind = "pfnet-fast"
+    kind_version = 1
+    map_features = "global"
+
+    def _observation(self, config: PFNetConfig) -> FastPFNetObservation:
+        return FastPFNetObservation(config)

@@ -27,7 +27,8 @@ import torch
 
 from pfnets.config import ConfigError
 from pfnets.data import Dataset, collate_trajectories, open_dataset
-from pfnets.localization.model import LocalizationModel, model_class
+from pfnets.localization.model import LocalizationModel
+from pfnets.localization.pfnet import build_pfnet
 from pfnets.runtime import EPOCH_ORDER_STREAM, VALIDATION_EPOCH, seeded_generator
 from pfnets.training import distributed
 from pfnets.training.checkpoints import RunFiles, RunState, restore, resumed_config
@@ -40,7 +41,7 @@ __all__ = ["train", "evaluate_loss", "build_model"]
 
 def build_model(config: TrainConfig) -> LocalizationModel:
     """A fresh model of the config (seeded by ``torch.manual_seed`` beforehand)."""
-    return model_class("pfnet")(config.model)
+    return build_pfnet(config.model)
 
 
 class _EpochSampler(torch.utils.data.Sampler[int]):
