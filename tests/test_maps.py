@@ -255,7 +255,7 @@ def test_free_space_sampling(house: FloorPlan) -> None:
                                   free.sample(np.random.default_rng(5), 10))  # fmt: skip
     with pytest.raises(ConfigError, match="no free space"):
         free.sample(rng, 1, room_id=999)
-    with pytest.raises(ConfigError, match="n: expected a count >= 0"):
+    with pytest.raises(ConfigError, match="n: expected an integer >= 0"):
         free.sample(rng, -1)
 
 

@@ -54,7 +54,7 @@ def test_bad_requests_raise() -> None:
     rng = np.random.default_rng(0)
     with pytest.raises(ConfigError, match=r"has no free pixel"):
         uniform_free_points(np.zeros((3, 3), bool), 2, rng, 0.1, (0.0, 0.0))
-    with pytest.raises(ConfigError, match="n: expected a count >= 0"):
+    with pytest.raises(ConfigError, match="n: expected an integer >= 0"):
         uniform_free_poses(np.ones((3, 3), bool), -1, rng, 0.1, (0.0, 0.0))
     assert uniform_free_poses(np.ones((3, 3), bool), 0, rng, 0.1, (0.0, 0.0)).shape == (0, 3)
     with pytest.raises(ShapeError, match="3 values each"):

@@ -88,7 +88,8 @@ def _observation_of(
         return model
     kind = f" of kind {model.kind!r}" if isinstance(model, LocalizationModel) else ""
     raise PfnetsError(
-        f"model: export needs a PF-net (kind 'pfnet'), got {type(model).__name__}{kind}"
+        f"model: export needs a PF-net (kind 'pfnet' or 'pfnet-fast'), got "
+        f"{type(model).__name__}{kind}"
     )
 
 
@@ -114,7 +115,8 @@ def _metadata(obs: ObservationModel, maps: MapBatch | None, source: str | None, 
         "frame (B, 3): origin x m, y m, resolution m/pixel"
     )
     image = {"rgb": "RGB 0..255", "depth": "depth m"}.get(c.sensor, "RGB 0..255 + depth m")
-    model: dict[str, Any] = {"kind": "pfnet", "variant": "fast" if fast else "faithful"}
+    kind = "pfnet-fast" if fast else "pfnet"
+    model: dict[str, Any] = {"kind": kind, "variant": "fast" if fast else "faithful"}
     for key in ("map_features", "sensor", "map_mode", "orientation_bins", "depth_max"):
         model[key] = getattr(c, key)
     model["map_channels"] = list(c.dataset_map_channels)

@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pfnets.errors import ConfigError, ShapeError
+from pfnets.errors import ConfigError, ShapeError, check_count
 from pfnets.geometry import wrap_angle
 
 __all__ = ["uniform_free_points", "uniform_free_poses", "gaussian_poses"]
@@ -43,8 +43,7 @@ def uniform_free_points(
     Draws ``rng.integers`` (n,) for the pixels, then ``rng.random`` (n, 2) for the
     positions inside them. Raises ConfigError for n < 0 or a grid with no free pixel.
     """
-    if n < 0:
-        raise ConfigError(f"n: expected a count >= 0, got {n}")
+    check_count("n", n, minimum=0)
     cells = np.flatnonzero(free)  # row-major: pixel (v, u) is v * W + u
     if cells.size == 0:
         raise ConfigError(f"free: the grid {free.shape} has no free pixel to sample from")

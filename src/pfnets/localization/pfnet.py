@@ -5,7 +5,8 @@ both variants, and what they share (transition, observation branch, dense
 output: :class:`ObservationModel`); the fast variant (``map_features="global"``)
 is :mod:`~pfnets.localization.pfnet_fast`. The tensor code of both (maps, local
 maps, windows, joint layers, head) is :mod:`~pfnets.localization.pfnet_core`,
-written once and shared with the exports (:mod:`pfnets.export`).
+written once and shared with the export modules
+(:mod:`~pfnets.localization.pfnet_export`).
 
 The layers, conventions and our departures from the authors' code are written
 out in ``docs/network.md``; the summary:
@@ -57,7 +58,9 @@ Binding: a map batch (:class:`~pfnets.localization.model.MapBatch`) is prepared
 :class:`BoundObservation`, a plain ``observation(states, observation) ->
 log_likelihood`` model for :class:`~pfnets.filtering.ParticleFilter`.
 :class:`PFNet` is the :class:`~pfnets.localization.model.LocalizationModel` of
-kind ``pfnet`` that joins both models (either variant, chosen by the config).
+kind ``pfnet`` (the faithful network) that joins both models; the fast one is the kind
+``pfnet-fast`` (:class:`~pfnets.localization.pfnet_fast.FastPFNet`), and
+:func:`build_pfnet` picks the kind of a config.
 Shapes: B batch, K particles; poses (x m, y m, theta rad) in the world frame.
 """
 

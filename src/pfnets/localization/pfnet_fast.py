@@ -14,7 +14,8 @@ model file).
 
 Backends (``PFNetConfig.backend``) of the per-particle part:
 
-- ``"torch"``: :func:`~pfnets.localization.pfnet_core.sample_windows` and
+- ``"torch"``: :func:`~pfnets.localization.map_features.sample_windows` (the core's
+  window sampling, once per group of elements that share a map) and
   :func:`~pfnets.localization.pfnet_core.pointwise_head`, differentiable, any device;
 - ``"numba"``: the same in one fused CPU kernel
   (:func:`~pfnets.localization.fast_kernels.fast_log_likelihood`), no gradient,

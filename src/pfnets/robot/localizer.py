@@ -122,7 +122,7 @@ class Localizer:
         """Resample now (systematic) to ``particles`` (default K; another count changes K
         from here on, e.g. to thin a gathered global belief). Weights become uniform."""
         states, log_w = self._current()
-        n = self.particles if particles is None else particles
+        n = self.particles if particles is None else check_count("particles", particles)
         picked = numpy_belief.systematic(log_w, self.rng.random(), n)
         self._reset(states[picked])
         self.particles = n

@@ -55,7 +55,6 @@ __all__ = [
 ]
 
 
-#: A LIDAR PF-net's scan layout and map resolution (the simulator's: 54 beams, 2 cm).
 #: A learned model's motion noise per scan (sigma_t m, sigma_r rad): per scan, not per
 #: simulated step, as the logs' scans are ~0.75 m apart.
 LEARNED_NOISE = (0.1, math.radians(5.0))
@@ -240,36 +239,16 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
     on ``grid`` at its training resolution, with ``LEARNED_NOISE``.
     """
     from pfnets.evaluate import resolve_model
-    from pfnets.localization.classical import classical_model
     from pfnets.localization.model import load_model
 
     ranges = scan_ranges(log, config)
     n_beams = ranges.shape[1]
     # The one place the model's name is read: a classical kind or a model file.
     if config.model in CLASSICAL_KINDS:
-        fov, _ = scan_layout(log)
-        a1, a2, a3, a4 = config.alphas
-        mixture = {"z_hit": config.z_hit, "z_rand": config.z_rand}
-        model = classical_model(
-            config.model,
-            config.overrides,
-            **(mixture if config.model == "likelihood-field" else {}),
-            sensor="lidar",
-            beams=n_beams,
-            fov_deg=fov,
-            max_range=config.max_range,
-            beam_step=max(1, round(n_beams / config.beams)),
-            sigma_hit=config.hit_sigma,
-            combine=config.combine,
-            motion="amcl",
-            alpha1=a1,
-            alpha2=a2,
-            alpha3=a3,
-            alpha4=a4,
-        )
+        model = _classical_for_log(config, log, n_beams)
         narrow = config.init == "global" and config.sigma_hit is None
         tracking = replace(config, init="tracking")
-        narrowed = localize_model(tracking, log, grid).model if narrow else None
+        narrowed = _classical_for_log(tracking, log, n_beams) if narrow else None
         return LogModel(model, ranges, grid, narrowed=narrowed)
     model, _ = load_model(resolve_model(config.model))
     if tuple(model.sensors) not in (("lidar",), ("lidar_w",)):
@@ -282,6 +261,32 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
         model_scans(ranges, log, model),
         grid.resampled(MapConfig.resolution),
         transition_noise=LEARNED_NOISE,
+    )
+
+
+def _classical_for_log(config: LocalizeConfig, log: CarmenLog, n_beams: int) -> LocalizationModel:
+    """The classical filter ``config.model`` for the log's scan layout of ``n_beams``."""
+    from pfnets.localization.classical import classical_model
+
+    fov, _ = scan_layout(log)
+    a1, a2, a3, a4 = config.alphas
+    mixture = {"z_hit": config.z_hit, "z_rand": config.z_rand}
+    return classical_model(
+        config.model,
+        config.overrides,
+        **(mixture if config.model == "likelihood-field" else {}),
+        sensor="lidar",
+        beams=n_beams,
+        fov_deg=fov,
+        max_range=config.max_range,
+        beam_step=max(1, round(n_beams / config.beams)),
+        sigma_hit=config.hit_sigma,
+        combine=config.combine,
+        motion="amcl",
+        alpha1=a1,
+        alpha2=a2,
+        alpha3=a3,
+        alpha4=a4,
     )
 
 
