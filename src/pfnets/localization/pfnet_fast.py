@@ -200,6 +200,9 @@ class BoundFastObservation(nn.Module):
         self.map_size = map_size
         self._volume: FeatureVolume | None = None
         self._key: tuple[Any, ...] | None = None
+        # The bound maps never change: which elements share a map is found once here,
+        # not at every recomputation of the volume (after each backward pass in training).
+        self._first, self._index = _distinct_maps(prepared, map_size)
 
     def volume(self) -> FeatureVolume:
         """The feature volume of the current weights (cached, see the class)."""
@@ -220,22 +223,7 @@ class BoundFastObservation(nn.Module):
     def compute_volume(self) -> FeatureVolume:
         """A new volume (not cached), computed once per distinct map of the batch (runs
         of one house share it: :attr:`FeatureVolume.index`)."""
-        prep, size = self.prepared, self.map_size
-        first: list[int] = []
-        index: list[int] = []
-        for b in range(prep.batch_size):
-            for u, f in enumerate(first):
-                if (
-                    torch.equal(size[b], size[f])
-                    and torch.equal(prep.origin[b], prep.origin[f])
-                    and torch.equal(prep.resolution[b], prep.resolution[f])
-                    and torch.equal(prep.maps[b], prep.maps[f])
-                ):
-                    index.append(u)
-                    break
-            else:
-                index.append(len(first))
-                first.append(b)
+        prep, size, first, index = self.prepared, self.map_size, self._first, self._index
         if len(first) == prep.batch_size:
             return self.model.feature_volume(prep, size)
         pick = torch.tensor(first, device=size.device)
@@ -263,3 +251,24 @@ class FastPFNet(PFNet):
 
     def _observation(self, config: PFNetConfig) -> FastPFNetObservation:
         return FastPFNetObservation(config)
+
+
+def _distinct_maps(prep: PreparedMap, size: Tensor) -> tuple[list[int], list[int]]:
+    """The first element of each distinct map of the batch, and each element's map
+    number among them (runs of one house share a map)."""
+    first: list[int] = []
+    index: list[int] = []
+    for b in range(prep.batch_size):
+        for u, f in enumerate(first):
+            if (
+                torch.equal(size[b], size[f])
+                and torch.equal(prep.origin[b], prep.origin[f])
+                and torch.equal(prep.resolution[b], prep.resolution[f])
+                and torch.equal(prep.maps[b], prep.maps[f])
+            ):
+                index.append(u)
+                break
+        else:
+            index.append(len(first))
+            first.append(b)
+    return first, index
