@@ -148,8 +148,6 @@ def local_maps(
     prepared: PreparedMap,
     states: Tensor,
     size: int = LOCAL_MAP_SIZE,
-    *,
-    stacked: bool = False,
 ) -> Tensor:
     """Every particle's local map, sampled bilinearly from the prepared global map.
 
@@ -157,8 +155,6 @@ def local_maps(
         prepared: from :func:`prepare_map`, (B, C, H, W).
         states: (B, K, 3) world poses (x m, y m, theta rad).
         size: the local map side in cells (the cell size is ``prepared.cell``).
-        stacked: return the raw ``grid_sample`` output (B, C, K*size, size) instead
-            (saves a copy when the caller reshapes it itself).
 
     Returns (B, K, C, size, size) (row 0 = furthest ahead, column 0 = leftmost;
     see the module's convention), values in [-1, 1], 0 outside the map.
@@ -170,8 +166,6 @@ def local_maps(
     out = core.sample_local_maps(
         prepared.maps, prepared.resolution, prepared.origin, states, size, prepared.cell
     )
-    if stacked:
-        return out
     return out.reshape(batch, channels, particles, size, size).transpose(1, 2)
 
 

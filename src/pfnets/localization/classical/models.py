@@ -404,9 +404,9 @@ class _ClassicalPF(LocalizationModel):
     def online_scorer(self, maps: MapBatch) -> Callable[[np.ndarray, Any], np.ndarray]:
         """The compiled :meth:`ScanObservation.score` on the one map of ``maps``; the
         reading is the scan (beams,) metres or a dict holding it under the sensor's name."""
-        observation = self.observation_model(maps)
-        if maps.batch_size != 1:
+        if maps.batch_size != 1:  # before the distance transforms are built
             raise ShapeError(f"maps: expected one map, got a batch of {maps.batch_size}")
+        observation = self.observation_model(maps)
 
         def score(states: np.ndarray, reading: Any) -> np.ndarray:
             out = np.empty(len(states), np.float32)
