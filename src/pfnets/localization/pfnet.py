@@ -484,12 +484,17 @@ class ObservationModel(nn.Module):
         return self.observation_branch(image)
 
     def checked_features(
-        self, states: Tensor, observation: Tensor | Mapping[str, Tensor], batch: int, channels: int
+        self,
+        states: Tensor,
+        observation: Tensor | Mapping[str, Tensor],
+        batch: int,
+        channels: int | None = None,
     ) -> Tensor:
-        """:meth:`observation_features` after checking ``states`` (batch, K, 3) and the map's
-        ``channels`` against the config."""
+        """:meth:`observation_features` after checking ``states`` (batch, K, 3) and, when
+        given, the map's ``channels`` against the config (a feature volume made by the
+        model's own branch needs no such check)."""
         check_shape("states", states, (batch, None, 3), "(B, K, 3)")
-        if channels != self.config.map_channels:
+        if channels is not None and channels != self.config.map_channels:
             raise ShapeError(
                 f"expected a map with {self.config.map_channels} channels for map mode "
                 f"{self.config.map_mode}, got {channels}"

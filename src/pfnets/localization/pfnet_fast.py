@@ -173,8 +173,7 @@ class FastPFNetObservation(ObservationModel):
         """Log-likelihoods (B, K) of ``observation`` for particles ``states`` (B, K, 3),
         their map features read from ``volume`` (:meth:`feature_volume`)."""
         batch = len(volume.index) if volume.index is not None else volume.volume.shape[0]
-        channels = self.config.map_channels  # the volume was made by this model's branch
-        obs = self.checked_features(states, observation, batch, channels)
+        obs = self.checked_features(states, observation, batch)
         if self.backend_for(states, volume) == "numba":
             return self.fused_joint(volume, states, obs)
         return self.joint_features(sample_windows(volume, states), obs)
