@@ -26,6 +26,7 @@ __all__ = ["main", "build_parser"]
 class _Parser(argparse.ArgumentParser):
     """Argument errors as one line naming the flag (no usage dump), exit status 2."""
 
+    # argparse types error() as NoReturn; exit() never returns either, the stub says None.
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
 
@@ -47,6 +48,7 @@ class _Owned(Sequence[str]):
         module, attribute = self.where
         return tuple(getattr(importlib.import_module(module), attribute))
 
+    # Sequence also declares a slice overload; argparse only ever indexes with an int.
     def __getitem__(self, index: int) -> str:  # type: ignore[override]
         return self.names[index]
 
@@ -70,6 +72,7 @@ def _add_model_flag(parser: argparse.ArgumentParser, what: str, **kwargs: Any) -
     when help is shown: argparse fills ``%(name)s`` in help from the action's attributes,
     so ``what`` may name the classical filters as ``%(classical)s``."""
     action = parser.add_argument("--model", help=f"{what}; shipped: %(shipped)s", **kwargs)
+    # argparse reads any attribute of the action for %(name)s; the stub declares none.
     action.shipped = SHIPPED_MODELS  # type: ignore[attr-defined]
     action.classical = CLASSICAL_KINDS  # type: ignore[attr-defined]
 

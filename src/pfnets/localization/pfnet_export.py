@@ -37,9 +37,10 @@ from pfnets.localization.observations import IMAGE_SIZE
 from pfnets.localization.pfnet import ObservationModel, PFNetObservation
 from pfnets.localization.pfnet_fast import FastPFNetObservation
 
-__all__ = ["ExportModule", "FaithfulExport", "FastExport", "export_module"]
+__all__ = ["ExportModule", "FaithfulExport", "FastExport", "export_module", "SENSOR_UNITS"]
 
-_UNITS = {"rgb": "rgb 0..255", "depth": "depth m", "rgbd": "rgb 0..255 + depth m"}
+#: What an observation image holds, per sensor (the exports' input checks and metadata).
+SENSOR_UNITS = {"rgb": "rgb 0..255", "depth": "depth m", "rgbd": "rgb 0..255 + depth m"}
 
 
 # ------------------------------------------------------------ input checks (scripted)
@@ -127,7 +128,7 @@ class ExportModule(nn.Module):
         self.sensor = config.sensor
         self.channels = config.observation_channels
         self.depth_scale = 2.0 / config.depth_max
-        self.units = _UNITS[config.sensor]
+        self.units = SENSOR_UNITS[config.sensor]
         # TorchScript reads no module-level numbers: the constants become attributes.
         self.image_size, self.cell = IMAGE_SIZE, core.LOCAL_MAP_CELL
         self.lattice_chunk, self.map_feature_channels = core.LATTICE_CHUNK, core.MAP_FEATURES
