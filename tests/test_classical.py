@@ -12,6 +12,7 @@ import pytest
 import torch
 from scipy import ndimage
 
+from pfnets import raycast
 from pfnets.cli import main
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.errors import ConfigError
@@ -23,7 +24,6 @@ from pfnets.localization.classical import (
     ClassicalConfig,
     LikelihoodFieldPF,
     classical_model,
-    kernels,
     scan_angles,
 )
 
@@ -67,7 +67,7 @@ def test_ray_cast_ranges_in_a_box_room(pose, angle, expected):
     model = BeamModelPF()
     grids = model.observation_model(maps).grids
     out = np.zeros((1, 1), np.float32)
-    kernels.cast_rays(grids.dist[0], -0.1, -0.1, RES, np.array([pose], np.float32),
+    raycast.cast_rays(grids.dist[0], -0.1, -0.1, RES, np.array([pose], np.float32),
                       np.array([math.cos(angle)], np.float32),
                       np.array([math.sin(angle)], np.float32), 10.0, out)  # fmt: skip
     # The first wall pixel whose centre-distance is under one pixel: within two pixels.
@@ -85,10 +85,10 @@ def test_rays_are_cast_in_lockstep_blocks_with_the_same_ranges_as_one_by_one():
     angles = scan_angles(54, 360.0)
     cb, sb = np.cos(angles).astype(np.float32), np.sin(angles).astype(np.float32)
     together = np.zeros((77, 54), np.float32)
-    kernels.cast_rays(grids.dist[0], -0.1, -0.1, RES, states, cb, sb, 10.0, together)
+    raycast.cast_rays(grids.dist[0], -0.1, -0.1, RES, states, cb, sb, 10.0, together)
     for i in (0, 8, 40, 76):
         alone = np.zeros((1, 54), np.float32)
-        kernels.cast_rays(grids.dist[0], -0.1, -0.1, RES, states[i : i + 1], cb, sb, 10.0, alone)
+        raycast.cast_rays(grids.dist[0], -0.1, -0.1, RES, states[i : i + 1], cb, sb, 10.0, alone)
         np.testing.assert_array_equal(together[i], alone[0])
     x, y = states[:, 0], states[:, 1]
     off = (x < -0.08) | (x > 6.16) | (y < -0.08) | (y > 4.16)  # on or past the map's ring
@@ -100,7 +100,7 @@ def test_rays_are_cast_in_lockstep_blocks_with_the_same_ranges_as_one_by_one():
 def test_the_ray_casters_grid_keeps_every_step_on_the_map():
     walls = np.zeros((30, 40), bool)
     walls[10:13, 5:35] = True
-    grid = kernels.distance_grid(walls)
+    grid = raycast.distance_grid(walls)
     exact = ndimage.distance_transform_edt(~walls)
     v, u = np.mgrid[:30, :40]
     ring = np.minimum(np.minimum(v, 29 - v), np.minimum(u, 39 - u))
@@ -115,7 +115,7 @@ def test_rays_that_leave_the_map_or_the_range_read_max_range():
     grids = BeamModelPF().observation_model(maps).grids
     out = np.zeros((1, 1), np.float32)
     args = (grids.dist[0], -0.1, -0.1, RES, np.array([[0.5, 2.0, 0.0]], np.float32))
-    kernels.cast_rays(*args, np.ones(1, np.float32), np.zeros(1, np.float32), 10.0, out)
+    raycast.cast_rays(*args, np.ones(1, np.float32), np.zeros(1, np.float32), 10.0, out)
     assert out[0, 0] == pytest.approx(10.0)  # the east wall is 19.5 m away
 
 

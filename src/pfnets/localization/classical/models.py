@@ -35,6 +35,7 @@ import torch
 from scipy import ndimage
 from torch import Tensor, nn
 
+from pfnets import raycast
 from pfnets.errors import ConfigError, ShapeError
 from pfnets.filtering import Injection, KLDSampling, LikelihoodMonitor, ParticleFilter
 from pfnets.filtering.belief import check_shape
@@ -186,7 +187,7 @@ def _wall_grids(maps: MapBatch) -> list[np.ndarray]:
 
 class _MapGrids:
     """Per map of a batch, cropped to the map's own size and computed once per bind: the
-    ray caster's wall distance grid in pixels (``kernels.distance_grid``, uint8) and
+    ray caster's wall distance grid in pixels (``raycast.distance_grid``, uint8) and
     the likelihood field's per-beam score (float32, see ``kernels``)."""
 
     def __init__(self, maps: MapBatch, config: ClassicalConfig, field: bool) -> None:
@@ -197,7 +198,7 @@ class _MapGrids:
         self.resolution = maps.resolution.detach().cpu().double().numpy()
         for b, grid in enumerate(_wall_grids(maps)):
             if not field:
-                self.dist.append(kernels.distance_grid(grid))
+                self.dist.append(raycast.distance_grid(grid))
                 continue
             # Distance from each pixel centre to the nearest wall pixel centre, pixels.
             d = ndimage.distance_transform_edt(~grid) if grid.any() else np.full(grid.shape, 1e6)
