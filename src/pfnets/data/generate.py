@@ -17,6 +17,7 @@ import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import nullcontext
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -38,6 +39,7 @@ from pfnets.data.files import (
 from pfnets.errors import ConfigError, check_count
 from pfnets.world.floorplan import generate_house
 from pfnets.world.house_maps import FreeSpace, rasterize
+from pfnets.world.lidar import GridLidar
 from pfnets.world.motion import random_trajectory
 from pfnets.world.plan import FloorPlan
 from pfnets.world.scene import HouseScene
@@ -130,8 +132,11 @@ def generate_unit(config: DatasetConfig, seed: int, unit: Unit, root: str | Path
     dtypes = {"rgb": np.uint8, "depth": np.uint16, "lidar": np.float32, "lidar_w": np.float32}
     for name in config.sensors:
         arrays[name] = np.zeros((n, steps, *shapes[name]), dtypes[name])
-    with HouseScene(plan) as scene:
-        sensors = Sensors(scene, config.sensor)
+    # The LIDARs cast on grids of the plan (GridLidar): a dataset without a camera needs
+    # no pybullet scene.
+    camera = "rgb" in config.sensors or "depth" in config.sensors
+    with HouseScene(plan) if camera else nullcontext() as scene:
+        sensors = GridLidar(plan, config.sensor) if scene is None else Sensors(scene, config.sensor)
         for k in range(n):
             traj = random_trajectory(free, steps, rng, config.motion)
             arrays["poses"][k] = traj.poses

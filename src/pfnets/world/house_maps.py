@@ -34,6 +34,7 @@ __all__ = [
     "HouseMap",
     "rasterize",
     "obstacle_grid",
+    "rect_grid",
     "ClearanceGrid",
     "FreeSpace",
     "room_at",
@@ -276,11 +277,25 @@ def obstacle_grid(
     Same frame as :func:`rasterize` with the same resolution and margin; returns the
     grid and its origin (x, y) metres.
     """
-    origin, shape = _grid_frame(plan, resolution, margin)
-    grid = np.zeros(shape, bool)
     rects = [w.rect for w in plan.walls]
     if include_furniture:
         rects += [f.footprint for f in plan.furniture]
+    return rect_grid(plan, rects, resolution, margin)
+
+
+def rect_grid(
+    plan: FloorPlan,
+    rects: Sequence[Rect],
+    resolution: float = MapConfig.resolution,
+    margin: float = MapConfig.margin,
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """(H, W) bool grid, True at the pixels whose centres lie in any of ``rects``.
+
+    Same frame as :func:`rasterize` with the same resolution and margin; returns the
+    grid and its origin (x, y) metres.
+    """
+    origin, shape = _grid_frame(plan, resolution, margin)
+    grid = np.zeros(shape, bool)
     _paint(grid, rects, True, origin, resolution)
     return grid, origin
 

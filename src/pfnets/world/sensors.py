@@ -8,8 +8,9 @@ camera reports it), in metres, clipped to ``depth_max``. LIDAR beams are cast
 horizontally from the robot's centre at ``lidar_height``; beam 0 is the
 leftmost (+fov/2 from the heading), beam n-1 the rightmost, matching image
 columns; a beam that hits nothing within ``lidar_max`` reads ``lidar_max``.
-LIDAR sees walls and furniture; LIDAR-W sees walls only (the same world cast
-with the walls' collision mask), i.e. the house as the map shows it.
+LIDAR sees walls and furniture; LIDAR-W sees walls only, i.e. the house as the
+map shows it. The LIDARs do not use pybullet: they cast on grids of the plan at
+the scanner's height (:class:`~pfnets.world.lidar.GridLidar`).
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ import numpy as np
 from pfnets.errors import ConfigError
 from pfnets.world.bullet import pybullet
 from pfnets.world.house_maps import room_at
+from pfnets.world.lidar import GridLidar
 from pfnets.world.plan import Light
-from pfnets.world.scene import FURNITURE, WALLS, HouseScene
+from pfnets.world.scene import HouseScene
 from pfnets.world.sensor_config import SENSOR_NAMES, SensorConfig, SensorFrame, lidar_angles
 
 __all__ = ["SensorConfig", "SensorFrame", "Sensors", "SENSOR_NAMES", "lidar_angles"]
@@ -66,7 +68,7 @@ class Sensors:
         self._projection = pybullet.computeProjectionMatrixFOV(
             fov=config.fov_deg, aspect=1.0, nearVal=config.near, farVal=self._far
         )
-        self._angles = lidar_angles(config)
+        self._lidar = GridLidar(plan, config)
 
     def camera(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Render RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres at ``pose`` (3,)."""
@@ -106,23 +108,9 @@ class Sensors:
         return rgb, depth
 
     def lidar(self, pose: np.ndarray, walls_only: bool = False) -> np.ndarray:
-        """Ranges (n,) float32 metres at ``pose`` (3,); ``walls_only`` gives LIDAR-W."""
-        c = self.config
-        x, y, theta = (float(v) for v in pose)
-        angles = theta + self._angles
-        starts = np.empty((len(angles), 3))
-        starts[:] = (x, y, c.lidar_height)
-        ends = starts.copy()
-        ends[:, 0] += c.lidar_max * np.cos(angles)
-        ends[:, 1] += c.lidar_max * np.sin(angles)
-        hits = pybullet.rayTestBatch(
-            starts.tolist(),
-            ends.tolist(),
-            collisionFilterMask=WALLS if walls_only else WALLS | FURNITURE,
-            physicsClientId=self.scene.client,
-        )
-        fractions = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits])
-        return (fractions * c.lidar_max).astype(np.float32)
+        """Ranges (n,) float32 metres at ``pose`` (3,); ``walls_only`` gives LIDAR-W
+        (:meth:`GridLidar.scan <pfnets.world.lidar.GridLidar.scan>`)."""
+        return self._lidar.scan(pose, walls_only)
 
     def read(self, pose: np.ndarray, sensors: tuple[str, ...] = SENSOR_NAMES) -> SensorFrame:
         """Every sensor named in ``sensors`` (from :data:`SENSOR_NAMES`) at ``pose`` (3,)."""

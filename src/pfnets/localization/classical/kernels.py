@@ -81,7 +81,7 @@ def beam_log_likelihood(
         for i0 in range(c * CHUNK, min(k, (c + 1) * CHUNK), BLOCK):
             i1 = min(k, i0 + BLOCK, (c + 1) * CHUNK)
             cast_block(flat, h, w, origin_x, origin_y, res, states, i0, i1, cos_b, sin_b,
-                        max_px, px, py, cs, ss, r, fin, idx, live, got)  # fmt: skip
+                       max_px, px, py, cs, ss, r, fin, idx, live, got)  # fmt: skip
             for i in range(i0, i1):
                 total = 0.0
                 product = 1.0
