@@ -115,7 +115,8 @@ def _rows_to_grid(g):  # pragma: no cover (compiled)
             while starts[j + 1] < u:
                 j += 1
             p = sites[j]
-            d = min(math.sqrt(np.float64((u - p) * (u - p) + f[p])), 254.0)
+            d2 = (u - p) * (u - p) + f[p]
+            d = math.sqrt(np.float64(d2)) if d2 < 254 * 254 else 254.0  # no root past the cap
             ring = min(v, h - 1 - v, u, w - 1 - u)
             grid[v, u] = _EXIT if ring == 0 else min(np.uint8(d), ring)
     return grid
