@@ -8,9 +8,14 @@ for collisions (pybullet's limit), so their ray tests miss the others."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+import pfnets.data.generate as generate
+from pfnets.data.config import SplitConfig, preset
+from pfnets.data.files import house_path, open_house_file
 from pfnets.world.bullet import pybullet
 from pfnets.world.floorplan import FloorPlanConfig, generate_house
 from pfnets.world.house_maps import FreeSpace
@@ -168,3 +173,25 @@ def test_the_grids_hold_what_reaches_the_scanners_height(room_plan):
     assert walls[cell(-0.07, 2.0)]  # the west wall
     high = GridLidar(room_plan, SensorConfig(lidar_height=0.72))  # at the top's height
     assert high.occupancy()[0][cell(3.5, 2.0)]
+
+
+def test_a_lidar_only_dataset_builds_no_scene_and_holds_the_same_scans(tmp_path, monkeypatch):
+    def config(sensors):
+        none = SplitConfig(0, 0, 1)
+        return replace(preset("tiny"), train=SplitConfig(1, 2, 5), valid=none, test=none,
+                       sensors=sensors)  # fmt: skip
+
+    generate.generate_dataset(tmp_path / "cam", config(("depth", "lidar", "lidar_w")), seed=3,
+                              progress=False)  # fmt: skip
+
+    def no_scene(*args, **kwargs):
+        raise AssertionError("a LIDAR-only dataset built a pybullet scene")
+
+    monkeypatch.setattr(generate, "HouseScene", no_scene)
+    generate.generate_dataset(tmp_path / "lidar", config(("lidar", "lidar_w")), seed=3,
+                              progress=False)  # fmt: skip
+    with (open_house_file(house_path(tmp_path / "cam", "train", 0)) as cam,
+          open_house_file(house_path(tmp_path / "lidar", "train", 0)) as lidar):  # fmt: skip
+        for name in ("poses", "lidar", "lidar_w"):
+            np.testing.assert_array_equal(cam[name][()], lidar[name][()])
+        assert (lidar["lidar"][()] < CONFIG.lidar_max).any()
