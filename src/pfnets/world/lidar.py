@@ -1,4 +1,4 @@
-"""The simulated LIDAR without a renderer: rays cast on grids of the house at the scanner's height.
+"""The simulated LIDAR without pybullet: rays cast on grids of the house at the scanner's height.
 
 A LIDAR beam is horizontal, at ``SensorConfig.lidar_height`` above the floor, so
 what it can hit is the plan's 2-D cut at that height: a grid per house of the
@@ -11,18 +11,21 @@ pixels whose centres lie in
   top is at the scanner's height stops the beam (pybullet lets a ray lying in a
   box's face through: through the bed, between its frame and its mattress).
 
-These are the bodies the pybullet scene's collision boxes hold (walls from the
-floor to their height; the parts as boxes), so the ranges are pybullet's
-``rayTestBatch`` ranges to the grid's resolution (:data:`LIDAR_RESOLUTION`, 1 cm).
-The rays are cast by :func:`pfnets.raycast.cast_rays_serial` (sphere tracing on the grid's
-distance transform): a reading is the range to the first occupied pixel along the
-beam, reached in steps of at least half a pixel near an obstacle. So a box's face
-stands where its pixels' edges are (within half a pixel, unbiased) and a hit is
-found up to half a pixel past it (on average a quarter), both along the face's
-normal; the range errs by that over the cosine of the beam's incidence. Measured
-against pybullet over 2,160 scans (116,640 beams) in 8 houses
-(``tests/test_lidar.py`` states the bound): median |error| 2 mm, 99 % of beams
-within 2.1 cm; the rest graze a face or pass a corner.
+These are the bodies of the pybullet scene's collision boxes (walls from the floor
+to their height; the parts as boxes), so the ranges are pybullet's ``rayTestBatch``
+ranges to the grid's resolution (:data:`LIDAR_RESOLUTION`, 1 cm). The rays are cast
+by :func:`pfnets.raycast.cast_rays_serial` (sphere tracing on the grid's distance
+transform). Where the range errs: a box's outline on the grid is its pixels' edges,
+within half a pixel of its faces and unbiased (a pixel is occupied when its centre
+is inside), which along the beam is that over the cosine of the incidence; and the
+caster, stepping half a pixel at a time next to an obstacle, stops up to half a
+pixel past the first occupied pixel's edge, a quarter on average, which is taken
+off every hit. Measured against pybullet (one body per box) over 2,160 scans in
+8 houses, 116,640 beams of each kind: LIDAR-W median |error| 1.3 mm, 99 % within
+7.8 mm, 99.8 % within 2 cells; LIDAR 1.6 mm, 99.25 % within 2 cells of rays 1 mm
+below the scanner's plane (95.9 % of rays in it, which pass through beds). The beams
+beyond graze an edge, a corner (a 3.5 cm chair leg) or a face: pybullet's own
+range jumps within 1.5 cells of them (``tests/test_lidar.py`` states the bound).
 
 Convention: as :mod:`pfnets.world.sensors` (beam 0 the leftmost, +fov/2 from the
 heading; a beam that hits nothing within ``lidar_max`` reads ``lidar_max``).
@@ -55,7 +58,8 @@ class GridLidar:
 
     Each grid (walls only, or walls and furniture) is built the first time a scan of its
     kind is asked for: (H, W) pixels of ``resolution`` metres over the plan's bounds plus
-    a margin of 5 cm, about 4 MB and 0.2 s for a 300 m^2 house at 1 cm.
+    a margin of 5 cm: for a 300 m^2 house at 1 cm about 3 million pixels, 3 MB, built in
+    30-50 ms.
 
     Args:
         plan: the house.
