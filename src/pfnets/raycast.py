@@ -13,6 +13,10 @@ rays of a block of poses are traced in lockstep (see :func:`cast_block`): the st
 of one ray depend on each other, those of different rays do not, so the CPU
 overlaps them.
 
+numba's cache of a compiled caller is keyed on the caller's own source file, so the
+classical kernels that inline :func:`cast_block` are not recompiled when only this
+file changes: clear the ``__pycache__`` ``*.nbi``/``*.nbc`` files after editing it.
+
 Conventions: the grid is (H, W), row v, column u, pixel (v, u) covering
 ``x in origin_x + [u, u + 1) * res`` and ``y in origin_y + [v, v + 1) * res``
 (row 0 at the bottom); poses (x m, y m, theta rad); ranges in metres.
