@@ -195,3 +195,19 @@ def test_a_lidar_only_dataset_builds_no_scene_and_holds_the_same_scans(tmp_path,
         for name in ("poses", "lidar", "lidar_w"):
             np.testing.assert_array_equal(cam[name][()], lidar[name][()])
         assert (lidar["lidar"][()] < CONFIG.lidar_max).any()
+
+
+def test_a_30_m_hall_reads_the_range_limit_along_it(make_room):
+    # 3,000 x 400 pixels: steps capped at 254 pixels, the range at 1,000.
+    lidar = GridLidar(make_room(30.0, 4.0, furniture=False))
+    assert lidar.occupancy()[0].shape == (440, 3040)
+    angles = lidar_angles(CONFIG)
+    along = lidar.scan(np.array([0.5, 2.0, 0.0]))  # the far wall 29.5 m away
+    ahead = np.abs(angles) < np.arctan2(2.0, CONFIG.lidar_max)
+    assert ahead.sum() >= 2 and np.all(along[ahead] == CONFIG.lidar_max)
+    side = 2.0 / np.abs(np.sin(angles[~ahead]))  # the long walls, 2 m to the side
+    np.testing.assert_allclose(along[~ahead], side, atol=2 * CELL)
+    near = lidar.scan(np.array([25.0, 2.0, 0.0]))  # 5 m from the east wall
+    assert near[26] == pytest.approx(5.0 / np.cos(angles[26]), abs=CELL)
+    back = lidar.scan(np.array([0.5, 2.0, np.pi]), walls_only=True)
+    assert back[26] == pytest.approx(0.5 / np.cos(angles[26]), abs=CELL)
