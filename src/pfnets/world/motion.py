@@ -1,16 +1,46 @@
-"""Random collision-free robot trajectories with odometry, as in the paper.
+"""Random collision-free robot trajectories with odometry: the paper's motion, as a robot.
 
 The paper's motion: at each step the robot moves forward with probability
 0.8, a distance drawn uniformly from [20 cm, 80 cm], or turns with probability
-0.2, an angle drawn uniformly from [15 deg, 60 deg] to either side. A forward
-move whose straight path would bring the robot's disc (radius ``robot_radius``)
-into a wall or a piece of furniture is replaced by a turn.
+0.2, an angle drawn uniformly from [15 deg, 60 deg]. ``free`` is the free space of
+the robot's centre (obstacles grown by its radius), and a forward move is
+checked along its straight path every ``check_step`` metres. A blocked move is
+handled as a robot would (:class:`MotionConfig` holds each rule's field):
+
+- **Clearance.** A forward move keeps ``clearance`` metres free ahead of the
+  robot's disc: its centre ends at least radius + ``clearance`` from any
+  obstacle straight ahead.
+- **Shortening.** A forward move that does not fit is shortened to the longest
+  that does (to the ``check_step`` below it) when that is still ``forward_min``
+  or more (``shorten``).
+- **Manoeuvre.** When not even that fits, the way ahead is blocked: the robot
+  turns in place, always to the same side, until a forward move of
+  ``forward_min`` fits (with the clearance); each of those steps is a turn.
+  Each manoeuvre turn is ``manoeuvre_turn_deg`` (60 deg, the paper's largest
+  turn: a robot backing off a wall turns in its largest step; None draws it as
+  any turn). The side is the more open one (``open_side``): the side with the
+  longer mean free run (capped at ``look_ahead`` metres) over the headings
+  15-90 deg to that side. A manoeuvre that has turned a full circle without
+  room ahead drops the clearance (a tight pocket), and goes on turning while
+  nothing fits at all.
+- **Turns owed.** Each manoeuvre turn is owed back (``repay_turns``): while
+  the robot owes turns, a drawn turn is made as a forward move of the drawn
+  distance instead when one fits, and pays one back. So the turns the robot
+  makes for obstacles come out of the paper's p = 0.2 where the house allows,
+  instead of adding to it.
+- **Random turns.** A drawn turn (of the drawn angle) goes to the side whose
+  new heading has the longer free run ahead (capped at ``look_ahead``) with
+  probability ``p_turn_open`` (1 by default; 0.5: the paper's unbiased sides).
+
+Every pose lies in the free space: a forward move's every check and its end
+are free, and a turn does not move the centre.
 
 Convention: poses (x, y, theta) in metres and radians (``pfnets.geometry``);
 odometry ``u_t`` is the motion from pose t to pose t+1 in the robot frame at t,
-so ``compose(poses[t], odometry_true[t]) == poses[t+1]``. A trajectory of T
-steps is simulated for T+1 poses so that its last odometry is a real motion
-too. Measured odometry may carry noise: each component of the true motion gets
+so ``compose(poses[t], odometry_true[t]) == poses[t+1]``. A turn's true odometry
+has no translation at all (its x and y are exactly 0). A trajectory of T steps
+is simulated for T+1 poses so that its last odometry is a real motion too.
+Measured odometry may carry noise: each component of the true motion gets
 zero-mean Gaussian noise with standard deviation ``noise_trans * |d| +
 noise_trans_floor`` (x, y) and ``noise_rot * |dtheta| + noise_rot_floor``
 (theta); all four are 0 by default (the paper's setting).
@@ -44,7 +74,10 @@ class FreeSpaceLike(Protocol):
 
 @dataclass(frozen=True)
 class MotionConfig:
-    """The paper's random motion (metres, degrees where named ``_deg``)."""
+    """The paper's random motion and the robot's rules for a blocked move (module docstring).
+
+    Metres, degrees where named ``_deg``.
+    """
 
     p_forward: float = 0.8
     forward_min: float = 0.2
@@ -53,14 +86,33 @@ class MotionConfig:
     turn_max_deg: float = 60.0
     #: Spacing of collision checks along a forward move, metres.
     check_step: float = 0.02
+    #: Free distance kept ahead of the robot's disc after a forward move, metres (the centre
+    #: keeps robot radius + clearance from any obstacle straight ahead).
+    clearance: float = 0.4
+    #: A forward move that does not fit is shortened to what fits when that is >= forward_min.
+    shorten: bool = True
+    #: A manoeuvre turns to the more open side (False: a random side).
+    open_side: bool = True
+    #: Probability that a drawn turn goes to the side with the longer free run ahead
+    #: (0.5: the paper's unbiased sides).
+    p_turn_open: float = 1.0
+    #: Each manoeuvre turn, degrees (None: drawn from [turn_min_deg, turn_max_deg]).
+    manoeuvre_turn_deg: float | None = 60.0
+    #: Each manoeuvre turn is owed back: the next drawn turn becomes a forward move if one fits.
+    repay_turns: bool = True
+    #: Free runs are measured up to this far, metres (how far the robot looks).
+    look_ahead: float = 3.0
     noise_trans: float = 0.0
     noise_trans_floor: float = 0.0
     noise_rot: float = 0.0
     noise_rot_floor: float = 0.0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.p_forward <= 1.0:
-            raise ConfigError(f"MotionConfig.p_forward must be in [0, 1], got {self.p_forward}")
+        for name in ("p_forward", "p_turn_open"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(
+                    f"MotionConfig.{name} must be in [0, 1], got {getattr(self, name)}"
+                )
         if not 0.0 < self.forward_min <= self.forward_max:
             raise ConfigError(
                 "MotionConfig needs 0 < forward_min <= forward_max, got "
@@ -71,7 +123,25 @@ class MotionConfig:
                 "MotionConfig needs 0 < turn_min_deg <= turn_max_deg, got "
                 f"{self.turn_min_deg}, {self.turn_max_deg}"
             )
-        for name in ("noise_trans", "noise_trans_floor", "noise_rot", "noise_rot_floor"):
+        if self.manoeuvre_turn_deg is not None and not 0.0 < self.manoeuvre_turn_deg <= 180.0:
+            raise ConfigError(
+                "MotionConfig.manoeuvre_turn_deg must be None or in (0, 180], got "
+                f"{self.manoeuvre_turn_deg}"
+            )
+        if self.check_step <= 0:
+            raise ConfigError(f"MotionConfig.check_step must be > 0, got {self.check_step}")
+        if self.look_ahead < self.forward_max + self.clearance:
+            raise ConfigError(
+                "MotionConfig.look_ahead must be >= forward_max + clearance, got "
+                f"{self.look_ahead} < {self.forward_max + self.clearance}"
+            )
+        for name in (
+            "clearance",
+            "noise_trans",
+            "noise_trans_floor",
+            "noise_rot",
+            "noise_rot_floor",
+        ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"MotionConfig.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -85,11 +155,48 @@ class Trajectory:
     odometry_true: np.ndarray
 
 
-def _path_is_free(free: FreeSpaceLike, pose: np.ndarray, distance: float, step: float) -> bool:
-    n = max(2, int(math.ceil(distance / step)) + 1)
-    s = np.linspace(0.0, distance, n)
-    pts = pose[:2] + s[:, None] * np.array([math.cos(pose[2]), math.sin(pose[2])])
-    return bool(np.all(free.is_free(pts)))
+#: Headings either side at which a manoeuvre compares how open the sides are, radians.
+_SIDE_FAN = np.radians(np.arange(15.0, 91.0, 15.0))
+
+
+def _free_runs(
+    free: FreeSpaceLike, xy: np.ndarray, headings: np.ndarray, config: MotionConfig
+) -> np.ndarray:
+    """(k,) free straight-line distance from ``xy`` (2,) along each of ``headings`` (k,) radians.
+
+    Checked every ``check_step`` metres up to ``look_ahead``: the distance to the last free
+    check before the first blocked one (``look_ahead`` when none is blocked; 0 when the
+    first check past ``xy`` is blocked).
+    """
+    n = int(math.floor(config.look_ahead / config.check_step + 1e-9))
+    s = config.check_step * np.arange(1, n + 1)
+    d = np.stack([np.cos(headings), np.sin(headings)], axis=-1)
+    ok = free.is_free(xy + s[None, :, None] * d[:, None, :])  # (k, n)
+    blocked = ~ok
+    first = np.where(blocked.any(axis=1), blocked.argmax(axis=1), n)
+    return first * config.check_step
+
+
+def _forward(
+    free: FreeSpaceLike, pose: np.ndarray, distance: float, config: MotionConfig, clearance: float
+) -> float:
+    """The forward move (metres) the robot makes for a drawn ``distance``: 0 when none fits."""
+    run = float(_free_runs(free, pose[:2], pose[2:3], config)[0]) - clearance
+    heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
+    if distance <= run and free.is_free((pose[:2] + distance * heading)[None])[0]:
+        return distance
+    if not config.shorten:
+        return 0.0
+    # A whole number of check steps, so that the end is one of the free checks.
+    short = config.check_step * math.floor(min(distance, run) / config.check_step + 1e-9)
+    return short if short >= config.forward_min else 0.0
+
+
+def _open_side(free: FreeSpaceLike, pose: np.ndarray, config: MotionConfig) -> float:
+    """+1 (left) or -1 (right): the side with the longer mean free run over 15-90 deg."""
+    runs = _free_runs(free, pose[:2], pose[2] + np.concatenate([_SIDE_FAN, -_SIDE_FAN]), config)
+    k = len(_SIDE_FAN)
+    return 1.0 if runs[:k].mean() >= runs[k:].mean() else -1.0
 
 
 def random_trajectory(
@@ -99,12 +206,12 @@ def random_trajectory(
     config: MotionConfig = MotionConfig(),
     start: np.ndarray | None = None,
 ) -> Trajectory:
-    """Simulate ``steps`` steps of the paper's random motion in ``free``.
+    """Simulate ``steps`` steps of the paper's random motion in ``free`` (module docstring).
 
     Args:
         free: the robot's free space (obstacles already grown by its radius).
         steps: T, the number of recorded steps (>= 1).
-        rng: the only source of randomness.
+        rng: the only source of randomness; each step draws the same four numbers.
         config: motion parameters.
         start: initial pose (3,); drawn uniformly over the free space when None.
 
@@ -119,17 +226,40 @@ def random_trajectory(
     if not free.is_free(pose[None, :2])[0]:
         raise ConfigError(f"start pose {pose.tolist()} is not in the free space")
     poses = [pose]
+    side = 0.0  # the manoeuvre's side (+1 left, -1 right); 0 when not in a manoeuvre
+    turned = 0.0  # how far the manoeuvre has turned, radians
+    owed = 0  # manoeuvre turns not yet taken out of the drawn turns
     for _ in range(steps):
         forward = rng.uniform() < config.p_forward
         distance = rng.uniform(config.forward_min, config.forward_max)
         turn = math.radians(rng.uniform(config.turn_min_deg, config.turn_max_deg))
-        side = 1.0 if rng.uniform() < 0.5 else -1.0
-        if forward and _path_is_free(free, pose, distance, config.check_step):
-            motion = np.array([distance, 0.0, 0.0])
-        else:
-            motion = np.array([0.0, 0.0, side * turn])
+        u = rng.uniform()
+        motion = np.zeros(3)
+        if not side and (forward or (owed and config.repay_turns)):
+            motion[0] = _forward(free, pose, distance, config, config.clearance)
+            if not forward and motion[0]:
+                owed -= 1  # a drawn turn given back as a forward move
+            elif forward and not motion[0]:
+                random_side = 1.0 if u < 0.5 else -1.0
+                side = _open_side(free, pose, config) if config.open_side else random_side
+                turned = 0.0
+        if side:
+            if config.manoeuvre_turn_deg is not None:
+                turn = math.radians(config.manoeuvre_turn_deg)
+            motion[2] = side * turn
+            turned += turn
+            owed += 1
+        elif not motion[0]:
+            runs = _free_runs(free, pose[:2], pose[2] + np.array([turn, -turn]), config)
+            towards_open = 1.0 if runs[0] >= runs[1] else -1.0
+            motion[2] = turn * (towards_open if u < config.p_turn_open else -towards_open)
         pose = compose(pose, motion)
         poses.append(pose)
+        if side:
+            # A tight pocket: after a full circle any collision-free move will do.
+            clearance = config.clearance if turned < 2 * math.pi - 1e-9 else 0.0
+            if _forward(free, pose, config.forward_min, config, clearance):
+                side = 0.0
     all_poses = np.stack(poses)
     true = relative(all_poses[:-1], all_poses[1:])
     measured = true.copy()
