@@ -1,4 +1,5 @@
-"""Random trajectories: collision-free, odometry consistent with poses, the paper's statistics."""
+"""Random trajectories: collision-free, odometry consistent with poses, the paper's statistics,
+and the robot's handling of a blocked move (clearance, one-sided manoeuvres, owed turns)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 from tests_support import clearance
 
 from pfnets.geometry import compose
+from pfnets.world.floorplan import generate_house
 from pfnets.world.house_maps import FreeSpace
 from pfnets.world.motion import MotionConfig, random_trajectory
 
@@ -74,7 +76,82 @@ def test_odometry_noise_is_stated_and_only_in_measurements(free):
     assert np.allclose(
         compose(traj.poses[:-1], traj.odometry_true[:-1])[:, :2], traj.poses[1:, :2], atol=1e-9
     )
-    assert abs(err[:, 2].std() - 0.01 - 0.1 * np.abs(traj.odometry_true[:, 2]).mean()) < 0.02
+    # Each error over its stated standard deviation is a standard normal draw.
+    z = err[:, 2] / (0.1 * np.abs(traj.odometry_true[:, 2]) + 0.01)
+    assert abs(z.std() - 1.0) < 0.15 and abs(z.mean()) < 0.2
+
+
+def is_turn(odometry: np.ndarray) -> np.ndarray:
+    """(T,) bool: steps whose true odometry has no translation."""
+    return np.hypot(odometry[:, 0], odometry[:, 1]) == 0.0
+
+
+def test_every_pose_is_free_and_forward_moves_keep_the_clearance(room_plan, free):
+    cfg = MotionConfig()
+    rng = np.random.default_rng(6)
+    for _ in range(10):
+        traj = random_trajectory(free, 80, rng, cfg)
+        assert free.is_free(traj.poses[:, :2]).all()
+        odo = traj.odometry_true
+        fwd = np.flatnonzero(~is_turn(odo[:-1]))
+        assert len(fwd) > 20
+        # The end of each forward move still has `clearance` free ahead of the robot's disc
+        # (up to one 2 cm check of discretization).
+        end = traj.poses[fwd + 1]
+        heading = np.stack([np.cos(end[:, 2]), np.sin(end[:, 2])], axis=1)
+        for c in np.linspace(0.0, cfg.clearance - 0.02, 6):
+            ahead = end[:, :2] + c * heading
+            assert clearance(room_plan, ahead).min() >= RADIUS - 0.03
+
+
+def test_a_manoeuvre_turns_one_way_until_a_forward_move_fits(free):
+    # 0.3 m from the x = 6 wall, facing it: blocked. A manoeuvre's turns are exactly 60 deg
+    # (drawn turns are 15-60 deg, 60 with probability 0), all to one side, and end facing
+    # a heading where a forward move of 20 cm keeps the clearance.
+    cfg = MotionConfig()
+    manoeuvres = 0
+    for seed in range(40):
+        start = np.array([5.5, 2.0, 0.0])
+        traj = random_trajectory(free, 12, np.random.default_rng(seed), start=start)
+        odo = traj.odometry_true
+        first = int(np.flatnonzero(~is_turn(odo))[0])
+        assert first >= 1  # no forward move fits at the start
+        turns = odo[:first, 2]
+        ours = np.isclose(np.abs(turns), math.radians(cfg.manoeuvre_turn_deg), atol=1e-12)
+        if ours.any():
+            manoeuvres += 1
+            assert np.all(np.sign(turns[ours]) == np.sign(turns[ours][0]))
+            assert np.all(ours[np.argmax(ours) :])  # once begun, the manoeuvre turns on
+        heading = traj.poses[first, 2]
+        along = np.arange(0.0, cfg.forward_min + cfg.clearance, 0.02)
+        ahead = traj.poses[first, :2] + np.outer(along, [math.cos(heading), math.sin(heading)])
+        assert free.is_free(ahead).all()
+    assert manoeuvres >= 25  # a forward move is drawn first with p = 0.8
+
+
+def test_a_tight_pocket_drops_the_clearance_after_a_full_circle():
+    # A 0.5 m free square: no forward move keeps 0.4 m clearance, so the robot turns a
+    # full circle, then moves without it; it never leaves the square.
+    grid = np.ones((25, 25), bool)
+    pocket = FreeSpace(grid, np.zeros((25, 25), np.int16), (0.0, 0.0), 0.02, RADIUS)
+    traj = random_trajectory(
+        pocket, 40, np.random.default_rng(7), start=np.array([0.05, 0.25, 0.0])
+    )
+    assert pocket.is_free(traj.poses[:, :2]).all()
+    moves = ~is_turn(traj.odometry_true)
+    assert moves.any() and not moves[:6].any()  # 6 x 60 deg before the first move
+
+
+def test_the_walk_in_a_generated_house_turns_a_quarter_of_its_steps_at_most():
+    # A gen3-style house (default generator), fixed seed: the old walk (a blocked move
+    # replaced by a random-side turn) turned in 60-65 % of steps in such houses.
+    plan = generate_house(12345)
+    house = FreeSpace.from_plan(plan, RADIUS, resolution=0.02)
+    rng = np.random.default_rng(8)
+    trajs = [random_trajectory(house, 100, rng) for _ in range(8)]
+    assert all(house.is_free(t.poses[:, :2]).all() for t in trajs)
+    share = np.mean([is_turn(t.odometry_true).mean() for t in trajs])
+    assert 0.15 <= share <= 0.30, share
 
 
 def test_deterministic_for_a_seed(free):
@@ -88,3 +165,9 @@ def test_bad_motion_config():
         MotionConfig(p_forward=1.5)
     with pytest.raises(ValueError, match="noise_trans"):
         MotionConfig(noise_trans=-1)
+    with pytest.raises(ValueError, match="p_turn_open"):
+        MotionConfig(p_turn_open=-0.1)
+    with pytest.raises(ValueError, match="manoeuvre_turn_deg"):
+        MotionConfig(manoeuvre_turn_deg=0.0)
+    with pytest.raises(ValueError, match="look_ahead"):
+        MotionConfig(look_ahead=0.5)

@@ -21,8 +21,10 @@ handled as a robot would (:class:`MotionConfig` holds each rule's field):
   any turn). The side is the more open one (``open_side``): the side with the
   longer mean free run (capped at ``look_ahead`` metres) over the headings
   15-90 deg to that side. A manoeuvre that has turned a full circle without
-  room ahead drops the clearance (a tight pocket), and goes on turning while
-  nothing fits at all.
+  room ahead drops the clearance (a tight pocket): it ends where any
+  collision-free move fits, and until the next manoeuvre a forward move that
+  does not fit with the clearance is tried without it; while nothing fits at
+  all the robot goes on turning.
 - **Turns owed.** Each manoeuvre turn is owed back (``repay_turns``): while
   the robot owes turns, a drawn turn is made as a forward move of the drawn
   distance instead when one fits, and pays one back. So the turns the robot
@@ -30,7 +32,9 @@ handled as a robot would (:class:`MotionConfig` holds each rule's field):
   instead of adding to it.
 - **Random turns.** A drawn turn (of the drawn angle) goes to the side whose
   new heading has the longer free run ahead (capped at ``look_ahead``) with
-  probability ``p_turn_open`` (1 by default; 0.5: the paper's unbiased sides).
+  probability ``p_turn_open`` (1 by default; 0.5: the paper's unbiased sides);
+  where both headings are as open (both past ``look_ahead``: open space) the
+  side is drawn evenly, as the paper does.
 
 Every pose lies in the free space: a forward move's every check and its end
 are free, and a turn does not move the centre.
@@ -228,6 +232,7 @@ def random_trajectory(
     poses = [pose]
     side = 0.0  # the manoeuvre's side (+1 left, -1 right); 0 when not in a manoeuvre
     turned = 0.0  # how far the manoeuvre has turned, radians
+    tight = False  # the last manoeuvre found no room with the clearance (a tight pocket)
     owed = 0  # manoeuvre turns not yet taken out of the drawn turns
     for _ in range(steps):
         forward = rng.uniform() < config.p_forward
@@ -237,12 +242,14 @@ def random_trajectory(
         motion = np.zeros(3)
         if not side and (forward or (owed and config.repay_turns)):
             motion[0] = _forward(free, pose, distance, config, config.clearance)
+            if not motion[0] and tight:
+                motion[0] = _forward(free, pose, distance, config, 0.0)
             if not forward and motion[0]:
                 owed -= 1  # a drawn turn given back as a forward move
             elif forward and not motion[0]:
                 random_side = 1.0 if u < 0.5 else -1.0
                 side = _open_side(free, pose, config) if config.open_side else random_side
-                turned = 0.0
+                turned, tight = 0.0, False
         if side:
             if config.manoeuvre_turn_deg is not None:
                 turn = math.radians(config.manoeuvre_turn_deg)
@@ -251,14 +258,18 @@ def random_trajectory(
             owed += 1
         elif not motion[0]:
             runs = _free_runs(free, pose[:2], pose[2] + np.array([turn, -turn]), config)
-            towards_open = 1.0 if runs[0] >= runs[1] else -1.0
-            motion[2] = turn * (towards_open if u < config.p_turn_open else -towards_open)
+            if runs[0] == runs[1]:  # open both ways (or neither): the paper's unbiased side
+                motion[2] = turn * (1.0 if u < 0.5 else -1.0)
+            else:
+                towards_open = 1.0 if runs[0] > runs[1] else -1.0
+                motion[2] = turn * (towards_open if u < config.p_turn_open else -towards_open)
         pose = compose(pose, motion)
         poses.append(pose)
         if side:
-            # A tight pocket: after a full circle any collision-free move will do.
-            clearance = config.clearance if turned < 2 * math.pi - 1e-9 else 0.0
-            if _forward(free, pose, config.forward_min, config, clearance):
+            # A tight pocket: after a full circle any collision-free move will do, until
+            # the next manoeuvre.
+            tight = turned >= 2 * math.pi - 1e-9
+            if _forward(free, pose, config.forward_min, config, 0.0 if tight else config.clearance):
                 side = 0.0
     all_poses = np.stack(poses)
     true = relative(all_poses[:-1], all_poses[1:])
