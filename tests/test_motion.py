@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from tests_support import clearance
 
+from pfnets.data.config import preset
+from pfnets.data.generate import house_seed, make_house
 from pfnets.geometry import compose
-from pfnets.world.floorplan import generate_house
 from pfnets.world.house_maps import FreeSpace
 from pfnets.world.motion import MotionConfig, random_trajectory
 
@@ -117,16 +118,16 @@ def test_a_manoeuvre_turns_one_way_until_a_forward_move_fits(free):
         first = int(np.flatnonzero(~is_turn(odo))[0])
         assert first >= 1  # no forward move fits at the start
         turns = odo[:first, 2]
-        ours = np.isclose(np.abs(turns), math.radians(cfg.manoeuvre_turn_deg), atol=1e-12)
-        if ours.any():
-            manoeuvres += 1
-            assert np.all(np.sign(turns[ours]) == np.sign(turns[ours][0]))
-            assert np.all(ours[np.argmax(ours) :])  # once begun, the manoeuvre turns on
+        # Every turn before the first move is the manoeuvre's: one side, and after a
+        # possibly drawn first turn (a drawn turn while blocked begins it), 60 deg each.
+        assert np.all(np.sign(turns) == np.sign(turns[0]))
+        assert np.allclose(np.abs(turns[1:]), math.radians(cfg.manoeuvre_turn_deg), atol=1e-12)
+        manoeuvres += int(first >= 2)
         heading = traj.poses[first, 2]
         along = np.arange(0.0, cfg.forward_min + cfg.clearance, 0.02)
         ahead = traj.poses[first, :2] + np.outer(along, [math.cos(heading), math.sin(heading)])
         assert free.is_free(ahead).all()
-    assert manoeuvres >= 25  # a forward move is drawn first with p = 0.8
+    assert manoeuvres >= 20  # most need more than one turn
 
 
 def test_a_tight_pocket_drops_the_clearance_after_a_full_circle():
@@ -142,16 +143,21 @@ def test_a_tight_pocket_drops_the_clearance_after_a_full_circle():
     assert moves.any() and not moves[:6].any()  # 6 x 60 deg before the first move
 
 
-def test_the_walk_in_a_generated_house_turns_a_quarter_of_its_steps_at_most():
-    # A gen3-style house (default generator), fixed seed: the old walk (a blocked move
-    # replaced by a random-side turn) turned in 60-65 % of steps in such houses.
-    plan = generate_house(12345)
-    house = FreeSpace.from_plan(plan, RADIUS, resolution=0.02)
-    rng = np.random.default_rng(8)
-    trajs = [random_trajectory(house, 100, rng) for _ in range(8)]
-    assert all(house.is_free(t.poses[:, :2]).all() for t in trajs)
-    share = np.mean([is_turn(t.odometry_true).mean() for t in trajs])
-    assert 0.15 <= share <= 0.30, share
+def test_the_walk_in_dataset_houses_turns_about_a_fifth_of_its_steps():
+    # Two houses of the small preset's test split, seeded as the generator seeds them.
+    # The old walk (a blocked move replaced by a random-side turn) turned in 60-65 % of
+    # steps there; the paper's sampling alone turns in 20 %.
+    config = preset("small")
+    shares = []
+    for index in (0, 1):
+        plan = make_house(config, 0, "test", index)
+        house = FreeSpace.from_plan(plan, RADIUS, resolution=config.collision_resolution)
+        rng = np.random.default_rng(np.random.SeedSequence([house_seed(0, "test", index), 1]))
+        for _ in range(10):
+            traj = random_trajectory(house, 100, rng, config.motion)
+            assert house.is_free(traj.poses[:, :2]).all()
+            shares.append(is_turn(traj.odometry_true).mean())
+    assert 0.18 <= np.mean(shares) <= 0.27, np.mean(shares)
 
 
 def test_deterministic_for_a_seed(free):

@@ -20,11 +20,13 @@ handled as a robot would (:class:`MotionConfig` holds each rule's field):
   turn: a robot backing off a wall turns in its largest step; None draws it as
   any turn). The side is the more open one (``open_side``): the side with the
   longer mean free run (capped at ``look_ahead`` metres) over the headings
-  15-90 deg to that side. A manoeuvre that has turned a full circle without
-  room ahead drops the clearance (a tight pocket): it ends where any
-  collision-free move fits, and until the next manoeuvre a forward move that
-  does not fit with the clearance is tried without it; while nothing fits at
-  all the robot goes on turning.
+  15-90 deg to that side. A drawn turn while no forward move fits begins a
+  manoeuvre too (``blocked_turns_join``): it turns by its drawn angle to the
+  manoeuvre's side, and the manoeuvre goes on from there. A manoeuvre that has
+  turned a full circle without room ahead drops the clearance (a tight
+  pocket): it ends where any collision-free move fits, and until the next
+  manoeuvre a forward move that does not fit with the clearance is tried
+  without it; while nothing fits at all the robot goes on turning.
 - **Turns owed.** Each manoeuvre turn is owed back (``repay_turns``): while
   the robot owes turns, a drawn turn is made as a forward move of the drawn
   distance instead when one fits, and pays one back. So the turns the robot
@@ -104,6 +106,8 @@ class MotionConfig:
     manoeuvre_turn_deg: float | None = 60.0
     #: Each manoeuvre turn is owed back: the next drawn turn becomes a forward move if one fits.
     repay_turns: bool = True
+    #: A drawn turn while no forward move fits begins the manoeuvre (its first turn).
+    blocked_turns_join: bool = True
     #: Free runs are measured up to this far, metres (how far the robot looks).
     look_ahead: float = 3.0
     noise_trans: float = 0.0
@@ -240,22 +244,28 @@ def random_trajectory(
         turn = math.radians(rng.uniform(config.turn_min_deg, config.turn_max_deg))
         u = rng.uniform()
         motion = np.zeros(3)
-        if not side and (forward or (owed and config.repay_turns)):
-            motion[0] = _forward(free, pose, distance, config, config.clearance)
-            if not motion[0] and tight:
-                motion[0] = _forward(free, pose, distance, config, 0.0)
-            if not forward and motion[0]:
-                owed -= 1  # a drawn turn given back as a forward move
-            elif forward and not motion[0]:
+        drawn_turn = False  # this step turns by the drawn angle (not a manoeuvre turn)
+        if not side:
+            move = _forward(free, pose, distance, config, config.clearance)
+            if not move and tight:
+                move = _forward(free, pose, distance, config, 0.0)
+            if move and (forward or (owed and config.repay_turns)):
+                motion[0] = move
+                owed -= 0 if forward else 1  # a drawn turn given back as a forward move
+            elif not move and (forward or config.blocked_turns_join):
                 random_side = 1.0 if u < 0.5 else -1.0
                 side = _open_side(free, pose, config) if config.open_side else random_side
                 turned, tight = 0.0, False
-        if side:
+                drawn_turn = not forward
+            else:
+                drawn_turn = True
+        if side and not drawn_turn:
             if config.manoeuvre_turn_deg is not None:
                 turn = math.radians(config.manoeuvre_turn_deg)
             motion[2] = side * turn
-            turned += turn
             owed += 1
+        elif side:
+            motion[2] = side * turn
         elif not motion[0]:
             runs = _free_runs(free, pose[:2], pose[2] + np.array([turn, -turn]), config)
             if runs[0] == runs[1]:  # open both ways (or neither): the paper's unbiased side
@@ -263,6 +273,7 @@ def random_trajectory(
             else:
                 towards_open = 1.0 if runs[0] > runs[1] else -1.0
                 motion[2] = turn * (towards_open if u < config.p_turn_open else -towards_open)
+        turned += abs(motion[2]) if side else 0.0
         pose = compose(pose, motion)
         poses.append(pose)
         if side:
