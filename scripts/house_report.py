@@ -8,6 +8,11 @@ Prints a Markdown table and (with --json) writes the figures:
 - building area (m^2): mean; room area (m^2): mean, median, 90th percentile, max
   (every room of the split's houses); built-ins (on the map) per house and the
   share of rooms with one; wall details per house;
+- the motion figures of ``pfnets data stats`` (:mod:`pfnets.data.stats`): the
+  share of steps that are turns in place (``turn_share``), the shares of frames
+  whose median LIDAR-W range is under 0.5 m and 1 m (``near_wall_share_0.5m``,
+  ``near_wall_share_1m``), the area a trajectory covers and sees
+  (``mean_path_area_m2``, ``mean_seen_area_m2``);
 - ``near_wall_share``: the share of frames whose median LIDAR-W range is under
   ``--near`` metres (the robot faces a wall closer than that), and the same for
   the depth image's median (``near_wall_share_depth``);
@@ -27,6 +32,7 @@ from tqdm import tqdm
 
 from pfnets.atomic import atomic_write_text
 from pfnets.data.dataset import TrajectoryDataset
+from pfnets.data.stats import NEAR_WALL_M, near_key, split_motion_stats
 
 
 def house_report(data: Path, split: str, uniform_std: float, near: float) -> dict:
@@ -40,14 +46,15 @@ def house_report(data: Path, split: str, uniform_std: float, near: float) -> dic
         built_ins.append(len(plan.built_ins()))
         fitted.extend(any(w.room == r.id for w in plan.built_ins()) for r in plan.rooms)
         details.append(len(plan.details))
-    frames = near_lidar = near_depth = uniform = 0
+    near_m = tuple(sorted({*NEAR_WALL_M, near}))
+    motion = split_motion_stats(ds.files, near_m)
+    frames = near_depth = uniform = 0
     for i in tqdm(range(len(ds)), desc="frames", unit="traj"):
         item = ds[i]
-        lidar = item["lidar_w"].numpy()
-        depth = item["depth"].numpy().reshape(lidar.shape[0], -1)
-        rgb = item["rgb"].numpy().reshape(lidar.shape[0], -1).astype(np.float32)
-        frames += lidar.shape[0]
-        near_lidar += int((np.median(lidar, axis=1) < near).sum())
+        t = item["depth"].shape[0]
+        depth = item["depth"].numpy().reshape(t, -1)
+        rgb = item["rgb"].numpy().reshape(t, -1).astype(np.float32)
+        frames += t
         near_depth += int((np.median(depth, axis=1) < near).sum())
         uniform += int((rgb.std(axis=1) < uniform_std).sum())
     rooms_a = np.array(rooms)
@@ -67,7 +74,11 @@ def house_report(data: Path, split: str, uniform_std: float, near: float) -> dic
         "built_ins_per_house": round(float(np.mean(built_ins)), 1),
         "rooms_with_built_ins": round(float(np.mean(fitted)), 3),
         "details_per_house": round(float(np.mean(details)), 1),
-        "near_wall_share": round(near_lidar / frames, 4),
+        "turn_share": motion["turn_share"],
+        **{near_key(m): motion[near_key(m)] for m in NEAR_WALL_M},
+        "mean_path_area_m2": motion["mean_path_area_m2"],
+        "mean_seen_area_m2": motion["mean_seen_area_m2"],
+        "near_wall_share": motion[near_key(near)],
         "near_wall_share_depth": round(near_depth / frames, 4),
         "near_m": near,
         "uniform_rgb_share": round(uniform / frames, 4),
@@ -93,6 +104,11 @@ def main() -> None:
     print(f"| built-ins (on the map) per house; rooms with one | {r['built_ins_per_house']}; "
           f"{100 * r['rooms_with_built_ins']:.0f} % |")  # fmt: skip
     print(f"| wall details per house | {r['details_per_house']} |")
+    print(f"| steps that are turns in place | {100 * r['turn_share']:.1f} % |")
+    for m in NEAR_WALL_M:
+        print(f"| frames with median LIDAR-W range < {m:g} m | {100 * r[near_key(m)]:.1f} % |")
+    print(f"| area a trajectory covers / sees (m^2) | {r['mean_path_area_m2']} / "
+          f"{r['mean_seen_area_m2']} |")  # fmt: skip
     print(
         f"| frames with median LIDAR-W range < {args.near} m | {100 * r['near_wall_share']:.1f} % |"
     )

@@ -60,6 +60,8 @@ def test_generate_json_stats_and_show(tmp_path, capsys):
     assert code == 0 and stats["steps"] == 3
     assert stats["splits"]["train"]["mean_building_area_m2"] > 0
     assert "mean_room_area_m2" in stats["splits"]["train"]
+    assert 0 <= stats["turn_share"] <= 1 and stats["mean_path_area_m2"] >= 0
+    assert "near_wall_share_1m" in stats["splits"]["train"]
 
     code, stdout, _ = run(capsys, "data", "stats", str(out))
     assert code == 0 and stdout.startswith("| split |")

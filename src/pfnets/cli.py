@@ -465,7 +465,10 @@ def _add_data(sub: Any) -> None:
     )
     gen.set_defaults(func=_cmd_data_generate)
 
-    stats = dsub.add_parser("stats", help="houses, rooms, trajectories, steps, areas per split")
+    stats = dsub.add_parser(
+        "stats",
+        help="houses, rooms, trajectories, steps, areas, turns, near-wall frames per split",
+    )
     stats.add_argument("dir")
     stats.add_argument("--json", action="store_true")
     stats.set_defaults(func=_cmd_data_stats)

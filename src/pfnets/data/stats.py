@@ -1,20 +1,185 @@
-"""Summary statistics of a generated dataset, per split (``pfnets data stats``)."""
+"""Summary statistics of a generated dataset, per split (``pfnets data stats``).
+
+Besides the houses' counts and areas, the motion and what it shows (read from
+each house file's ``poses``, ``odometry_true`` and, where the dataset has it,
+``lidar_w``):
+
+- ``turn_share``: the share of steps that are turns in place, i.e. whose true
+  odometry has no translation;
+- ``near_wall_share_0.5m`` and ``near_wall_share_1m``: the share of frames
+  whose median LIDAR-W range (over the beams) is under 0.5 m and 1.0 m: the
+  robot faces a wall that close (None where the dataset has no ``lidar_w``);
+- ``mean_path_area_m2``: the area a trajectory covers, as the mean over
+  trajectories of the area of the union of the :data:`COVER_CELL` (0.25 m)
+  grid cells the robot's centre passes through on its T moves (each straight
+  move sampled every 5 cm; the last ends at the last pose composed with the
+  last odometry);
+- ``mean_seen_area_m2``: the area a trajectory sees, as the mean over
+  trajectories of the area of the union of the same cells that a LIDAR-W beam
+  crosses on its way to its hit (sampled every half cell; None without
+  ``lidar_w``). A robot that faces walls from close up sees little of the house.
+"""
 
 from __future__ import annotations
 
+import json
+import math
 from pathlib import Path
+
+import numpy as np
 
 from pfnets.data.config import SPLITS
 from pfnets.data.files import DatasetError, open_house_file
+from pfnets.geometry import compose, scan_angles
 from pfnets.world.plan import FloorPlan
 
-__all__ = ["dataset_stats", "stats_markdown"]
+__all__ = [
+    "COVER_CELL",
+    "NEAR_WALL_M",
+    "dataset_stats",
+    "house_motion_stats",
+    "motion_stats",
+    "near_key",
+    "split_motion_stats",
+    "stats_markdown",
+]
+
+#: Side of the grid cells the covered and seen areas count, metres.
+COVER_CELL = 0.25
+#: Median LIDAR-W ranges under which a frame counts as facing a wall, metres.
+NEAR_WALL_M: tuple[float, ...] = (0.5, 1.0)
+#: Spacing of the samples along a move (path area), metres.
+_PATH_STEP = 0.05
+
+
+def _cells_area(xy: np.ndarray) -> float:
+    """Area (m^2) of the union of the COVER_CELL cells holding the points ``xy`` (N, 2) m."""
+    ij = np.floor(xy / COVER_CELL).astype(np.int64)
+    ij -= ij.min(axis=0)
+    w = int(ij[:, 0].max()) + 1
+    seen = np.zeros((int(ij[:, 1].max()) + 1) * w, bool)
+    seen[ij[:, 1] * w + ij[:, 0]] = True
+    return float(seen.sum()) * COVER_CELL**2
+
+
+def _path_points(poses: np.ndarray) -> np.ndarray:
+    """(M, 2) points every <= 5 cm along the straight moves between the poses (T, 3)."""
+    a, b = poses[:-1, :2], poses[1:, :2]
+    n = max(1, math.ceil(float(np.linalg.norm(b - a, axis=1).max(initial=0.0)) / _PATH_STEP))
+    f = np.linspace(0.0, 1.0, n + 1)
+    return (a[:, None] + f[None, :, None] * (b - a)[:, None]).reshape(-1, 2)
+
+
+def _beam_points(poses: np.ndarray, ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(M, 2) points along each beam (T, n) from its pose (T, 3) to its hit, half a cell apart."""
+    step = COVER_CELL / 2
+    r = ranges.ravel()
+    counts = np.maximum(1, np.ceil(r / step).astype(np.int64))
+    beam = np.repeat(np.arange(r.size), counts)
+    # The k-th sample of a beam lies (k + 1/2) steps out, the last one at most at its hit.
+    k = np.arange(beam.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    d = np.minimum((k + 0.5) * step, r[beam])
+    heading = (poses[:, 2:3] + angles[None, :]).ravel()
+    unit = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    origin = np.repeat(poses[:, :2], ranges.shape[1], axis=0)
+    return origin[beam] + d[:, None] * unit[beam]
+
+
+def motion_stats(
+    poses: np.ndarray,
+    odometry_true: np.ndarray,
+    lidar_w: np.ndarray | None = None,
+    lidar_angles: np.ndarray | None = None,
+    near: tuple[float, ...] = NEAR_WALL_M,
+) -> dict:
+    """Sums over trajectories of the motion figures (module docstring), to be pooled.
+
+    Args:
+        poses: (N, T, 3) metres and radians; odometry_true: (N, T, 3).
+        lidar_w: (N, T, n) ranges in metres, or None; lidar_angles: (n,) beam directions
+            relative to the heading, radians (needed with ``lidar_w``).
+        near: the near-wall thresholds, metres.
+
+    Returns:
+        ``trajectories``, ``steps``, ``turns``, ``path_area_m2`` (summed over
+        trajectories) and, with ``lidar_w``, ``frames``, ``near`` (one count per
+        threshold) and ``seen_area_m2``.
+    """
+    poses = np.asarray(poses, np.float64)
+    odo = np.asarray(odometry_true, np.float64)
+    # The last recorded step's motion leads to one more pose.
+    path = np.concatenate([poses, compose(poses[:, -1:], odo[:, -1:])], axis=1)
+    out: dict = {
+        "trajectories": int(poses.shape[0]),
+        "steps": int(odo.shape[0] * odo.shape[1]),
+        # A forward move is >= forward_min; a turn's translation is exactly 0.
+        "turns": int((np.hypot(odo[..., 0], odo[..., 1]) < 1e-6).sum()),
+        "path_area_m2": sum(_cells_area(_path_points(p)) for p in path),
+    }
+    if lidar_w is not None:
+        if lidar_angles is None:
+            raise DatasetError("motion_stats: lidar_w needs lidar_angles")
+        ranges = np.asarray(lidar_w, np.float64)
+        median = np.median(ranges, axis=-1)
+        out["frames"] = int(median.size)
+        out["near"] = [int((median < m).sum()) for m in near]
+        out["seen_area_m2"] = sum(
+            _cells_area(_beam_points(p, r, lidar_angles))
+            for p, r in zip(poses, ranges, strict=True)
+        )
+    return out
+
+
+def near_key(metres: float) -> str:
+    """The name of the near-wall share for ``metres``: ``near_wall_share_0.5m``, ``..._1m``."""
+    return f"near_wall_share_{metres:g}m"
+
+
+def _pooled(parts: list[dict], near: tuple[float, ...]) -> dict[str, float | None]:
+    """The figures of the module docstring from :func:`motion_stats` sums (None where absent)."""
+    n = sum(p["trajectories"] for p in parts)
+    steps = sum(p["steps"] for p in parts)
+    lidar = all("frames" in p for p in parts)
+    frames = sum(p["frames"] for p in parts) if lidar else 0
+    out: dict[str, float | None] = {
+        "turn_share": round(sum(p["turns"] for p in parts) / steps, 4),
+        "mean_path_area_m2": round(sum(p["path_area_m2"] for p in parts) / n, 2),
+    }
+    for i, m in enumerate(near):
+        out[near_key(m)] = round(sum(p["near"][i] for p in parts) / frames, 4) if lidar else None
+    out["mean_seen_area_m2"] = (
+        round(sum(p["seen_area_m2"] for p in parts) / n, 2) if lidar else None
+    )
+    return out
+
+
+def house_motion_stats(f, near: tuple[float, ...] = NEAR_WALL_M) -> dict:
+    """:func:`motion_stats` of one open house file ``f`` (h5py.File), lidar_w where it has one."""
+    lidar_w = f["lidar_w"][()] if "lidar_w" in f else None
+    angles = None
+    if lidar_w is not None:
+        sensor = json.loads(f.attrs["config"])["sensor"]
+        angles = scan_angles(int(sensor["lidar_beams"]), float(sensor["lidar_fov_deg"]))
+    return motion_stats(f["poses"][()], f["odometry_true"][()], lidar_w, angles, near)
+
+
+def split_motion_stats(
+    files: list[Path], near: tuple[float, ...] = NEAR_WALL_M
+) -> dict[str, float | None]:
+    """The motion figures (module docstring) pooled over the house files ``files``."""
+    parts = []
+    for path in files:
+        with open_house_file(path) as f:
+            parts.append(house_motion_stats(f, near))
+    return _pooled(parts, near)
 
 
 def dataset_stats(root: str | Path) -> dict:
-    """Houses, rooms, trajectories, steps, areas and bytes per step, per split and overall.
+    """Houses, rooms, trajectories, steps, areas, bytes per step and the motion figures
+    (module docstring), per split and overall.
 
-    Reads each house file's attributes and floor plan only (no sensor data).
+    Reads each house file's attributes, floor plan, poses, true odometry and LIDAR-W
+    (no image data).
     """
     root = Path(root)
     if not root.is_dir():
@@ -28,7 +193,7 @@ def dataset_stats(root: str | Path) -> dict:
         "steps": 0,
         "bytes": 0,
     }
-    building, room = [], []
+    building, room, motion = [], [], []
     for split in SPLITS:
         files = sorted((root / split).glob("house-*.h5"))
         if not files:
@@ -40,11 +205,12 @@ def dataset_stats(root: str | Path) -> dict:
             "steps": 0,
             "bytes": 0,
         }
-        b_areas, r_areas = [], []
+        b_areas, r_areas, s_motion = [], [], []
         for path in files:
             with open_house_file(path) as f:
                 plan = FloorPlan.from_json(bytes(f["plan"][()]).decode())
                 n, t = f["poses"].shape[:2]
+                s_motion.append(house_motion_stats(f))
             s["houses"] += 1
             s["rooms"] += len(plan.rooms)
             s["trajectories"] += n
@@ -55,17 +221,19 @@ def dataset_stats(root: str | Path) -> dict:
         s["mean_building_area_m2"] = round(sum(b_areas) / len(b_areas), 2)
         s["mean_room_area_m2"] = round(sum(r_areas) / len(r_areas), 2)
         s["bytes_per_step"] = round(s["bytes"] / s["steps"], 1) if s["steps"] else 0.0
-        out["splits"][split] = s
+        out["splits"][split] = {**s, **_pooled(s_motion, NEAR_WALL_M)}
         for k in totals:
             totals[k] += s[k]
         building += b_areas
         room += r_areas
+        motion += s_motion
     if not out["splits"]:
         raise DatasetError(f"{root}: no house files under train/, valid/ or test/")
     totals["mean_building_area_m2"] = round(sum(building) / len(building), 2)
     totals["mean_room_area_m2"] = round(sum(room) / len(room), 2)
     totals["bytes_per_step"] = round(totals["bytes"] / totals["steps"], 1)
     out.update(totals)
+    out.update(_pooled(motion, NEAR_WALL_M))
     return out
 
 
@@ -79,10 +247,29 @@ def stats_markdown(stats: dict) -> str:
         "mean_building_area_m2",
         "mean_room_area_m2",
         "bytes_per_step",
+        "turn_share",
+        near_key(0.5),
+        near_key(1.0),
+        "mean_path_area_m2",
+        "mean_seen_area_m2",
     ]
-    heads = ["houses", "rooms", "trajectories", "steps", "building m^2", "room m^2", "bytes/step"]
+    heads = [
+        "houses",
+        "rooms",
+        "trajectories",
+        "steps",
+        "building m^2",
+        "room m^2",
+        "bytes/step",
+        "turns",
+        "median LIDAR-W < 0.5 m",
+        "< 1.0 m",
+        "path m^2",
+        "seen m^2",
+    ]
     lines = ["| split | " + " | ".join(heads) + " |", "|---" * (len(cols) + 1) + "|"]
     rows = [(name, s) for name, s in stats["splits"].items()] + [("all", stats)]
     for name, s in rows:
-        lines.append(f"| {name} | " + " | ".join(str(s[c]) for c in cols) + " |")
+        cells = ("-" if s[c] is None else str(s[c]) for c in cols)
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
