@@ -171,8 +171,6 @@ def test_bad_motion_config():
         MotionConfig(p_forward=1.5)
     with pytest.raises(ValueError, match="noise_trans"):
         MotionConfig(noise_trans=-1)
-    with pytest.raises(ValueError, match="p_turn_open"):
-        MotionConfig(p_turn_open=-0.1)
     with pytest.raises(ValueError, match="manoeuvre_turn_deg"):
         MotionConfig(manoeuvre_turn_deg=0.0)
     with pytest.raises(ValueError, match="look_ahead"):

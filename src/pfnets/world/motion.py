@@ -32,11 +32,7 @@ handled as a robot would (:class:`MotionConfig` holds each rule's field):
   distance instead when one fits, and pays one back. So the turns the robot
   makes for obstacles come out of the paper's p = 0.2 where the house allows,
   instead of adding to it.
-- **Random turns.** A drawn turn (of the drawn angle) goes to the side whose
-  new heading has the longer free run ahead (capped at ``look_ahead``) with
-  probability ``p_turn_open`` (1 by default; 0.5: the paper's unbiased sides);
-  where both headings are as open (both past ``look_ahead``: open space) the
-  side is drawn evenly, as the paper does.
+- **Drawn turns** are the paper's: the drawn angle to a side drawn evenly.
 
 Every pose lies in the free space: a forward move's every check and its end
 are free, and a turn does not move the centre.
@@ -99,9 +95,6 @@ class MotionConfig:
     shorten: bool = True
     #: A manoeuvre turns to the more open side (False: a random side).
     open_side: bool = True
-    #: Probability that a drawn turn goes to the side with the longer free run ahead
-    #: (0.5: the paper's unbiased sides).
-    p_turn_open: float = 1.0
     #: Each manoeuvre turn, degrees (None: drawn from [turn_min_deg, turn_max_deg]).
     manoeuvre_turn_deg: float | None = 60.0
     #: Each manoeuvre turn is owed back: the next drawn turn becomes a forward move if one fits.
@@ -116,11 +109,8 @@ class MotionConfig:
     noise_rot_floor: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("p_forward", "p_turn_open"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ConfigError(
-                    f"MotionConfig.{name} must be in [0, 1], got {getattr(self, name)}"
-                )
+        if not 0.0 <= self.p_forward <= 1.0:
+            raise ConfigError(f"MotionConfig.p_forward must be in [0, 1], got {self.p_forward}")
         if not 0.0 < self.forward_min <= self.forward_max:
             raise ConfigError(
                 "MotionConfig needs 0 < forward_min <= forward_max, got "
@@ -244,7 +234,7 @@ def random_trajectory(
         turn = math.radians(rng.uniform(config.turn_min_deg, config.turn_max_deg))
         u = rng.uniform()
         motion = np.zeros(3)
-        drawn_turn = False  # this step turns by the drawn angle (not a manoeuvre turn)
+        random_side = 1.0 if u < 0.5 else -1.0
         if not side:
             move = _forward(free, pose, distance, config, config.clearance)
             if not move and tight:
@@ -253,26 +243,17 @@ def random_trajectory(
                 motion[0] = move
                 owed -= 0 if forward else 1  # a drawn turn given back as a forward move
             elif not move and (forward or config.blocked_turns_join):
-                random_side = 1.0 if u < 0.5 else -1.0
                 side = _open_side(free, pose, config) if config.open_side else random_side
                 turned, tight = 0.0, False
-                drawn_turn = not forward
+                if not forward:  # the drawn turn is the manoeuvre's first (and not owed)
+                    motion[2] = side * turn
             else:
-                drawn_turn = True
-        if side and not drawn_turn:
+                motion[2] = random_side * turn
+        if side and not motion[2]:
             if config.manoeuvre_turn_deg is not None:
                 turn = math.radians(config.manoeuvre_turn_deg)
             motion[2] = side * turn
             owed += 1
-        elif side:
-            motion[2] = side * turn
-        elif not motion[0]:
-            runs = _free_runs(free, pose[:2], pose[2] + np.array([turn, -turn]), config)
-            if runs[0] == runs[1]:  # open both ways (or neither): the paper's unbiased side
-                motion[2] = turn * (1.0 if u < 0.5 else -1.0)
-            else:
-                towards_open = 1.0 if runs[0] > runs[1] else -1.0
-                motion[2] = turn * (towards_open if u < config.p_turn_open else -towards_open)
         turned += abs(motion[2]) if side else 0.0
         pose = compose(pose, motion)
         poses.append(pose)
