@@ -76,9 +76,18 @@ class FreeSpaceLike(Protocol):
 
 @dataclass(frozen=True)
 class MotionConfig:
-    """The paper's random motion and the robot's rules for a blocked move (module docstring).
+    """The paper's random motion and the robot's rules for a blocked move.
 
-    Metres, degrees where named ``_deg``.
+    Metres, degrees where named ``_deg``. The paper's sampling: ``p_forward``,
+    ``forward_min``..``forward_max``, ``turn_min_deg``..``turn_max_deg`` (either side,
+    drawn evenly). The rules (the module docstring has them in full): a forward move
+    keeps ``clearance`` free ahead of the robot's disc; it is shortened to what fits
+    when that is >= ``forward_min`` (``shorten``); when nothing fits, a manoeuvre
+    turns ``manoeuvre_turn_deg`` per step, always to one side (the more open one with
+    ``open_side``, judged over ``look_ahead``), until a ``forward_min`` move fits; a
+    drawn turn while blocked begins the manoeuvre (``blocked_turns_join``); each
+    manoeuvre turn is owed back by the next drawn turn that can be made as a forward
+    move instead (``repay_turns``).
     """
 
     p_forward: float = 0.8
