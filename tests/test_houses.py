@@ -187,8 +187,8 @@ def test_a_dataset_of_an_older_generator_is_refused(tiny_dataset, tmp_path) -> N
     shutil.copytree(tiny_dataset, old)
     first = sorted((old / "test").glob("*.h5"))[0]
     with h5py.File(first, "r+") as f:
-        f.attrs["generator"] = "pfnets-0.1.0/gen2"
-    with pytest.raises(DatasetError, match=f"generator gen2.*{GENERATION}") as err:
+        f.attrs["generator"] = "pfnets-0.1.0/gen3"
+    with pytest.raises(DatasetError, match=f"generator gen3.*{GENERATION}") as err:
         TrajectoryDataset(old, "test", sensors=("lidar_w",))
     assert str(first) in str(err.value) and "\n" not in str(err.value)
     # Reading it anyway is a choice: generation=None.

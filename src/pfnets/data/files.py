@@ -57,7 +57,7 @@ FORMAT = "pfnets.trajectories"
 FORMAT_VERSION = 1
 #: The house generator's generation: bumped whenever the houses change (what they hold,
 #: how they look). Training and evaluation read only datasets of this generation.
-GENERATION = "gen3"
+GENERATION = "gen4"
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 _MAP_KEYS = ("walls", "doors", "room_types", "room_ids")
@@ -145,7 +145,7 @@ def open_house_file(path: str | Path, sensors: tuple[str, ...] = ()) -> h5py.Fil
 
 
 def generation_of(f: h5py.File) -> str:
-    """The generator generation (``gen2``, ``gen3``...) that wrote the open house file ``f``,
+    """The generator generation (``gen2``, ``gen3``, ``gen4``...) that wrote the open house file ``f``,
     from its ``generator`` attribute (``pfnets-VERSION/GENERATION``)."""
     version = str(f.attrs.get("generator", ""))
     return version.rsplit("/", 1)[-1] if "/" in version else "unknown"
