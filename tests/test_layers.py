@@ -15,7 +15,17 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "pfnets"
 
 #: Top-level units of ``pfnets`` (a subpackage or a module) by layer.
 LAYERS: list[set[str]] = [
-    {"pfnets", "errors", "atomic", "config", "runtime", "geometry", "metrics", "sampling"},
+    {
+        "pfnets",
+        "errors",
+        "atomic",
+        "config",
+        "runtime",
+        "geometry",
+        "metrics",
+        "sampling",
+        "timing",
+    },
     {"filtering", "world", "io"},
     {"data", "localization", "viz"},
     {"training", "evaluate"},

@@ -333,7 +333,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from pfnets.bench import run_bench
 
-    result = run_bench(quick=args.quick, only=args.only)
+    result = run_bench(quick=args.quick, only=args.only, profile=args.profile)
+    stages = result.get("generation", {}).get("stages")
+    if stages and not args.json:
+        print(f"{'stage':<14}{'seconds':>9}{'ms/step':>9}{'share':>7}", file=sys.stderr)
+        for name, row in stages.items():
+            print(
+                f"{name:<14}{row['seconds']:>9.2f}{row['ms_per_step']:>9.3f}{row['share']:>7.1%}",
+                file=sys.stderr,
+            )
     print(json.dumps(result, indent=None if args.json else 1))
     return 0
 
@@ -567,6 +575,12 @@ def _add_demo_and_bench(sub: Any) -> None:
     bench = sub.add_parser("bench", help="benchmarks of this machine (timings, not tests)")
     bench.add_argument("--json", action="store_true", help="one line of JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions")
+    bench.add_argument(
+        "--profile",
+        action="store_true",
+        help="also time each stage of the generation benchmark (in the JSON as "
+        "generation.stages; a table on stderr without --json)",
+    )
     from pfnets.bench import BENCHMARKS
 
     bench.add_argument(

@@ -33,8 +33,11 @@ BENCHMARKS: tuple[str, ...] = (
 )
 
 
-def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
-    """Run the benchmarks named in ``only`` (default: all) and return their figures."""
+def run_bench(quick: bool = False, only: list[str] | None = None, profile: bool = False) -> dict:
+    """Run the benchmarks named in ``only`` (default: all) and return their figures.
+
+    ``profile`` adds the generation benchmark's per-stage times (``generation.stages``).
+    """
     names = only or list(BENCHMARKS)
     out: dict = {"machine": machine_info()}
     if "pfnet" in names:
@@ -62,7 +65,7 @@ def run_bench(quick: bool = False, only: list[str] | None = None) -> dict:
     if "generation" in names:
         from pfnets.bench.generation import bench_generation
 
-        out["generation"] = bench_generation(houses=2 if quick else 4)
+        out["generation"] = bench_generation(houses=2 if quick else 4, profile=profile)
     if "realworld" in names:
         from pfnets.bench.realworld import bench_realworld
 

@@ -36,6 +36,7 @@ from pfnets.data.files import (
     write_house_file,
 )
 from pfnets.errors import ConfigError, check_count
+from pfnets.timing import StageTimes, timed
 from pfnets.world.floorplan import generate_house
 from pfnets.world.house_maps import FreeSpace, rasterize
 from pfnets.world.motion import random_trajectory
@@ -107,15 +108,29 @@ def make_house(config: DatasetConfig, seed: int, split: str, index: int) -> Floo
     )
 
 
-def generate_unit(config: DatasetConfig, seed: int, unit: Unit, root: str | Path) -> int:
-    """Make one house file under ``root``; returns the number of steps written."""
+def generate_unit(
+    config: DatasetConfig,
+    seed: int,
+    unit: Unit,
+    root: str | Path,
+    times: StageTimes | None = None,
+) -> int:
+    """Make one house file under ``root``; returns the number of steps written.
+
+    ``times``, when given, collects the seconds of each stage: ``house`` (plan and
+    furniture), ``maps`` (rasterized maps and free space), ``scene`` (the pybullet
+    world), ``trajectories``, ``render`` and ``room lookup`` (the camera), ``lidar``
+    (both LIDARs) and ``writing`` (the HDF5 file).
+    """
     split = config.split(unit.split)
     hseed = house_seed(seed, unit.split, unit.index)
-    plan = make_house(config, seed, unit.split, unit.index)
-    house_map = rasterize(plan, config.map)
-    free = FreeSpace.from_plan(
-        plan, robot_radius=config.robot_radius, resolution=config.collision_resolution
-    )
+    with timed(times, "house"):
+        plan = make_house(config, seed, unit.split, unit.index)
+    with timed(times, "maps"):
+        house_map = rasterize(plan, config.map)
+        free = FreeSpace.from_plan(
+            plan, robot_radius=config.robot_radius, resolution=config.collision_resolution
+        )
     # The trajectories draw from their own stream, so that changing the house
     # generator's use of randomness never shifts them (and vice versa).
     rng = np.random.default_rng(np.random.SeedSequence([hseed, 1]))
@@ -130,10 +145,13 @@ def generate_unit(config: DatasetConfig, seed: int, unit: Unit, root: str | Path
     dtypes = {"rgb": np.uint8, "depth": np.uint16, "lidar": np.float32, "lidar_w": np.float32}
     for name in config.sensors:
         arrays[name] = np.zeros((n, steps, *shapes[name]), dtypes[name])
-    with HouseScene(plan) as scene:
-        sensors = Sensors(scene, config.sensor)
+    with timed(times, "scene"):
+        scene = HouseScene(plan, eye_height=config.sensor.camera_height)
+    with scene:
+        sensors = Sensors(scene, config.sensor, times=times)
         for k in range(n):
-            traj = random_trajectory(free, steps, rng, config.motion)
+            with timed(times, "trajectories"):
+                traj = random_trajectory(free, steps, rng, config.motion)
             arrays["poses"][k] = traj.poses
             arrays["odometry"][k] = traj.odometry
             arrays["odometry_true"][k] = traj.odometry_true
@@ -147,6 +165,8 @@ def generate_unit(config: DatasetConfig, seed: int, unit: Unit, root: str | Path
                     arrays["lidar"][k, t] = frame.lidar
                 if frame.lidar_w is not None:
                     arrays["lidar_w"][k, t] = frame.lidar_w
+    with timed(times, "writing"):
+        plan_json = plan.to_json()
     record = HouseRecord(
         attrs={
             "generator": GENERATOR_VERSION,
@@ -159,7 +179,7 @@ def generate_unit(config: DatasetConfig, seed: int, unit: Unit, root: str | Path
             "map_resolution": house_map.resolution,
             "map_origin": np.asarray(house_map.origin, np.float64),
         },
-        plan_json=plan.to_json(),
+        plan_json=plan_json,
         maps={
             "walls": house_map.walls,
             "doors": house_map.doors,
@@ -168,7 +188,8 @@ def generate_unit(config: DatasetConfig, seed: int, unit: Unit, root: str | Path
         },
         arrays=arrays,
     )
-    write_house_file(house_path(root, unit.split, unit.index), record)
+    with timed(times, "writing"):
+        write_house_file(house_path(root, unit.split, unit.index), record)
     return n * steps
 
 
@@ -199,9 +220,14 @@ def _check_manifest(root: Path, config: DatasetConfig, seed: int) -> None:
     atomic_write_text(path, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
 
 
-def _work(args: tuple[DatasetConfig, int, Unit, str]) -> tuple[Unit, int]:
-    config, seed, unit, root = args
-    return unit, generate_unit(config, seed, unit, root)
+def _work(
+    args: tuple[DatasetConfig, int, Unit, str, bool],
+) -> tuple[Unit, int, dict[str, float] | None]:
+    """Generate one unit (in a worker); with profiling on, also its stage seconds."""
+    config, seed, unit, root, profile = args
+    times = StageTimes() if profile else None
+    n = generate_unit(config, seed, unit, root, times)
+    return unit, n, None if times is None else times.seconds
 
 
 def generate_dataset(
@@ -212,12 +238,15 @@ def generate_dataset(
     shard: tuple[int, int] = (0, 1),
     progress: bool = True,
     on_unit: Callable[[Unit, int], None] | None = None,
+    times: StageTimes | None = None,
 ) -> dict:
     """Generate (or complete) the dataset under ``root``; returns a summary.
 
     Summary keys: ``units`` (houses made by this run), ``skipped`` (already
     complete), ``steps`` (steps written by this run), ``seconds``,
     ``steps_per_s``, ``bytes`` (on disk, this run's files), ``bytes_per_step``.
+    ``times``, when given, collects the stage seconds of every unit (summed over
+    the workers, see :func:`generate_unit`).
     """
     from tqdm import tqdm
 
@@ -232,12 +261,14 @@ def generate_dataset(
         config.split(u.split).trajectories_in(u.index) * config.split(u.split).steps for u in todo
     )
     bar = tqdm(total=total_steps, unit="step", disable=not progress, desc="generating")
-    jobs = [(config, seed, u, str(root)) for u in todo]
+    jobs = [(config, seed, u, str(root), times is not None) for u in todo]
 
-    def done(unit: Unit, n: int) -> None:
+    def done(unit: Unit, n: int, seconds: dict[str, float] | None) -> None:
         nonlocal steps
         steps += n
         bar.update(n)
+        if times is not None and seconds is not None:
+            times.merge(seconds)
         if on_unit is not None:
             on_unit(unit, n)
 

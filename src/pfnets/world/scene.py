@@ -18,6 +18,7 @@ Visual geometry and collision geometry are separate bodies:
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import tempfile
@@ -40,8 +41,6 @@ WALLS = 1
 FURNITURE = 2
 
 _TEXTURE_PIXELS = 64
-#: Largest piece of a rendered quad, metres (see :meth:`_Mesh.quad`).
-_TILE = 1.0
 
 
 def texture_image(surface: Surface, pixels: int = _TEXTURE_PIXELS) -> np.ndarray:
@@ -103,28 +102,21 @@ class _Mesh:
 
     def quad(self, corners: np.ndarray, normal: tuple[float, float, float], scale: float) -> None:
         """Add a planar quad with ``corners`` (4, 3) in counter-clockwise order seen from
-        ``normal``'s side; UVs are the two in-plane coordinates in metres / ``scale``.
+        ``normal``'s side (two triangles); UVs are the two in-plane coordinates in metres /
+        ``scale``.
 
-        The quad is cut into pieces at most :data:`_TILE` metres on a side: the tiny
-        renderer does not clip triangles at the camera's near plane, so one long
-        triangle reaching behind the camera would project garbage, while small
-        pieces behind it are dropped whole.
+        A quad is never cut into pieces: the tiny renderer (pybullet >= 3.2.5) clips
+        triangles at the camera's near plane, and its cost grows with the number of
+        triangles it transforms (every one in the scene, in view or not).
         """
         axis = int(np.argmax(np.abs(normal)))
         in_plane = [a for a in range(3) if a != axis]
-        nu = max(1, int(np.ceil(np.linalg.norm(corners[1] - corners[0]) / _TILE)))
-        nv = max(1, int(np.ceil(np.linalg.norm(corners[3] - corners[0]) / _TILE)))
-        du = (corners[1] - corners[0]) / nu
-        dv = (corners[3] - corners[0]) / nv
-        for i in range(nu):
-            for j in range(nv):
-                c0 = corners[0] + i * du + j * dv
-                base = len(self.vertices)
-                for c in (c0, c0 + du, c0 + du + dv, c0 + dv):
-                    self.vertices.append([float(x) for x in c])
-                    self.normals.append(list(normal))
-                    self.uvs.append([float(c[in_plane[0]] / scale), float(c[in_plane[1]] / scale)])
-                self.indices += [base, base + 1, base + 2, base, base + 2, base + 3]
+        base = len(self.vertices)
+        for c in corners:
+            self.vertices.append([float(x) for x in c])
+            self.normals.append(list(normal))
+            self.uvs.append([float(c[in_plane[0]] / scale), float(c[in_plane[1]] / scale)])
+        self.indices += [base, base + 1, base + 2, base, base + 2, base + 3]
 
     def box(
         self,
@@ -132,7 +124,7 @@ class _Mesh:
         hi: np.ndarray,
         scale: float,
         bottom: bool = False,
-        sides: tuple[bool, bool, bool, bool] = (True, True, True, True),
+        sides: Sequence[bool] = (True, True, True, True),
         top: bool = True,
     ) -> None:
         """Add the faces of the box [lo, hi]: ``sides`` says which of the -y, +y, -x, +x
@@ -159,6 +151,77 @@ class _Mesh:
                 (0, 0, -1),
                 scale,
             )
+
+
+def covered_faces(boxes: np.ndarray, occluders: np.ndarray, skip: np.ndarray) -> np.ndarray:
+    """Which faces of each box lie against the outside of an occluder, hence are never seen.
+
+    Args:
+        boxes: (n, 2, 3) lower and upper corners (metres).
+        occluders: (m, 2, 3) corners of solid boxes no camera is ever inside.
+        skip: (n,) the occluder index of each box itself (-1: none), never its own occluder.
+
+    Returns:
+        (n, 6) bool in the face order -y, +y, -x, +x, +z, -z: True where the occluders
+        together hold the whole face's front (a slab at least 1 mm deep in front of it):
+        a ray reaching the face from a camera would have to pass through an occluder,
+        whose faces in front are drawn (theirs lie against no occluder there), so the
+        depth test would hide it. The cover is tested exactly (no sampling): over the cells
+        cut by the occluders' edges.
+    """
+    depth = 1e-3
+    result = np.zeros((len(boxes), 6), bool)
+    if not len(occluders) or not len(boxes):
+        return result
+    lo, hi = boxes[:, 0, None], boxes[:, 1, None]  # (n, 1, 3)
+    olo, ohi = occluders[None, :, 0], occluders[None, :, 1]  # (1, m, 3)
+    own = np.zeros((len(boxes), len(occluders)), bool)
+    own[np.flatnonzero(skip >= 0), skip[skip >= 0]] = True
+    for f, (axis, upper) in enumerate(((1, 0), (1, 1), (0, 0), (0, 1), (2, 1), (2, 0))):
+        if upper:
+            at = hi[..., axis]
+            holds = (olo[..., axis] <= at + 1e-9) & (ohi[..., axis] >= at + depth)
+        else:
+            at = lo[..., axis]
+            holds = (ohi[..., axis] >= at - 1e-9) & (olo[..., axis] <= at - depth)
+        plane = [k for k in range(3) if k != axis]
+        holds &= ((olo[..., plane] < hi[..., plane]) & (ohi[..., plane] > lo[..., plane])).all(-1)
+        holds &= ~own
+        # Mostly one occluder holds the whole face; else the exact test over several.
+        whole = holds & (
+            (olo[..., plane] <= lo[..., plane]) & (ohi[..., plane] >= hi[..., plane])
+        ).all(-1)
+        result[:, f] = whole.any(1)
+        for i in np.flatnonzero(holds.any(1) & ~result[:, f]):
+            k = holds[i]
+            result[i, f] = _rects_cover(
+                boxes[i, 0, plane],
+                boxes[i, 1, plane],
+                occluders[k, 0][:, plane],
+                occluders[k, 1][:, plane],
+            )
+    return result
+
+
+def _rects_cover(lo: np.ndarray, hi: np.ndarray, rlo: np.ndarray, rhi: np.ndarray) -> bool:
+    """Whether the rectangles [rlo, rhi] (k, 2) together cover the rectangle [lo, hi] (2,).
+
+    Exact: the rectangles' edges cut [lo, hi] into cells, each inside or outside every
+    rectangle; the centre of each cell is tested. (Plain Python: k is a handful.)
+    """
+    rects = [
+        (float(a), float(b), float(c), float(d)) for (a, b), (c, d) in zip(rlo, rhi, strict=True)
+    ]
+    u0, v0, u1, v1 = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+    us = sorted({u0, u1, *(min(max(x, u0), u1) for r in rects for x in (r[0], r[2]))})
+    vs = sorted({v0, v1, *(min(max(x, v0), v1) for r in rects for x in (r[1], r[3]))})
+    for ua, ub in itertools.pairwise(us):
+        u = (ua + ub) / 2
+        for va, vb in itertools.pairwise(vs):
+            v = (va + vb) / 2
+            if not any(r[0] < u < r[2] and r[1] < v < r[3] for r in rects):
+                return False
+    return True
 
 
 def visible_sides(plan: FloorPlan) -> list[tuple[bool, bool, bool, bool]]:
@@ -203,10 +266,18 @@ class HouseScene:
         plan: the house.
         furniture: whether to build the furniture and the wall details (False gives
             the house as the map shows it: walls, built-ins, floors, ceiling).
+        eye_height: the height (metres) of every camera that will render the scene,
+            or None for any height. Given, the horizontal faces that face away from
+            every eye at that height are left out (tops at or above it, bottoms at or
+            below it): the renderer would cull each of them as a back face anyway, but
+            only after transforming it, so the images are the same, faster.
     """
 
-    def __init__(self, plan: FloorPlan, furniture: bool = True) -> None:
+    def __init__(
+        self, plan: FloorPlan, furniture: bool = True, eye_height: float | None = None
+    ) -> None:
         self.plan = plan
+        self.eye_height = eye_height
         self.client = pybullet.connect(pybullet.DIRECT)
         self._texture_dir = tempfile.mkdtemp(prefix="pfnets-textures-")
         # A forgotten scene must not leak a pybullet client (or its texture files) for the
@@ -223,7 +294,8 @@ class HouseScene:
     def _texture(self, surface: Surface) -> int:
         if surface not in self._textures:
             path = os.path.join(self._texture_dir, f"{len(self._textures)}.png")
-            Image.fromarray(texture_image(surface)).save(path)
+            # Uncompressed: the same pixels, without the encoder's time.
+            Image.fromarray(texture_image(surface)).save(path, compress_level=0)
             self._textures[surface] = pybullet.loadTexture(path, physicsClientId=self.client)
         return self._textures[surface]
 
@@ -278,7 +350,7 @@ class HouseScene:
             lo = np.array([wall.rect.x0, wall.rect.y0, 0.0])
             hi = np.array([wall.rect.x1, wall.rect.y1, wall.height])
             # A wall's top under the ceiling is never seen; a counter's is.
-            top = wall.height < plan.wall_height
+            top = wall.height < plan.wall_height and self._sees_top(wall.height)
             meshes[wall.surface].box(lo, hi, wall.surface.scale, sides=sides, top=top)
             boxes[wall.surface].append((lo, hi))
         for surface, mesh in meshes.items():
@@ -300,16 +372,32 @@ class HouseScene:
         if furniture:
             meshes = defaultdict(_Mesh)
             boxes = defaultdict(list)
-            for item in plan.furniture + plan.details:
-                for part in item.parts:
-                    lo, hi = _box_bounds(part)
-                    # Every part is textured (by default a faint noise of its colour):
-                    # pybullet's untextured meshes ignore their colour in the tiny renderer.
-                    surface = part.surface
-                    meshes[surface].box(lo, hi, surface.scale, bottom=part.z0 > 0.0)
-                    boxes[surface].append((lo, hi))
+            parts = [part for item in plan.furniture + plan.details for part in item.parts]
+            bounds = np.array([_box_bounds(part) for part in parts]).reshape(-1, 2, 3)
+            hidden = covered_faces(bounds, *_occluders(plan, bounds))
+            for part, (lo, hi), faces in zip(parts, bounds, hidden, strict=True):
+                # Every part is textured (by default a faint noise of its colour):
+                # pybullet's untextured meshes ignore their colour in the tiny renderer.
+                surface = part.surface
+                meshes[surface].box(
+                    lo,
+                    hi,
+                    surface.scale,
+                    sides=~faces[:4],
+                    bottom=part.z0 > 0.0 and self._sees_bottom(part.z0) and not faces[5],
+                    top=self._sees_top(part.z1) and not faces[4],
+                )
+                boxes[surface].append((lo, hi))
             for surface, mesh in meshes.items():
                 self._add_body(mesh, surface, boxes[surface], FURNITURE)
+
+    def _sees_top(self, z: float) -> bool:
+        """Whether a camera can see an upward face at height ``z`` (from above it)."""
+        return self.eye_height is None or z < self.eye_height
+
+    def _sees_bottom(self, z: float) -> bool:
+        """Whether a camera can see a downward face at height ``z`` (from below it)."""
+        return self.eye_height is None or z > self.eye_height
 
     # -- lifetime --------------------------------------------------------------------------
     def close(self) -> None:
@@ -337,6 +425,21 @@ def _horizontal(rect: Rect, z: float, up: bool) -> np.ndarray:
         [[rect.x0, rect.y0, z], [rect.x1, rect.y0, z], [rect.x1, rect.y1, z], [rect.x0, rect.y1, z]]
     )
     return corners if up else corners[::-1].copy()
+
+
+def _occluders(plan: FloorPlan, parts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The solid boxes (m, 2, 3) no camera is ever inside, for :func:`covered_faces` of
+    ``parts`` (n, 2, 3) (the furniture's parts, then the details'), and each part's index
+    among them (-1: not one). Walls and furniture qualify: the robot's free space keeps out
+    of both. Wall details do not (the free space ignores them)."""
+    walls = [((w.rect.x0, w.rect.y0, 0.0), (w.rect.x1, w.rect.y1, w.height)) for w in plan.walls]
+    n_furniture = sum(len(f.parts) for f in plan.furniture)
+    occluders = np.concatenate(
+        [np.array(walls, float).reshape(-1, 2, 3), parts[:n_furniture]], axis=0
+    )
+    skip = np.full(len(parts), -1)
+    skip[:n_furniture] = len(walls) + np.arange(n_furniture)
+    return occluders, skip
 
 
 def _box_bounds(part: Box3) -> tuple[np.ndarray, np.ndarray]:

@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from pfnets.errors import ConfigError
+from pfnets.timing import StageTimes, timed
 from pfnets.world.bullet import pybullet
 from pfnets.world.house_maps import room_at
 from pfnets.world.plan import Light
@@ -46,6 +47,8 @@ class Sensors:
         config: sensor parameters.
         light_direction: direction towards the light (3,), for pybullet's shading;
             None takes the plan's.
+        times: when given, collects the seconds of the stages ``render``, ``room lookup``
+            (the camera's light) and ``lidar`` (see :mod:`pfnets.timing`).
     """
 
     def __init__(
@@ -53,9 +56,16 @@ class Sensors:
         scene: HouseScene,
         config: SensorConfig = SensorConfig(),
         light_direction: tuple[float, float, float] | None = None,
+        times: StageTimes | None = None,
     ) -> None:
         self.scene = scene
         self.config = config
+        self.times = times
+        if scene.eye_height is not None and scene.eye_height != config.camera_height:
+            raise ConfigError(
+                f"SensorConfig.camera_height={config.camera_height}: the scene was built for "
+                f"cameras at eye_height={scene.eye_height}"
+            )
         plan = scene.plan
         self.light_direction = list(plan.light_direction if light_direction is None
                                     else light_direction)  # fmt: skip
@@ -75,9 +85,20 @@ class Sensors:
         eye = [x, y, c.camera_height]
         target = [x + math.cos(theta), y + math.sin(theta), c.camera_height]
         view = pybullet.computeViewMatrix(eye, target, [0, 0, 1])
-        n = c.render_size
-        room = int(room_at(self.scene.plan, np.array([x, y]), nearest=True)) if self._lights else -1
+        with timed(self.times, "room lookup"):
+            room = (
+                int(room_at(self.scene.plan, np.array([x, y]), nearest=True))
+                if self._lights
+                else -1
+            )
         light = self._lights.get(room, Light())
+        with timed(self.times, "render"):
+            return self._render(view, light)
+
+    def _render(self, view: list[float], light: Light) -> tuple[np.ndarray, np.ndarray]:
+        """RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres with ``view``, ``light``."""
+        c = self.config
+        n = c.render_size
         _, _, rgba, zbuf, _ = pybullet.getCameraImage(
             n,
             n,
@@ -136,10 +157,11 @@ class Sensors:
             rgb, depth = self.camera(pose)
             frame.rgb = rgb if "rgb" in sensors else None
             frame.depth = depth if "depth" in sensors else None
-        if "lidar" in sensors:
-            frame.lidar = self.lidar(pose)
-        if "lidar_w" in sensors:
-            frame.lidar_w = self.lidar(pose, walls_only=True)
+        with timed(self.times, "lidar"):
+            if "lidar" in sensors:
+                frame.lidar = self.lidar(pose)
+            if "lidar_w" in sensors:
+                frame.lidar_w = self.lidar(pose, walls_only=True)
         return frame
 
 
