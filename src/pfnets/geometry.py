@@ -15,12 +15,18 @@ almost everywhere).
 from __future__ import annotations
 
 import math
-from typing import TypeVar
+import sys
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
-import torch
 
-Array = TypeVar("Array", torch.Tensor, np.ndarray)
+if TYPE_CHECKING:
+    import torch
+
+# torch is not imported here: a tensor argument means torch is loaded already, and
+# processes that never use it (dataset generation's workers) skip its import (~2 s).
+Array = TypeVar("Array", "torch.Tensor", np.ndarray)
 
 __all__ = [
     "wrap_angle",
@@ -32,15 +38,21 @@ __all__ = [
 ]
 
 
-def _lib(a: torch.Tensor | np.ndarray):
-    return torch if isinstance(a, torch.Tensor) else np
+def _torch_of(a: object) -> ModuleType | None:
+    """The torch module if ``a`` is a tensor, else None (without importing torch)."""
+    torch = sys.modules.get("torch")
+    return torch if torch is not None and isinstance(a, torch.Tensor) else None
+
+
+def _lib(a: torch.Tensor | np.ndarray) -> ModuleType:
+    return _torch_of(a) or np
 
 
 def _with_wrapped_heading(pose: Array) -> Array:
     """``pose`` (..., 3) with its last component wrapped to [-pi, pi)."""
-    if isinstance(pose, torch.Tensor):
-        return torch.cat([pose[..., :2], wrap_angle(pose[..., 2:3])], -1)
-    return np.concatenate([pose[..., :2], wrap_angle(pose[..., 2:3])], -1)
+    torch = _torch_of(pose)
+    join: Any = np.concatenate if torch is None else torch.cat
+    return join([pose[..., :2], wrap_angle(pose[..., 2:3])], -1)
 
 
 def wrap_angle(theta: Array) -> Array:

@@ -9,14 +9,58 @@ The readers' names are re-exported here::
 TFRecord files.)
 """
 
-from pfnets.data.beliefs import TASKS, initial_particles, room_of, tracking_states
-from pfnets.data.cache import ProcessCache
-from pfnets.data.config import PRESETS, SPLITS, DatasetConfig, SplitConfig, preset
-from pfnets.data.dataset import MAP_CHANNELS, TrajectoryDataset, collate_trajectories, split_files
-from pfnets.data.files import DatasetError
-from pfnets.data.formats import open_dataset
-from pfnets.data.generate import generate_dataset
-from pfnets.data.protocol import Dataset
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from pfnets.data.beliefs import TASKS, initial_particles, room_of, tracking_states
+    from pfnets.data.cache import ProcessCache
+    from pfnets.data.config import PRESETS, SPLITS, DatasetConfig, SplitConfig, preset
+    from pfnets.data.dataset import (
+        MAP_CHANNELS,
+        TrajectoryDataset,
+        collate_trajectories,
+        split_files,
+    )
+    from pfnets.data.files import DatasetError
+    from pfnets.data.formats import open_dataset
+    from pfnets.data.generate import generate_dataset
+    from pfnets.data.protocol import Dataset
+
+# The names load with their module on first use (PEP 562), so that a process that uses
+# only the generator (dataset generation's workers) never imports torch (~2 s each).
+_MODULE_OF = {
+    "TASKS": "beliefs",
+    "initial_particles": "beliefs",
+    "room_of": "beliefs",
+    "tracking_states": "beliefs",
+    "ProcessCache": "cache",
+    "PRESETS": "config",
+    "SPLITS": "config",
+    "DatasetConfig": "config",
+    "SplitConfig": "config",
+    "preset": "config",
+    "MAP_CHANNELS": "dataset",
+    "TrajectoryDataset": "dataset",
+    "collate_trajectories": "dataset",
+    "split_files": "dataset",
+    "DatasetError": "files",
+    "open_dataset": "formats",
+    "generate_dataset": "generate",
+    "Dataset": "protocol",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "TASKS",

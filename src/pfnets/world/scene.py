@@ -342,6 +342,27 @@ class HouseScene:
                 body, -1, group, 0xFFFF, physicsClientId=self.client
             )
 
+    def _add_bodies(
+        self,
+        meshes: dict[Surface, _Mesh],
+        boxes: dict[Surface, list[tuple[np.ndarray, np.ndarray]]],
+        group: int,
+    ) -> None:
+        """One body per surface of ``meshes``, colliding as its ``boxes`` in ``group``.
+
+        A surface all of whose faces were left out (none can be seen) has no mesh to
+        draw (pybullet refuses an empty one); its boxes still collide, in the first body.
+        """
+        drawn = [surface for surface, mesh in meshes.items() if mesh.indices]
+        unseen = [
+            box for surface, mesh in meshes.items() if not mesh.indices for box in boxes[surface]
+        ]
+        if unseen and not drawn:
+            raise ConfigError("a scene needs at least one visible face per collision group")
+        for k, surface in enumerate(drawn):
+            extra = unseen if k == 0 else []
+            self._add_body(meshes[surface], surface, boxes[surface] + extra, group)
+
     def _build(self, furniture: bool) -> None:
         plan = self.plan
         meshes: dict[Surface, _Mesh] = defaultdict(_Mesh)
@@ -353,8 +374,7 @@ class HouseScene:
             top = wall.height < plan.wall_height and self._sees_top(wall.height)
             meshes[wall.surface].box(lo, hi, wall.surface.scale, sides=sides, top=top)
             boxes[wall.surface].append((lo, hi))
-        for surface, mesh in meshes.items():
-            self._add_body(mesh, surface, boxes[surface], WALLS)
+        self._add_bodies(meshes, boxes, WALLS)
 
         meshes = defaultdict(_Mesh)
         rooms = {room.id: room for room in plan.rooms}
@@ -388,8 +408,7 @@ class HouseScene:
                     top=self._sees_top(part.z1) and not faces[4],
                 )
                 boxes[surface].append((lo, hi))
-            for surface, mesh in meshes.items():
-                self._add_body(mesh, surface, boxes[surface], FURNITURE)
+            self._add_bodies(meshes, boxes, FURNITURE)
 
     def _sees_top(self, z: float) -> bool:
         """Whether a camera can see an upward face at height ``z`` (from above it)."""
