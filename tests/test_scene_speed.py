@@ -127,3 +127,20 @@ def test_data_package_names_resolve() -> None:
         assert getattr(pfnets.data, name) is not None
     with pytest.raises(AttributeError, match="no_such_name"):
         _ = pfnets.data.no_such_name  # type: ignore[attr-defined]
+
+
+def test_camera_room_lookup_is_room_at() -> None:
+    # The camera's light: its fast room lookup answers as room_at(nearest=True), in rooms,
+    # doors and walls alike.
+    from pfnets.world.house_maps import room_at
+
+    plan = generate_house(1002)
+    lo = np.array([min(r.x0 for r in plan.outline), min(r.y0 for r in plan.outline)])
+    hi = np.array([max(r.x1 for r in plan.outline), max(r.y1 for r in plan.outline)])
+    points = np.random.default_rng(4).uniform(lo, hi, (400, 2))
+    points = np.concatenate([points, [[w.rect.x0, w.rect.y0] for w in plan.walls]])
+    with HouseScene(plan, furniture=False) as scene:
+        s = Sensors(scene)
+        fast = [s._room_of(float(x), float(y)) for x, y in points]
+    assert fast == room_at(plan, points, nearest=True).tolist()
+    assert -1 not in fast and len(set(fast)) == len(plan.rooms)

@@ -8,8 +8,10 @@ Visual geometry and collision geometry are separate bodies:
 - visuals are triangle meshes with UV coordinates in metres divided by the
   surface's pattern period, so a texture tiles at the same physical scale on a
   1 m and a 10 m wall (pybullet's own box shape would stretch it per face);
-  every surface of the same look is merged into one mesh to keep the
-  renderer's per-object cost low;
+  every surface of the same look is merged into one mesh (one body); faces no
+  camera can see are left out (:func:`visible_sides`, :func:`covered_faces`, and
+  the ``eye_height`` of :class:`HouseScene`), since the tiny renderer transforms
+  every triangle of the scene, seen or not;
 - collisions are boxes in two collision groups, walls (:data:`WALLS`: every
   wall of the plan, built-ins included, i.e. what the map shows) and furniture
   (:data:`FURNITURE`: furniture and wall details), so one world answers both

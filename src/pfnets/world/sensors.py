@@ -70,6 +70,7 @@ class Sensors:
         self.light_direction = list(plan.light_direction if light_direction is None
                                     else light_direction)  # fmt: skip
         self._lights = {room.id: room.light for room in plan.rooms}
+        self._room_rects = [(r.id, r.rect.x0, r.rect.y0, r.rect.x1, r.rect.y1) for r in plan.rooms]
         # The far plane lies well beyond the depth range: a far plane at depth_max would
         # also cut the RGB image, showing the background through distant walls.
         self._far = max(_RENDER_FAR, 2.0 * config.depth_max)
@@ -86,14 +87,21 @@ class Sensors:
         target = [x + math.cos(theta), y + math.sin(theta), c.camera_height]
         view = pybullet.computeViewMatrix(eye, target, [0, 0, 1])
         with timed(self.times, "room lookup"):
-            room = (
-                int(room_at(self.scene.plan, np.array([x, y]), nearest=True))
-                if self._lights
-                else -1
-            )
+            room = self._room_of(x, y)
         light = self._lights.get(room, Light())
         with timed(self.times, "render"):
             return self._render(view, light)
+
+    def _room_of(self, x: float, y: float) -> int:
+        """``room_at(plan, (x, y), nearest=True)`` (-1 in a plan without rooms), answered
+        without NumPy for the usual pose inside a room: a camera frame asks once."""
+        room = -1
+        for rid, x0, y0, x1, y1 in self._room_rects:  # room_at's test; the last room wins
+            if x0 <= x < x1 and y0 <= y < y1:
+                room = rid
+        if room >= 0 or not self._room_rects:
+            return room
+        return int(room_at(self.scene.plan, np.array([x, y]), nearest=True))
 
     def _render(self, view: list[float], light: Light) -> tuple[np.ndarray, np.ndarray]:
         """RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres with ``view``, ``light``."""
