@@ -35,7 +35,7 @@ from pfnets.errors import ConfigError
 from pfnets.world.bullet import pybullet
 from pfnets.world.plan import Box3, FloorPlan, Rect, Surface
 
-__all__ = ["HouseScene", "WALLS", "FURNITURE", "texture_image", "visible_sides"]
+__all__ = ["HouseScene", "WALLS", "FURNITURE", "covered_faces", "texture_image", "visible_sides"]
 
 #: Collision group bit of walls.
 WALLS = 1
