@@ -114,10 +114,10 @@ class _Mesh:
         axis = int(np.argmax(np.abs(normal)))
         in_plane = [a for a in range(3) if a != axis]
         base = len(self.vertices)
-        for c in corners:
-            self.vertices.append([float(x) for x in c])
-            self.normals.append(list(normal))
-            self.uvs.append([float(c[in_plane[0]] / scale), float(c[in_plane[1]] / scale)])
+        corners = np.asarray(corners, np.float64)
+        self.vertices += corners.tolist()
+        self.normals += [list(normal) for _ in range(4)]
+        self.uvs += (corners[:, in_plane] / scale).tolist()
         self.indices += [base, base + 1, base + 2, base, base + 2, base + 3]
 
     def box(
@@ -295,9 +295,9 @@ class HouseScene:
     # -- construction ----------------------------------------------------------------------
     def _texture(self, surface: Surface) -> int:
         if surface not in self._textures:
-            path = os.path.join(self._texture_dir, f"{len(self._textures)}.png")
-            # Uncompressed: the same pixels, without the encoder's time.
-            Image.fromarray(texture_image(surface)).save(path, compress_level=0)
+            path = os.path.join(self._texture_dir, f"{len(self._textures)}.bmp")
+            # An uncompressed bitmap: the same pixels as a PNG, without the encoder's time.
+            Image.fromarray(texture_image(surface)).save(path)
             self._textures[surface] = pybullet.loadTexture(path, physicsClientId=self.client)
         return self._textures[surface]
 
