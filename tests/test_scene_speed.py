@@ -22,20 +22,36 @@ from pfnets.world.sensors import SensorConfig, Sensors
 
 def test_leaving_out_faces_no_camera_sees_changes_no_pixel(monkeypatch) -> None:
     # A furnished house: the scene for cameras at 1.2 m (tops above it, bottoms below it
-    # and faces against walls or furniture left out) against every face built.
+    # and faces against walls or furniture left out; the rooms' pieces out of view
+    # hidden) against every face built and shown.
+    from pfnets.world.bullet import pybullet
+
     plan = generate_house(1002)
     assert plan.furniture and plan.details
     free = FreeSpace.from_plan(plan)
     rng = np.random.default_rng(3)
     poses = np.c_[free.sample(rng, 16), rng.uniform(-np.pi, np.pi, 16)]
+    # One spot turned full circle in 30-degree steps: pieces hidden, then shown again.
+    turn = np.linspace(0.0, 2 * np.pi, 13)
+    poses = np.concatenate([poses, np.c_[np.repeat(poses[:1, :2], 13, 0), turn]])
     config = SensorConfig()
+    hidden_counts = []
 
     def render(eye_height: float | None) -> list[tuple[np.ndarray, np.ndarray]]:
+        frames = []
         with HouseScene(plan, eye_height=eye_height) as scene:
             s = Sensors(scene, config)
-            return [s.camera(p) for p in poses]
+            for p in poses:
+                frames.append(s.camera(p))
+                shapes = [
+                    pybullet.getVisualShapeData(b, physicsClientId=scene.client)[0]
+                    for b in range(pybullet.getNumBodies(physicsClientId=scene.client))
+                ]
+                hidden_counts.append(sum(shape[7][3] == 0 for shape in shapes))
+        return frames
 
     culled = render(config.camera_height)
+    assert min(hidden_counts) < max(hidden_counts)  # pieces were hidden and shown
     monkeypatch.setattr(scene_module, "covered_faces", lambda b, o, s: np.zeros((len(b), 6), bool))
     every_face = render(None)
     for (rgb_a, depth_a), (rgb_b, depth_b) in zip(culled, every_face, strict=True):

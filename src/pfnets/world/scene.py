@@ -21,6 +21,7 @@ Visual geometry and collision geometry are separate bodies:
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import shutil
 import tempfile
@@ -286,6 +287,10 @@ class HouseScene:
         # life of the process: released when the scene is collected, or at exit.
         self._release = weakref.finalize(self, _release_scene, self.client, self._texture_dir)
         self._textures: dict[Surface, int] = {}
+        # The rooms' pieces: footprint corners (4, 2), their bodies, whether shown.
+        self._pieces: list[np.ndarray] = []
+        self._piece_bodies: list[list[int]] = []
+        self._piece_shown = np.zeros(0, bool)
         try:
             self._build(furniture)
         except BaseException:
@@ -307,12 +312,12 @@ class HouseScene:
         surface: Surface,
         boxes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
         group: int = 0,
-    ) -> None:
+    ) -> int:
         """One static body: ``mesh`` textured with ``surface``, colliding as ``boxes``.
 
         Visual and collision shapes share the body on purpose: pybullet draws a
         body without a visual shape from its collision shape, which would paint
-        untextured boxes over the textured ones.
+        untextured boxes over the textured ones. Returns the body's id.
         """
         visual = pybullet.createVisualShape(
             pybullet.GEOM_MESH,
@@ -343,27 +348,39 @@ class HouseScene:
             pybullet.setCollisionFilterGroupMask(
                 body, -1, group, 0xFFFF, physicsClientId=self.client
             )
+        return body
 
     def _add_bodies(
         self,
         meshes: dict[Surface, _Mesh],
         boxes: dict[Surface, list[tuple[np.ndarray, np.ndarray]]],
         group: int,
-    ) -> None:
-        """One body per surface of ``meshes``, colliding as its ``boxes`` in ``group``.
+    ) -> list[int]:
+        """One body per surface of ``meshes``, colliding as its ``boxes`` in ``group``;
+        returns the bodies drawn.
 
         A surface all of whose faces were left out (none can be seen) has no mesh to
-        draw (pybullet refuses an empty one); its boxes still collide, in the first body.
+        draw (pybullet refuses an empty one); its boxes still collide, in the first body,
+        or where no body is drawn, in one with a single degenerate triangle that the
+        renderer skips (zero alpha).
         """
         drawn = [surface for surface, mesh in meshes.items() if mesh.indices]
         unseen = [
             box for surface, mesh in meshes.items() if not mesh.indices for box in boxes[surface]
         ]
-        if unseen and not drawn:
-            raise ConfigError("a scene needs at least one visible face per collision group")
+        bodies = []
         for k, surface in enumerate(drawn):
             extra = unseen if k == 0 else []
-            self._add_body(meshes[surface], surface, boxes[surface] + extra, group)
+            bodies.append(self._add_body(meshes[surface], surface, boxes[surface] + extra, group))
+        if unseen and not drawn:
+            blank = _Mesh()
+            lo = unseen[0][0]
+            blank.quad(np.array([lo, lo, lo, lo]), (0, 0, 1), 1.0)
+            body = self._add_body(blank, next(iter(meshes)), unseen, group)
+            pybullet.changeVisualShape(
+                body, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=self.client
+            )
+        return bodies
 
     def _build(self, furniture: bool) -> None:
         plan = self.plan
@@ -392,25 +409,68 @@ class HouseScene:
             self._add_body(mesh, surface)
 
         if furniture:
-            meshes = defaultdict(_Mesh)
-            boxes = defaultdict(list)
-            parts = [part for item in plan.furniture + plan.details for part in item.parts]
+            items = plan.furniture + plan.details
+            parts = [part for item in items for part in item.parts]
             bounds = np.array([_box_bounds(part) for part in parts]).reshape(-1, 2, 3)
             hidden = covered_faces(bounds, *_occluders(plan, bounds))
-            for part, (lo, hi), faces in zip(parts, bounds, hidden, strict=True):
-                # Every part is textured (by default a faint noise of its colour):
-                # pybullet's untextured meshes ignore their colour in the tiny renderer.
-                surface = part.surface
-                meshes[surface].box(
-                    lo,
-                    hi,
-                    surface.scale,
-                    sides=~faces[:4],
-                    bottom=part.z0 > 0.0 and self._sees_bottom(part.z0) and not faces[5],
-                    top=self._sees_top(part.z1) and not faces[4],
+            # For a known eye height each room's pieces are bodies of their own, hidden
+            # while they lie outside the camera's view (:meth:`show_in_view`).
+            by_room: dict[int, list[int]] = defaultdict(list)  # items' indices by room
+            for n, item in enumerate(items):
+                by_room[item.room if self.eye_height is not None else -1].append(n)
+            start = np.cumsum([0] + [len(item.parts) for item in items])  # parts' index
+            for room_items in by_room.values():
+                meshes = defaultdict(_Mesh)
+                boxes = defaultdict(list)
+                for j in (start[n] + k for n in room_items for k in range(len(items[n].parts))):
+                    part, (lo, hi), faces = parts[j], bounds[j], hidden[j]
+                    # Every part is textured (by default a faint noise of its colour):
+                    # pybullet's untextured meshes ignore their colour in the tiny renderer.
+                    surface = part.surface
+                    meshes[surface].box(
+                        lo,
+                        hi,
+                        surface.scale,
+                        sides=~faces[:4],
+                        bottom=part.z0 > 0.0 and self._sees_bottom(part.z0) and not faces[5],
+                        top=self._sees_top(part.z1) and not faces[4],
+                    )
+                    boxes[surface].append((lo, hi))
+                bodies = self._add_bodies(meshes, boxes, FURNITURE)
+                if bodies:
+                    footprint = np.array(
+                        [[p.x0, p.y0, p.x1, p.y1] for n in room_items for p in items[n].parts]
+                    )
+                    x0, y0 = footprint[:, :2].min(0)
+                    x1, y1 = footprint[:, 2:].max(0)
+                    self._pieces.append(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+                    self._piece_bodies.append(bodies)
+            self._piece_shown = np.ones(len(self._pieces), bool)
+
+    def show_in_view(self, x: float, y: float, theta: float, tan_half_fov: float) -> None:
+        """Hide the rooms' pieces (furniture and details) that a camera at (x, y) looking
+        along ``theta`` cannot see, show the others: those whose footprint lies wholly
+        beside the horizontal field of view (``tan_half_fov`` = tan of half its angle) or
+        behind the camera. The renderer would transform each of their triangles and draw
+        no pixel of them; a hidden body (zero alpha) costs it nothing. Only a scene with
+        an ``eye_height`` has the pieces room by room (else this is a no-op).
+        """
+        if not self._pieces or self.eye_height is None:
+            return
+        c, s = math.cos(theta), math.sin(theta)
+        corners = np.stack(self._pieces) - (x, y)  # (G, 4, 2)
+        ahead = corners[..., 0] * c + corners[..., 1] * s
+        left = corners[..., 1] * c - corners[..., 0] * s
+        # A margin of 2 % on the field's edges: no pixel is lost to rounding.
+        reach = ahead * tan_half_fov * 1.02 + 1e-6
+        outside = np.asarray((ahead <= 0).all(1) | (left > reach).all(1) | (-left > reach).all(1))
+        for g in np.flatnonzero(outside == self._piece_shown):
+            alpha = 0.0 if outside[g] else 1.0
+            for body in self._piece_bodies[g]:
+                pybullet.changeVisualShape(
+                    body, -1, rgbaColor=[1, 1, 1, alpha], physicsClientId=self.client
                 )
-                boxes[surface].append((lo, hi))
-            self._add_bodies(meshes, boxes, FURNITURE)
+        self._piece_shown = ~outside
 
     def _sees_top(self, z: float) -> bool:
         """Whether a camera can see an upward face at height ``z`` (from above it)."""

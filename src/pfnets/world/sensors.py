@@ -78,6 +78,8 @@ class Sensors:
             fov=config.fov_deg, aspect=1.0, nearVal=config.near, farVal=self._far
         )
         self._angles = lidar_angles(config)
+        # Square images: the horizontal field of view is the vertical one.
+        self._tan_half_fov = math.tan(math.radians(config.fov_deg) / 2)
 
     def camera(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Render RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres at ``pose`` (3,)."""
@@ -90,6 +92,7 @@ class Sensors:
             room = self._room_of(x, y)
         light = self._lights.get(room, Light())
         with timed(self.times, "render"):
+            self.scene.show_in_view(x, y, theta, self._tan_half_fov)
             return self._render(view, light)
 
     def _room_of(self, x: float, y: float) -> int:
