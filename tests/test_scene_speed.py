@@ -37,12 +37,12 @@ def test_leaving_out_faces_no_camera_sees_changes_no_pixel(monkeypatch) -> None:
     config = SensorConfig()
     hidden_counts = []
 
-    def render(eye_height: float | None) -> list[tuple[np.ndarray, np.ndarray]]:
+    def render(eye_height: float | None) -> list[tuple[np.ndarray, ...]]:
         frames = []
         with HouseScene(plan, eye_height=eye_height) as scene:
             s = Sensors(scene, config)
             for p in poses:
-                frames.append(s.camera(p))
+                frames.append((*s.camera(p), s.lidar(p), s.lidar(p, walls_only=True)))
                 shapes = [
                     pybullet.getVisualShapeData(b, physicsClientId=scene.client)[0]
                     for b in range(pybullet.getNumBodies(physicsClientId=scene.client))
@@ -54,9 +54,9 @@ def test_leaving_out_faces_no_camera_sees_changes_no_pixel(monkeypatch) -> None:
     assert min(hidden_counts) < max(hidden_counts)  # pieces were hidden and shown
     monkeypatch.setattr(scene_module, "covered_faces", lambda b, o, s: np.zeros((len(b), 6), bool))
     every_face = render(None)
-    for (rgb_a, depth_a), (rgb_b, depth_b) in zip(culled, every_face, strict=True):
-        np.testing.assert_array_equal(rgb_a, rgb_b)
-        np.testing.assert_array_equal(depth_a, depth_b)
+    for frame_a, frame_b in zip(culled, every_face, strict=True):
+        for a, b in zip(frame_a, frame_b, strict=True):  # RGB, depth, LIDAR, LIDAR-W
+            np.testing.assert_array_equal(a, b)
 
 
 def test_covered_faces_exact_cover_by_several_occluders() -> None:

@@ -317,8 +317,15 @@ class HouseScene:
 
         Visual and collision shapes share the body on purpose: pybullet draws a
         body without a visual shape from its collision shape, which would paint
-        untextured boxes over the textured ones. Returns the body's id.
+        untextured boxes over the textured ones. A ``mesh`` with no face (a body that only
+        collides) gets one degenerate triangle, hidden: the renderer skips a body of zero
+        alpha. Returns the body's id.
         """
+        invisible = not mesh.indices
+        if invisible:
+            mesh = _Mesh()
+            corner = boxes[0][0] if boxes else np.zeros(3)
+            mesh.quad(np.array([corner] * 4), (0, 0, 1), 1.0)
         visual = pybullet.createVisualShape(
             pybullet.GEOM_MESH,
             vertices=mesh.vertices,
@@ -344,43 +351,15 @@ class HouseScene:
         pybullet.changeVisualShape(
             body, -1, textureUniqueId=self._texture(surface), physicsClientId=self.client
         )
+        if invisible:
+            pybullet.changeVisualShape(
+                body, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=self.client
+            )
         if boxes:
             pybullet.setCollisionFilterGroupMask(
                 body, -1, group, 0xFFFF, physicsClientId=self.client
             )
         return body
-
-    def _add_bodies(
-        self,
-        meshes: dict[Surface, _Mesh],
-        boxes: dict[Surface, list[tuple[np.ndarray, np.ndarray]]],
-        group: int,
-    ) -> list[int]:
-        """One body per surface of ``meshes``, colliding as its ``boxes`` in ``group``;
-        returns the bodies drawn.
-
-        A surface all of whose faces were left out (none can be seen) has no mesh to
-        draw (pybullet refuses an empty one); its boxes still collide, in the first body,
-        or where no body is drawn, in one with a single degenerate triangle that the
-        renderer skips (zero alpha).
-        """
-        drawn = [surface for surface, mesh in meshes.items() if mesh.indices]
-        unseen = [
-            box for surface, mesh in meshes.items() if not mesh.indices for box in boxes[surface]
-        ]
-        bodies = []
-        for k, surface in enumerate(drawn):
-            extra = unseen if k == 0 else []
-            bodies.append(self._add_body(meshes[surface], surface, boxes[surface] + extra, group))
-        if unseen and not drawn:
-            blank = _Mesh()
-            lo = unseen[0][0]
-            blank.quad(np.array([lo, lo, lo, lo]), (0, 0, 1), 1.0)
-            body = self._add_body(blank, next(iter(meshes)), unseen, group)
-            pybullet.changeVisualShape(
-                body, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=self.client
-            )
-        return bodies
 
     def _build(self, furniture: bool) -> None:
         plan = self.plan
@@ -393,7 +372,8 @@ class HouseScene:
             top = wall.height < plan.wall_height and self._sees_top(wall.height)
             meshes[wall.surface].box(lo, hi, wall.surface.scale, sides=sides, top=top)
             boxes[wall.surface].append((lo, hi))
-        self._add_bodies(meshes, boxes, WALLS)
+        for surface, mesh in meshes.items():
+            self._add_body(mesh, surface, boxes[surface], WALLS)
 
         meshes = defaultdict(_Mesh)
         rooms = {room.id: room for room in plan.rooms}
@@ -413,15 +393,21 @@ class HouseScene:
             parts = [part for item in items for part in item.parts]
             bounds = np.array([_box_bounds(part) for part in parts]).reshape(-1, 2, 3)
             hidden = covered_faces(bounds, *_occluders(plan, bounds))
-            # For a known eye height each room's pieces are bodies of their own, hidden
-            # while they lie outside the camera's view (:meth:`show_in_view`).
+            # Collisions: one body per surface, as the walls'. (The ray tests' answers
+            # depend on how the boxes are grouped into bodies, so this grouping stays.)
+            boxes = defaultdict(list)
+            for part, (lo, hi) in zip(parts, bounds, strict=True):
+                boxes[part.surface].append((lo, hi))
+            for surface, surface_boxes in boxes.items():
+                self._add_body(_Mesh(), surface, surface_boxes, FURNITURE)
+            # Visuals: for a known eye height each room's pieces are bodies of their own,
+            # hidden while they lie outside the camera's view (:meth:`show_in_view`).
             by_room: dict[int, list[int]] = defaultdict(list)  # items' indices by room
             for n, item in enumerate(items):
                 by_room[item.room if self.eye_height is not None else -1].append(n)
             start = np.cumsum([0] + [len(item.parts) for item in items])  # parts' index
             for room_items in by_room.values():
                 meshes = defaultdict(_Mesh)
-                boxes = defaultdict(list)
                 for j in (start[n] + k for n in room_items for k in range(len(items[n].parts))):
                     part, (lo, hi), faces = parts[j], bounds[j], hidden[j]
                     # Every part is textured (by default a faint noise of its colour):
@@ -435,8 +421,7 @@ class HouseScene:
                         bottom=part.z0 > 0.0 and self._sees_bottom(part.z0) and not faces[5],
                         top=self._sees_top(part.z1) and not faces[4],
                     )
-                    boxes[surface].append((lo, hi))
-                bodies = self._add_bodies(meshes, boxes, FURNITURE)
+                bodies = [self._add_body(m, surface) for surface, m in meshes.items() if m.indices]
                 if bodies:
                     footprint = np.array(
                         [[p.x0, p.y0, p.x1, p.y1] for n in room_items for p in items[n].parts]
