@@ -291,6 +291,7 @@ class HouseScene:
         self._pieces: list[np.ndarray] = []
         self._piece_bodies: list[list[int]] = []
         self._piece_shown = np.zeros(0, bool)
+        self._piece_corners = np.zeros((0, 4, 2))
         try:
             self._build(furniture)
         except BaseException:
@@ -431,6 +432,7 @@ class HouseScene:
                     self._pieces.append(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
                     self._piece_bodies.append(bodies)
             self._piece_shown = np.ones(len(self._pieces), bool)
+            self._piece_corners = np.array(self._pieces).reshape(-1, 4, 2)
 
     def show_in_view(self, x: float, y: float, theta: float, tan_half_fov: float) -> None:
         """Hide the rooms' pieces (furniture and details) that a camera at (x, y) looking
@@ -443,7 +445,7 @@ class HouseScene:
         if not self._pieces or self.eye_height is None:
             return
         c, s = math.cos(theta), math.sin(theta)
-        corners = np.stack(self._pieces) - (x, y)  # (G, 4, 2)
+        corners = self._piece_corners - (x, y)  # (G, 4, 2)
         ahead = corners[..., 0] * c + corners[..., 1] * s
         left = corners[..., 1] * c - corners[..., 0] * s
         # A margin of 2 % on the field's edges: no pixel is lost to rounding.
