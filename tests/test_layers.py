@@ -25,6 +25,7 @@ LAYERS: list[set[str]] = [
         "metrics",
         "sampling",
         "raycast",
+        "timing",
     },
     {"filtering", "world", "io"},
     {"data", "localization", "viz"},

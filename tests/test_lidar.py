@@ -20,7 +20,7 @@ from pfnets.world.bullet import pybullet
 from pfnets.world.floorplan import FloorPlanConfig, generate_house
 from pfnets.world.house_maps import FreeSpace
 from pfnets.world.lidar import LIDAR_RESOLUTION, GridLidar
-from pfnets.world.scene import FURNITURE, WALLS, HouseScene
+from pfnets.world.scene import HouseScene
 from pfnets.world.sensors import SensorConfig, Sensors, lidar_angles
 
 #: Small houses (60-100 m^2) keep the test fast; the rooms, walls and furniture are the
@@ -29,6 +29,8 @@ SMALL = FloorPlanConfig(
     building_area_mean=80.0, building_area_std=10.0, building_area_range=(60.0, 100.0)
 )
 SEEDS = (0, 1, 2, 3, 4)
+#: Collision group bits of the reference world (gen3's scene had the same two groups).
+WALLS, FURNITURE = 1, 2
 POSES = 60  # per house: 300 poses, 16,200 beams of each kind
 CELL = LIDAR_RESOLUTION
 CONFIG = SensorConfig()

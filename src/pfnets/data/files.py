@@ -145,7 +145,7 @@ def open_house_file(path: str | Path, sensors: tuple[str, ...] = ()) -> h5py.Fil
 
 
 def generation_of(f: h5py.File) -> str:
-    """The generator generation (``gen2``, ``gen3``, ``gen4``...) that wrote the open house file ``f``,
+    """The generator generation (``gen3``, ``gen4``...) that wrote the open house file ``f``,
     from its ``generator`` attribute (``pfnets-VERSION/GENERATION``)."""
     version = str(f.attrs.get("generator", ""))
     return version.rsplit("/", 1)[-1] if "/" in version else "unknown"

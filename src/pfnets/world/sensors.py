@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from pfnets.errors import ConfigError
+from pfnets.timing import StageTimes, timed
 from pfnets.world.bullet import pybullet
 from pfnets.world.house_maps import room_at
 from pfnets.world.lidar import GridLidar
@@ -48,6 +49,8 @@ class Sensors:
         config: sensor parameters.
         light_direction: direction towards the light (3,), for pybullet's shading;
             None takes the plan's.
+        times: when given, collects the seconds of the stages ``render``, ``room lookup``
+            (the camera's light) and ``lidar`` (see :mod:`pfnets.timing`).
     """
 
     def __init__(
@@ -55,13 +58,21 @@ class Sensors:
         scene: HouseScene,
         config: SensorConfig = SensorConfig(),
         light_direction: tuple[float, float, float] | None = None,
+        times: StageTimes | None = None,
     ) -> None:
         self.scene = scene
         self.config = config
+        self.times = times
+        if scene.eye_height is not None and scene.eye_height != config.camera_height:
+            raise ConfigError(
+                f"SensorConfig.camera_height={config.camera_height}: the scene was built for "
+                f"cameras at eye_height={scene.eye_height}"
+            )
         plan = scene.plan
         self.light_direction = list(plan.light_direction if light_direction is None
                                     else light_direction)  # fmt: skip
         self._lights = {room.id: room.light for room in plan.rooms}
+        self._room_rects = [(r.id, r.rect.x0, r.rect.y0, r.rect.x1, r.rect.y1) for r in plan.rooms]
         # The far plane lies well beyond the depth range: a far plane at depth_max would
         # also cut the RGB image, showing the background through distant walls.
         self._far = max(_RENDER_FAR, 2.0 * config.depth_max)
@@ -69,6 +80,8 @@ class Sensors:
             fov=config.fov_deg, aspect=1.0, nearVal=config.near, farVal=self._far
         )
         self._lidar = GridLidar(plan, config)
+        # Square images: the horizontal field of view is the vertical one.
+        self._tan_half_fov = math.tan(math.radians(config.fov_deg) / 2)
 
     def camera(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Render RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres at ``pose`` (3,)."""
@@ -77,9 +90,28 @@ class Sensors:
         eye = [x, y, c.camera_height]
         target = [x + math.cos(theta), y + math.sin(theta), c.camera_height]
         view = pybullet.computeViewMatrix(eye, target, [0, 0, 1])
-        n = c.render_size
-        room = int(room_at(self.scene.plan, np.array([x, y]), nearest=True)) if self._lights else -1
+        with timed(self.times, "room lookup"):
+            room = self._room_of(x, y)
         light = self._lights.get(room, Light())
+        with timed(self.times, "render"):
+            self.scene.show_in_view(x, y, theta, self._tan_half_fov)
+            return self._render(view, light)
+
+    def _room_of(self, x: float, y: float) -> int:
+        """``room_at(plan, (x, y), nearest=True)`` (-1 in a plan without rooms), answered
+        without NumPy for the usual pose inside a room: a camera frame asks once."""
+        room = -1
+        for rid, x0, y0, x1, y1 in self._room_rects:  # room_at's test; the last room wins
+            if x0 <= x < x1 and y0 <= y < y1:
+                room = rid
+        if room >= 0 or not self._room_rects:
+            return room
+        return int(room_at(self.scene.plan, np.array([x, y]), nearest=True))
+
+    def _render(self, view: list[float], light: Light) -> tuple[np.ndarray, np.ndarray]:
+        """RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres with ``view``, ``light``."""
+        c = self.config
+        n = c.render_size
         _, _, rgba, zbuf, _ = pybullet.getCameraImage(
             n,
             n,
@@ -124,10 +156,11 @@ class Sensors:
             rgb, depth = self.camera(pose)
             frame.rgb = rgb if "rgb" in sensors else None
             frame.depth = depth if "depth" in sensors else None
-        if "lidar" in sensors:
-            frame.lidar = self.lidar(pose)
-        if "lidar_w" in sensors:
-            frame.lidar_w = self.lidar(pose, walls_only=True)
+        with timed(self.times, "lidar"):
+            if "lidar" in sensors:
+                frame.lidar = self.lidar(pose)
+            if "lidar_w" in sensors:
+                frame.lidar_w = self.lidar(pose, walls_only=True)
         return frame
 
 
