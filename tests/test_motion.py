@@ -4,6 +4,7 @@ and the robot's handling of a blocked move (clearance, one-sided manoeuvres, owe
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -119,7 +120,7 @@ def test_a_manoeuvre_turns_one_way_until_a_forward_move_fits(free):
         assert first >= 1  # no forward move fits at the start
         turns = odo[:first, 2]
         # Every turn before the first move is the manoeuvre's: one side, and after a
-        # possibly drawn first turn (a drawn turn while blocked begins it), 60 deg each.
+        # drawn or aimed first turn (a drawn turn while blocked begins it), 60 deg each.
         assert np.all(np.sign(turns) == np.sign(turns[0]))
         assert np.allclose(np.abs(turns[1:]), math.radians(cfg.manoeuvre_turn_deg), atol=1e-12)
         manoeuvres += int(first >= 2)
@@ -130,8 +131,31 @@ def test_a_manoeuvre_turns_one_way_until_a_forward_move_fits(free):
     assert manoeuvres >= 20  # most need more than one turn
 
 
+def test_a_manoeuvres_first_turn_faces_the_longest_free_run():
+    # Blocked in a small free disc whose only way out is a corridor at +45 deg: of the
+    # candidate turns (15-60 deg in 7.5 deg steps, either side) 45 deg left has the longest
+    # run, so the manoeuvre's one turn is exactly that, and the robot then drives out.
+    res, start = 0.02, np.array([1.0, 1.0, 0.0])
+    v, u = np.mgrid[0:200, 0:200]
+    xy = np.stack([u + 0.5, v + 0.5], -1) * res - start[:2]
+    along = xy @ np.array([1.0, 1.0]) / math.sqrt(2)
+    across = xy @ np.array([-1.0, 1.0]) / math.sqrt(2)
+    grid = (np.hypot(xy[..., 0], xy[..., 1]) < 0.3) | (
+        (along > 0) & (along < 2.8) & (abs(across) < 0.1)
+    )
+    pocket = FreeSpace(grid, np.zeros(grid.shape, np.int16), (0.0, 0.0), res, RADIUS)
+    cfg = MotionConfig(p_forward=1.0)
+    traj = random_trajectory(pocket, 3, np.random.default_rng(8), cfg, start=start)
+    assert traj.odometry_true[0, 2] == pytest.approx(math.radians(45.0), abs=1e-12)
+    assert traj.odometry_true[1, 0] > 0 and is_turn(traj.odometry_true[:1]).all()
+    # Without aiming, the 60 deg manoeuvre turn misses the corridor.
+    plain = random_trajectory(pocket, 3, np.random.default_rng(8), replace(cfg, aim=False),
+                              start=start)  # fmt: skip
+    assert abs(plain.odometry_true[0, 2]) == pytest.approx(math.radians(60.0))
+
+
 def test_a_tight_pocket_drops_the_clearance_after_a_full_circle():
-    # A 0.5 m free square: no forward move keeps 0.4 m clearance, so the robot turns a
+    # A 0.5 m free square: no forward move keeps the clearance, so the robot turns a
     # full circle, then moves without it; it never leaves the square.
     grid = np.ones((25, 25), bool)
     pocket = FreeSpace(grid, np.zeros((25, 25), np.int16), (0.0, 0.0), 0.02, RADIUS)
@@ -173,5 +197,7 @@ def test_bad_motion_config():
         MotionConfig(noise_trans=-1)
     with pytest.raises(ValueError, match="manoeuvre_turn_deg"):
         MotionConfig(manoeuvre_turn_deg=0.0)
+    with pytest.raises(ValueError, match="aim_step_deg"):
+        MotionConfig(aim_step_deg=0.0)
     with pytest.raises(ValueError, match="look_ahead"):
         MotionConfig(look_ahead=0.5)

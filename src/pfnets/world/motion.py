@@ -20,7 +20,10 @@ handled as a robot would (:class:`MotionConfig` holds each rule's field):
   turn: a robot backing off a wall turns in its largest step; None draws it as
   any turn). The side is the more open one (``open_side``): the side with the
   longer mean free run (capped at ``look_ahead`` metres) over the headings
-  15-90 deg to that side. A drawn turn while no forward move fits begins a
+  15-90 deg to that side. The first turn is aimed (``aim``): of the paper's
+  turns, 15-60 deg in steps of ``aim_step_deg`` to either side, the one that
+  faces the longest free run, ties going to the larger turn to the more open
+  side; the manoeuvre keeps that turn's side. A drawn turn while no forward move fits begins a
   manoeuvre too (``blocked_turns_join``): it turns by its drawn angle to the
   manoeuvre's side, and the manoeuvre goes on from there. A manoeuvre that has
   turned a full circle without room ahead drops the clearance (a tight
@@ -84,7 +87,8 @@ class MotionConfig:
     keeps ``clearance`` free ahead of the robot's disc; it is shortened to what fits
     when that is >= ``forward_min`` (``shorten``); when nothing fits, a manoeuvre
     turns ``manoeuvre_turn_deg`` per step, always to one side (the more open one with
-    ``open_side``, judged over ``look_ahead``), until a ``forward_min`` move fits; a
+    ``open_side``, judged over ``look_ahead``; its first turn aimed at the longest free
+    run with ``aim``), until a ``forward_min`` move fits; a
     drawn turn while blocked begins the manoeuvre (``blocked_turns_join``); each
     manoeuvre turn is owed back by the next drawn turn that can be made as a forward
     move instead (``repay_turns``).
@@ -99,7 +103,7 @@ class MotionConfig:
     check_step: float = 0.02
     #: Free distance kept ahead of the robot's disc after a forward move, metres (the centre
     #: keeps robot radius + clearance from any obstacle straight ahead).
-    clearance: float = 0.4
+    clearance: float = 0.5
     #: A forward move that does not fit is shortened to what fits when that is >= forward_min.
     shorten: bool = True
     #: A manoeuvre turns to the more open side (False: a random side).
@@ -111,7 +115,11 @@ class MotionConfig:
     #: A drawn turn while no forward move fits begins the manoeuvre (its first turn).
     blocked_turns_join: bool = True
     #: Free runs are measured up to this far, metres (how far the robot looks).
-    look_ahead: float = 3.0
+    look_ahead: float = 5.0
+    #: A manoeuvre's first turn is aimed: of the paper's turn angles (in steps of
+    #: ``aim_step_deg``, either side) the one with the longest free run ahead.
+    aim: bool = True
+    aim_step_deg: float = 7.5
     noise_trans: float = 0.0
     noise_trans_floor: float = 0.0
     noise_rot: float = 0.0
@@ -135,6 +143,8 @@ class MotionConfig:
                 "MotionConfig.manoeuvre_turn_deg must be None or in (0, 180], got "
                 f"{self.manoeuvre_turn_deg}"
             )
+        if self.aim_step_deg <= 0:
+            raise ConfigError(f"MotionConfig.aim_step_deg must be > 0, got {self.aim_step_deg}")
         if self.check_step <= 0:
             raise ConfigError(f"MotionConfig.check_step must be > 0, got {self.check_step}")
         if self.look_ahead < self.forward_max + self.clearance:
@@ -206,6 +216,24 @@ def _open_side(free: FreeSpaceLike, pose: np.ndarray, config: MotionConfig) -> f
     return 1.0 if runs[:k].mean() >= runs[k:].mean() else -1.0
 
 
+def _aimed_turn(
+    free: FreeSpaceLike, pose: np.ndarray, side: float, turn: float, config: MotionConfig
+) -> tuple[float, float]:
+    """The side (+1 left, -1 right) and angle (radians) of a manoeuvre's first turn: of the
+    paper's turns (``turn_min_deg``..``turn_max_deg`` in steps of ``aim_step_deg``, either
+    side) the one with the longest free run ahead (up to ``look_ahead``), ties going to the
+    larger turn to ``side`` (the more open side); ``(side, turn)`` when no candidate has
+    room for a ``forward_min`` move with the clearance."""
+    lo, hi = config.turn_min_deg, config.turn_max_deg
+    angles = np.radians(np.arange(hi, lo - 1e-9, -config.aim_step_deg))  # largest first
+    candidates = np.concatenate([side * angles, -side * angles])
+    runs = _free_runs(free, pose[:2], pose[2] + candidates, config)
+    best = int(np.argmax(runs))  # the first of the longest: larger turns, ``side`` first
+    if runs[best] < config.forward_min + config.clearance:
+        return side, turn
+    return (1.0 if candidates[best] > 0 else -1.0), float(abs(candidates[best]))
+
+
 def random_trajectory(
     free: FreeSpaceLike,
     steps: int,
@@ -261,6 +289,8 @@ def random_trajectory(
         if side and not motion[2]:
             if config.manoeuvre_turn_deg is not None:
                 turn = math.radians(config.manoeuvre_turn_deg)
+            if config.aim and turned == 0.0:
+                side, turn = _aimed_turn(free, pose, side, turn, config)
             motion[2] = side * turn
             owed += 1
         turned += abs(motion[2]) if side else 0.0
