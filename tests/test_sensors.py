@@ -124,3 +124,23 @@ def test_walls_beyond_the_depth_range_still_render(make_room):
     # Not the renderer's white background: the wall's tiles colour (0.7, 0.5, 0.5), lit.
     r, g, b = rgb[27:29, 27:29].reshape(-1, 3).mean(0)
     assert r > g + 10 and r < 250
+
+
+def test_a_frame_the_renderer_leaves_a_hole_in_is_rendered_again_whole():
+    # Train house 135 of the small preset, a pose its gen4 generation met: the tiny
+    # renderer left the floor's far triangle unrasterized there (301 black pixels of NaN
+    # depth); 0.1 mm further along the heading the frame is whole.
+    from pfnets.data.config import preset
+    from pfnets.data.generate import make_house
+
+    config = preset("small")
+    pose = np.array([13.107214094586928, 4.706391112302535, 3.0774264846252537])
+    with HouseScene(make_house(config, 0, "train", 135), eye_height=1.2) as scene:
+        sensors = Sensors(scene, config.sensor)
+        rgb, depth = sensors.camera(pose)
+        assert np.isfinite(depth).all() and depth.min() > 1.0
+        # The frame 0.1 mm on, rendered directly, is the same frame.
+        ahead = pose + [1e-4 * np.cos(pose[2]), 1e-4 * np.sin(pose[2]), 0.0]
+        rgb2, depth2 = sensors.camera(ahead)
+        np.testing.assert_array_equal(rgb, rgb2)
+        np.testing.assert_array_equal(depth, depth2)

@@ -168,6 +168,11 @@ def generate_unit(
                 if frame.rgb is not None:
                     arrays["rgb"][k, t] = frame.rgb.transpose(2, 0, 1)
                 if frame.depth is not None:
+                    if not np.isfinite(frame.depth).all():  # never written as garbage
+                        raise DatasetError(
+                            f"{unit.split} house {unit.index}, trajectory {k}, step {t}: the "
+                            f"renderer gave a depth frame with holes at pose {traj.poses[t]}"
+                        )
                     arrays["depth"][k, t, 0] = np.round(frame.depth * 1000.0).astype(np.uint16)
                 if frame.lidar is not None:
                     arrays["lidar"][k, t] = frame.lidar

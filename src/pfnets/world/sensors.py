@@ -33,6 +33,10 @@ __all__ = ["SensorConfig", "SensorFrame", "Sensors", "SENSOR_NAMES", "lidar_angl
 #: Far clipping plane of the renderer, metres (beyond any house).
 _RENDER_FAR = 100.0
 
+#: How far along its heading a camera frame is rendered again when the renderer left a
+#: hole in it (metres; see :meth:`Sensors.camera`).
+_NUDGE = 1e-4
+
 #: A room's light when the plan sets none: the config's levels as they are.
 _DEFAULT_LIGHT = Light()
 
@@ -87,15 +91,23 @@ class Sensors:
         """Render RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres at ``pose`` (3,)."""
         c = self.config
         x, y, theta = (float(v) for v in pose)
-        eye = [x, y, c.camera_height]
-        target = [x + math.cos(theta), y + math.sin(theta), c.camera_height]
-        view = pybullet.computeViewMatrix(eye, target, [0, 0, 1])
         with timed(self.times, "room lookup"):
             room = self._room_of(x, y)
         light = self._lights.get(room, Light())
         with timed(self.times, "render"):
             self.scene.show_in_view(x, y, theta, self._tan_half_fov)
-            return self._render(view, light)
+            for nudge in (0.0, _NUDGE):
+                ex, ey = x + nudge * math.cos(theta), y + nudge * math.sin(theta)
+                eye = [ex, ey, c.camera_height]
+                target = [ex + math.cos(theta), ey + math.sin(theta), c.camera_height]
+                view = pybullet.computeViewMatrix(eye, target, [0, 0, 1])
+                rgb, depth = self._render(view, light)
+                # At isolated poses (1 frame in 187,600 of the small preset) the tiny
+                # renderer leaves a large triangle crossing the near plane unrasterized:
+                # black pixels of NaN depth. The same frame from 0.1 mm further on is whole.
+                if np.isfinite(depth).all():
+                    break
+            return rgb, depth
 
     def _room_of(self, x: float, y: float) -> int:
         """``room_at(plan, (x, y), nearest=True)`` (-1 in a plan without rooms), answered
