@@ -105,13 +105,12 @@ def main() -> None:
           f"{100 * r['rooms_with_built_ins']:.0f} % |")  # fmt: skip
     print(f"| wall details per house | {r['details_per_house']} |")
     print(f"| steps that are turns in place | {100 * r['turn_share']:.1f} % |")
-    for m in NEAR_WALL_M:
-        print(f"| frames with median LIDAR-W range < {m:g} m | {100 * r[near_key(m)]:.1f} % |")
+    # The stated thresholds and --near, each once (--near is 1 m by default, one of them).
+    for m in sorted({*NEAR_WALL_M, args.near}):
+        share = r[near_key(m)] if m in NEAR_WALL_M else r["near_wall_share"]
+        print(f"| frames with median LIDAR-W range < {m:g} m | {100 * share:.1f} % |")
     print(f"| area a trajectory covers / sees (m^2) | {r['mean_path_area_m2']} / "
           f"{r['mean_seen_area_m2']} |")  # fmt: skip
-    print(
-        f"| frames with median LIDAR-W range < {args.near} m | {100 * r['near_wall_share']:.1f} % |"
-    )
     print(
         f"| frames with median depth < {args.near} m | {100 * r['near_wall_share_depth']:.1f} % |"
     )
