@@ -177,15 +177,20 @@ _SIDE_FAN = np.radians(np.arange(15.0, 91.0, 15.0))
 
 
 def _free_runs(
-    free: FreeSpaceLike, xy: np.ndarray, headings: np.ndarray, config: MotionConfig
+    free: FreeSpaceLike,
+    xy: np.ndarray,
+    headings: np.ndarray,
+    config: MotionConfig,
+    reach: float | None = None,
 ) -> np.ndarray:
     """(k,) free straight-line distance from ``xy`` (2,) along each of ``headings`` (k,) radians.
 
-    Checked every ``check_step`` metres up to ``look_ahead``: the distance to the last free
-    check before the first blocked one (``look_ahead`` when none is blocked; 0 when the
-    first check past ``xy`` is blocked).
+    Checked every ``check_step`` metres up to ``reach`` (default ``look_ahead``): the
+    distance to the last free check before the first blocked one (about ``reach`` when
+    none is blocked; 0 when the first check past ``xy`` is blocked).
     """
-    n = int(math.floor(config.look_ahead / config.check_step + 1e-9))
+    reach = config.look_ahead if reach is None else reach
+    n = int(math.floor(reach / config.check_step + 1e-9))
     s = config.check_step * np.arange(1, n + 1)
     d = np.stack([np.cos(headings), np.sin(headings)], axis=-1)
     ok = free.is_free(xy + s[None, :, None] * d[:, None, :])  # (k, n)
@@ -198,7 +203,10 @@ def _forward(
     free: FreeSpaceLike, pose: np.ndarray, distance: float, config: MotionConfig, clearance: float
 ) -> float:
     """The forward move (metres) the robot makes for a drawn ``distance``: 0 when none fits."""
-    run = float(_free_runs(free, pose[:2], pose[2:3], config)[0]) - clearance
+    # Looking further than the longest move plus the clearance (and one check, for the
+    # rounding of the checks' count) changes no decision below.
+    reach = config.forward_max + clearance + config.check_step
+    run = float(_free_runs(free, pose[:2], pose[2:3], config, reach)[0]) - clearance
     heading = np.array([math.cos(pose[2]), math.sin(pose[2])])
     if distance <= run and free.is_free((pose[:2] + distance * heading)[None])[0]:
         return distance
