@@ -120,7 +120,11 @@ class GridLidar:
                 f"GridLidar reads lidar and lidar_w only, got {sorted(other)}; the camera "
                 "needs pfnets.world.sensors.Sensors"
             )
-        frame = SensorFrame()
+        return self.fill(SensorFrame(), pose, sensors)
+
+    def fill(self, frame: SensorFrame, pose: np.ndarray, sensors: tuple[str, ...]) -> SensorFrame:
+        """``frame`` with the scans named in ``sensors`` at ``pose`` (3,) set; other names
+        (the camera's) are left to the caller. Returns ``frame``."""
         if "lidar" in sensors:
             frame.lidar = self.scan(pose)
         if "lidar_w" in sensors:

@@ -169,11 +169,7 @@ class Sensors:
             frame.rgb = rgb if "rgb" in sensors else None
             frame.depth = depth if "depth" in sensors else None
         with timed(self.times, "lidar"):
-            if "lidar" in sensors:
-                frame.lidar = self.lidar(pose)
-            if "lidar_w" in sensors:
-                frame.lidar_w = self.lidar(pose, walls_only=True)
-        return frame
+            return self._lidar.fill(frame, pose, sensors)
 
 
 def _pool(image: np.ndarray, f: int) -> np.ndarray:
