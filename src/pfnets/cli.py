@@ -241,7 +241,10 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from pfnets.config import apply_overrides, load_yaml
     from pfnets.training import TrainConfig, train
+    from pfnets.training.frames import is_frame_run
 
+    if is_frame_run(args.config, args.out if args.resume else None, args.overrides):
+        return _cmd_train_frames(args)
     config = load_yaml(TrainConfig, args.config) if args.config else TrainConfig()
     config = apply_overrides(config, args.overrides)
     if args.data:
@@ -252,6 +255,31 @@ def _cmd_train(args: argparse.Namespace) -> int:
         resume=args.resume,
         progress=not args.quiet,
         resume_overrides=args.overrides if args.resume else (),
+    )
+    print(
+        json.dumps(summary)
+        if args.json
+        else f"trained to epoch {summary['epoch']} ({summary['global_step']} steps, "
+        f"{summary['elapsed_s']:.0f} s); model: {args.out}/model.pt"
+    )
+    return 0
+
+
+def _cmd_train_frames(args: argparse.Namespace) -> int:
+    """``pfnets train`` of a per-frame config (``kind: floorplan-depth``)."""
+    from pfnets.config import apply_overrides, load_yaml
+    from pfnets.training.frames import FrameTrainConfig, train_frames
+
+    config = load_yaml(FrameTrainConfig, args.config) if args.config else FrameTrainConfig()
+    config = apply_overrides(config, [o for o in args.overrides if not args.resume])
+    if args.data:
+        config = apply_overrides(config, [f"data={args.data}"])
+    summary = train_frames(
+        config,
+        args.out,
+        resume=args.resume,
+        progress=not args.quiet,
+        resume_overrides=tuple(args.overrides) if args.resume else (),
     )
     print(
         json.dumps(summary)

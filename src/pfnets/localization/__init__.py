@@ -12,6 +12,9 @@
 - :mod:`~pfnets.localization.odometry`: Odometry-NF, kind ``odometry-nf``.
 - :mod:`~pfnets.localization.classical`: ROS AMCL's beam model (kind ``beam``)
   and likelihood field (kind ``likelihood-field``).
+- :mod:`~pfnets.localization.floorplan_depth`: the floor-plan-depth localizer (kind
+  ``floorplan-depth``): a camera image network predicting the walls' distances
+  along rays, scored against rays cast in the map (F3Loc / UnLoc).
 - :mod:`~pfnets.localization.local_maps`: the spatial transformer from a global
   map to one egocentric 28 x 28 local map per particle (its convention: particle
   at the bottom middle, facing up, row 0 furthest ahead, column 0 leftmost).
@@ -26,6 +29,7 @@ Typical use, one batch of houses::
 """
 
 from pfnets.localization.classical import BeamModelPF, ClassicalConfig, LikelihoodFieldPF
+from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF, RayNet
 from pfnets.localization.local_maps import (
     LOCAL_MAP_CELL,
     LOCAL_MAP_SIZE,
@@ -108,4 +112,7 @@ __all__ = [
     "BeamModelPF",
     "ClassicalConfig",
     "LikelihoodFieldPF",
+    "FloorplanDepthConfig",
+    "FloorplanDepthPF",
+    "RayNet",
 ]

@@ -54,6 +54,7 @@ __all__ = [
     "AMCLOdometryMotion",
     "ScanObservation",
     "InteriorSampler",
+    "wall_grids",
     "scan_angles",
     "CLASSICAL_KINDS",
     "classical_model",
@@ -178,7 +179,7 @@ class LikelihoodFieldConfig(ClassicalConfig):
     combine: str = "amcl"
 
 
-def _wall_grids(maps: MapBatch) -> list[np.ndarray]:
+def wall_grids(maps: MapBatch) -> list[np.ndarray]:
     """Each map's walls channel as a bool grid (H_b, W_b), cropped to its own size."""
     walls = maps.map[:, 0].detach().cpu().numpy() > 0.5
     sizes = maps.size.detach().cpu().numpy()
@@ -196,7 +197,7 @@ class _MapGrids:
         self.field: list[np.ndarray] = []
         self.origin = maps.origin.detach().cpu().double().numpy()
         self.resolution = maps.resolution.detach().cpu().double().numpy()
-        for b, grid in enumerate(_wall_grids(maps)):
+        for b, grid in enumerate(wall_grids(maps)):
             if not field:
                 self.dist.append(raycast.distance_grid(grid))
                 continue
@@ -220,7 +221,7 @@ class InteriorSampler:
 
     def __init__(self, maps: MapBatch) -> None:
         cells = []
-        for grid in _wall_grids(maps):
+        for grid in wall_grids(maps):
             labels, _ = ndimage.label(~grid)
             border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
             inside = (labels > 0) & ~np.isin(labels, border)

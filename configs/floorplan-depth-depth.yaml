@@ -1,0 +1,16 @@
+# The floor-plan-depth localizer (F3Loc / UnLoc's observation model) on a depth camera:
+# an image network predicting the walls' distances along 54 rays, trained per frame
+# against the LIDAR-W scans every simulated frame carries (training only).
+# pfnets train --config configs/floorplan-depth-depth.yaml --data data/small --out runs/fpd-depth
+kind: floorplan-depth
+model:
+  sensor: depth
+  density: laplace
+  width: 32
+data: data/small
+epochs: 4
+batch_size: 128
+lr: 2.0e-3
+weight_decay: 1.0e-4
+flip: true
+valid_frames: 4800

@@ -1,0 +1,125 @@
+"""Tune a trained floor-plan-depth model's likelihood on validation data, ship it, evaluate it.
+
+    python scripts/ship_floorplan_depth.py NAME RUN_DIR --valid VALID_DIR --test TEST_DIR
+        [--tune-trajectories 50] [--tracking-trajectories 820] [--one-room-trajectories 200]
+        [--grid ray_weight=0.25,0.5,1 z_rand=0.05,0.2] [--tasks tracking,one-room]
+
+1. The likelihood's settings (``ray_weight``, ``z_rand``: they do not change the
+   network) are chosen by a grid search on ``--tune-trajectories`` one-room
+   trajectories of the valid split of ``VALID_DIR`` (the `small` preset's valid split
+   has 24-step trajectories; generate 100-step ones with ``pfnets data generate
+   --preset small ... valid.trajectories=100 valid.steps=100``): the best success
+   rate, then the lowest RMSE. Table in ``results/NAME/tuning.{json,md}``.
+2. ``src/pfnets/models/NAME.pt`` is written with those settings; ``results/NAME/
+   train.json`` gets the run's epochs, per-batch log and time.
+3. The tasks of ``--tasks`` run on the test split of ``TEST_DIR`` (the paper's
+   protocol, ``pfnets evaluate``) into ``results/NAME/<task>/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from pfnets.atomic import atomic_write_text
+from pfnets.evaluate import evaluate, task_config
+from pfnets.localization import FloorplanDepthPF, load_model, save_model
+
+TRAJECTORIES = {"tracking": 820, "one-room": 200, "two-rooms": 200, "all-rooms": 200}
+
+
+def with_settings(model: FloorplanDepthPF, **settings: float) -> FloorplanDepthPF:
+    """The same network with other likelihood settings."""
+    other = FloorplanDepthPF(replace(model.config, **settings))
+    other.load_state_dict(model.state_dict())
+    return other.eval()
+
+
+def parse_grid(items: list[str]) -> dict[str, list[float]]:
+    grid = {}
+    for item in items:
+        key, _, values = item.partition("=")
+        grid[key] = [float(v) for v in values.split(",")]
+    return grid
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("name")
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--valid", type=Path, required=True)
+    parser.add_argument("--test", type=Path, required=True)
+    parser.add_argument("--tune-trajectories", type=int, default=50)
+    parser.add_argument("--grid", nargs="*", default=["ray_weight=0.25,0.5,1", "z_rand=0.05,0.2"])
+    parser.add_argument("--tasks", default="tracking,one-room")
+    for task, n in TRAJECTORIES.items():
+        parser.add_argument(f"--{task}-trajectories", type=int, default=n)
+    args = parser.parse_args()
+
+    torch.set_grad_enabled(False)
+    net, _ = load_model(args.run / "model.pt")
+    if not isinstance(net, FloorplanDepthPF):
+        raise SystemExit(f"{args.run}/model.pt: a {net.kind} model, not floorplan-depth")
+    out = Path("results") / args.name
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=False)
+    history = {
+        "train_config": ckpt["config"],
+        "epoch": ckpt["epoch"],
+        "optimizer_steps": ckpt["global_step"],
+        "elapsed_s": round(ckpt["elapsed_s"], 1),
+        "epochs": ckpt["epochs"],
+        "log": ckpt["history"],
+    }
+    atomic_write_text(out / "train.json", json.dumps(history, indent=1) + "\n")
+
+    grid = parse_grid(args.grid)
+    rows = []
+    config = task_config("one-room", max_trajectories=args.tune_trajectories, split="valid")
+    for values in itertools.product(*grid.values()):
+        settings = dict(zip(grid, values, strict=True))
+        m = evaluate(with_settings(net, **settings), args.valid, config, progress=False)
+        row = {**settings, "success": m["success_rate"], "rmse_cm": m["rmse_cm"],
+               "seconds": m["seconds"]}  # fmt: skip
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    best = max(rows, key=lambda r: (r["success"], -r["rmse_cm"]))
+    chosen = {k: best[k] for k in grid}
+    atomic_write_text(out / "tuning.json", json.dumps({"rows": rows, "best": chosen}, indent=1))
+    lines = [
+        f"one-room, K = 1000, {args.tune_trajectories} trajectories of the valid split of "
+        f"{args.valid.name}",
+        "",
+        "| " + " | ".join(grid) + " | success (%) | RMSE (cm) | seconds |",
+        "|" + "---|" * (len(grid) + 3),
+    ]
+    for r in rows:
+        mark = " **(best)**" if all(r[k] == chosen[k] for k in grid) else ""
+        cells = " | ".join(f"{r[k]:g}" for k in grid)
+        figures = f"{100 * r['success']:.1f} | {r['rmse_cm']:.1f} | {r['seconds']:.0f}"
+        lines.append(f"| {cells}{mark} | {figures} |")
+    atomic_write_text(out / "tuning.md", "\n".join(lines) + "\n")
+
+    shipped = with_settings(net, **chosen)
+    target = Path("src/pfnets/models") / f"{args.name}.pt"
+    save_model(target, shipped, {k: v for k, v in history.items() if k != "log"})
+    print(f"wrote {target} with {chosen}")
+    for task in args.tasks.split(","):
+        n = getattr(args, f"{task.replace('-', '_')}_trajectories")
+        m = evaluate(target, args.test, task_config(task, max_trajectories=n), out=out / task)
+        odo = m["odometry_nf"]
+        print(
+            f"{task}: {m['rmse_cm']:.1f} cm, {100 * m['success_rate']:.1f} % | "
+            f"Odometry-NF {odo['rmse_cm']:.1f} cm, {100 * odo['success_rate']:.1f} % "
+            f"({m['seconds']:.0f} s)",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

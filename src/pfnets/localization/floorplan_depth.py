@@ -1,0 +1,307 @@
+"""The floor-plan-depth localizer (kind ``floorplan-depth``): a camera read as a scan.
+
+The observation model of F3Loc (Chen et al., CVPR 2024) and UnLoc (2025) on pfnets'
+particle filter. An image network (:class:`RayNet`) reads one camera frame (RGB,
+depth or both) and predicts, for each of ``rays`` directions across the camera's
+field of view, the distance to the nearest wall of the floor plan and a scale
+(its uncertainty): the scan a walls-only LIDAR would read (LIDAR-W), which every
+simulated frame carries and which the network is trained to predict, frame by
+frame (:mod:`pfnets.training.frames`), with the Laplace (or Gaussian) negative
+log-likelihood. The floor plan sees no furniture, and neither does the target:
+the network learns to look past the chairs.
+
+A particle's log-likelihood compares the predicted rays with the rays cast in
+the map from the particle (the beam model's compiled ray casting on the map's
+distance grid, :func:`~pfnets.localization.classical.kernels.ray_log_likelihood`):
+per ray, ``log((1 - z_rand) f(z* | mean, scale) + z_rand / max_range)``, the
+sum over rays times ``ray_weight`` (neighbouring rays err together, so their
+product is tempered). Motion: the paper's, with the task's noise. The image
+network runs once per step and batch element, not per particle, so a step costs
+one small network call and K ray casts.
+
+Shapes: images (B, C, 56, 56) as the datasets store them (see
+:mod:`~pfnets.localization.observations`); predicted rays (B, rays) metres, ray 0
+at +fov/2 - half a ray (left), as the simulated LIDARs; states (B, K, 3).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from pfnets import raycast
+from pfnets.errors import ConfigError
+from pfnets.filtering.belief import check_shape
+from pfnets.geometry import scan_angles
+from pfnets.localization.classical import kernels
+from pfnets.localization.classical.models import wall_grids
+from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
+from pfnets.localization.observations import IMAGE_SIZE, encode_observation, sensor_channels
+from pfnets.localization.pfnet import PFNetTransition
+from pfnets.world.sensor_config import SensorConfig
+
+__all__ = [
+    "FloorplanDepthConfig",
+    "RayNet",
+    "RayObservation",
+    "FloorplanDepthPF",
+    "ray_nll",
+    "column_resampler",
+]
+
+_CAMERA_SENSORS = ("rgb", "depth", "rgbd")
+_DENSITIES = ("laplace", "gaussian")
+
+
+@dataclass(frozen=True)
+class FloorplanDepthConfig:
+    """The floor-plan-depth model: its camera, its rays, its network and its likelihood.
+
+    Attributes:
+        sensor: the camera it reads: ``rgb``, ``depth`` or ``rgbd``.
+        rays, fov_deg, max_range: the predicted scan's layout (the simulated LIDAR-W's:
+            54 rays over 60 degrees, up to 10 m).
+        camera_fov_deg: the camera's horizontal field of view (the simulated camera's).
+        depth_max: the depth encoding's range, metres (as the datasets clip depth).
+        width: the network's base channel count.
+        density: ``laplace`` or ``gaussian``, in training and in the likelihood.
+        min_scale: the smallest predicted scale, metres.
+        z_rand: the likelihood's uniform floor against rays the network got wrong.
+        ray_weight: the factor on the sum of the rays' log-likelihoods.
+    """
+
+    sensor: str = "depth"
+    rays: int = SensorConfig.lidar_beams
+    fov_deg: float = SensorConfig.lidar_fov_deg
+    max_range: float = SensorConfig.lidar_max
+    camera_fov_deg: float = SensorConfig.fov_deg
+    depth_max: float = SensorConfig.depth_max
+    width: int = 32
+    density: str = "laplace"
+    min_scale: float = 0.02
+    z_rand: float = 0.05
+    ray_weight: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.sensor not in _CAMERA_SENSORS:
+            raise ConfigError(
+                f"sensor: the floor-plan-depth model reads a camera, one of "
+                f"{list(_CAMERA_SENSORS)}; got {self.sensor!r}"
+            )
+        if self.density not in _DENSITIES:
+            raise ConfigError(f"density: expected one of {list(_DENSITIES)}, got {self.density!r}")
+        if self.rays < 1 or self.width < 1:
+            raise ConfigError(f"rays, width: expected >= 1, got {self.rays}, {self.width}")
+        if not (0 < self.fov_deg <= self.camera_fov_deg < 180):
+            raise ConfigError(
+                f"fov_deg, camera_fov_deg: expected 0 < fov_deg <= camera_fov_deg < 180 (the "
+                f"rays within the camera's view), got {self.fov_deg}, {self.camera_fov_deg}"
+            )
+        positive = ("max_range", "depth_max", "min_scale", "ray_weight")
+        bad = [n for n in positive if not getattr(self, n) > 0]
+        if bad or not 0 < self.z_rand < 1:
+            raise ConfigError(
+                f"{', '.join(bad) or 'z_rand'}: expected max_range, depth_max, min_scale, "
+                f"ray_weight > 0 and 0 < z_rand < 1"
+            )
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """The dataset sensors the camera's frames come from."""
+        return ("rgb", "depth") if self.sensor == "rgbd" else (self.sensor,)
+
+
+def column_resampler(rays: int, fov_deg: float, camera_fov_deg: float, columns: int) -> Tensor:
+    """(rays, columns): linear interpolation from image columns to ray directions.
+
+    Ray j at angle a (:func:`~pfnets.geometry.scan_angles`, left positive) crosses the
+    image plane at ``x = (1 - tan(a) / tan(camera_fov / 2)) / 2`` of the width from the
+    left edge; column c's centre lies at ``(c + 1/2) / columns``.
+    """
+    angles = scan_angles(rays, fov_deg)
+    x = (1 - np.tan(angles) / math.tan(math.radians(camera_fov_deg) / 2)) / 2
+    u = np.clip(x * columns - 0.5, 0, columns - 1)
+    lo = np.minimum(np.floor(u).astype(int), columns - 2)
+    frac = u - lo
+    out = np.zeros((rays, columns), np.float32)
+    out[np.arange(rays), lo] = 1 - frac
+    out[np.arange(rays), lo + 1] += frac
+    return torch.from_numpy(out)
+
+
+def _conv(cin: int, cout: int, stride: tuple[int, int]) -> list[nn.Module]:
+    return [nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU()]
+
+
+class _Context(nn.Module):
+    """A residual 1-D convolution along the image columns (dilated: wide context)."""
+
+    def __init__(self, channels: int, dilation: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv1d(channels, channels, 3, padding=dilation, dilation=dilation)
+        self.norm = nn.BatchNorm1d(channels)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x + F.relu(self.norm(self.conv(x)))
+
+
+class RayNet(nn.Module):
+    """Camera image (B, C, 56, 56) in [-1, 1] -> predicted rays: mean and scale (B, rays) m.
+
+    The image is halved in height three times at full width (each column keeps its
+    own features: a ray's answer lies in its column), the heights of each column
+    are flattened into one vector (the row of the floor's edge is the cue to its
+    distance, so the rows are not pooled away), then dilated 1-D convolutions along
+    the columns give each column the context of its neighbours (a wall behind a
+    chair continues on either side), and the columns are interpolated to the rays'
+    directions. About 0.3 M parameters at ``width`` 32.
+    """
+
+    def __init__(self, config: FloorplanDepthConfig) -> None:
+        super().__init__()
+        c, w = config, config.width
+        self.config = config
+        self.image = nn.Sequential(
+            *_conv(sensor_channels(c.sensor), w, (2, 1)),
+            *_conv(w, 2 * w, (2, 1)),
+            *_conv(2 * w, 2 * w, (2, 1)),
+        )
+        rows = IMAGE_SIZE // 8
+        self.columns = nn.Sequential(
+            nn.Conv1d(2 * w * rows, 4 * w, 1, bias=False), nn.BatchNorm1d(4 * w), nn.ReLU()
+        )
+        self.context = nn.Sequential(*(_Context(4 * w, d) for d in (1, 2, 4, 8)))
+        self.head = nn.Conv1d(4 * w, 2, 1)
+        # Start near the typical wall distance (2.5 m) with a wide scale (1 m).
+        with torch.no_grad():
+            self.head.bias.copy_(torch.tensor([_inverse_softplus(2.5), _inverse_softplus(1.0)]))
+        resample = column_resampler(c.rays, c.fov_deg, c.camera_fov_deg, IMAGE_SIZE)
+        self.register_buffer("resample", resample, persistent=False)
+
+    def forward(self, image: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, C, 56, 56) -> mean (B, rays) m and scale (B, rays) m (>= min_scale)."""
+        x = self.image(image)  # (B, 2w, 7, 56)
+        x = self.context(self.columns(x.flatten(1, 2)))
+        raw = self.head(x) @ self.resample.T  # (B, 2, rays)
+        mean = F.softplus(raw[:, 0])
+        scale = F.softplus(raw[:, 1]) + self.config.min_scale
+        return mean, scale
+
+
+def _inverse_softplus(x: float) -> float:
+    return math.log(math.expm1(x))
+
+
+def ray_nll(mean: Tensor, scale: Tensor, target: Tensor, density: str = "laplace") -> Tensor:
+    """Per-ray negative log-likelihood (B, rays) of the ``target`` ranges (B, rays) m under
+    the predicted Laplace (``|t - m| / s + log 2s``) or Gaussian
+    (``(t - m)^2 / 2s^2 + log s + log(2 pi) / 2``) of ``mean``, ``scale`` (B, rays) m."""
+    if density == "laplace":
+        return (target - mean).abs() / scale + torch.log(2 * scale)
+    if density == "gaussian":
+        return 0.5 * ((target - mean) / scale).square() + scale.log() + 0.5 * math.log(2 * math.pi)
+    raise ConfigError(f"density: expected one of {list(_DENSITIES)}, got {density!r}")
+
+
+class RayObservation(nn.Module):
+    """The floor-plan-depth observation model bound to a map batch:
+    ``(states (B, K, 3), one step's frames) -> (B, K)`` log-likelihoods.
+
+    The map's distance grids for the ray caster are built once here. The result
+    carries no gradient (the rays are cast by a compiled kernel); the network is
+    trained per frame instead.
+    """
+
+    def __init__(self, model: FloorplanDepthPF, maps: MapBatch) -> None:
+        super().__init__()
+        self.model = model
+        self.batch_size = maps.batch_size
+        self.dist = [raycast.distance_grid(grid) for grid in wall_grids(maps)]
+        self.origin = maps.origin.detach().cpu().double().numpy()
+        self.resolution = maps.resolution.detach().cpu().double().numpy()
+        c = model.config
+        angles = scan_angles(c.rays, c.fov_deg)
+        self.cos_b = np.cos(angles).astype(np.float32)
+        self.sin_b = np.sin(angles).astype(np.float32)
+
+    def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """states (B, K, 3), one step's frames -> log-likelihoods (B, K)."""
+        check_shape("states", states, (self.batch_size, None, 3), "(B, K, 3)")
+        with torch.no_grad():
+            mean, scale = self.model.predict(observation)
+        out = self.score(
+            states.detach().cpu().float().numpy(),
+            mean.cpu().float().numpy(),
+            scale.cpu().float().numpy(),
+        )
+        return torch.from_numpy(out).to(states.device, states.dtype)
+
+    def score(self, states: np.ndarray, mean: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """NumPy form: states (B, K, 3), predicted rays mean and scale (B, rays) metres ->
+        log-likelihoods (B, K) float32."""
+        c = self.model.config
+        out = np.empty(states.shape[:2], np.float32)
+        gaussian = int(c.density == "gaussian")
+        for b in range(states.shape[0]):  # one map per batch element: a compiled call each
+            kernels.ray_log_likelihood(
+                self.dist[b], self.origin[b, 0], self.origin[b, 1], self.resolution[b],
+                np.ascontiguousarray(states[b], np.float32), self.cos_b, self.sin_b,
+                np.ascontiguousarray(mean[b], np.float32),
+                np.ascontiguousarray(scale[b], np.float32), c.max_range, c.z_rand, gaussian,
+                c.ray_weight, out[b],
+            )  # fmt: skip
+        return out
+
+
+@register_model
+class FloorplanDepthPF(LocalizationModel):
+    """Monte-Carlo localization with the floor-plan-depth observation model (see the
+    module), kind ``floorplan-depth``; its parameters are the :class:`RayNet`'s."""
+
+    kind = "floorplan-depth"
+    kind_version = 1
+    config_class = FloorplanDepthConfig
+
+    def __init__(self, config: FloorplanDepthConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or FloorplanDepthConfig()
+        self.net = RayNet(self.config)
+        kernels.warm_up()
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """The dataset sensors it reads (``rgb`` and ``depth`` for ``rgbd``)."""
+        return self.config.sensors
+
+    def encode(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """One step's frames (or the sensor's tensor) -> the (B, C, 56, 56) image in [-1, 1]."""
+        image = encode_observation(self.config.sensor, observation, depth_max=self.config.depth_max)
+        return image.to(self.net.head.weight.dtype)
+
+    def predict(self, observation: Tensor | Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """One step's frames -> the predicted rays' mean and scale (B, rays), metres."""
+        return self.net(self.encode(observation))
+
+    def transition_model(
+        self, settings: FilterSettings, generator: torch.Generator | None = None
+    ) -> nn.Module:
+        """The paper's motion with the task's noise."""
+        sigma_t, sigma_r = settings.transition_noise or (0.0, 0.0)
+        return PFNetTransition(sigma_t, sigma_r).seeded(generator)
+
+    def observation_model(self, maps: MapBatch) -> RayObservation:
+        """The observation model on ``maps`` (the distance grids built here, once)."""
+        return RayObservation(self, maps)
+
+    def regularized_parameters(self) -> list[Tensor]:
+        """The convolution kernels."""
+        return [m.weight for m in self.net.modules() if isinstance(m, (nn.Conv1d, nn.Conv2d))]
+
+    def extra_repr(self) -> str:
+        return repr(self.config)

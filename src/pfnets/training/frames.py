@@ -1,0 +1,361 @@
+"""Per-frame training of the floor-plan-depth model: camera frames against LIDAR-W ranges.
+
+Each simulated frame carries the scan a walls-only LIDAR reads from the same pose
+(``lidar_w``: the floor plan's ray depths across the camera's view). The
+:class:`~pfnets.localization.floorplan_depth.RayNet` learns to predict it from the
+image alone, frame by frame, on shuffled frames of the training split, with the
+negative log-likelihood of its predicted Laplace (or Gaussian) per ray
+(:func:`~pfnets.localization.floorplan_depth.ray_nll`): many optimizer steps per
+minute, each frame a supervised example, where end-to-end training of a filter
+gets one pose error per trajectory step. LIDAR-W is used at training time only.
+
+Augmentation: a frame mirrored left-right with its scan reversed is another
+valid frame (the rays are symmetric about the heading), drawn with probability
+1/2 per frame (``flip``); RGB frames get a random brightness and contrast
+(``jitter``).
+
+Reproducible and resumable as ``pfnets train``: the frame order of epoch e comes
+from a generator seeded by (seed, e), every draw of batch i from one seeded by
+(seed, e, i), so the checkpoint (weights, optimizer, position, logs; written
+atomically every ``checkpoint_minutes`` and at the end of every epoch) is enough
+to continue exactly: a resumed run ends with the same weights as an
+uninterrupted one. Run files: ``checkpoint.pt``, ``model.pt`` (the weights after
+the last epoch), ``config.json``, ``log.csv`` (training NLL), ``epochs.csv``
+(validation ray errors per epoch).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from pfnets.atomic import atomic_torch_save, atomic_write_csv, atomic_write_text
+from pfnets.config import ConfigError, apply_overrides, from_dict, to_dict, to_json
+from pfnets.data.frames import Frames, load_frames
+from pfnets.errors import check_count
+from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF, ray_nll
+from pfnets.localization.model import CHECKPOINT_FORMAT, save_model
+from pfnets.runtime import DEVICES, resolve_device, seeded_generator
+
+__all__ = [
+    "FrameTrainConfig",
+    "train_frames",
+    "ray_errors",
+    "is_frame_run",
+    "FRAME_KIND",
+    "FRAME_RESUMABLE",
+]
+
+#: The ``kind`` key of a per-frame training config (``pfnets train`` dispatches on it).
+FRAME_KIND = "floorplan-depth"
+
+#: Settings that may change on resume (how long and how often, not what a batch computes).
+FRAME_RESUMABLE = ("epochs", "max_minutes", "stop_after_batches", "checkpoint_minutes")
+
+#: The scan the network learns to predict.
+TARGET = "lidar_w"
+
+
+@dataclass(frozen=True)
+class FrameTrainConfig:
+    """Per-frame training settings of the floor-plan-depth model (``configs/``)."""
+
+    #: Always ``floorplan-depth`` (how ``pfnets train`` tells this config from PF-net's).
+    kind: str = FRAME_KIND
+    model: FloorplanDepthConfig = field(default_factory=FloorplanDepthConfig)
+    data: str = "data/small"
+    epochs: int = 6
+    batch_size: int = 128
+    lr: float = 2e-3
+    #: AdamW's decoupled weight decay.
+    weight_decay: float = 1e-4
+    #: The learning rate follows a cosine from ``lr`` to 0 over ``epochs``.
+    cosine: bool = True
+    flip: bool = True
+    #: RGB: brightness and contrast drawn in [1 - jitter, 1 + jitter] per frame.
+    jitter: float = 0.2
+    seed: int = 0
+    #: ``auto`` (CUDA when there is one), ``cpu`` or ``cuda``; the draws (frame order,
+    #: mirroring, jitter) are made on the CPU either way.
+    device: str = "auto"
+    #: CUDA only: the network's forward pass under bfloat16 autocast.
+    amp: bool = False
+    #: Read only the first houses of each split (None: all).
+    max_houses: int | None = None
+    #: Validation frames (evenly spread over the valid split; 0: no validation).
+    valid_frames: int = 4800
+    log_every: int = 50
+    max_minutes: float | None = None
+    stop_after_batches: int | None = None
+    checkpoint_minutes: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.kind != FRAME_KIND:
+            raise ConfigError(f"kind: expected {FRAME_KIND!r}, got {self.kind!r}")
+        for name in ("epochs", "batch_size", "log_every"):
+            check_count(name, getattr(self, name))
+        if not (self.lr > 0 and self.weight_decay >= 0 and 0 <= self.jitter < 1):
+            raise ConfigError(
+                f"lr, weight_decay, jitter: expected lr > 0, weight_decay >= 0, 0 <= jitter < 1; "
+                f"got {self.lr}, {self.weight_decay}, {self.jitter}"
+            )
+        if self.valid_frames < 0:
+            raise ConfigError(f"valid_frames: expected >= 0, got {self.valid_frames}")
+        if self.device not in DEVICES:
+            raise ConfigError(f"device: expected one of {list(DEVICES)}, got {self.device!r}")
+
+
+def is_frame_run(
+    config: str | Path | None, resumed: str | Path | None, overrides: Sequence[str] = ()
+) -> bool:
+    """Whether ``pfnets train`` runs a per-frame config: the YAML file ``config`` (or a
+    ``kind=`` override) says ``kind: floorplan-depth``, or the run directory ``resumed``
+    holds a per-frame run's ``config.json``."""
+    if any(o.replace(" ", "") == f"kind={FRAME_KIND}" for o in overrides):
+        return True
+    if config is not None:
+        try:
+            data = yaml.safe_load(Path(config).read_text())
+        except (OSError, yaml.YAMLError):
+            return False  # the PF-net loader names the file and what is wrong with it
+        return isinstance(data, dict) and data.get("kind") == FRAME_KIND
+    if resumed is not None:
+        path = Path(resumed) / "config.json"
+        try:
+            return json.loads(path.read_text()).get("kind") == FRAME_KIND
+        except (OSError, ValueError, AttributeError):
+            return False
+    return False
+
+
+def _batch(model: FloorplanDepthPF, frames: dict[str, np.ndarray]) -> tuple[torch.Tensor, ...]:
+    """A batch of stored frames -> the encoded images (M, C, 56, 56) and target scans (M, n),
+    on the model's device."""
+    device = model.net.head.weight.device
+    reading: dict[str, torch.Tensor] = {}
+    for name in model.sensors:
+        values = torch.from_numpy(frames[name]).to(device)
+        reading[name] = values[:, None].float() / 1000.0 if name == "depth" else values
+    return model.encode(reading), torch.from_numpy(frames[TARGET]).to(device)
+
+
+def _augment(
+    config: FrameTrainConfig, image: torch.Tensor, target: torch.Tensor, g: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mirror half the frames (image and scan), jitter the RGB channels' brightness."""
+    m, device = image.shape[0], image.device
+    if config.flip:
+        mirror = (torch.rand(m, generator=g) < 0.5).to(device)
+        image = torch.where(mirror[:, None, None, None], image.flip(-1), image)
+        target = torch.where(mirror[:, None], target.flip(-1), target)
+    if config.jitter > 0 and config.model.sensor in ("rgb", "rgbd"):
+        j = config.jitter
+        gain = (1 + (torch.rand(m, 1, 1, 1, generator=g) * 2 - 1) * j).to(device)
+        shift = ((torch.rand(m, 1, 1, 1, generator=g) * 2 - 1) * j).to(device)
+        rgb = ((image[:, :3] + 1) * gain - 1 + shift).clamp(-1, 1)
+        image = torch.cat([rgb, image[:, 3:]], 1)
+    return image, target
+
+
+@torch.no_grad()
+def ray_errors(model: FloorplanDepthPF, frames: Frames, batch_size: int = 256) -> dict[str, float]:
+    """The predicted rays against the LIDAR-W scans of ``frames``, in eval mode: mean NLL,
+    mean and median absolute error (m), share of rays within 0.25 m and 0.5 m, and the
+    mean predicted scale (m)."""
+    was_training = model.training
+    model.eval()
+    nll, err, scale = [], [], []
+    for i in range(0, len(frames), batch_size):
+        image, target = _batch(model, frames.subset(np.arange(i, min(len(frames), i + batch_size))))
+        mean, s = model.net(image)
+        nll.append(ray_nll(mean, s, target, model.config.density).flatten())
+        err.append((mean - target).abs().flatten())
+        scale.append(s.flatten())
+    model.train(was_training)
+    e = torch.cat(err)
+    return {
+        "nll": float(torch.cat(nll).mean()),
+        "abs_error_m": float(e.mean()),
+        "median_error_m": float(e.median()),
+        "within_0.25m": float((e < 0.25).float().mean()),
+        "within_0.5m": float((e < 0.5).float().mean()),
+        "mean_scale_m": float(torch.cat(scale).mean()),
+    }
+
+
+def _spread(n: int, k: int) -> np.ndarray:
+    return np.unique(np.linspace(0, n - 1, min(n, k)).round().astype(int))
+
+
+def _lr(config: FrameTrainConfig, epoch: int, position: int, per_epoch: int) -> float:
+    if not config.cosine:
+        return config.lr
+    progress = (epoch + position / per_epoch) / config.epochs
+    return config.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def _resumed(out: Path, overrides: tuple[str, ...]) -> tuple[FrameTrainConfig, dict[str, Any]]:
+    path = out / "checkpoint.pt"
+    if not path.exists():
+        raise ConfigError(f"resume: no checkpoint at {path}")
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if state.get("format") != CHECKPOINT_FORMAT or state.get("trainer") != FRAME_KIND:
+        raise ConfigError(f"{path}: not a checkpoint of a per-frame ({FRAME_KIND}) run")
+    bad = [o for o in overrides if o.split("=", 1)[0].strip() not in FRAME_RESUMABLE]
+    if bad:
+        raise ConfigError(f"resume: {bad} cannot change in a resumed run; only {FRAME_RESUMABLE}")
+    config = apply_overrides(from_dict(FrameTrainConfig, state["config"]), overrides)
+    return config, state
+
+
+def train_frames(
+    config: FrameTrainConfig,
+    out: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    resume_overrides: tuple[str, ...] = (),
+) -> dict[str, Any]:
+    """Train a floor-plan-depth model per frame (see the module); returns a summary.
+
+    With ``resume`` the run continues from ``out/checkpoint.pt`` (its config, changed
+    only by ``resume_overrides`` of :data:`FRAME_RESUMABLE` and by the stopping limits
+    of ``config``).
+    """
+    out = Path(out)
+    state: dict[str, Any] | None = None
+    if resume:
+        limits = (
+            f"max_minutes={config.max_minutes}",
+            f"stop_after_batches={config.stop_after_batches}",
+        )
+        config, state = _resumed(out, (*resume_overrides, *limits))
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(config.seed)
+    device = resolve_device(config.device)
+    if config.amp and device.type != "cuda":
+        raise ConfigError(f"amp: bf16 autocast is for CUDA, the run is on {device}")
+    model = FloorplanDepthPF(config.model).to(device)
+    optimizer = torch.optim.AdamW(
+        model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+    )
+    epoch, position, steps, elapsed = 0, 0, 0, 0.0
+    history: list[dict[str, Any]] = []
+    epochs: list[dict[str, Any]] = []
+    if state is not None:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        epoch, position, steps = state["epoch"], state["position"], state["global_step"]
+        history, epochs, elapsed = state["history"], state["epochs"], state["elapsed_s"]
+    atomic_write_text(out / "config.json", to_json(config) + "\n")
+
+    sensors = (*config.model.sensors, TARGET)
+    train_set = load_frames(config.data, "train", sensors, config.max_houses, progress)
+    valid_set = None
+    if config.valid_frames:
+        valid_all = load_frames(config.data, "valid", sensors, config.max_houses, progress)
+        pick = _spread(len(valid_all), config.valid_frames)
+        valid_set = Frames(valid_all.subset(pick), valid_all.house[pick])
+    per_epoch = len(train_set) // config.batch_size
+    if per_epoch == 0:
+        raise ConfigError(
+            f"batch_size={config.batch_size}: more than the {len(train_set)} training frames"
+        )
+
+    def save(final_epoch: bool) -> None:
+        atomic_torch_save(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "trainer": FRAME_KIND,
+                "config": to_dict(config),
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "epoch": epoch,
+                "position": position,
+                "global_step": steps,
+                "history": history,
+                "epochs": epochs,
+                "elapsed_s": elapsed,
+            },
+            out / "checkpoint.pt",
+        )
+        atomic_write_csv(out / "log.csv", history)
+        if final_epoch:
+            atomic_write_csv(out / "epochs.csv", epochs)
+            save_model(out / "model.pt", model, {"epochs": epochs, "global_step": steps})
+
+    start = time.monotonic() - elapsed
+    last_save = time.monotonic()
+    batches_run = 0
+    stopped = False
+    model.train()
+    while epoch < config.epochs and not stopped:
+        order = np.asarray(
+            torch.randperm(len(train_set), generator=seeded_generator("cpu", config.seed, epoch))
+        )
+        bar = tqdm(total=per_epoch, initial=position, disable=not progress, desc=f"epoch {epoch}")
+        running, count = 0.0, 0
+        while position < per_epoch:
+            g = seeded_generator("cpu", config.seed, epoch, position)
+            index = np.sort(
+                order[position * config.batch_size : (position + 1) * config.batch_size]
+            )
+            image, target = _batch(model, train_set.subset(index))
+            image, target = _augment(config, image, target, g)
+            for group in optimizer.param_groups:
+                group["lr"] = _lr(config, epoch, position, per_epoch)
+            with torch.autocast(device.type, torch.bfloat16, enabled=config.amp):
+                mean, scale = model.net(image)
+            loss = ray_nll(mean.float(), scale.float(), target, config.model.density).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            position += 1
+            steps += 1
+            batches_run += 1
+            running += float(loss.detach())
+            count += 1
+            bar.update(1)
+            if position % config.log_every == 0:
+                elapsed = time.monotonic() - start
+                history.append(
+                    {"epoch": epoch, "batch": position, "global_step": steps,
+                     "nll": round(running / count, 5), "elapsed_s": round(elapsed, 1)}
+                )  # fmt: skip
+                bar.set_postfix(nll=f"{running / count:.3f}")
+                running, count = 0.0, 0
+            elapsed = time.monotonic() - start
+            stopped = (config.max_minutes is not None and elapsed >= 60 * config.max_minutes) or (
+                config.stop_after_batches is not None and batches_run >= config.stop_after_batches
+            )
+            if stopped:
+                break
+            if time.monotonic() - last_save >= 60 * config.checkpoint_minutes:
+                save(final_epoch=False)
+                last_save = time.monotonic()
+        bar.close()
+        if position >= per_epoch:
+            row: dict[str, Any] = {"epoch": epoch + 1, "global_step": steps}
+            if valid_set is not None:
+                row.update(
+                    {f"valid_{k}": round(v, 5) for k, v in ray_errors(model, valid_set).items()}
+                )
+            row["elapsed_s"] = round(time.monotonic() - start, 1)
+            epochs.append(row)
+            epoch, position = epoch + 1, 0
+            elapsed = time.monotonic() - start
+            save(final_epoch=True)
+            last_save = time.monotonic()
+    elapsed = time.monotonic() - start
+    save(final_epoch=False)
+    return {"epoch": epoch, "position": position, "global_step": steps,
+            "elapsed_s": round(elapsed, 1), "epochs": epochs}  # fmt: skip
