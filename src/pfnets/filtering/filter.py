@@ -107,7 +107,9 @@ class Segment:
     """One segment [start, stop) of a truncated-BPTT run.
 
     ``estimates`` (B, stop - start, D); ``beliefs`` as in :class:`RunOutput`;
-    ``final``: the belief after the segment's last step, still attached to the graph.
+    ``final``: the belief after the segment's last step, still attached to the graph;
+    ``observations``: the segment's observations (B, stop - start, ...) as its steps
+    got them (after ``run_truncated``'s ``prepare_observations``), or None.
     """
 
     start: int
@@ -115,6 +117,7 @@ class Segment:
     estimates: Tensor
     beliefs: list[Belief] | None
     final: Belief
+    observations: Any = None
 
 
 Sequenced = Tensor | Mapping[str, Any] | Sequence[Any]
@@ -399,6 +402,7 @@ class ParticleFilter(nn.Module):
         generator: torch.Generator | None = None,
         return_beliefs: bool = False,
         callbacks: Sequence[Callable[[StepRecord], None]] = (),
+        prepare_observations: Callable[[Any], Any] | None = None,
     ) -> Iterator[Segment]:
         """Truncated backpropagation through time: yield the run one segment at a time.
 
@@ -410,6 +414,13 @@ class ParticleFilter(nn.Module):
             for seg in pf.run_truncated(b0, u, o, segment_length=4):
                 loss = losses.pose_mse(...)  # on seg.estimates / targets[:, seg.start:seg.stop]
                 opt.zero_grad(); loss.backward(); opt.step()
+
+        ``prepare_observations``, when given, maps each segment's window of
+        observations (B, S, ...) to what the observation model gets for those S
+        steps (sliced per step as any observations are), when the segment starts:
+        e.g. a learned per-frame encoding that does not depend on the particles,
+        computed once for all B * S frames with the parameters of that moment. The
+        result is the segment's ``observations``, for losses that reuse it.
         """
         check_count("segment_length", segment_length)
         length = _sequence_length(belief.batch_size, controls=controls, observations=observations)
@@ -418,16 +429,19 @@ class ParticleFilter(nn.Module):
             for start in range(0, length, segment_length):
                 stop = min(start + segment_length, length)
                 window = slice(start, stop)
+                seen = None if observations is None else _at_time(observations, window)
+                if seen is not None and prepare_observations is not None:
+                    seen = prepare_observations(seen)
                 estimates, beliefs, final = self._scan(
                     belief,
                     None if controls is None else _at_time(controls, window),
-                    None if observations is None else _at_time(observations, window),
+                    seen,
                     start,
                     generator,
                     return_beliefs,
                     callbacks,
                 )
-                yield Segment(start, stop, estimates, beliefs, final)
+                yield Segment(start, stop, estimates, beliefs, final, seen)
                 belief = final.detach()
 
         return segments(belief)

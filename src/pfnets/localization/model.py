@@ -225,6 +225,16 @@ class LocalizationModel(nn.Module):
             return None
         return {name: batch[name] for name in self.sensors}
 
+    def segment_observations(self, observations: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The readings of S steps {name: (B, S, ...)} as :meth:`observation_model` is to
+        get them in training, where the S steps are filtered together (one truncated-BPTT
+        segment, ``ParticleFilter.run_truncated``'s ``prepare_observations``); by default
+        unchanged. A model whose per-frame encoding does not depend on the particles adds
+        it here, computed once on the B * S frames with the current parameters, for the
+        filter's steps and every objective of the segment to share.
+        """
+        return observations
+
     # ------------------------------------------------------------------- its filter
     def transition_model(
         self, settings: FilterSettings, generator: torch.Generator | None = None

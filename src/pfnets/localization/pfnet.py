@@ -121,6 +121,7 @@ __all__ = [
     "build_pfnet",
     "map_mode_channels",
     "BACKENDS",
+    "OBSERVATION_FEATURES",
 ]
 
 MAP_MODES: dict[str, tuple[str, ...]] = {
@@ -130,6 +131,10 @@ MAP_MODES: dict[str, tuple[str, ...]] = {
     "walls+doors+rooms": ("walls", "doors", "rooms"),
 }
 """Map mode -> the dataset's ``map_channels`` (``TrajectoryDataset(map_channels=...)``)."""
+
+OBSERVATION_FEATURES = "observation_features"
+"""The key under which a training segment's readings carry their precomputed observation
+features (B, S, 16, 14, 14) (:meth:`PFNet.segment_observations`); no sensor's name."""
 
 BACKENDS = ("torch", "numba", "auto")
 """Values of ``PFNetConfig.backend``: where the fast variant's per-particle part runs."""
@@ -483,6 +488,30 @@ class ObservationModel(nn.Module):
             image = as_channels_last(image)
         return self.observation_branch(image)
 
+    def sequence_features(self, observations: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """(B, S, 16, 14, 14): :meth:`observation_features` of S steps of readings
+        (B, S, ...) (a tensor or the dataset's dict), in one call on their B * S frames."""
+        frames: Tensor | dict[str, Tensor]
+        if isinstance(observations, Mapping):
+            frames = {k: v.flatten(0, 1) for k, v in observations.items()}
+            lead = next(iter(observations.values())).shape[:2]
+        else:
+            frames, lead = observations.flatten(0, 1), observations.shape[:2]
+        return self.observation_features(frames).unflatten(0, lead)
+
+    def step_features(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """(B, 16, 14, 14) of one step: the precomputed ``observation[OBSERVATION_FEATURES]``
+        of a training segment (:meth:`PFNet.segment_observations`) when there, else
+        :meth:`observation_features` of the reading."""
+        if isinstance(observation, Mapping) and OBSERVATION_FEATURES in observation:
+            features = observation[OBSERVATION_FEATURES]
+            check_shape(
+                OBSERVATION_FEATURES, features, (None, OBS_FEATURES, FEATURES, FEATURES),
+                f"(B, {OBS_FEATURES}, {FEATURES}, {FEATURES})",
+            )  # fmt: skip
+            return features
+        return self.observation_features(observation)
+
     def checked_features(
         self,
         states: Tensor,
@@ -490,7 +519,7 @@ class ObservationModel(nn.Module):
         batch: int,
         channels: int | None = None,
     ) -> Tensor:
-        """:meth:`observation_features` after checking ``states`` (batch, K, 3) and, when
+        """:meth:`step_features` after checking ``states`` (batch, K, 3) and, when
         given, the map's ``channels`` against the config (a feature volume made by the
         model's own branch needs no such check)."""
         check_shape("states", states, (batch, None, 3), "(B, K, 3)")
@@ -499,7 +528,7 @@ class ObservationModel(nn.Module):
                 f"expected a map with {self.config.map_channels} channels for map mode "
                 f"{self.config.map_mode}, got {channels}"
             )
-        obs = self.observation_features(observation)
+        obs = self.step_features(observation)
         if obs.shape[0] != states.shape[0]:
             raise ShapeError(
                 f"observation batch {obs.shape[0]} does not match states batch {states.shape[0]}"
@@ -721,6 +750,15 @@ class PFNet(LocalizationModel):
     def observation_model(self, maps: MapBatch) -> BoundObservation | BoundFastObservation:
         """The observation model bound to ``maps`` (prepared once)."""
         return self.observation.bind(maps)
+
+    def segment_observations(self, observations: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The readings (B, S, ...) with their observation features (B, S, 16, 14, 14)
+        added under :data:`OBSERVATION_FEATURES`: the observation branch run once on the
+        segment's B * S frames, with the current weights, instead of once per step for the
+        filter and again for each objective that scores poses (``obs_nce``). The same
+        numbers: the branch treats every frame alone (its layer norms are per frame)."""
+        features = self.observation.sequence_features(observations)
+        return {**observations, OBSERVATION_FEATURES: features}
 
     def regularized_parameters(self) -> list[Tensor]:
         """Every convolution, locally-connected and dense kernel (the paper's L2)."""

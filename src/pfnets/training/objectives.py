@@ -22,7 +22,8 @@ Registered here:
   softmax cross-entropy of the true pose among them (InfoNCE). It teaches the
   likelihood to rank poses across the whole house, which global localization
   needs and the tracking loss never shows it, at the cost of one observation
-  model call per step on 1 + near + far poses.
+  model call per step on 1 + near + far poses (PF-net's observation features
+  are not recomputed: the segment's readings carry the filter's).
 """
 
 from __future__ import annotations
@@ -63,7 +64,10 @@ class ObjectiveContext:
         targets: (B, S, 3) true poses.
         model: the model being trained.
         maps: the batch's maps.
-        observations: the segment's readings {sensor: (B, S, ...)}.
+        observations: the segment's readings {sensor: (B, S, ...)} as the filter's
+            steps got them: with what the model precomputed for the segment
+            (:meth:`~pfnets.localization.model.LocalizationModel.segment_observations`,
+            e.g. PF-net's observation features), which ``observation_model`` reuses.
         config: the training config (objective parameters live there).
         generator: the batch's random source, for objectives that sample.
     """

@@ -5,6 +5,10 @@
 the model's particle filter (soft-resampling when configured), each segment's
 objectives, then ``step(loss)`` (backward and an optimizer update, see
 :func:`optimizer_step`) before the next segment starts from the detached belief.
+At the start of each segment the model may encode its readings once for all the
+segment's frames (``LocalizationModel.segment_observations``: PF-net's observation
+branch on B * S frames), with the weights of that segment; the filter's steps and
+the objectives share the result.
 """
 
 from __future__ import annotations
@@ -143,6 +147,9 @@ def run_batch(
         segment_length=config.bptt_steps,
         generator=generator,
         callbacks=[lambda record: weighted.append(record.weighted)],
+        # Per-frame features (PF-net's observation branch) once per segment on all its
+        # frames, with the weights of that segment, shared by the filter and objectives.
+        prepare_observations=model.segment_observations,
     )
     for seg in segments:
         target = poses[:, seg.start : seg.stop]
@@ -151,7 +158,7 @@ def run_batch(
             targets=target,
             model=model,
             maps=maps,
-            observations={k: v[:, seg.start : seg.stop] for k, v in (observations or {}).items()},
+            observations=seg.observations or {},
             config=config,
             generator=generator,
             observation_model=pf.observation,
