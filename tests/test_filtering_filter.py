@@ -340,6 +340,39 @@ def test_truncated_bptt_detaches_between_segments() -> None:
         pf.run_truncated(Belief(initial), controls, observations, segment_length=0)
 
 
+def test_truncated_run_prepares_each_segments_observations_when_it_starts() -> None:
+    """``prepare_observations`` maps each segment's window (B, S, ...) when the segment
+    starts (after the loop's update of the previous one), the observation model gets
+    its steps, and the segment carries it."""
+    states, controls, observations, _ = small_problem(torch.float64, steps=5, dim=2)
+    scale = {"now": 1.0}  # a "parameter" the loop changes between segments
+    windows: list[int] = []
+
+    def prepare(window: Tensor) -> Tensor:
+        windows.append(window.shape[1])
+        return window * scale["now"]
+
+    pf = ParticleFilter(shift_transition, gaussian_observation, resampler=None)
+    segments = pf.run_truncated(
+        Belief(states), controls, observations, segment_length=2, prepare_observations=prepare
+    )
+    assert windows == []  # lazily: nothing runs before the first segment is asked for
+    seen, estimates = [], []
+    for seg in segments:
+        seen.append(seg.observations)
+        estimates.append(seg.estimates)
+        scale["now"] += 1.0  # the update after each segment
+    assert windows == [2, 2, 1]
+    for i, (start, stop) in enumerate([(0, 2), (2, 4), (4, 5)]):
+        assert torch.equal(seen[i], observations[:, start:stop] * (i + 1))
+    # The steps used the prepared observations: the estimates of a run on them.
+    full = pf.run(Belief(states), controls, torch.cat(seen, 1)).estimates
+    assert torch.allclose(torch.cat(estimates, 1), full)
+    assert not torch.allclose(full, pf.run(Belief(states), controls, observations).estimates)
+    plain = next(iter(pf.run_truncated(Belief(states), controls, observations, segment_length=2)))
+    assert torch.equal(plain.observations, observations[:, :2])
+
+
 def test_nan_likelihood_raises() -> None:
     def observation(states: Tensor, obs: Tensor) -> Tensor:
         out = torch.zeros(states.shape[:2])

@@ -138,3 +138,26 @@ def test_precomputed_features_are_the_per_step_features() -> None:
         )
         with_features = {k: v[:, t] for k, v in shared.items()}
         torch.testing.assert_close(bound(states, with_features), bound(states, step))
+
+
+def test_fast_train_bench_has_the_recipes_settings() -> None:
+    """``pfnets bench --only fast-train`` times configs/pfnet-fast-rgb.yaml's step: its
+    objectives and optimizer settings, batch, K and one segment of the whole trajectory;
+    the settings reach the timed step."""
+    from pathlib import Path
+
+    from pfnets.bench.pfnet import FAST_RGB_TRAIN, bench_train_iteration
+    from pfnets.config import load_yaml
+
+    recipe = load_yaml(TrainConfig, Path(__file__).parents[1] / "configs/pfnet-fast-rgb.yaml")
+    assert {k: getattr(recipe, k) for k in FAST_RGB_TRAIN} == FAST_RGB_TRAIN
+    assert (recipe.batch_size, recipe.particles, recipe.bptt_steps) == (8, 30, 24)
+    model = recipe.model
+    assert (model.map_features, model.orientation_bins, model.observation_width) == (
+        "global", 16, 0.25
+    )  # fmt: skip
+    small = {**FAST_RGB_TRAIN, "nce_near": 2, "nce_far": 2}
+    result = bench_train_iteration(batch=2, particles=4, steps=2, map_side=150, repeats=1,
+                                   warmup=0, config=CASES["fast-rgbd"], train=small)  # fmt: skip
+    assert result["objectives"] == ["pose_mse", "obs_nce"] and result["l2"] == 4.0e-6
+    assert result["train_iteration_s"] > 0

@@ -10,7 +10,8 @@ particles x beams per second of the classical observation models),
 :mod:`~pfnets.bench.realworld` (``localizer_ms_per_update`` by model, log and K, and
 ``localize_ms_per_scan``, on the shipped Radish laser logs),
 ``bf16`` (``bf16_train_speedup``: the fast recipe's training step in float32 over
-bfloat16 autocast, with the CPU's bf16 instruction sets), and
+bfloat16 autocast, with the CPU's bf16 instruction sets), ``fast-train``
+(``fast_train_iteration_s``: the training step of ``configs/pfnet-fast-rgb.yaml``), and
 :mod:`~pfnets.bench.pfnet`, PF-net's speed: ``ms_per_particle_step`` keyed by K
 (RGB, one observation update plus transition) and ``train_iteration_s`` (the
 real training step of ``pfnets train``: batch 24, K = 30, one 4-step BPTT
@@ -30,6 +31,7 @@ BENCHMARKS: tuple[str, ...] = (
     "filtering",
     "realworld",
     "bf16",
+    "fast-train",
 )
 
 
@@ -79,6 +81,12 @@ def run_bench(quick: bool = False, only: list[str] | None = None, profile: bool 
         result = bench_bf16(repeats=1 if quick else 2)
         out["bf16_train_speedup"] = result["bf16_train_speedup"]
         out["bf16"] = result
+    if "fast-train" in names:
+        from pfnets.bench.pfnet import bench_fast_train
+
+        result = bench_fast_train(repeats=1 if quick else 3)
+        out["fast_train_iteration_s"] = result["train_iteration_s"]
+        out["fast_train"] = result
     if "filtering" in names:
         from pfnets.bench.filtering import run_benchmarks
 

@@ -7,7 +7,9 @@
   paper's setting, timed on the real training step
   (:func:`pfnets.training.run_batch`): batch 24, K = 30, one 4-step BPTT segment,
   the tracking belief, the model's filter (no resampling), the configured
-  objectives plus the L2 penalty, backward and one RMSProp update.
+  objectives plus the L2 penalty, backward and one RMSProp update;
+  :func:`bench_fast_train` the same step with the fast RGB recipe's settings
+  (``pfnets bench --only fast-train``).
 
 Each figure is the median of ``repeats`` timed runs after warm-up runs (the
 minimum is reported too: on a shared machine it is the better estimate of what
@@ -18,7 +20,7 @@ does not change its cost.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
 from functools import partial
@@ -36,6 +38,8 @@ from pfnets.world.sensor_config import SensorConfig
 __all__ = [
     "bench_observation",
     "bench_train_iteration",
+    "bench_fast_train",
+    "FAST_RGB_TRAIN",
     "random_map",
     "random_observation",
 ]
@@ -188,19 +192,22 @@ def bench_train_iteration(
     seed: int = 0,
     threads: int | None = None,
     amp: bool = False,
+    train: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Seconds per training iteration of ``pfnets train``'s own step (see the module).
 
     ``batch`` trajectories of ``steps`` steps (one BPTT segment of ``steps``) on
     ``map_side``-pixel maps (500: 10 m x 10 m), K = ``particles``, the paper's
     recipe otherwise (:class:`~pfnets.training.TrainConfig` defaults: no
-    resampling, zero transition noise, loss eq. 9 plus L2). ``threads``: set for
-    the run. ``amp``: the step under bfloat16 autocast on the CPU.
+    resampling, zero transition noise, loss eq. 9 plus L2), or with the
+    :class:`~pfnets.training.TrainConfig` fields of ``train`` (e.g. objectives).
+    ``threads``: set for the run. ``amp``: the step under bfloat16 autocast on the CPU.
     """
     with _threads(threads):
         return _bench_train_iteration(
-            batch, particles, steps, sensor, map_side, repeats, warmup, config, seed, amp
-        )
+            batch, particles, steps, sensor, map_side, repeats, warmup, config, seed, amp,
+            dict(train or {}),
+        )  # fmt: skip
 
 
 def _bench_train_iteration(
@@ -213,7 +220,8 @@ def _bench_train_iteration(
     warmup: int,
     config: PFNetConfig | None,
     seed: int,
-    amp: bool = False,
+    amp: bool,
+    train: dict[str, Any],
 ) -> dict[str, Any]:
     from pfnets.runtime import seeded_generator
     from pfnets.training import TrainConfig, build_model, optimizer_step, run_batch
@@ -222,6 +230,7 @@ def _bench_train_iteration(
     train_config = TrainConfig(
         model=model_config, batch_size=batch, particles=particles, bptt_steps=steps, seed=seed
     )
+    train_config = replace(train_config, **train)
     torch.manual_seed(seed)
     net = build_model(train_config).train()
     optimizer = torch.optim.RMSprop(
@@ -257,6 +266,32 @@ def _bench_train_iteration(
         "torch_threads": torch.get_num_threads(),
         "bf16_autocast": amp,
     }
+
+
+#: The training settings of ``configs/pfnet-fast-rgb.yaml`` beside batch, K and segment
+#: length: the fast recipe's objectives (the paper's loss and obs_nce) and its optimizer.
+FAST_RGB_TRAIN: dict[str, Any] = {
+    "objectives": ("pose_mse", "obs_nce"),
+    "nce_near": 32,
+    "nce_far": 32,
+    "nce_sigma_xy": 0.5,
+    "nce_sigma_theta_deg": 30.0,
+    "lr": 5.0e-4,
+    "rmsprop_decay": 0.9,
+    "l2": 4.0e-6,
+    "init_sigma_xy": 0.3,
+    "init_sigma_theta_deg": 30.0,
+}
+
+
+def bench_fast_train(repeats: int = 3) -> dict[str, Any]:
+    """The fast RGB recipe's training step as ``configs/pfnet-fast-rgb.yaml`` sets it:
+    batch 8, K = 30, one 24-step segment, ``pose_mse`` + ``obs_nce`` (32 near, 32 far
+    poses), 16 heading bins, observation width 0.25, on 10 m maps."""
+    config = PFNetConfig(map_features="global", orientation_bins=16, observation_width=0.25)
+    return bench_train_iteration(
+        batch=8, particles=30, steps=24, config=config, repeats=repeats, train=FAST_RGB_TRAIN
+    )
 
 
 def cpu_bf16_features() -> list[str]:
