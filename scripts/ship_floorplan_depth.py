@@ -14,6 +14,9 @@
    train.json`` gets the run's epochs, per-batch log and time.
 3. The tasks of ``--tasks`` run on the test split of ``TEST_DIR`` (the paper's
    protocol, ``pfnets evaluate``) into ``results/NAME/<task>/``.
+4. The model card ``src/pfnets/models/NAME.md`` is written from every
+   ``results/NAME/*/metrics.json`` there is (``--card-only`` does only this, e.g. after
+   more ``pfnets evaluate --out results/NAME/...`` runs).
 """
 
 from __future__ import annotations
@@ -57,15 +60,20 @@ def main() -> None:
     parser.add_argument("--tune-trajectories", type=int, default=50)
     parser.add_argument("--grid", nargs="*", default=["ray_weight=0.25,0.5,1", "z_rand=0.05,0.2"])
     parser.add_argument("--tasks", default="tracking,one-room")
+    parser.add_argument("--card-only", action="store_true")
     for task, n in TRAJECTORIES.items():
         parser.add_argument(f"--{task}-trajectories", type=int, default=n)
     args = parser.parse_args()
 
     torch.set_grad_enabled(False)
+    out = Path("results") / args.name
+    target = Path("src/pfnets/models") / f"{args.name}.pt"
+    if args.card_only:
+        atomic_write_text(target.with_suffix(".md"), model_card(args.name, target, out))
+        return
     net, _ = load_model(args.run / "model.pt")
     if not isinstance(net, FloorplanDepthPF):
         raise SystemExit(f"{args.run}/model.pt: a {net.kind} model, not floorplan-depth")
-    out = Path("results") / args.name
     out.mkdir(parents=True, exist_ok=True)
     ckpt = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=False)
     history = {
@@ -79,10 +87,19 @@ def main() -> None:
     atomic_write_text(out / "train.json", json.dumps(history, indent=1) + "\n")
 
     grid = parse_grid(args.grid)
+    # Settings measured by an earlier call (a grid widened where its best lay on its edge)
+    # are kept, not measured again, when they were measured the same way.
     rows = []
+    tuning = out / "tuning.json"
+    if tuning.exists():
+        before = json.loads(tuning.read_text())
+        if before.get("trajectories") == args.tune_trajectories:
+            rows = [r for r in before["rows"] if set(grid) <= set(r)]
     config = task_config("one-room", max_trajectories=args.tune_trajectories, split="valid")
     for values in itertools.product(*grid.values()):
         settings = dict(zip(grid, values, strict=True))
+        if any(all(r[k] == v for k, v in settings.items()) for r in rows):
+            continue
         m = evaluate(with_settings(net, **settings), args.valid, config, progress=False)
         row = {**settings, "success": m["success_rate"], "rmse_cm": m["rmse_cm"],
                "seconds": m["seconds"]}  # fmt: skip
@@ -90,7 +107,8 @@ def main() -> None:
         print(json.dumps(row), flush=True)
     best = max(rows, key=lambda r: (r["success"], -r["rmse_cm"]))
     chosen = {k: best[k] for k in grid}
-    atomic_write_text(out / "tuning.json", json.dumps({"rows": rows, "best": chosen}, indent=1))
+    summary = {"trajectories": args.tune_trajectories, "rows": rows, "best": chosen}
+    atomic_write_text(tuning, json.dumps(summary, indent=1) + "\n")
     lines = [
         f"one-room, K = 1000, {args.tune_trajectories} trajectories of the valid split of "
         f"{args.valid.name}",
@@ -98,7 +116,7 @@ def main() -> None:
         "| " + " | ".join(grid) + " | success (%) | RMSE (cm) | seconds |",
         "|" + "---|" * (len(grid) + 3),
     ]
-    for r in rows:
+    for r in sorted(rows, key=lambda r: [r[k] for k in grid]):
         mark = " **(best)**" if all(r[k] == chosen[k] for k in grid) else ""
         cells = " | ".join(f"{r[k]:g}" for k in grid)
         figures = f"{100 * r['success']:.1f} | {r['rmse_cm']:.1f} | {r['seconds']:.0f}"
@@ -106,7 +124,6 @@ def main() -> None:
     atomic_write_text(out / "tuning.md", "\n".join(lines) + "\n")
 
     shipped = with_settings(net, **chosen)
-    target = Path("src/pfnets/models") / f"{args.name}.pt"
     save_model(target, shipped, {k: v for k, v in history.items() if k != "log"})
     print(f"wrote {target} with {chosen}")
     for task in args.tasks.split(","):
@@ -119,6 +136,64 @@ def main() -> None:
             f"({m['seconds']:.0f} s)",
             flush=True,
         )
+    atomic_write_text(target.with_suffix(".md"), model_card(args.name, target, out))
+
+
+def model_card(name: str, target: Path, out: Path) -> str:
+    """The model card: model, data, training, tuning, every test result under ``out``."""
+    from pfnets.bench import machine_info
+    from pfnets.data.files import GENERATION
+
+    model, extra = load_model(target)
+    c = model.config
+    train = json.loads((out / "train.json").read_text())
+    tuning = json.loads((out / "tuning.json").read_text())
+    cfg = train["train_config"]
+    last = train["epochs"][-1] if train["epochs"] else {}
+    params = sum(p.numel() for p in model.parameters())
+    rows = []
+    for path in sorted(out.glob("*/metrics.json")):
+        m = json.loads(path.read_text())
+        o = m["odometry_nf"]
+        rows.append(
+            f"| {m['task']} | {m['particles']} | {m['trajectories']} x {m['steps']} | "
+            f"{m['rmse_cm']:.1f} | {o['rmse_cm']:.1f} | {100 * m['success_rate']:.1f} | "
+            f"{100 * o['success_rate']:.1f} | {m['seconds']:.0f} | `{path.parent}` |"
+        )
+    header = (
+        "| task | K | trajectories x steps | RMSE (cm) | Odometry-NF RMSE (cm) | success (%) "
+        "| Odometry-NF success (%) | seconds | report |\n|" + "---|" * 9
+    )
+    table = "\n".join([header, *rows])
+    return f"""# Model card: `{name}` (floor-plan-depth localizer)
+
+- **Model**: kind `floorplan-depth` (`pfnets.localization.floorplan_depth`): `RayNet`
+  ({params / 1e6:.2f} M parameters, float32) reads the `{c.sensor}` camera frame and
+  predicts the walls' distance along {c.rays} rays over {c.fov_deg:g} degrees with a
+  {c.density} scale per ray; particles are scored by the rays cast in the walls map,
+  `ray_weight={c.ray_weight:g}`, `z_rand={c.z_rand:g}`; the paper's motion model.
+- **Data**: the `small` preset's training split (generator {GENERATION}): 4,000
+  trajectories of 24 steps in 200 houses, read as 96,000 single frames.
+- **Training** (per frame, `pfnets train` with `kind: floorplan-depth`): target the
+  LIDAR-W scan of each frame (used at training time only, never at test time);
+  {c.density} NLL; AdamW lr {cfg["lr"]} (cosine over {cfg["epochs"]} epoch(s)), batch
+  {cfg["batch_size"]}, flip {cfg["flip"]}, jitter {cfg["jitter"]}; {train["optimizer_steps"]}
+  optimizer steps, {train["elapsed_s"] / 60:.0f} minutes on {machine_info()["cpu"]}
+  (shared with other jobs; 1 torch thread). Validation after the last epoch
+  ({cfg["valid_frames"]} valid frames): median ray error
+  {100 * last.get("valid_median_error_m", float("nan")):.1f} cm, mean
+  {100 * last.get("valid_abs_error_m", float("nan")):.1f} cm, within 25 cm
+  {100 * last.get("valid_within_0.25m", float("nan")):.1f} % of rays.
+- **Likelihood settings**: `ray_weight` and `z_rand` chosen on {tuning["trajectories"]}
+  one-room trajectories of a 100-step valid split (`results/{name}/tuning.md`).
+- **Test metrics** (`pfnets evaluate`, the paper's protocol; the `small` test split, 47
+  unseen houses, beside Odometry-NF on the same trajectories and initial particles):
+
+{table}
+
+- **Limits**: the map must show what the LIDAR-W target saw (walls and built-ins); the
+  network was trained on simulated frames only.
+"""
 
 
 if __name__ == "__main__":

@@ -179,3 +179,17 @@ def test_amp_on_the_cpu_is_a_one_line_error(tiny_dataset, tmp_path):
     config = FrameTrainConfig(data=str(tiny_dataset), device="cpu", amp=True)
     with pytest.raises(ConfigError, match="amp"):
         train_frames(config, tmp_path, progress=False)
+
+
+@pytest.mark.parametrize(("name", "sensor"), [("floorplan-depth-depth", "depth"),
+                                              ("floorplan-depth-rgb", "rgb")])  # fmt: skip
+def test_the_shipped_models_see_the_walls_of_unseen_houses(name, sensor, tiny_dataset):
+    from pfnets.evaluate import resolve_model
+
+    model, _ = load_model(resolve_model(name))
+    assert isinstance(model, FloorplanDepthPF) and model.config.sensor == sensor
+    frames = load_frames(tiny_dataset, "test", (sensor, "lidar_w"))
+    errors = ray_errors(model, frames)
+    # On their own valid split: median 4.7 cm (depth) and 18.4 cm (rgb); the tiny
+    # preset's houses come from the same generator but none was seen in training.
+    assert errors["median_error_m"] < (0.15 if sensor == "depth" else 0.4), errors

@@ -345,6 +345,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from pfnets.demo import run_demo
+    from pfnets.evaluate import method_name
 
     m = run_demo(args.out, seed=args.seed, model=args.model, particles=args.particles)
     errors = m["error_per_step_cm"]
@@ -353,7 +354,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         print(f"{t:4d}  {e:10.1f}  {o:16.1f}")
     verdict = "succeeded" if m["success_rate"] == 1.0 else "did not succeed"
     print(
-        f"PF-net {verdict} (the paper's criterion: error below 1 m at each of the last "
+        f"{method_name(m)} {verdict} (the paper's criterion: error below 1 m at each of the last "
         f"{m['success_window']} steps); final error {errors[-1]:.0f} cm"
     )
     for name, path in m["figures"].items():
@@ -598,11 +599,17 @@ def _add_train_and_evaluate(sub: Any) -> None:
 
 def _add_demo_and_bench(sub: Any) -> None:
     """The ``demo`` and ``bench`` subcommands."""
-    demo = sub.add_parser("demo", help="PF-net localizing a robot in a house generated on the spot")
+    demo = sub.add_parser(
+        "demo", help="a shipped model localizing a robot in a house generated on the spot"
+    )
     demo.add_argument("--out", default="demo", type=_output(directory=True),
                       help="output directory")  # fmt: skip
     demo.add_argument("--seed", type=_integer(0), default=0)
-    _add_model_flag(demo, "a model file or a shipped name (default rgb)", default="rgb")
+    _add_model_flag(
+        demo,
+        "a model file or a shipped name (default floorplan-depth-rgb)",
+        default="floorplan-depth-rgb",
+    )
     demo.add_argument("--particles", type=_integer(1), default=1000)
     demo.set_defaults(func=_cmd_demo)
 

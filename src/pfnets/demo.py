@@ -1,7 +1,8 @@
-"""``pfnets demo``: PF-net localizing a robot in a house it has never seen.
+"""``pfnets demo``: a shipped model localizing a robot in a house it has never seen.
 
 A house is generated on the spot (its seed is never used by a dataset preset),
-the robot drives a 100-step random trajectory, and the shipped RGB model
+the robot drives a 100-step random trajectory, and a shipped model (by default
+``floorplan-depth-rgb``, from the RGB camera; any shipped name or model file)
 localizes it from a belief uniform over the robot's room (one-room task,
 K = 1,000, the paper's settings), beside Odometry-NF.
 """
@@ -21,7 +22,7 @@ DEMO_SEED_OFFSET = 1_000_003
 def run_demo(
     out: str | Path = "demo",
     seed: int = 0,
-    model: str = "rgb",
+    model: str = "floorplan-depth-rgb",
     particles: int = 1000,
     steps: int = 100,
     progress: bool = True,
@@ -36,7 +37,7 @@ def run_demo(
     from pfnets.data.config import SplitConfig, preset
     from pfnets.data.dataset import TrajectoryDataset
     from pfnets.data.generate import generate_dataset
-    from pfnets.evaluate import evaluate, task_config
+    from pfnets.evaluate import evaluate, method_name, task_config
     from pfnets.viz import animate_localization, plot_localization, show_trajectory_item
 
     out = Path(out)
@@ -62,7 +63,7 @@ def run_demo(
     figure = plot_localization(
         examples,
         out / "localization.png",
-        title=f"one-room localization, {model} PF-net, K = {particles}",
+        title=f"one-room localization, {model} ({method_name(metrics)}), K = {particles}",
     )
     gif = animate_localization(examples, out / "localization.gif", every=2)
     from pfnets.evaluate import write_report

@@ -52,13 +52,22 @@ __all__ = [
     "task_config",
     "resolve_model",
     "SHIPPED_MODELS",
+    "method_name",
     "evaluate",
     "filter_trajectories",
     "spread_indices",
 ]
 
 #: Names usable wherever a model path is.
-SHIPPED_MODELS: tuple[str, ...] = ("rgb", "depth", "fast-depth", "fast-lidar-w", "fast-rgb")
+SHIPPED_MODELS: tuple[str, ...] = (
+    "rgb",
+    "depth",
+    "fast-depth",
+    "fast-lidar-w",
+    "fast-rgb",
+    "floorplan-depth-depth",
+    "floorplan-depth-rgb",
+)
 
 
 @dataclass(frozen=True)
@@ -321,7 +330,7 @@ def evaluate(
     return metrics
 
 
-def _method_name(metrics: dict[str, Any]) -> str:
+def method_name(metrics: dict[str, Any]) -> str:
     """How reports name the evaluated method: PF-net, or the model's kind."""
     kind = metrics.get("model_kind", "pfnet")
     return {"pfnet": "PF-net", "pfnet-fast": "PF-net (fast)"}.get(kind, kind)
@@ -333,7 +342,7 @@ def metrics_markdown(metrics: dict[str, Any]) -> str:
         f"{metrics['task']}, K = {metrics['particles']}, {metrics['trajectories']} "
         f"trajectories of {metrics['steps']} steps ({metrics['split']} split)"
     )
-    rows = [(_method_name(metrics), metrics), ("Odometry-NF", metrics["odometry_nf"])]
+    rows = [(method_name(metrics), metrics), ("Odometry-NF", metrics["odometry_nf"])]
     lines = [head, "", "| method | RMSE (cm) | mean RMSE (cm) | success (%) |", "|---|---|---|---|"]
     for name, m in rows:
         lines.append(
@@ -355,5 +364,5 @@ def write_report(metrics: dict[str, Any], example: dict[str, Any], out: Path) ->
         plot_localization(
             example,
             out / "examples.png",
-            title=f"{_method_name(metrics)}, {metrics['task']}, K = {metrics['particles']}",
+            title=f"{method_name(metrics)}, {metrics['task']}, K = {metrics['particles']}",
         )

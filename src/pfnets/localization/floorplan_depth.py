@@ -179,8 +179,8 @@ class RayNet(nn.Module):
         self.context = nn.Sequential(*(_Context(4 * w, d) for d in (1, 2, 4, 8)))
         self.head = nn.Conv1d(4 * w, 2, 1)
         # Start near the typical wall distance (2.5 m) with a wide scale (1 m).
-        with torch.no_grad():
-            self.head.bias.copy_(torch.tensor([_inverse_softplus(2.5), _inverse_softplus(1.0)]))
+        start = torch.tensor([_inverse_softplus(2.5), _inverse_softplus(1.0)])
+        self.head.bias = nn.Parameter(start)
         resample = column_resampler(c.rays, c.fov_deg, c.camera_fov_deg, IMAGE_SIZE)
         self.register_buffer("resample", resample, persistent=False)
 
