@@ -110,10 +110,13 @@ def test_version_1_files_without_a_kind_still_load(tmp_path):
     assert torch.equal(loaded.observation.dense.weight, net.observation.dense.weight)
 
 
-def test_shipped_models_load_as_pfnets():
+def test_shipped_pfnets_load_as_pfnets():
     from pfnets.evaluate import SHIPPED_MODELS, resolve_model
 
-    for name in SHIPPED_MODELS:
+    # The floor-plan-depth models are checked in tests/test_floorplan_depth.py.
+    pfnets = [name for name in SHIPPED_MODELS if not name.startswith("floorplan-depth")]
+    assert len(pfnets) == 5
+    for name in pfnets:
         blob = torch.load(resolve_model(name), weights_only=True)
         assert blob["kind"] == "pfnet" and blob["version"] == 2
         model, extra = load_model(resolve_model(name))
