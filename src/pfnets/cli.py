@@ -241,40 +241,18 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from pfnets.config import apply_overrides, load_yaml
     from pfnets.training import TrainConfig, train
-    from pfnets.training.frames import is_frame_run
+    from pfnets.training.frames import FrameTrainConfig, is_frame_run, train_frames
 
-    if is_frame_run(args.config, args.out if args.resume else None, args.overrides):
-        return _cmd_train_frames(args)
-    config = load_yaml(TrainConfig, args.config) if args.config else TrainConfig()
+    # A per-frame config (kind: floorplan-depth) trains the floor-plan-depth model;
+    # any other, PF-net end to end. Both take the same flags and overrides.
+    frames = is_frame_run(args.config, args.out if args.resume else None, args.overrides)
+    config_class: type[Any] = FrameTrainConfig if frames else TrainConfig
+    run: Callable[..., dict[str, Any]] = train_frames if frames else train
+    config = load_yaml(config_class, args.config) if args.config else config_class()
     config = apply_overrides(config, args.overrides)
     if args.data:
         config = apply_overrides(config, [f"data={args.data}"])
-    summary = train(
-        config,
-        args.out,
-        resume=args.resume,
-        progress=not args.quiet,
-        resume_overrides=args.overrides if args.resume else (),
-    )
-    print(
-        json.dumps(summary)
-        if args.json
-        else f"trained to epoch {summary['epoch']} ({summary['global_step']} steps, "
-        f"{summary['elapsed_s']:.0f} s); model: {args.out}/model.pt"
-    )
-    return 0
-
-
-def _cmd_train_frames(args: argparse.Namespace) -> int:
-    """``pfnets train`` of a per-frame config (``kind: floorplan-depth``)."""
-    from pfnets.config import apply_overrides, load_yaml
-    from pfnets.training.frames import FrameTrainConfig, train_frames
-
-    config = load_yaml(FrameTrainConfig, args.config) if args.config else FrameTrainConfig()
-    config = apply_overrides(config, [o for o in args.overrides if not args.resume])
-    if args.data:
-        config = apply_overrides(config, [f"data={args.data}"])
-    summary = train_frames(
+    summary = run(
         config,
         args.out,
         resume=args.resume,
