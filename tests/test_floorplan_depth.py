@@ -17,7 +17,7 @@ from pfnets.data.frames import load_frames
 from pfnets.errors import ConfigError
 from pfnets.localization import FloorplanDepthConfig, FloorplanDepthPF, MapBatch, load_model
 from pfnets.localization.floorplan_depth import column_resampler, ray_nll
-from pfnets.training.frames import FrameTrainConfig, is_frame_run, ray_errors, train_frames
+from pfnets.training.frames import FrameTrainConfig, config_kind, ray_errors, train_frames
 
 
 def test_rays_are_interpolated_from_the_columns_they_cross():
@@ -138,11 +138,11 @@ def test_the_model_file_round_trips_with_its_predictions(depth_run, tiny_dataset
 def test_pfnets_train_and_evaluate_run_a_floorplan_depth_model(tiny_dataset, tmp_path, capsys):
     config = tmp_path / "fpd.yaml"
     config.write_text("kind: floorplan-depth\nmodel:\n  sensor: depth\n  width: 4\n")
-    assert is_frame_run(config, None) and not is_frame_run(None, None)
+    assert config_kind(config, None) == "floorplan-depth" and config_kind(None, None) is None
     out = tmp_path / "run"
     args = ["train", "--config", str(config), "--data", str(tiny_dataset), "--out", str(out)]
     assert main([*args, "--quiet", "epochs=1", "batch_size=16", "valid_frames=4"]) == 0
-    assert is_frame_run(None, out)
+    assert config_kind(None, out) == "floorplan-depth"
     capsys.readouterr()
     code = main(["evaluate", "--model", str(out / "model.pt"), "--data", str(tiny_dataset),
                  "--task", "tracking", "--particles", "50", "--json", "--quiet",

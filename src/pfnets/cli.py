@@ -241,13 +241,28 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from pfnets.config import apply_overrides, load_yaml
     from pfnets.training import TrainConfig, train
-    from pfnets.training.frames import FrameTrainConfig, is_frame_run, train_frames
+    from pfnets.training.frames import FRAME_KIND, FrameTrainConfig, config_kind, train_frames
+    from pfnets.training.pfnet_frames import (
+        PFNET_FRAME_KIND,
+        PFNetFrameConfig,
+        train_pfnet_frames,
+    )
 
-    # A per-frame config (kind: floorplan-depth) trains the floor-plan-depth model;
-    # any other, PF-net end to end. Both take the same flags and overrides.
-    frames = is_frame_run(args.config, args.out if args.resume else None, args.overrides)
-    config_class: type[Any] = FrameTrainConfig if frames else TrainConfig
-    run: Callable[..., dict[str, Any]] = train_frames if frames else train
+    # The config's kind picks the trainer: floorplan-depth (the floor-plan-depth model
+    # per frame), pfnet-frames (PF-net's observation model per frame), none (PF-net end
+    # to end). All take the same flags and overrides.
+    trainers: dict[str | None, tuple[type[Any], Callable[..., dict[str, Any]]]] = {
+        None: (TrainConfig, train),
+        FRAME_KIND: (FrameTrainConfig, train_frames),
+        PFNET_FRAME_KIND: (PFNetFrameConfig, train_pfnet_frames),
+    }
+    kind = config_kind(args.config, args.out if args.resume else None, args.overrides)
+    if kind not in trainers:
+        raise ConfigError(
+            f"kind: expected one of {[k for k in trainers if k]} (or none: PF-net end to end), "
+            f"got {kind!r}"
+        )
+    config_class, run = trainers[kind]
     config = load_yaml(config_class, args.config) if args.config else config_class()
     config = apply_overrides(config, args.overrides)
     if args.data:

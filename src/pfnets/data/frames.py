@@ -18,13 +18,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from pfnets.data.dataset import split_files
 from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
 from pfnets.world.sensor_config import SENSOR_NAMES
 
-__all__ = ["Frames", "load_frames"]
+__all__ = ["Frames", "load_frames", "frame_readings"]
 
 
 @dataclass
@@ -86,3 +87,16 @@ def load_frames(
             houses.append(np.full(n * t, h, np.int32))
     data = {name: np.concatenate(values) for name, values in parts.items()}
     return Frames(data, np.concatenate(houses))
+
+
+def frame_readings(
+    data: dict[str, np.ndarray], sensors: tuple[str, ...], device: torch.device | str = "cpu"
+) -> dict[str, torch.Tensor]:
+    """Stored frames of ``sensors`` (``Frames.subset``) as one step's readings, the way a
+    dataset batch gives them to a model: rgb (M, 3, S, S) uint8, depth (M, 1, S, S)
+    float metres (stored millimetres), scans (M, n) float32 metres; on ``device``."""
+    out: dict[str, torch.Tensor] = {}
+    for name in sensors:
+        values = torch.from_numpy(data[name]).to(device)
+        out[name] = values[:, None].float() / 1000.0 if name == "depth" else values
+    return out

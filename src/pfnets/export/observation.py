@@ -120,6 +120,11 @@ def export_observation_model(
             f"model: sensor {obs.config.sensor!r} cannot be exported (its scan rasterization is "
             f"not exportable); exportable sensors: {list(EXPORT_SENSORS)}"
         )
+    if obs.config.front_end or obs.config.observation_scale != 1:
+        raise PfnetsError(
+            "model: a PF-net with a camera front end or an observation_scale other than 1 "
+            "cannot be exported yet (the export holds the observation branch and joint only)"
+        )
     if maps is not None and maps.channels != obs.config.map_channels:
         raise PfnetsError(
             f"maps: the model reads {obs.config.map_channels} map channels "

@@ -91,7 +91,12 @@ from pfnets.localization.layers import (
 )
 from pfnets.localization.local_maps import PreparedMap, prepare_map
 from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
-from pfnets.localization.observations import check_sensor, encode_observation, sensor_channels
+from pfnets.localization.observations import (
+    check_sensor,
+    encode_observation,
+    lidar_image,
+    sensor_channels,
+)
 from pfnets.localization.pfnet_core import (
     FEATURES,
     JOINT_CHANNELS,
@@ -110,6 +115,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "MAP_MODES",
+    "FRONT_END_SENSORS",
     "PFNetConfig",
     "PFNetTransition",
     "ObservationBranch",
@@ -138,6 +144,10 @@ features (B, S, 16, 14, 14) (:meth:`PFNet.segment_observations`); no sensor's na
 
 BACKENDS = ("torch", "numba", "auto")
 """Values of ``PFNetConfig.backend``: where the fast variant's per-particle part runs."""
+
+
+#: The sensors a ``front_end`` reads (the cameras).
+FRONT_END_SENSORS = ("rgb", "depth", "rgbd")
 
 
 def map_mode_channels(mode: str) -> int:
@@ -187,6 +197,18 @@ class PFNetConfig:
             gradient: a call that needs one, or on another device, raises
             ConfigError) or ``"auto"`` (numba on CPU when no gradient is required,
             else torch). The faithful variant runs torch only (``"numba"`` is refused).
+        front_end: a camera ``sensor`` (rgb, depth, rgbd) read through a floor-plan-depth
+            network (:class:`~pfnets.localization.floorplan_depth.RayNet`, layer
+            ``front_end``) that predicts the walls-only LIDAR's scan (``lidar_beams``
+            rays over ``lidar_fov_deg``, up to ``lidar_max``) from the image; the
+            observation branch then reads that scan as LIDAR-W's top-down image. The
+            front end is trained per frame against the LIDAR-W scans (and usually
+            frozen after: the rasterization passes no gradient back to it).
+        observation_scale: a factor on every log-likelihood the observation model
+            gives (1: the network's own). A filter multiplies the likelihoods of
+            many correlated frames, so a model trained on single frames can be
+            over-confident over a trajectory; the factor is tuned on validation
+            trajectories (as the floor-plan-depth model's ``ray_weight``).
     """
 
     sensor: str = "rgb"
@@ -206,9 +228,16 @@ class PFNetConfig:
     orientation_bins: int = 16
     observation_width: float = 1.0
     backend: str = "auto"
+    front_end: bool = False
+    observation_scale: float = 1.0
 
     def __post_init__(self) -> None:
         check_sensor(self.sensor)
+        if self.front_end and self.sensor not in FRONT_END_SENSORS:
+            raise ConfigError(
+                f"front_end: a floor-plan-depth front end reads a camera, one of "
+                f"{list(FRONT_END_SENSORS)}; got sensor {self.sensor!r}"
+            )
         map_mode_channels(self.map_mode)
         if self.sigma_t < 0 or self.sigma_r < 0:
             raise ConfigError(
@@ -225,6 +254,8 @@ class PFNetConfig:
             raise ConfigError(
                 f"map_features must be 'local' or 'global', got {self.map_features!r}"
             )
+        if not self.observation_scale > 0:
+            raise ConfigError(f"observation_scale must be > 0, got {self.observation_scale}")
         if not 0 < self.observation_width <= 4:
             raise ConfigError(f"observation_width must be in (0, 4], got {self.observation_width}")
         check_count("orientation_bins", self.orientation_bins)
@@ -243,8 +274,9 @@ class PFNetConfig:
 
     @property
     def observation_channels(self) -> int:
-        """Channels of the observation image (rgb 3, depth 1, rgbd 4, lidar 1)."""
-        return sensor_channels(self.sensor)
+        """Channels of the observation image (rgb 3, depth 1, rgbd 4, lidar 1; 1 with a
+        front end: the predicted scan's top-down image)."""
+        return 1 if self.front_end else sensor_channels(self.sensor)
 
     @property
     def map_channels(self) -> int:
@@ -449,6 +481,20 @@ class ObservationModel(nn.Module):
         self.dense = nn.Linear(pooled, 1)
         init_kernel(self.dense.weight, pooled)
         nn.init.zeros_(self.dense.bias)
+        self.front_end: nn.Module | None = None
+        if config.front_end:
+            # Imported here: floorplan_depth builds on this module's transition.
+            from pfnets.localization.floorplan_depth import FloorplanDepthConfig, RayNet
+
+            self.front_end = RayNet(
+                FloorplanDepthConfig(
+                    sensor=config.sensor,
+                    rays=config.lidar_beams,
+                    fov_deg=config.lidar_fov_deg,
+                    max_range=config.lidar_max,
+                    depth_max=config.depth_max,
+                )
+            )
 
     def extra_repr(self) -> str:
         return f"sensor={self.config.sensor!r}, map_mode={self.config.map_mode!r}"
@@ -461,6 +507,11 @@ class ObservationModel(nn.Module):
                 out.extend(conv.weights)
         return [*out, *(layer.weight for layer in self.joint_layers), self.dense.weight]
 
+    def scaled(self, log_likelihood: Tensor) -> Tensor:
+        """The log-likelihoods times ``config.observation_scale`` (unchanged at 1)."""
+        scale = self.config.observation_scale
+        return log_likelihood if scale == 1 else log_likelihood * scale
+
     def prepare_map(self, maps: MapBatch) -> PreparedMap:
         """Check, scale and filter a map batch once (:func:`~.local_maps.prepare_map`)."""
         if maps.channels != self.config.map_channels:
@@ -471,15 +522,17 @@ class ObservationModel(nn.Module):
         return prepare_map(maps.map, maps.size, maps.resolution, maps.origin, LOCAL_MAP_CELL)
 
     def encode(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
-        """The sensor reading as the (B, C, 56, 56) image in [-1, 1] (checked)."""
+        """The sensor reading as the (B, C, 56, 56) image in [-1, 1] (checked); with a
+        front end, the top-down image (B, 1, 56, 56) of the scan it predicts."""
         c = self.config
-        return encode_observation(
-            c.sensor,
-            observation,
-            depth_max=c.depth_max,
-            lidar_fov=math.radians(c.lidar_fov_deg),
-            lidar_max=c.lidar_max,
+        lidar_fov, lidar_max = math.radians(c.lidar_fov_deg), c.lidar_max
+        image = encode_observation(
+            c.sensor, observation, depth_max=c.depth_max, lidar_fov=lidar_fov, lidar_max=lidar_max
         )
+        if self.front_end is None:
+            return image
+        ranges, _ = self.front_end(image.to(self.dense.weight.dtype))
+        return lidar_image(ranges.clamp(max=lidar_max), lidar_fov, lidar_max)
 
     def observation_features(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
         """(B, 16, 14, 14): the observation branch, once per batch element."""
@@ -655,7 +708,7 @@ class PFNetObservation(ObservationModel):
     ) -> Tensor:
         """Log-likelihoods (B, K) of ``observation`` for particles ``states`` (B, K, 3)."""
         obs = self.checked_features(states, observation, prepared.batch_size, prepared.channels)
-        return self.joint(self.local_maps(prepared, states), obs)
+        return self.scaled(self.joint(self.local_maps(prepared, states), obs))
 
 
 class BoundObservation(nn.Module):

@@ -175,8 +175,8 @@ class FastPFNetObservation(ObservationModel):
         batch = len(volume.index) if volume.index is not None else volume.volume.shape[0]
         obs = self.checked_features(states, observation, batch)
         if self.backend_for(states, volume) == "numba":
-            return self.fused_joint(volume, states, obs)
-        return self.joint_features(sample_windows(volume, states), obs)
+            return self.scaled(self.fused_joint(volume, states, obs))
+        return self.scaled(self.joint_features(sample_windows(volume, states), obs))
 
 
 class BoundFastObservation(nn.Module):

@@ -35,6 +35,8 @@ class RunState:
     history: list[dict[str, Any]] = field(default_factory=list)
     epochs: list[dict[str, Any]] = field(default_factory=list)
     elapsed_s: float = 0.0
+    #: The one-room validation checks of ``select_trajectories`` (one row each).
+    selections: list[dict[str, Any]] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,11 @@ class RunFiles:
     def model(self) -> Path:
         """``model.pt``: the model after the last finished epoch (a model file)."""
         return self.out / "model.pt"
+
+    @property
+    def best(self) -> Path:
+        """``best.pt``: the model of the best one-room validation check (``select_*``)."""
+        return self.out / "best.pt"
 
     def read_checkpoint(self) -> dict[str, Any]:
         """The checkpoint as saved; a missing or foreign one is a one-line error."""
@@ -90,14 +97,31 @@ class RunFiles:
             "history": run.history,
             "epochs": run.epochs,
             "elapsed_s": run.elapsed_s,
+            "selections": run.selections,
         }
         atomic_torch_save(blob, self.checkpoint)
         atomic_write_csv(self.out / "log.csv", run.history)
         atomic_write_csv(self.out / "epochs.csv", run.epochs)
 
-    def write_model(self, model: LocalizationModel, config: TrainConfig, run: RunState) -> None:
-        """Export the model (``model.pt``) with the training config and epoch log."""
-        save_model(self.model, model, {"train_config": to_dict(config), "epochs": run.epochs})
+    def write_model(
+        self,
+        model: LocalizationModel,
+        config: TrainConfig,
+        run: RunState,
+        stages: list[dict[str, Any]] | None = None,
+    ) -> None:
+        """Export the model (``model.pt``) with the training config, the epoch log and the
+        record of the ``stages`` that made it (:func:`~.transfer.stage_record`)."""
+        extra = {"train_config": to_dict(config), "epochs": run.epochs}
+        if stages is not None:
+            extra["stages"] = stages
+        save_model(self.model, model, extra)
+
+    def write_best(self, model: LocalizationModel, config: TrainConfig, run: RunState,
+                   stages: list[dict[str, Any]]) -> None:  # fmt: skip
+        """Export the model as ``best.pt``, with the checks so far (``selections``)."""
+        extra = {"train_config": to_dict(config), "selections": run.selections, "stages": stages}
+        save_model(self.best, model, extra)
 
     def write_config(self, config: TrainConfig) -> None:
         """``config.json``: the config this process runs with."""
@@ -125,6 +149,7 @@ def restore(state: dict[str, Any]) -> RunState:
         state["history"],
         state["epochs"],
         state["elapsed_s"],
+        state.get("selections", []),
     )
 
 

@@ -9,6 +9,7 @@ from pfnets.localization.pfnet import PFNetConfig
 from pfnets.runtime import DEVICES
 from pfnets.training.distributed import MODES
 from pfnets.training.objectives import parse_objectives
+from pfnets.training.transfer import check_front_end, check_layers
 
 __all__ = ["TrainConfig", "RESUMABLE_KEYS"]
 
@@ -21,6 +22,7 @@ RESUMABLE_KEYS: tuple[str, ...] = (
     "stop_after_batches",
     "checkpoint_minutes",
     "max_valid_batches",
+    "select_every",
     "workers",
     "distributed",
 )
@@ -97,6 +99,22 @@ class TrainConfig:
     stop_after_batches: int | None = None
     #: Stop (with a checkpoint) after this many minutes in this process (None: no limit).
     max_minutes: float | None = None
+    #: Model files or shipped names whose matching weights start the run, in order
+    #: (:mod:`~pfnets.training.transfer`; a stage of a staged recipe). They must stay
+    #: where they are while the run may be resumed: the model file's record of its
+    #: stages is read from them.
+    init_from: tuple[str, ...] = ()
+    #: Layers kept fixed (:data:`~pfnets.training.transfer.LAYERS`), e.g. ``[map_branch]``.
+    freeze: tuple[str, ...] = ()
+    #: Checkpoint choice by one-room validation: every ``select_every`` batches (None:
+    #: at the end of each epoch only) the model localizes ``select_trajectories``
+    #: trajectories of the valid split of ``select_data`` (None: ``data``) from the
+    #: one-room belief (K = 1,000, the paper's task); the best (success, then RMSE)
+    #: is kept as ``best.pt``. 0: no checks (tracking loss alone can mislead: a model
+    #: may track better and localize worse).
+    select_trajectories: int = 0
+    select_every: int | None = None
+    select_data: str | None = None
 
     def __post_init__(self) -> None:
         for name in (
@@ -110,6 +128,15 @@ class TrainConfig:
         ):
             check_count(name, getattr(self, name))
         parse_objectives(self.objectives)
+        check_layers(self.freeze)
+        if self.select_trajectories < 0 or (
+            self.select_every is not None and self.select_every < 1
+        ):
+            raise ConfigError(
+                f"select_trajectories >= 0 and select_every >= 1 (or null) expected, got "
+                f"{self.select_trajectories}, {self.select_every}"
+            )
+        check_front_end(self.model.front_end, self.freeze)
         if self.house_group < 0 or (self.house_group and self.batch_size % self.house_group):
             raise ConfigError(
                 f"house_group must be 0 or divide batch_size {self.batch_size}, "

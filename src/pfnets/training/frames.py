@@ -41,7 +41,7 @@ from tqdm import tqdm
 
 from pfnets.atomic import atomic_torch_save, atomic_write_csv, atomic_write_text
 from pfnets.config import ConfigError, apply_overrides, from_dict, to_dict, to_json
-from pfnets.data.frames import Frames, load_frames
+from pfnets.data.frames import Frames, frame_readings, load_frames
 from pfnets.errors import check_count
 from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF, ray_nll
 from pfnets.localization.model import CHECKPOINT_FORMAT, save_model
@@ -51,7 +51,7 @@ __all__ = [
     "FrameTrainConfig",
     "train_frames",
     "ray_errors",
-    "is_frame_run",
+    "config_kind",
     "FRAME_KIND",
     "FRAME_RESUMABLE",
 ]
@@ -115,37 +115,33 @@ class FrameTrainConfig:
             raise ConfigError(f"device: expected one of {list(DEVICES)}, got {self.device!r}")
 
 
-def is_frame_run(
+def config_kind(
     config: str | Path | None, resumed: str | Path | None, overrides: Sequence[str] = ()
-) -> bool:
-    """Whether ``pfnets train`` runs a per-frame config: the YAML file ``config`` (or a
-    ``kind=`` override) says ``kind: floorplan-depth``, or the run directory ``resumed``
-    holds a per-frame run's ``config.json``."""
-    if any(o.replace(" ", "") == f"kind={FRAME_KIND}" for o in overrides):
-        return True
-    if config is not None:
-        try:
+) -> str | None:
+    """The ``kind`` of the training config ``pfnets train`` is given: a ``kind=`` override,
+    else the YAML file ``config``'s top-level ``kind``, else (resuming) that of the run
+    directory's ``config.json``; None when there is none (PF-net end to end)."""
+    for item in overrides:
+        key, _, value = item.partition("=")
+        if key.strip() == "kind":
+            return value.strip()
+    data: Any = None
+    try:
+        if config is not None:
             data = yaml.safe_load(Path(config).read_text())
-        except (OSError, yaml.YAMLError):
-            return False  # the PF-net loader names the file and what is wrong with it
-        return isinstance(data, dict) and data.get("kind") == FRAME_KIND
-    if resumed is not None:
-        path = Path(resumed) / "config.json"
-        try:
-            return json.loads(path.read_text()).get("kind") == FRAME_KIND
-        except (OSError, ValueError, AttributeError):
-            return False
-    return False
+        elif resumed is not None:
+            data = json.loads((Path(resumed) / "config.json").read_text())
+    except (OSError, ValueError, yaml.YAMLError):
+        return None  # the config's loader names the file and what is wrong with it
+    kind = data.get("kind") if isinstance(data, dict) else None
+    return kind if isinstance(kind, str) else None
 
 
 def _batch(model: FloorplanDepthPF, frames: dict[str, np.ndarray]) -> tuple[torch.Tensor, ...]:
     """A batch of stored frames -> the encoded images (M, C, 56, 56) and target scans (M, n),
     on the model's device."""
     device = model.net.head.weight.device
-    reading: dict[str, torch.Tensor] = {}
-    for name in model.sensors:
-        values = torch.from_numpy(frames[name]).to(device)
-        reading[name] = values[:, None].float() / 1000.0 if name == "depth" else values
+    reading = frame_readings(frames, model.sensors, device)
     return model.encode(reading), torch.from_numpy(frames[TARGET]).to(device)
 
 

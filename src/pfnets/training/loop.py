@@ -35,6 +35,7 @@ from pfnets.training.checkpoints import RunFiles, RunState, restore, resumed_con
 from pfnets.training.config import TrainConfig
 from pfnets.training.distributed import Ranks
 from pfnets.training.step import TRAJECTORY_STREAM, optimizer_step, run_batch, trajectory_states
+from pfnets.training.transfer import freeze_layers, frozen_to_eval, stage_record, transfer_weights
 
 __all__ = ["train", "evaluate_loss", "build_model"]
 
@@ -157,8 +158,15 @@ class _Trainer:
         # below makes sure of it whatever a device's initialization does).
         torch.manual_seed(config.seed)
         self.model = build_model(config).to(self.device)
+        # A stage of a staged recipe: start from other models' weights (a resumed run's
+        # own weights then replace them), keep some layers fixed.
+        self.sources = transfer_weights(self.model, config.init_from)
+        freeze_layers(self.model, config.freeze)
+        trained = [p for p in self.model.parameters() if p.requires_grad]
+        if not trained:
+            raise ConfigError(f"freeze: {list(config.freeze)} leaves nothing to train")
         self.optimizer = torch.optim.RMSprop(
-            self.model.parameters(), lr=config.lr, alpha=config.rmsprop_decay, eps=1e-10
+            trained, lr=config.lr, alpha=config.rmsprop_decay, eps=1e-10
         )
         self.scheduler = torch.optim.lr_scheduler.StepLR(
             self.optimizer, step_size=config.lr_decay_epochs, gamma=config.lr_decay
@@ -247,6 +255,42 @@ class _Trainer:
             "seconds": round(time.perf_counter() - tick, 3),
         }
 
+    def stages(self) -> list[dict[str, Any]]:
+        """The model file's record of the stages that made it (this run last)."""
+        run = self.run
+        best = max(self.run.selections, key=_selection_key) if run.selections else None
+        return stage_record(
+            "end-to-end", self.sources, self.config.freeze, epochs=run.epoch,
+            global_step=run.global_step, chosen=best,
+        )  # fmt: skip
+
+    def select(self) -> dict[str, Any] | None:
+        """A one-room validation check (``config.select_trajectories``; rank 0 only): the
+        row logged in ``run.selections``, and ``best.pt`` written when it is the best."""
+        c = self.config
+        if not c.select_trajectories or not self.ranks.is_main:
+            return None
+        from pfnets.evaluate import evaluate, task_config
+
+        task = task_config(
+            "one-room", max_trajectories=c.select_trajectories, split="valid",
+            device=self.device.type,
+        )  # fmt: skip
+        metrics = evaluate(self.model, c.select_data or c.data, task, progress=False)
+        self.model.train()
+        frozen_to_eval(self.model, c.freeze)
+        run = self.run
+        row = {
+            "epoch": run.epoch, "batch": run.position, "global_step": run.global_step,
+            "success": metrics["success_rate"], "rmse_cm": round(metrics["rmse_cm"], 2),
+            "seconds": round(metrics["seconds"], 1),
+        }  # fmt: skip
+        best = not run.selections or _selection_key(row) > max(map(_selection_key, run.selections))
+        run.selections.append(row)
+        if best:
+            self.files.write_best(self.model, c, run, self.stages())
+        return row
+
     def _counted_step(self, loss: torch.Tensor) -> None:
         self.step(loss)
         self.run.global_step += 1
@@ -269,8 +313,13 @@ class _Trainer:
         run.epoch, run.position = run.epoch + 1, 0
         self.checkpoint()
         if self.ranks.is_main:
-            self.files.write_model(self.model, self.config, run)
+            self.files.write_model(self.model, self.config, run, self.stages())
         return row
+
+
+def _selection_key(row: dict[str, Any]) -> tuple[float, float]:
+    """Best one-room check first: the highest success, then the lowest RMSE."""
+    return (row["success"], -row["rmse_cm"])
 
 
 def _datasets(config: TrainConfig, model: LocalizationModel) -> tuple[Dataset, ...]:
@@ -356,6 +405,7 @@ def _train(
     run, stopped, steps_this_run = t.run, False, 0
     while run.epoch < config.epochs and not stopped:
         t.model.train()
+        frozen_to_eval(t.model, config.freeze)
         loader = t.loader(train_set, n_batches)
         desc = f"epoch {run.epoch + 1}/{config.epochs}"
         bar = tqdm(loader, total=len(loader), disable=not (progress and main), desc=desc)
@@ -363,6 +413,8 @@ def _train(
             row = t.train_batch(batch)
             run.history.append(row)
             steps_this_run += 1
+            if config.select_every and run.position % config.select_every == 0:
+                t.select()
             if writer is not None:
                 writer.add_scalar("train/loss", row["loss"], run.global_step)
                 writer.add_scalar("train/rmse_cm", row["rmse_cm"], run.global_step)
@@ -386,6 +438,8 @@ def _train(
             t.checkpoint()
             break
         valid = evaluate_loss(t.model, valid_set, config, t.device, config.max_valid_batches, ranks)
+        if not (config.select_every and run.position % config.select_every == 0):
+            t.select()  # every epoch ends with a check (unless one just ran)
         if writer is not None:
             writer.add_scalar("valid/loss", valid["loss"], run.global_step)
             writer.add_scalar("valid/rmse_cm", valid["rmse_cm"], run.global_step)
@@ -443,6 +497,7 @@ def evaluate_loss(
         n += b
     total_loss, total_sq, count = ranks.sum([loss, sq, n])
     model.train()
+    frozen_to_eval(model, config.freeze)
     return {
         "loss": total_loss / max(count, 1),
         "rmse_cm": 100 * math.sqrt(total_sq / max(count, 1)),

@@ -1,0 +1,25 @@
+# Stage 2 of the staged recipe, rgb camera: the fast PF-net reads the walls-only scan its
+# front end (the shipped floorplan-depth-rgb network, trained per frame against LIDAR-W)
+# predicts from the rgb image; map side and starting observation model from the
+# LIDAR-W stage (configs/pfnet-fast-lidar-w-frames.yaml), front end and map side
+# frozen; the observation model trained per frame on the predicted scans.
+# pfnets train --config configs/pfnet-fast-rgb-frames.yaml --data data/small --out runs/rgb-frames
+kind: pfnet-frames
+model:
+  sensor: rgb
+  front_end: true
+  map_mode: walls
+  map_features: global
+  orientation_bins: 16
+  observation_width: 0.25
+init_from: [runs/lidar-w-frames/model.pt, floorplan-depth-rgb]
+freeze: [front_end, map_branch]
+data: data/small
+epochs: 1
+batch_size: 32
+lr: 3.0e-4
+nce_near: 32
+nce_far: 32
+nce_sigma_xy: 0.5
+nce_sigma_theta_deg: 30.0
+valid_frames: 2000
