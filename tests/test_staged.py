@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from pfnets.cli import main
+from pfnets.config import apply_overrides
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.errors import ConfigError
 from pfnets.localization import FloorplanDepthConfig, FloorplanDepthPF, MapBatch, load_model
@@ -87,6 +88,12 @@ def test_bad_stage_settings_are_one_line_errors():
         _fast("lidar_w", front_end=True)
     with pytest.raises(ConfigError, match="no layer"):
         freeze_layers(build_pfnet(_fast()), ["front_end"])
+    # Lists on the command line: a,b or YAML's [a, b].
+    for text in ("map_branch,dense", "[map_branch, dense]"):
+        assert apply_overrides(PFNetFrameConfig(), [f"freeze={text}"]).freeze == (
+            "map_branch",
+            "dense",
+        )
 
 
 def test_frame_batches_hold_one_house_each_and_cover_every_full_batch():

@@ -58,7 +58,10 @@ def _convert(value: Any, annotation: Any, key: str) -> Any:
         raise ConfigError(errors[0] if errors else f"{key}: bad value {value!r}")
     if origin is tuple:
         if isinstance(value, str):
-            value = [v for v in value.split(",") if v != ""]
+            # key=a,b or key=[a,b] on the command line (YAML's flow list).
+            text = value.strip()
+            text = text[1:-1] if text.startswith("[") and text.endswith("]") else text
+            value = [v.strip() for v in text.split(",") if v.strip() != ""]
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{key}: expected a list, got {value!r}")
         item = args[0] if args else str

@@ -261,7 +261,7 @@ class _Trainer:
         best = max(self.run.selections, key=_selection_key) if run.selections else None
         return stage_record(
             "end-to-end", self.sources, self.config.freeze, epochs=run.epoch,
-            global_step=run.global_step, chosen=best,
+            global_step=run.global_step, elapsed_s=round(self.elapsed(), 1), chosen=best,
         )  # fmt: skip
 
     def select(self) -> dict[str, Any] | None:

@@ -366,8 +366,9 @@ def train_pfnet_frames(
         if final_epoch:
             atomic_write_csv(out / "epochs.csv", epochs)
             stages = stage_record(
-                PFNET_FRAME_KIND, sources, config.freeze, epochs=epoch, global_step=steps
-            )
+                PFNET_FRAME_KIND, sources, config.freeze, epochs=epoch, global_step=steps,
+                elapsed_s=round(elapsed, 1),
+            )  # fmt: skip
             save_model(out / "model.pt", model, {"stages": stages, "epochs": epochs})
 
     start = time.monotonic() - elapsed

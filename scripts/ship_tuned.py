@@ -1,11 +1,16 @@
-"""Tune a trained floor-plan-depth model's likelihood on validation data, ship it, evaluate it.
+"""Tune a trained model's likelihood settings on validation data, ship it, evaluate it.
 
-    python scripts/ship_floorplan_depth.py NAME RUN_DIR --valid VALID_DIR --test TEST_DIR
+    python scripts/ship_tuned.py NAME RUN_DIR --valid VALID_DIR --test TEST_DIR
         [--tune-trajectories 50] [--tracking-trajectories 820] [--one-room-trajectories 200]
         [--grid ray_weight=0.25,0.5,1 z_rand=0.05,0.2] [--tasks tracking,one-room]
+        [--model best.pt]
 
-1. The likelihood's settings (``ray_weight``, ``z_rand``: they do not change the
-   network) are chosen by a grid search on ``--tune-trajectories`` one-room
+For a floor-plan-depth model (kind ``floorplan-depth``) or a PF-net trained in stages
+(``pfnet-frames`` or end to end; ``--grid observation_scale=0.1,0.3,1``):
+
+1. The likelihood's settings (``ray_weight``, ``z_rand``; PF-net's
+   ``observation_scale``: they do not change the network) are chosen by a grid search
+   on ``--tune-trajectories`` one-room
    trajectories of the valid split of ``VALID_DIR`` (the `small` preset's valid split
    has 24-step trajectories; generate 100-step ones with ``pfnets data generate
    --preset small ... valid.trajectories=100 valid.steps=100``): the best success
@@ -31,14 +36,15 @@ import torch
 
 from pfnets.atomic import atomic_write_text
 from pfnets.evaluate import evaluate, task_config
-from pfnets.localization import FloorplanDepthPF, load_model, save_model
+from pfnets.localization import FloorplanDepthPF, LocalizationModel, load_model, save_model
+from pfnets.localization.pfnet import PFNet
 
 TRAJECTORIES = {"tracking": 820, "one-room": 200, "two-rooms": 200, "all-rooms": 200}
 
 
-def with_settings(model: FloorplanDepthPF, **settings: float) -> FloorplanDepthPF:
+def with_settings(model: LocalizationModel, **settings: float) -> LocalizationModel:
     """The same network with other likelihood settings."""
-    other = FloorplanDepthPF(replace(model.config, **settings))
+    other = type(model)(replace(model.config, **settings))
     other.load_state_dict(model.state_dict())
     return other.eval()
 
@@ -61,6 +67,7 @@ def main() -> None:
     parser.add_argument("--grid", nargs="*", default=["ray_weight=0.25,0.5,1", "z_rand=0.05,0.2"])
     parser.add_argument("--tasks", default="tracking,one-room")
     parser.add_argument("--card-only", action="store_true")
+    parser.add_argument("--model", default="model.pt", help="the run's model file to ship")
     for task, n in TRAJECTORIES.items():
         parser.add_argument(f"--{task}-trajectories", type=int, default=n)
     args = parser.parse_args()
@@ -71,9 +78,11 @@ def main() -> None:
     if args.card_only:
         atomic_write_text(target.with_suffix(".md"), model_card(args.name, target, out))
         return
-    net, _ = load_model(args.run / "model.pt")
-    if not isinstance(net, FloorplanDepthPF):
-        raise SystemExit(f"{args.run}/model.pt: a {net.kind} model, not floorplan-depth")
+    net, made = load_model(args.run / args.model)
+    if not isinstance(net, (FloorplanDepthPF, PFNet)):
+        raise SystemExit(
+            f"{args.run}/{args.model}: a {net.kind} model, not floorplan-depth or PF-net"
+        )
     out.mkdir(parents=True, exist_ok=True)
     ckpt = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=False)
     history = {
@@ -82,6 +91,8 @@ def main() -> None:
         "optimizer_steps": ckpt["global_step"],
         "elapsed_s": round(ckpt["elapsed_s"], 1),
         "epochs": ckpt["epochs"],
+        "stages": made.get("stages", []),
+        "selections": ckpt.get("selections", []),
         "log": ckpt["history"],
     }
     atomic_write_text(out / "train.json", json.dumps(history, indent=1) + "\n")
@@ -165,6 +176,8 @@ def model_card(name: str, target: Path, out: Path) -> str:
         "| Odometry-NF success (%) | seconds | report |\n|" + "---|" * 9
     )
     table = "\n".join([header, *rows])
+    if isinstance(model, PFNet):
+        return pfnet_card(name, model, extra, train, tuning, table)
     return f"""# Model card: `{name}` (floor-plan-depth localizer)
 
 - **Model**: kind `floorplan-depth` (`pfnets.localization.floorplan_depth`): `RayNet`
@@ -193,6 +206,75 @@ def model_card(name: str, target: Path, out: Path) -> str:
 
 - **Limits**: the map must show what the LIDAR-W target saw (walls and built-ins); the
   network was trained on simulated frames only.
+"""
+
+
+def pfnet_card(
+    name: str,
+    model: PFNet,
+    extra: dict,
+    train: dict,
+    tuning: dict,
+    table: str,
+) -> str:
+    """The model card of a PF-net trained in stages."""
+    from pfnets.bench import machine_info
+    from pfnets.data.files import GENERATION
+
+    c = model.config
+    params = sum(p.numel() for p in model.parameters())
+    front = (
+        f"; its `{c.sensor}` camera read through a floor-plan-depth front end (`RayNet`) "
+        "that predicts the walls-only LIDAR's scan, which the observation branch reads as "
+        "LIDAR-W's top-down image"
+        if c.front_end
+        else f", sensor `{c.sensor}`"
+    )
+    lines = []
+    for i, stage in enumerate(train["stages"], 1):
+        sources = ", ".join(
+            f"`{s['source']}` ({s['kind']}: {', '.join(s['layers'])})" for s in stage["init_from"]
+        )
+        minutes = f", {stage['elapsed_s'] / 60:.0f} min" if "elapsed_s" in stage else ""
+        chosen = stage.get("chosen")
+        pick = (
+            f"; checkpoint chosen by one-room validation: step {chosen['global_step']}, "
+            f"{100 * chosen['success']:.1f} %"
+            if chosen
+            else ""
+        )
+        lines.append(
+            f"  {i}. `{stage['trainer']}` from {sources or 'scratch'}, frozen "
+            f"{', '.join(stage['freeze']) or 'nothing'}; {stage.get('global_step', '?')} "
+            f"optimizer steps{minutes}{pick}"
+        )
+    stages = "\n".join(lines)
+    cfg = train["train_config"]
+    return f"""# Model card: `{name}` (PF-net trained in stages)
+
+- **Model**: kind `{model.kind}`, map mode `{c.map_mode}`, {c.orientation_bins} heading bins,
+  observation width {c.observation_width:g}{front}; {params / 1e6:.2f} M parameters, float32;
+  `observation_scale={c.observation_scale:g}` (tuned, below).
+- **Data**: the `small` preset's training split (generator {GENERATION}): 4,000
+  trajectories of 24 steps in 200 houses (96,000 frames).
+- **Stages** (each a `pfnets train` run; the model file's `extra["stages"]`):
+
+{stages}
+
+  The last stage ({cfg.get("kind", "end to end")}): lr {cfg["lr"]}, batch {cfg["batch_size"]},
+  {train["optimizer_steps"]} optimizer steps, {train["elapsed_s"] / 60:.0f} minutes on
+  {machine_info()["cpu"]} (1 torch thread, shared with other jobs).
+  LIDAR-W at training time: the walls-only scans were read by the LIDAR-W stages and
+  were the front end's targets; at test time the model reads its own sensor only.
+- **Likelihood factor**: `observation_scale` chosen on {tuning["trajectories"]} one-room
+  trajectories of a 100-step valid split (`results/{name}/tuning.md`).
+- **Test metrics** (`pfnets evaluate`, the paper's protocol; the `small` test split, 47
+  unseen houses, beside Odometry-NF on the same trajectories and initial particles):
+
+{table}
+
+- **Limits**: the map must show what the LIDAR-W targets saw (walls and built-ins);
+  trained on simulated frames only.
 """
 
 
