@@ -16,10 +16,13 @@ init_from: [runs/lidar-w-frames/model.pt, floorplan-depth-rgb]
 freeze: [front_end, map_branch]
 data: data/small
 epochs: 1
-batch_size: 32
+batch_size: 64
 lr: 3.0e-4
 nce_near: 32
 nce_far: 32
 nce_sigma_xy: 0.5
 nce_sigma_theta_deg: 30.0
 valid_frames: 2000
+# Half the training houses (48,000 frames): the front end runs on every frame, and
+# the stage fits the session beside the others.
+max_houses: 100

@@ -113,8 +113,9 @@ def test_version_1_files_without_a_kind_still_load(tmp_path):
 def test_shipped_pfnets_load_as_pfnets():
     from pfnets.evaluate import SHIPPED_MODELS, resolve_model
 
-    # The floor-plan-depth models are checked in tests/test_floorplan_depth.py.
-    pfnets = [name for name in SHIPPED_MODELS if not name.startswith("floorplan-depth")]
+    # The floor-plan-depth models are checked in tests/test_floorplan_depth.py, the staged
+    # PF-nets in tests/test_staged.py.
+    pfnets = [name for name in SHIPPED_MODELS if not name.startswith(("floorplan-", "staged-"))]
     assert len(pfnets) == 5
     for name in pfnets:
         blob = torch.load(resolve_model(name), weights_only=True)

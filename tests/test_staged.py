@@ -14,6 +14,7 @@ from pfnets.cli import main
 from pfnets.config import apply_overrides
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.errors import ConfigError
+from pfnets.evaluate import SHIPPED_MODELS, resolve_model
 from pfnets.localization import FloorplanDepthConfig, FloorplanDepthPF, MapBatch, load_model
 from pfnets.localization.model import save_model
 from pfnets.localization.observations import lidar_image
@@ -229,3 +230,19 @@ def test_pfnets_train_runs_a_per_frame_pfnet_config(sources, tiny_dataset, tmp_p
     assert json.loads((out / "config.json").read_text())["kind"] == "pfnet-frames"
     assert main([*args, "kind=nonsense"]) != 0
     assert "kind: expected one of" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", [m for m in SHIPPED_MODELS if m.startswith("staged-")])
+def test_shipped_staged_models_say_how_they_were_made(name):
+    model, extra = load_model(resolve_model(name))
+    sensor = name.removeprefix("staged-").replace("-", "_")
+    assert model.kind == "pfnet-fast" and model.sensors == (sensor,)
+    camera = sensor != "lidar_w"
+    assert model.config.front_end == camera
+    assert 0 < model.config.observation_scale < 1  # tuned on validation trajectories
+    trainers = [stage["trainer"] for stage in extra["stages"]]
+    assert trainers[0] == "pfnet-frames" and len(trainers) == 1 + camera
+    assert "map_branch" in extra["stages"][-1]["freeze"]
+    if camera:
+        sources = [s["kind"] for s in extra["stages"][-1]["init_from"]]
+        assert sources == ["pfnet-fast", "floorplan-depth"]
