@@ -13,7 +13,8 @@ particles x beams per second of the classical observation models),
 bfloat16 autocast, with the CPU's bf16 instruction sets), ``fast-train``
 (``fast_train_iteration_s``: the training step of ``configs/pfnet-fast-rgb.yaml``), and
 :mod:`~pfnets.bench.pfnet`, PF-net's speed: ``ms_per_particle_step`` keyed by K
-(RGB, one observation update plus transition) and ``train_iteration_s`` (the
+(RGB, one observation update plus transition), ``fast_kernel_ms_per_step`` keyed by K
+(the fast PF-net's fused numba kernel alone, B = 1) and ``train_iteration_s`` (the
 real training step of ``pfnets train``: batch 24, K = 30, one 4-step BPTT
 segment, forward, backward and the update), both at the top level of the result.
 """
@@ -43,7 +44,11 @@ def run_bench(quick: bool = False, only: list[str] | None = None, profile: bool 
     names = only or list(BENCHMARKS)
     out: dict = {"machine": machine_info()}
     if "pfnet" in names:
-        from pfnets.bench.pfnet import bench_observation, bench_train_iteration
+        from pfnets.bench.pfnet import (
+            bench_fast_kernel,
+            bench_observation,
+            bench_train_iteration,
+        )
         from pfnets.localization.pfnet import PFNetConfig
 
         obs = bench_observation(repeats=3 if quick else 5)
@@ -51,12 +56,19 @@ def run_bench(quick: bool = False, only: list[str] | None = None, profile: bool 
             repeats=3 if quick else 5,
             config=PFNetConfig(map_features="global", observation_width=0.25),
         )
+        kernel = bench_fast_kernel(repeats=3 if quick else 5)
         train = bench_train_iteration(repeats=1 if quick else 3)
         out["ms_per_particle_step"] = obs["ms_per_particle_step"]
         out["fast_ms_per_particle_step"] = fast["ms_per_particle_step"]
         out["fast_volume_s"] = fast["volume_s"]
+        out["fast_kernel_ms_per_step"] = kernel["ms_per_step"]
         out["train_iteration_s"] = train["train_iteration_s"]
-        out["pfnet"] = {"observation": obs, "fast_observation": fast, "train_iteration": train}
+        out["pfnet"] = {
+            "observation": obs,
+            "fast_observation": fast,
+            "fast_kernel": kernel,
+            "train_iteration": train,
+        }
     if "classical" in names:
         from pfnets.bench.classical import bench_classical
 

@@ -10,6 +10,8 @@
   objectives plus the L2 penalty, backward and one RMSProp update;
   :func:`bench_fast_train` the same step with the fast RGB recipe's settings
   (``pfnets bench --only fast-train``).
+- :func:`bench_fast_kernel`: milliseconds per filter step of the fast PF-net's fused
+  numba kernel alone (window reads, joint layer, pool, dense; B = 1), keyed by K.
 
 Each figure is the median of ``repeats`` timed runs after warm-up runs (the
 minimum is reported too: on a shared machine it is the better estimate of what
@@ -39,6 +41,7 @@ __all__ = [
     "bench_observation",
     "bench_train_iteration",
     "bench_fast_train",
+    "bench_fast_kernel",
     "FAST_RGB_TRAIN",
     "random_map",
     "random_observation",
@@ -177,6 +180,50 @@ def _bench_observation(
         "orientation_bins": config.orientation_bins,
         "volume_s": None if volume_s is None else round(volume_s, 3),
         "torch_threads": torch.get_num_threads(),
+    }
+
+
+def bench_fast_kernel(
+    ks: Sequence[int] = (1000, 3000),
+    map_side: int = 800,
+    repeats: int = 5,
+    warmup: int = 2,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Milliseconds per step of :func:`~pfnets.localization.fast_kernels.fast_log_likelihood`
+    alone: the fast PF-net's per-particle work at evaluation (B = 1, ``map_side``-pixel
+    map at 2 cm, particles uniform over it, 16 heading bins; the volume and the
+    observation features computed before, as a filter step finds them).
+
+    Returns ``ms_per_step`` (median) and ``ms_per_step_min`` keyed by K, and numba's
+    thread count (``NUMBA_NUM_THREADS``).
+    """
+    import numba
+
+    from pfnets.localization.fast_kernels import fast_log_likelihood
+
+    config = PFNetConfig(map_features="global", observation_width=0.25, sensor="rgb")
+    torch.manual_seed(seed)
+    net = build_pfnet(config).eval()
+    median: dict[int, float] = {}
+    best: dict[int, float] = {}
+    with torch.inference_mode():
+        bound = net.observation_model(random_map(1, map_side, config.map_channels, seed))
+        assert isinstance(bound, BoundFastObservation)
+        volume = bound.volume()
+        features = bound.model.observation_features(random_observation("rgb", 1, seed=seed))
+        for k in ks:
+            states = _uniform_states(1, k, map_side * MapConfig.resolution, seed)
+            args = bound.model.kernel_arguments(volume, states, features)
+            med, low = _time(partial(fast_log_likelihood, *args), repeats, warmup)
+            median[k], best[k] = 1e3 * med, 1e3 * low
+    return {
+        "map_pixels": [map_side, map_side],
+        "batch": 1,
+        "orientation_bins": config.orientation_bins,
+        "ms_per_step": {k: round(v, 3) for k, v in median.items()},
+        "ms_per_step_min": {k: round(v, 3) for k, v in best.items()},
+        "numba_threads": numba.get_num_threads(),
     }
 
 

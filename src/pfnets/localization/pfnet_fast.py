@@ -119,11 +119,20 @@ class FastPFNetObservation(ObservationModel):
         (:mod:`~pfnets.localization.fast_kernels`; CPU, no gradient): (B, K)."""
         from pfnets.localization.fast_kernels import fast_log_likelihood
 
+        out = fast_log_likelihood(*self.kernel_arguments(volume, states, observation_features))
+        return torch.from_numpy(out).to(states.dtype)
+
+    def kernel_arguments(
+        self, volume: FeatureVolume, states: Tensor, observation_features: Tensor
+    ) -> tuple[Any, ...]:
+        """The arguments of :func:`~pfnets.localization.fast_kernels.fast_log_likelihood`
+        for this call, as :meth:`fused_joint` passes them (contiguous float32 arrays;
+        the joint layer split into its map and observation halves)."""
         batch = states.shape[0]
         map_weight, obs_half = self.pointwise_halves(observation_features)
         rows = volume.index if volume.index is not None else torch.arange(batch)
         dense = self.dense.weight.reshape(FAST_POOLED_SIDE, FAST_POOLED_SIDE, JOINT_CHANNELS)
-        out = fast_log_likelihood(
+        return (
             volume.channels_last(),
             volume.centre.float().numpy(),
             rows.numpy().astype(np.int64),
@@ -135,7 +144,6 @@ class FastPFNetObservation(ObservationModel):
             float(volume.cell),
             RING,
         )
-        return torch.from_numpy(out).to(states.dtype)
 
     def backend_for(self, states: Tensor, volume: FeatureVolume) -> str:
         """``"torch"`` or ``"numba"``: what ``config.backend`` selects for this call.
