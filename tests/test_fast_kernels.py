@@ -83,3 +83,12 @@ def test_fused_kernel_matches_torch_with_shared_maps_and_headings_on_bins() -> N
     assert torch.allclose(fused, reference, atol=1e-4, rtol=1e-4), float(
         (fused - reference).abs().max()
     )
+
+
+def test_kernel_benchmark_runs_small() -> None:
+    """``pfnets bench --only pfnet``'s kernel figure: one entry per K, from the kernel."""
+    from pfnets.bench.pfnet import bench_fast_kernel
+
+    result = bench_fast_kernel(ks=(20, 33), map_side=200, repeats=1, warmup=0)
+    assert set(result["ms_per_step"]) == {20, 33} and min(result["ms_per_step"].values()) > 0
+    assert result["numba_threads"] >= 1
