@@ -600,8 +600,8 @@ def _add_demo_and_bench(sub: Any) -> None:
     demo.add_argument("--seed", type=_integer(0), default=0)
     _add_model_flag(
         demo,
-        "a model file or a shipped name (default floorplan-depth-rgb)",
-        default="floorplan-depth-rgb",
+        "a model file or a shipped name (default staged-rgb)",
+        default="staged-rgb",
     )
     demo.add_argument("--particles", type=_integer(1), default=1000)
     demo.set_defaults(func=_cmd_demo)

@@ -2,7 +2,7 @@
 
 A house is generated on the spot (its seed is never used by a dataset preset),
 the robot drives a 100-step random trajectory, and a shipped model (by default
-``floorplan-depth-rgb``, from the RGB camera; any shipped name or model file)
+``staged-rgb``, the RGB PF-net trained in stages; any shipped name or model file)
 localizes it from a belief uniform over the robot's room (one-room task,
 K = 1,000, the paper's settings), beside Odometry-NF.
 """
@@ -22,7 +22,7 @@ DEMO_SEED_OFFSET = 1_000_003
 def run_demo(
     out: str | Path = "demo",
     seed: int = 0,
-    model: str = "floorplan-depth-rgb",
+    model: str = "staged-rgb",
     particles: int = 1000,
     steps: int = 100,
     progress: bool = True,

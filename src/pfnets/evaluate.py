@@ -67,6 +67,9 @@ SHIPPED_MODELS: tuple[str, ...] = (
     "fast-rgb",
     "floorplan-depth-depth",
     "floorplan-depth-rgb",
+    "staged-lidar-w",
+    "staged-depth",
+    "staged-rgb",
 )
 
 
