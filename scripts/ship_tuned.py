@@ -163,7 +163,8 @@ def model_card(name: str, target: Path, out: Path) -> str:
     last = train["epochs"][-1] if train["epochs"] else {}
     params = sum(p.numel() for p in model.parameters())
     rows = []
-    for path in sorted(out.glob("*/metrics.json")):
+    # The test split's reports (the demo's single trajectory is not one of them).
+    for path in sorted(p for p in out.glob("*/metrics.json") if p.parent.name != "demo"):
         m = json.loads(path.read_text())
         o = m["odometry_nf"]
         rows.append(
@@ -209,6 +210,14 @@ def model_card(name: str, target: Path, out: Path) -> str:
 """
 
 
+def _source_name(source: str, stage: int) -> str:
+    """A stage's source as the card names it: a shipped model by its name, a run's model
+    file (a path on the machine that trained it) as the stage before's model."""
+    from pfnets.evaluate import SHIPPED_MODELS
+
+    return f"`{source}`" if source in SHIPPED_MODELS else f"stage {stage - 1}'s model"
+
+
 def pfnet_card(
     name: str,
     model: PFNet,
@@ -231,9 +240,10 @@ def pfnet_card(
         else f", sensor `{c.sensor}`"
     )
     lines = []
-    for i, stage in enumerate(train["stages"], 1):
+    for i, stage in enumerate(extra["stages"], 1):
         sources = ", ".join(
-            f"`{s['source']}` ({s['kind']}: {', '.join(s['layers'])})" for s in stage["init_from"]
+            f"{_source_name(s['source'], i)} ({s['kind']}: {', '.join(s['layers'])})"
+            for s in stage["init_from"]
         )
         minutes = f", {stage['elapsed_s'] / 60:.0f} min" if "elapsed_s" in stage else ""
         chosen = stage.get("chosen")
@@ -261,7 +271,9 @@ def pfnet_card(
 
 {stages}
 
-  The last stage ({cfg.get("kind", "end to end")}): lr {cfg["lr"]}, batch {cfg["batch_size"]},
+  A shipped source's own training is on its model card beside this one
+  (`fast-lidar-w`: end to end on gen3 houses, 100 min; the floor-plan-depth models:
+  one epoch per frame, 56-57 min). The last stage ({cfg.get("kind", "end to end")}): lr {cfg["lr"]}, batch {cfg["batch_size"]},
   {train["optimizer_steps"]} optimizer steps, {train["elapsed_s"] / 60:.0f} minutes on
   {machine_info()["cpu"]} (1 torch thread, shared with other jobs).
   LIDAR-W at training time: the walls-only scans were read by the LIDAR-W stages and
