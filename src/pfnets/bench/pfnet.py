@@ -26,7 +26,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import replace
 from functools import partial
-from typing import Any
+from typing import Any, cast
 
 import torch
 
@@ -208,8 +208,11 @@ def bench_fast_kernel(
     median: dict[int, float] = {}
     best: dict[int, float] = {}
     with torch.inference_mode():
-        bound = net.observation_model(random_map(1, map_side, config.map_channels, seed))
-        assert isinstance(bound, BoundFastObservation)
+        # The fast kind's bound model (map_features="global").
+        bound = cast(
+            BoundFastObservation,
+            net.observation_model(random_map(1, map_side, config.map_channels, seed)),
+        )
         volume = bound.volume()
         features = bound.model.observation_features(random_observation("rgb", 1, seed=seed))
         for k in ks:

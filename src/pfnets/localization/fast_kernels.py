@@ -53,6 +53,7 @@ from numba import njit, prange, types
 from numba.extending import intrinsic as _numba_intrinsic
 from numba.extending import models, register_model
 
+from pfnets.errors import ShapeError
 from pfnets.localization.pfnet_core import FAST_POOLED_SIDE as _POOLED
 from pfnets.localization.pfnet_core import FEATURES as _FEATURES
 
@@ -294,7 +295,7 @@ def fast_log_likelihood(
 ) -> np.ndarray:
     """Log-likelihoods (B, K) float32 of the fast PF-net (see the module)."""
     if volume.shape[4] != 8 or obs_half.shape[2] != 16 or weight.shape[1] != 8:
-        raise ValueError("fast_log_likelihood: expected F = 8 features and 16 joint channels")
+        raise ShapeError("fast_log_likelihood: expected F = 8 features and 16 joint channels")
     batch, particles = states.shape[0], states.shape[1]
     bins = volume.shape[1] - 1
     pside = volume.shape[2]

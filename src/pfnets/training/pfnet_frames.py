@@ -31,7 +31,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -194,8 +194,7 @@ class HouseScorer:
         """House ``h``'s feature volume of the current weights (cached when frozen)."""
         if self.cached and h in self._volumes:
             return self._volumes[h]
-        obs = self.model.observation
-        assert isinstance(obs, FastPFNetObservation)
+        obs = cast(FastPFNetObservation, self.model.observation)  # self.fast: the fast kind
         maps = self.maps(h)
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.cached):
             volume = obs.feature_volume(obs.prepare_map(maps), maps.size)
