@@ -273,7 +273,8 @@ def pfnet_card(
 
   A shipped source's own training is on its model card beside this one
   (`fast-lidar-w`: end to end on gen3 houses, 100 min; the floor-plan-depth models:
-  one epoch per frame, 56-57 min). The last stage ({cfg.get("kind", "end to end")}): lr {cfg["lr"]}, batch {cfg["batch_size"]},
+  one epoch per frame, 56-57 min). The last stage ({cfg.get("kind", "end to end")}):
+  lr {cfg["lr"]}, batch {cfg["batch_size"]},
   {train["optimizer_steps"]} optimizer steps, {train["elapsed_s"] / 60:.0f} minutes on
   {machine_info()["cpu"]} (1 torch thread, shared with other jobs).
   LIDAR-W at training time: the walls-only scans were read by the LIDAR-W stages and

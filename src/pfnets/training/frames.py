@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,6 +54,10 @@ __all__ = [
     "config_kind",
     "FRAME_KIND",
     "FRAME_RESUMABLE",
+    "FrameRun",
+    "cosine_lr",
+    "resumed_checkpoint",
+    "run_frame_epochs",
 ]
 
 #: The ``kind`` key of a per-frame training config (``pfnets train`` dispatches on it).
@@ -193,25 +197,139 @@ def _spread(n: int, k: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, k)).round().astype(int))
 
 
-def _lr(config: FrameTrainConfig, epoch: int, position: int, per_epoch: int) -> float:
+def cosine_lr(config: Any, epoch: int, position: int, per_epoch: int) -> float:
+    """A per-frame config's learning rate at batch ``position`` of ``epoch``: ``config.lr``,
+    or with ``config.cosine`` a cosine from it to 0 over ``config.epochs``."""
     if not config.cosine:
-        return config.lr
+        return float(config.lr)
     progress = (epoch + position / per_epoch) / config.epochs
-    return config.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+    return float(config.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
 
 
-def _resumed(out: Path, overrides: tuple[str, ...]) -> tuple[FrameTrainConfig, dict[str, Any]]:
+@dataclass
+class FrameRun:
+    """Where a per-frame run stands: what its checkpoint holds beside the weights, the
+    optimizer and the config (both per-frame trainers)."""
+
+    epoch: int = 0
+    position: int = 0
+    global_step: int = 0
+    history: list[dict[str, Any]] = field(default_factory=list)
+    epochs: list[dict[str, Any]] = field(default_factory=list)
+    elapsed_s: float = 0.0
+
+    @classmethod
+    def restore(cls, state: dict[str, Any]) -> FrameRun:
+        """The run state of a loaded checkpoint."""
+        return cls(state["epoch"], state["position"], state["global_step"], state["history"],
+                   state["epochs"], state["elapsed_s"])  # fmt: skip
+
+    def as_dict(self) -> dict[str, Any]:
+        """The checkpoint's entries of this state."""
+        return {"epoch": self.epoch, "position": self.position, "global_step": self.global_step,
+                "history": self.history, "epochs": self.epochs,
+                "elapsed_s": self.elapsed_s}  # fmt: skip
+
+    def summary(self) -> dict[str, Any]:
+        """What the trainers return."""
+        return {"epoch": self.epoch, "position": self.position, "global_step": self.global_step,
+                "elapsed_s": round(self.elapsed_s, 1), "epochs": self.epochs}  # fmt: skip
+
+
+def resumed_checkpoint(
+    out: Path, trainer: str, config_class: type[Any], resumable: tuple[str, ...],
+    overrides: tuple[str, ...],
+) -> tuple[Any, dict[str, Any]]:  # fmt: skip
+    """The config (with ``overrides`` of the ``resumable`` keys) and the checkpoint of the
+    per-frame run of ``trainer`` in ``out``; one-line errors for a missing or foreign
+    checkpoint and for an override of another key."""
     path = out / "checkpoint.pt"
     if not path.exists():
         raise ConfigError(f"resume: no checkpoint at {path}")
     state = torch.load(path, map_location="cpu", weights_only=False)
-    if state.get("format") != CHECKPOINT_FORMAT or state.get("trainer") != FRAME_KIND:
-        raise ConfigError(f"{path}: not a checkpoint of a per-frame ({FRAME_KIND}) run")
-    bad = [o for o in overrides if o.split("=", 1)[0].strip() not in FRAME_RESUMABLE]
+    if state.get("format") != CHECKPOINT_FORMAT or state.get("trainer") != trainer:
+        raise ConfigError(f"{path}: not a checkpoint of a per-frame ({trainer}) run")
+    bad = [o for o in overrides if o.split("=", 1)[0].strip() not in resumable]
     if bad:
-        raise ConfigError(f"resume: {bad} cannot change in a resumed run; only {FRAME_RESUMABLE}")
-    config = apply_overrides(from_dict(FrameTrainConfig, state["config"]), overrides)
+        raise ConfigError(f"resume: {bad} cannot change in a resumed run; only {resumable}")
+    config = apply_overrides(from_dict(config_class, state["config"]), overrides)
     return config, state
+
+
+def run_frame_epochs(
+    config: Any,
+    run: FrameRun,
+    optimizer: torch.optim.Optimizer,
+    per_epoch: int,
+    epoch_batches: Callable[[int], Sequence[np.ndarray]],
+    batch_loss: Callable[[np.ndarray, torch.Generator], torch.Tensor],
+    validate: Callable[[], dict[str, float]] | None,
+    save: Callable[[bool], None],
+    loss_name: str = "loss",
+    progress: bool = True,
+) -> None:
+    """The loop both per-frame trainers share: from ``run`` to ``config.epochs``.
+
+    Batch i of epoch e is ``epoch_batches(e)[i]`` (frame indices); its loss is
+    ``batch_loss(index, g)`` with ``g`` seeded by (seed, e, i), so a resumed run draws
+    what an uninterrupted one does; the learning rate is :func:`cosine_lr`'s. The
+    mean loss is logged (as ``loss_name``) every ``log_every`` batches; each epoch ends
+    with ``validate()`` (its figures as ``valid_*``) and ``save(True)`` (checkpoint and
+    model file); ``save(False)`` (checkpoint only) every ``checkpoint_minutes`` and at
+    the stop (``max_minutes``, ``stop_after_batches``, or the last epoch).
+    """
+    start = time.monotonic() - run.elapsed_s
+    last_save = time.monotonic()
+    batches_run, stopped = 0, False
+
+    def checkpoint(final_epoch: bool) -> None:
+        nonlocal last_save
+        run.elapsed_s = time.monotonic() - start
+        save(final_epoch)
+        last_save = time.monotonic()
+
+    while run.epoch < config.epochs and not stopped:
+        order = epoch_batches(run.epoch)
+        desc = f"epoch {run.epoch}"
+        bar = tqdm(total=per_epoch, initial=run.position, disable=not progress, desc=desc)
+        running, count = 0.0, 0
+        while run.position < per_epoch:
+            g = seeded_generator("cpu", config.seed, run.epoch, run.position)
+            for group in optimizer.param_groups:
+                group["lr"] = cosine_lr(config, run.epoch, run.position, per_epoch)
+            loss = batch_loss(order[run.position], g)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            run.position, run.global_step = run.position + 1, run.global_step + 1
+            batches_run += 1
+            running, count = running + float(loss.detach()), count + 1
+            bar.update(1)
+            elapsed = time.monotonic() - start
+            if run.position % config.log_every == 0:
+                run.history.append(
+                    {"epoch": run.epoch, "batch": run.position, "global_step": run.global_step,
+                     loss_name: round(running / count, 5), "elapsed_s": round(elapsed, 1)}
+                )  # fmt: skip
+                bar.set_postfix({loss_name: f"{running / count:.3f}"})
+                running, count = 0.0, 0
+            stopped = (config.max_minutes is not None and elapsed >= 60 * config.max_minutes) or (
+                config.stop_after_batches is not None and batches_run >= config.stop_after_batches
+            )
+            if stopped:
+                break
+            if time.monotonic() - last_save >= 60 * config.checkpoint_minutes:
+                checkpoint(final_epoch=False)
+        bar.close()
+        if run.position >= per_epoch:
+            row: dict[str, Any] = {"epoch": run.epoch + 1, "global_step": run.global_step}
+            if validate is not None:
+                row.update({f"valid_{k}": round(v, 5) for k, v in validate().items()})
+            row["elapsed_s"] = round(time.monotonic() - start, 1)
+            run.epochs.append(row)
+            run.epoch, run.position = run.epoch + 1, 0
+            checkpoint(final_epoch=True)
+    checkpoint(final_epoch=False)
 
 
 def train_frames(
@@ -234,7 +352,9 @@ def train_frames(
             f"max_minutes={config.max_minutes}",
             f"stop_after_batches={config.stop_after_batches}",
         )
-        config, state = _resumed(out, (*resume_overrides, *limits))
+        config, state = resumed_checkpoint(
+            out, FRAME_KIND, FrameTrainConfig, FRAME_RESUMABLE, (*resume_overrides, *limits)
+        )
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     device = resolve_device(config.device)
@@ -244,14 +364,11 @@ def train_frames(
     optimizer = torch.optim.AdamW(
         model.parameters(), lr=config.lr, weight_decay=config.weight_decay
     )
-    epoch, position, steps, elapsed = 0, 0, 0, 0.0
-    history: list[dict[str, Any]] = []
-    epochs: list[dict[str, Any]] = []
+    run = FrameRun()
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
-        epoch, position, steps = state["epoch"], state["position"], state["global_step"]
-        history, epochs, elapsed = state["history"], state["epochs"], state["elapsed_s"]
+        run = FrameRun.restore(state)
     atomic_write_text(out / "config.json", to_json(config) + "\n")
 
     sensors = (*config.model.sensors, TARGET)
@@ -269,89 +386,33 @@ def train_frames(
 
     def save(final_epoch: bool) -> None:
         atomic_torch_save(
-            {
-                "format": CHECKPOINT_FORMAT,
-                "trainer": FRAME_KIND,
-                "config": to_dict(config),
-                "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "epoch": epoch,
-                "position": position,
-                "global_step": steps,
-                "history": history,
-                "epochs": epochs,
-                "elapsed_s": elapsed,
-            },
+            {"format": CHECKPOINT_FORMAT, "trainer": FRAME_KIND, "config": to_dict(config),
+             "model": model.state_dict(), "optimizer": optimizer.state_dict(), **run.as_dict()},
             out / "checkpoint.pt",
-        )
-        atomic_write_csv(out / "log.csv", history)
+        )  # fmt: skip
+        atomic_write_csv(out / "log.csv", run.history)
         if final_epoch:
-            atomic_write_csv(out / "epochs.csv", epochs)
-            save_model(out / "model.pt", model, {"epochs": epochs, "global_step": steps})
+            atomic_write_csv(out / "epochs.csv", run.epochs)
+            extra = {"epochs": run.epochs, "global_step": run.global_step}
+            save_model(out / "model.pt", model, extra)
 
-    start = time.monotonic() - elapsed
-    last_save = time.monotonic()
-    batches_run = 0
-    stopped = False
+    def epoch_batches(epoch: int) -> list[np.ndarray]:
+        g = seeded_generator("cpu", config.seed, epoch)
+        order = np.asarray(torch.randperm(len(train_set), generator=g))
+        size = config.batch_size
+        return [np.sort(order[i * size : (i + 1) * size]) for i in range(per_epoch)]
+
+    def batch_loss(index: np.ndarray, g: torch.Generator) -> torch.Tensor:
+        image, target = _batch(model, train_set.subset(index))
+        image, target = _augment(config, image, target, g)
+        with torch.autocast(device.type, torch.bfloat16, enabled=config.amp):
+            mean, scale = model.net(image)
+        return ray_nll(mean.float(), scale.float(), target, config.model.density).mean()
+
+    validate = None if valid_set is None else (lambda: ray_errors(model, valid_set))
     model.train()
-    while epoch < config.epochs and not stopped:
-        order = np.asarray(
-            torch.randperm(len(train_set), generator=seeded_generator("cpu", config.seed, epoch))
-        )
-        bar = tqdm(total=per_epoch, initial=position, disable=not progress, desc=f"epoch {epoch}")
-        running, count = 0.0, 0
-        while position < per_epoch:
-            g = seeded_generator("cpu", config.seed, epoch, position)
-            index = np.sort(
-                order[position * config.batch_size : (position + 1) * config.batch_size]
-            )
-            image, target = _batch(model, train_set.subset(index))
-            image, target = _augment(config, image, target, g)
-            for group in optimizer.param_groups:
-                group["lr"] = _lr(config, epoch, position, per_epoch)
-            with torch.autocast(device.type, torch.bfloat16, enabled=config.amp):
-                mean, scale = model.net(image)
-            loss = ray_nll(mean.float(), scale.float(), target, config.model.density).mean()
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            position += 1
-            steps += 1
-            batches_run += 1
-            running += float(loss.detach())
-            count += 1
-            bar.update(1)
-            if position % config.log_every == 0:
-                elapsed = time.monotonic() - start
-                history.append(
-                    {"epoch": epoch, "batch": position, "global_step": steps,
-                     "nll": round(running / count, 5), "elapsed_s": round(elapsed, 1)}
-                )  # fmt: skip
-                bar.set_postfix(nll=f"{running / count:.3f}")
-                running, count = 0.0, 0
-            elapsed = time.monotonic() - start
-            stopped = (config.max_minutes is not None and elapsed >= 60 * config.max_minutes) or (
-                config.stop_after_batches is not None and batches_run >= config.stop_after_batches
-            )
-            if stopped:
-                break
-            if time.monotonic() - last_save >= 60 * config.checkpoint_minutes:
-                save(final_epoch=False)
-                last_save = time.monotonic()
-        bar.close()
-        if position >= per_epoch:
-            row: dict[str, Any] = {"epoch": epoch + 1, "global_step": steps}
-            if valid_set is not None:
-                row.update(
-                    {f"valid_{k}": round(v, 5) for k, v in ray_errors(model, valid_set).items()}
-                )
-            row["elapsed_s"] = round(time.monotonic() - start, 1)
-            epochs.append(row)
-            epoch, position = epoch + 1, 0
-            elapsed = time.monotonic() - start
-            save(final_epoch=True)
-            last_save = time.monotonic()
-    elapsed = time.monotonic() - start
-    save(final_epoch=False)
-    return {"epoch": epoch, "position": position, "global_step": steps,
-            "elapsed_s": round(elapsed, 1), "epochs": epochs}  # fmt: skip
+    run_frame_epochs(
+        config, run, optimizer, per_epoch, epoch_batches, batch_loss, validate, save,
+        loss_name="nll", progress=progress,
+    )  # fmt: skip
+    return run.summary()

@@ -28,7 +28,6 @@ scores above (``near_rank``). Run files as :mod:`~pfnets.training.frames`.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -36,10 +35,9 @@ from typing import Any, cast
 import numpy as np
 import torch
 from torch import Tensor
-from tqdm import tqdm
 
 from pfnets.atomic import atomic_torch_save, atomic_write_csv, atomic_write_text
-from pfnets.config import ConfigError, apply_overrides, from_dict, to_dict, to_json
+from pfnets.config import ConfigError, to_dict, to_json
 from pfnets.data.dataset import TrajectoryDataset
 from pfnets.data.frames import Frames, frame_readings, load_frames
 from pfnets.errors import check_count
@@ -49,6 +47,7 @@ from pfnets.localization.model import CHECKPOINT_FORMAT, MapBatch, save_model
 from pfnets.localization.pfnet import PFNet, PFNetConfig, build_pfnet
 from pfnets.localization.pfnet_fast import FastPFNetObservation
 from pfnets.runtime import DEVICES, VALIDATION_EPOCH, resolve_device, seeded_generator
+from pfnets.training.frames import FrameRun, resumed_checkpoint, run_frame_epochs
 from pfnets.training.objectives import nce_candidates, nce_loss
 from pfnets.training.transfer import (
     check_front_end,
@@ -212,13 +211,6 @@ class HouseScorer:
         return self.model.observation(states, readings, shared)
 
 
-def _lr(config: PFNetFrameConfig, epoch: int, position: int, per_epoch: int) -> float:
-    if not config.cosine:
-        return config.lr
-    progress = (epoch + position / per_epoch) / config.epochs
-    return config.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
-
-
 def _loss(
     config: PFNetFrameConfig,
     scorer: HouseScorer,
@@ -269,22 +261,6 @@ def _validate(
     return {"loss": sum(losses) / n, "top1": sum(top1) / n, "near_rank": sum(near) / n}
 
 
-def _resumed(out: Path, overrides: tuple[str, ...]) -> tuple[PFNetFrameConfig, dict[str, Any]]:
-    path = out / "checkpoint.pt"
-    if not path.exists():
-        raise ConfigError(f"resume: no checkpoint at {path}")
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    if state.get("format") != CHECKPOINT_FORMAT or state.get("trainer") != PFNET_FRAME_KIND:
-        raise ConfigError(f"{path}: not a checkpoint of a {PFNET_FRAME_KIND} run")
-    bad = [o for o in overrides if o.split("=", 1)[0].strip() not in PFNET_FRAME_RESUMABLE]
-    if bad:
-        raise ConfigError(
-            f"resume: {bad} cannot change in a resumed run; only {PFNET_FRAME_RESUMABLE}"
-        )
-    config = apply_overrides(from_dict(PFNetFrameConfig, state["config"]), overrides)
-    return config, state
-
-
 def train_pfnet_frames(
     config: PFNetFrameConfig,
     out: str | Path,
@@ -305,7 +281,10 @@ def train_pfnet_frames(
             f"max_minutes={config.max_minutes}",
             f"stop_after_batches={config.stop_after_batches}",
         )
-        config, state = _resumed(out, (*resume_overrides, *limits))
+        config, state = resumed_checkpoint(
+            out, PFNET_FRAME_KIND, PFNetFrameConfig, PFNET_FRAME_RESUMABLE,
+            (*resume_overrides, *limits),
+        )  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     device = resolve_device(config.device)
@@ -319,14 +298,11 @@ def train_pfnet_frames(
     if not trained:
         raise ConfigError(f"freeze: {list(config.freeze)} leaves nothing to train")
     optimizer = torch.optim.AdamW(trained, lr=config.lr, weight_decay=config.weight_decay)
-    epoch, position, steps, elapsed = 0, 0, 0, 0.0
-    history: list[dict[str, Any]] = []
-    epochs: list[dict[str, Any]] = []
+    run = FrameRun()
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
-        epoch, position, steps = state["epoch"], state["position"], state["global_step"]
-        history, epochs, elapsed = state["history"], state["epochs"], state["elapsed_s"]
+        run = FrameRun.restore(state)
     atomic_write_text(out / "config.json", to_json(config) + "\n")
 
     sensors, channels = model.sensors, model.map_channels
@@ -345,83 +321,32 @@ def train_pfnet_frames(
 
     def save(final_epoch: bool) -> None:
         atomic_torch_save(
-            {
-                "format": CHECKPOINT_FORMAT,
-                "trainer": PFNET_FRAME_KIND,
-                "config": to_dict(config),
-                "sources": sources,
-                "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "epoch": epoch,
-                "position": position,
-                "global_step": steps,
-                "history": history,
-                "epochs": epochs,
-                "elapsed_s": elapsed,
-            },
+            {"format": CHECKPOINT_FORMAT, "trainer": PFNET_FRAME_KIND, "config": to_dict(config),
+             "sources": sources, "model": model.state_dict(),
+             "optimizer": optimizer.state_dict(), **run.as_dict()},
             out / "checkpoint.pt",
-        )
-        atomic_write_csv(out / "log.csv", history)
+        )  # fmt: skip
+        atomic_write_csv(out / "log.csv", run.history)
         if final_epoch:
-            atomic_write_csv(out / "epochs.csv", epochs)
+            atomic_write_csv(out / "epochs.csv", run.epochs)
             stages = stage_record(
-                PFNET_FRAME_KIND, sources, config.freeze, epochs=epoch, global_step=steps,
-                elapsed_s=round(elapsed, 1),
+                PFNET_FRAME_KIND, sources, config.freeze, epochs=run.epoch,
+                global_step=run.global_step, elapsed_s=round(run.elapsed_s, 1),
             )  # fmt: skip
-            save_model(out / "model.pt", model, {"stages": stages, "epochs": epochs})
+            save_model(out / "model.pt", model, {"stages": stages, "epochs": run.epochs})
 
-    start = time.monotonic() - elapsed
-    last_save = time.monotonic()
-    batches_run, stopped = 0, False
+    def epoch_batches(epoch: int) -> list[np.ndarray]:
+        g = seeded_generator("cpu", config.seed, epoch)
+        return frame_batches(train_set.house, config.batch_size, g)
+
+    def batch_loss(index: np.ndarray, g: torch.Generator) -> Tensor:
+        return _loss(config, scorer, train_set, index, g)[0]
+
+    validate = None if valid is None else (lambda: _validate(config, *valid))
     model.train()
     frozen_to_eval(model, config.freeze)
-    while epoch < config.epochs and not stopped:
-        order = frame_batches(
-            train_set.house, config.batch_size, seeded_generator("cpu", config.seed, epoch)
-        )
-        bar = tqdm(total=per_epoch, initial=position, disable=not progress, desc=f"epoch {epoch}")
-        running, count = 0.0, 0
-        while position < per_epoch:
-            g = seeded_generator("cpu", config.seed, epoch, position)
-            for group in optimizer.param_groups:
-                group["lr"] = _lr(config, epoch, position, per_epoch)
-            loss, _ = _loss(config, scorer, train_set, order[position], g)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            position, steps, batches_run = position + 1, steps + 1, batches_run + 1
-            running, count = running + float(loss.detach()), count + 1
-            bar.update(1)
-            if position % config.log_every == 0:
-                elapsed = time.monotonic() - start
-                history.append(
-                    {"epoch": epoch, "batch": position, "global_step": steps,
-                     "loss": round(running / count, 5), "elapsed_s": round(elapsed, 1)}
-                )  # fmt: skip
-                bar.set_postfix(loss=f"{running / count:.3f}")
-                running, count = 0.0, 0
-            elapsed = time.monotonic() - start
-            stopped = (config.max_minutes is not None and elapsed >= 60 * config.max_minutes) or (
-                config.stop_after_batches is not None and batches_run >= config.stop_after_batches
-            )
-            if stopped:
-                break
-            if time.monotonic() - last_save >= 60 * config.checkpoint_minutes:
-                save(final_epoch=False)
-                last_save = time.monotonic()
-        bar.close()
-        if position >= per_epoch:
-            row: dict[str, Any] = {"epoch": epoch + 1, "global_step": steps}
-            if valid is not None:
-                metrics = _validate(config, *valid)
-                row.update({f"valid_{k}": round(v, 5) for k, v in metrics.items()})
-            row["elapsed_s"] = round(time.monotonic() - start, 1)
-            epochs.append(row)
-            epoch, position = epoch + 1, 0
-            elapsed = time.monotonic() - start
-            save(final_epoch=True)
-            last_save = time.monotonic()
-    elapsed = time.monotonic() - start
-    save(final_epoch=False)
-    return {"epoch": epoch, "position": position, "global_step": steps,
-            "elapsed_s": round(elapsed, 1), "epochs": epochs}  # fmt: skip
+    run_frame_epochs(
+        config, run, optimizer, per_epoch, epoch_batches, batch_loss, validate, save,
+        progress=progress,
+    )  # fmt: skip
+    return run.summary()
