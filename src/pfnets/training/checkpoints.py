@@ -38,6 +38,12 @@ class RunState:
     #: The one-room validation checks of ``select_trajectories`` (one row each).
     selections: list[dict[str, Any]] = field(default_factory=list)
 
+    def as_dict(self) -> dict[str, Any]:
+        """The checkpoint's entries of this state (:func:`restore` reads them back)."""
+        return {"epoch": self.epoch, "position": self.position, "global_step": self.global_step,
+                "history": self.history, "epochs": self.epochs, "elapsed_s": self.elapsed_s,
+                "selections": self.selections}  # fmt: skip
+
 
 @dataclass(frozen=True)
 class RunFiles:
@@ -91,13 +97,7 @@ class RunFiles:
             "model": model.state_dict(),
             "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(),
-            "epoch": run.epoch,
-            "position": run.position,
-            "global_step": run.global_step,
-            "history": run.history,
-            "epochs": run.epochs,
-            "elapsed_s": run.elapsed_s,
-            "selections": run.selections,
+            **run.as_dict(),
         }
         atomic_torch_save(blob, self.checkpoint)
         atomic_write_csv(self.out / "log.csv", run.history)

@@ -46,6 +46,7 @@ from pfnets.errors import check_count
 from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF, ray_nll
 from pfnets.localization.model import CHECKPOINT_FORMAT, save_model
 from pfnets.runtime import DEVICES, resolve_device, seeded_generator
+from pfnets.training.checkpoints import RunState, restore
 
 __all__ = [
     "FrameTrainConfig",
@@ -54,7 +55,7 @@ __all__ = [
     "config_kind",
     "FRAME_KIND",
     "FRAME_RESUMABLE",
-    "FrameRun",
+    "frame_summary",
     "cosine_lr",
     "resumed_checkpoint",
     "run_frame_epochs",
@@ -206,34 +207,10 @@ def cosine_lr(config: Any, epoch: int, position: int, per_epoch: int) -> float:
     return float(config.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
 
 
-@dataclass
-class FrameRun:
-    """Where a per-frame run stands: what its checkpoint holds beside the weights, the
-    optimizer and the config (both per-frame trainers)."""
-
-    epoch: int = 0
-    position: int = 0
-    global_step: int = 0
-    history: list[dict[str, Any]] = field(default_factory=list)
-    epochs: list[dict[str, Any]] = field(default_factory=list)
-    elapsed_s: float = 0.0
-
-    @classmethod
-    def restore(cls, state: dict[str, Any]) -> FrameRun:
-        """The run state of a loaded checkpoint."""
-        return cls(state["epoch"], state["position"], state["global_step"], state["history"],
-                   state["epochs"], state["elapsed_s"])  # fmt: skip
-
-    def as_dict(self) -> dict[str, Any]:
-        """The checkpoint's entries of this state."""
-        return {"epoch": self.epoch, "position": self.position, "global_step": self.global_step,
-                "history": self.history, "epochs": self.epochs,
-                "elapsed_s": self.elapsed_s}  # fmt: skip
-
-    def summary(self) -> dict[str, Any]:
-        """What the trainers return."""
-        return {"epoch": self.epoch, "position": self.position, "global_step": self.global_step,
-                "elapsed_s": round(self.elapsed_s, 1), "epochs": self.epochs}  # fmt: skip
+def frame_summary(run: RunState) -> dict[str, Any]:
+    """What the per-frame trainers return: where the run stands, its time and epochs."""
+    return {"epoch": run.epoch, "position": run.position, "global_step": run.global_step,
+            "elapsed_s": round(run.elapsed_s, 1), "epochs": run.epochs}  # fmt: skip
 
 
 def resumed_checkpoint(
@@ -258,7 +235,7 @@ def resumed_checkpoint(
 
 def run_frame_epochs(
     config: Any,
-    run: FrameRun,
+    run: RunState,
     optimizer: torch.optim.Optimizer,
     per_epoch: int,
     epoch_batches: Callable[[int], Sequence[np.ndarray]],
@@ -364,11 +341,11 @@ def train_frames(
     optimizer = torch.optim.AdamW(
         model.parameters(), lr=config.lr, weight_decay=config.weight_decay
     )
-    run = FrameRun()
+    run = RunState()
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
-        run = FrameRun.restore(state)
+        run = restore(state)
     atomic_write_text(out / "config.json", to_json(config) + "\n")
 
     sensors = (*config.model.sensors, TARGET)
@@ -415,4 +392,4 @@ def train_frames(
         config, run, optimizer, per_epoch, epoch_batches, batch_loss, validate, save,
         loss_name="nll", progress=progress,
     )  # fmt: skip
-    return run.summary()
+    return frame_summary(run)

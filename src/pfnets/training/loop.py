@@ -161,10 +161,7 @@ class _Trainer:
         # A stage of a staged recipe: start from other models' weights (a resumed run's
         # own weights then replace them), keep some layers fixed.
         self.sources = transfer_weights(self.model, config.init_from)
-        freeze_layers(self.model, config.freeze)
-        trained = [p for p in self.model.parameters() if p.requires_grad]
-        if not trained:
-            raise ConfigError(f"freeze: {list(config.freeze)} leaves nothing to train")
+        trained = freeze_layers(self.model, config.freeze)
         self.optimizer = torch.optim.RMSprop(
             trained, lr=config.lr, alpha=config.rmsprop_decay, eps=1e-10
         )
@@ -258,10 +255,10 @@ class _Trainer:
     def stages(self) -> list[dict[str, Any]]:
         """The model file's record of the stages that made it (this run last)."""
         run = self.run
-        best = max(self.run.selections, key=_selection_key) if run.selections else None
         return stage_record(
             "end-to-end", self.sources, self.config.freeze, epochs=run.epoch,
-            global_step=run.global_step, elapsed_s=round(self.elapsed(), 1), chosen=best,
+            global_step=run.global_step, elapsed_s=round(self.elapsed(), 1),
+            chosen=_best_selection(run),
         )  # fmt: skip
 
     def select(self) -> dict[str, Any] | None:
@@ -285,9 +282,8 @@ class _Trainer:
             "success": metrics["success_rate"], "rmse_cm": round(metrics["rmse_cm"], 2),
             "seconds": round(metrics["seconds"], 1),
         }  # fmt: skip
-        best = not run.selections or _selection_key(row) > max(map(_selection_key, run.selections))
         run.selections.append(row)
-        if best:
+        if _best_selection(run) is row:
             self.files.write_best(self.model, c, run, self.stages())
         return row
 
@@ -317,9 +313,12 @@ class _Trainer:
         return row
 
 
-def _selection_key(row: dict[str, Any]) -> tuple[float, float]:
-    """Best one-room check first: the highest success, then the lowest RMSE."""
-    return (row["success"], -row["rmse_cm"])
+def _best_selection(run: RunState) -> dict[str, Any] | None:
+    """The best one-room check so far: the highest success, then the lowest RMSE (the
+    earliest of equals); None before the first."""
+    if not run.selections:
+        return None
+    return max(run.selections, key=lambda row: (row["success"], -row["rmse_cm"]))
 
 
 def _datasets(config: TrainConfig, model: LocalizationModel) -> tuple[Dataset, ...]:

@@ -47,7 +47,8 @@ from pfnets.localization.model import CHECKPOINT_FORMAT, MapBatch, save_model
 from pfnets.localization.pfnet import PFNet, PFNetConfig, build_pfnet
 from pfnets.localization.pfnet_fast import FastPFNetObservation
 from pfnets.runtime import DEVICES, VALIDATION_EPOCH, resolve_device, seeded_generator
-from pfnets.training.frames import FrameRun, resumed_checkpoint, run_frame_epochs
+from pfnets.training.checkpoints import RunState, restore
+from pfnets.training.frames import frame_summary, resumed_checkpoint, run_frame_epochs
 from pfnets.training.objectives import nce_candidates, nce_loss
 from pfnets.training.transfer import (
     check_front_end,
@@ -293,16 +294,13 @@ def train_pfnet_frames(
         sources = transfer_weights(model, config.init_from)
     else:
         sources = state["sources"]
-    freeze_layers(model, config.freeze)
-    trained = [p for p in model.parameters() if p.requires_grad]
-    if not trained:
-        raise ConfigError(f"freeze: {list(config.freeze)} leaves nothing to train")
+    trained = freeze_layers(model, config.freeze)
     optimizer = torch.optim.AdamW(trained, lr=config.lr, weight_decay=config.weight_decay)
-    run = FrameRun()
+    run = RunState()
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
-        run = FrameRun.restore(state)
+        run = restore(state)
     atomic_write_text(out / "config.json", to_json(config) + "\n")
 
     sensors, channels = model.sensors, model.map_channels
@@ -315,7 +313,8 @@ def train_pfnet_frames(
         valid_maps = TrajectoryDataset(config.data, "valid", sensors, channels, map_cache=0)
         pick = np.asarray(spread_indices(len(valid_set), config.valid_frames))
         valid = (HouseScorer(model, valid_maps, device), valid_set, pick)
-    per_epoch = len(frame_batches(train_set.house, config.batch_size, torch.Generator()))
+    # frame_batches' count: each house's full batches.
+    per_epoch = int((np.bincount(train_set.house) // config.batch_size).sum())
     if per_epoch == 0:
         raise ConfigError(f"batch_size={config.batch_size}: more than any house's training frames")
 
@@ -349,4 +348,4 @@ def train_pfnet_frames(
         config, run, optimizer, per_epoch, epoch_batches, batch_loss, validate, save,
         progress=progress,
     )  # fmt: skip
-    return run.summary()
+    return frame_summary(run)

@@ -113,19 +113,26 @@ def transfer_weights(model: LocalizationModel, sources: Sequence[str]) -> list[d
     return records
 
 
-def freeze_layers(model: nn.Module, layers: Sequence[str]) -> list[str]:
-    """Set ``requires_grad=False`` on the parameters of ``layers``; returns their names.
-    A named layer the model lacks (``front_end`` without one) raises ConfigError."""
+def freeze_layers(model: nn.Module, layers: Sequence[str]) -> list[nn.Parameter]:
+    """Set ``requires_grad=False`` on the parameters of ``layers``; returns the parameters
+    left to train (the optimizer's). A named layer the model lacks (``front_end``
+    without one), or nothing left to train, raises ConfigError."""
     check_layers(layers)
-    frozen: list[str] = []
+    frozen: set[str | None] = set()
+    trained: list[nn.Parameter] = []
     for name, parameter in model.named_parameters():
-        if _layer_of(name) in layers:
+        layer = _layer_of(name)
+        if layer in layers:
             parameter.requires_grad_(False)
-            frozen.append(name)
-    missing = sorted(set(layers) - {_layer_of(n) for n in frozen})
+            frozen.add(layer)
+        elif parameter.requires_grad:
+            trained.append(parameter)
+    missing = sorted(set(layers) - frozen)
     if missing:
         raise ConfigError(f"freeze: the model has no layer {missing}")
-    return frozen
+    if not trained:
+        raise ConfigError(f"freeze: {list(layers)} leaves nothing to train")
+    return trained
 
 
 def frozen_to_eval(model: nn.Module, layers: Sequence[str]) -> None:
