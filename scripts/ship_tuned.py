@@ -27,6 +27,7 @@ For a floor-plan-depth model (kind ``floorplan-depth``) or a PF-net trained in s
 from __future__ import annotations
 
 import argparse
+import hashlib
 import itertools
 import json
 from dataclasses import replace
@@ -99,12 +100,14 @@ def main() -> None:
 
     grid = parse_grid(args.grid)
     # Settings measured by an earlier call (a grid widened where its best lay on its edge)
-    # are kept, not measured again, when they were measured the same way.
+    # are kept, not measured again, when they were measured the same way on the same
+    # model file (its SHA-256: a retrained model is tuned afresh).
+    digest = hashlib.sha256((args.run / args.model).read_bytes()).hexdigest()
     rows = []
     tuning = out / "tuning.json"
     if tuning.exists():
         before = json.loads(tuning.read_text())
-        if before.get("trajectories") == args.tune_trajectories:
+        if before.get("trajectories") == args.tune_trajectories and before.get("model") == digest:
             rows = [r for r in before["rows"] if set(grid) <= set(r)]
     config = task_config("one-room", max_trajectories=args.tune_trajectories, split="valid")
     for values in itertools.product(*grid.values()):
@@ -118,7 +121,8 @@ def main() -> None:
         print(json.dumps(row), flush=True)
     best = max(rows, key=lambda r: (r["success"], -r["rmse_cm"]))
     chosen = {k: best[k] for k in grid}
-    summary = {"trajectories": args.tune_trajectories, "rows": rows, "best": chosen}
+    summary = {"trajectories": args.tune_trajectories, "model": digest, "rows": rows,
+               "best": chosen}  # fmt: skip
     atomic_write_text(tuning, json.dumps(summary, indent=1) + "\n")
     lines = [
         f"one-room, K = 1000, {args.tune_trajectories} trajectories of the valid split of "

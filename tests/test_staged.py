@@ -176,6 +176,33 @@ def test_a_per_frame_stage_freezes_records_and_resumes_exactly(sources, tiny_dat
     assert sum(losses[-4:]) < sum(losses[:4])
 
 
+def test_a_short_epoch_trains_its_first_batches_and_an_unfrozen_map_side_learns(
+    sources, tiny_dataset, tmp_path
+):
+    root, pfnet, _ = sources
+    config = PFNetFrameConfig(
+        model=_fast(), init_from=(str(root / "lidar.pt"),), data=str(tiny_dataset), epochs=2,
+        batch_size=4, epoch_batches=3, lr=1e-3, valid_frames=0, log_every=1, device="cpu",
+    )  # fmt: skip
+    summary = train_pfnet_frames(config, tmp_path / "run", progress=False)
+    assert summary["global_step"] == 6
+    log = (tmp_path / "run" / "log.csv").read_text().splitlines()[1:]
+    assert [tuple(line.split(",")[:2]) for line in log] == [
+        (e, b) for e in "01" for b in "123"
+    ]
+    # Nothing frozen: the map branch trains too (stage 1 from scratch).
+    trained, extra = load_model(tmp_path / "run" / "model.pt")
+    source = pfnet.state_dict()
+    assert any(
+        not torch.equal(v, source[k])
+        for k, v in trained.state_dict().items()
+        if k.startswith("observation.map_branch.") and v.is_floating_point()
+    )
+    assert extra["stages"][-1]["freeze"] == []
+    with pytest.raises(ConfigError, match="epoch_batches"):
+        replace(config, epoch_batches=0)
+
+
 def test_an_end_to_end_stage_keeps_its_frozen_layers_bitwise(sources, tiny_dataset, tmp_path):
     root, pfnet, _ = sources
     config = TrainConfig(

@@ -108,6 +108,10 @@ class PFNetFrameConfig:
     device: str = "auto"
     #: Read only the first houses of each split (None: all).
     max_houses: int | None = None
+    #: Batches per epoch (None: every full batch of every house). Fewer: the first ones of
+    #: each epoch's shuffled order, so a short stage still sees all houses, and the cosine
+    #: runs over the batches actually trained.
+    epoch_batches: int | None = None
     #: Validation frames (spread over the valid split; 0: no validation).
     valid_frames: int = 2000
     log_every: int = 50
@@ -118,6 +122,8 @@ class PFNetFrameConfig:
     def __post_init__(self) -> None:
         if self.kind != PFNET_FRAME_KIND:
             raise ConfigError(f"kind: expected {PFNET_FRAME_KIND!r}, got {self.kind!r}")
+        if self.epoch_batches is not None:
+            check_count("epoch_batches", self.epoch_batches)
         for name in ("epochs", "batch_size", "log_every", "nce_near"):
             check_count(name, getattr(self, name))
         if self.nce_far < 0 or self.valid_frames < 0:
@@ -317,6 +323,8 @@ def train_pfnet_frames(
     per_epoch = int((np.bincount(train_set.house) // config.batch_size).sum())
     if per_epoch == 0:
         raise ConfigError(f"batch_size={config.batch_size}: more than any house's training frames")
+    if config.epoch_batches is not None:
+        per_epoch = min(per_epoch, config.epoch_batches)
 
     def save(final_epoch: bool) -> None:
         atomic_torch_save(
@@ -336,7 +344,7 @@ def train_pfnet_frames(
 
     def epoch_batches(epoch: int) -> list[np.ndarray]:
         g = seeded_generator("cpu", config.seed, epoch)
-        return frame_batches(train_set.house, config.batch_size, g)
+        return frame_batches(train_set.house, config.batch_size, g)[:per_epoch]
 
     def batch_loss(index: np.ndarray, g: torch.Generator) -> Tensor:
         return _loss(config, scorer, train_set, index, g)[0]
