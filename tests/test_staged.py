@@ -187,9 +187,7 @@ def test_a_short_epoch_trains_its_first_batches_and_an_unfrozen_map_side_learns(
     summary = train_pfnet_frames(config, tmp_path / "run", progress=False)
     assert summary["global_step"] == 6
     log = (tmp_path / "run" / "log.csv").read_text().splitlines()[1:]
-    assert [tuple(line.split(",")[:2]) for line in log] == [
-        (e, b) for e in "01" for b in "123"
-    ]
+    assert [tuple(line.split(",")[:2]) for line in log] == [(e, b) for e in "01" for b in "123"]
     # Nothing frozen: the map branch trains too (stage 1 from scratch).
     trained, extra = load_model(tmp_path / "run" / "model.pt")
     source = pfnet.state_dict()
