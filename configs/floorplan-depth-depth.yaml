@@ -8,7 +8,8 @@ model:
   density: laplace
   width: 32
 data: data/small
-epochs: 4
+# One epoch: 750 batches, 13 minutes with 1 torch thread.
+epochs: 1
 batch_size: 128
 lr: 2.0e-3
 weight_decay: 1.0e-4

@@ -1,14 +1,15 @@
 # The floor-plan-depth localizer (F3Loc / UnLoc's observation model) on an RGB camera:
 # an image network predicting the walls' distances along 54 rays, trained per frame
 # against the LIDAR-W scans every simulated frame carries (training only).
-# pfnets train --config configs/floorplan-depth-depth.yaml --data data/small --out runs/fpd-rgb
+# pfnets train --config configs/floorplan-depth-rgb.yaml --data data/small --out runs/fpd-rgb
 kind: floorplan-depth
 model:
   sensor: rgb
   density: laplace
   width: 32
 data: data/small
-epochs: 6
+# One epoch: 750 batches, 12-13 minutes with 1 torch thread.
+epochs: 1
 batch_size: 128
 lr: 2.0e-3
 weight_decay: 1.0e-4

@@ -1,8 +1,9 @@
-# Stage 2 of the staged recipe, depth camera: the fast PF-net reads the walls-only scan its
-# front end (the shipped floorplan-depth-depth network, trained per frame against LIDAR-W)
-# predicts from the depth image; map side and starting observation model from the
-# LIDAR-W stage (configs/pfnet-fast-lidar-w-frames.yaml), front end and map side
-# frozen; the observation model trained per frame on the predicted scans.
+# Stage 2 of the staged recipe, depth camera: the fast PF-net reads the walls-only scan
+# its front end (a floor-plan-depth network, configs/floorplan-depth-depth.yaml, trained
+# per frame against LIDAR-W) predicts from the depth image; map side and starting
+# observation model from the LIDAR-W stage (configs/pfnet-fast-lidar-w-frames.yaml),
+# front end and map side frozen; the observation model trained per frame on the
+# predicted scans.
 # pfnets train --config configs/pfnet-fast-depth-frames.yaml --data data/small --out runs/depth-frames
 kind: pfnet-frames
 model:
@@ -12,7 +13,7 @@ model:
   map_features: global
   orientation_bins: 16
   observation_width: 0.25
-init_from: [runs/lidar-w-frames/model.pt, floorplan-depth-depth]
+init_from: [runs/lidar-w-frames/model.pt, runs/fpd-depth/model.pt]
 freeze: [front_end, map_branch]
 data: data/small
 epochs: 1

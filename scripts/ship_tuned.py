@@ -214,12 +214,17 @@ def model_card(name: str, target: Path, out: Path) -> str:
 """
 
 
-def _source_name(source: str, stage: int) -> str:
-    """A stage's source as the card names it: a shipped model by its name, a run's model
-    file (a path on the machine that trained it) as the stage before's model."""
+def _source_name(source: dict, stage: int) -> str:
+    """A stage's source as the card names it: a shipped model by its name; a run's model
+    file (a path on the machine that trained it) as the stage before's model, or for a
+    floor-plan-depth network as the front end's own per-frame run."""
     from pfnets.evaluate import SHIPPED_MODELS
 
-    return f"`{source}`" if source in SHIPPED_MODELS else f"stage {stage - 1}'s model"
+    if source["source"] in SHIPPED_MODELS:
+        return f"`{source['source']}`"
+    if source["kind"] == "floorplan-depth":
+        return "a floor-plan-depth network trained per frame against LIDAR-W"
+    return f"stage {stage - 1}'s model"
 
 
 def pfnet_card(
@@ -243,10 +248,16 @@ def pfnet_card(
         if c.front_end
         else f", sensor `{c.sensor}`"
     )
+    front_run = (
+        f"; the front end is a `configs/floorplan-depth-{c.sensor}.yaml` run (one epoch, "
+        "its time counted in the model's)"
+        if c.front_end
+        else ""
+    )
     lines = []
     for i, stage in enumerate(extra["stages"], 1):
         sources = ", ".join(
-            f"{_source_name(s['source'], i)} ({s['kind']}: {', '.join(s['layers'])})"
+            f"{_source_name(s, i)} ({s['kind']}: {', '.join(s['layers'])})"
             for s in stage["init_from"]
         )
         minutes = f", {stage['elapsed_s'] / 60:.0f} min" if "elapsed_s" in stage else ""
@@ -275,12 +286,11 @@ def pfnet_card(
 
 {stages}
 
-  A shipped source's own training is on its model card beside this one
-  (`fast-lidar-w`: end to end on gen3 houses, 100 min; the floor-plan-depth models:
-  one epoch per frame, 56-57 min). The last stage ({cfg.get("kind", "end to end")}):
-  lr {cfg["lr"]}, batch {cfg["batch_size"]},
+  A shipped source's own training is on its model card beside this one{front_run}.
+  Every stage's command and wall-clock time: `results/levers.md`. The
+  last stage ({cfg.get("kind", "end to end")}): lr {cfg["lr"]}, batch {cfg["batch_size"]},
   {train["optimizer_steps"]} optimizer steps, {train["elapsed_s"] / 60:.0f} minutes on
-  {machine_info()["cpu"]} (1 torch thread, shared with other jobs).
+  {machine_info()["cpu"]} (1 torch thread).
   LIDAR-W at training time: the walls-only scans were read by the LIDAR-W stages and
   were the front end's targets; at test time the model reads its own sensor only.
 - **Likelihood factor**: `observation_scale` chosen on {tuning["trajectories"]} one-room

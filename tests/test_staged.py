@@ -265,9 +265,12 @@ def test_shipped_staged_models_say_how_they_were_made(name):
     camera = sensor != "lidar_w"
     assert model.config.front_end == camera
     assert 0 < model.config.observation_scale < 1  # tuned on validation trajectories
-    trainers = [stage["trainer"] for stage in extra["stages"]]
-    assert trainers[0] == "pfnet-frames" and len(trainers) == 1 + camera
-    assert "map_branch" in extra["stages"][-1]["freeze"]
+    stages = extra["stages"]
+    assert all(stage["trainer"] == "pfnet-frames" for stage in stages)
+    # Stage 1a from scratch, map side trained; every later stage keeps it frozen.
+    assert not stages[0]["init_from"] and not stages[0]["freeze"]
+    assert len(stages) >= 2 + camera
+    assert all("map_branch" in stage["freeze"] for stage in stages[1:])
     if camera:
         sources = [s["kind"] for s in extra["stages"][-1]["init_from"]]
         assert sources == ["pfnet-fast", "floorplan-depth"]
