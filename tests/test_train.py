@@ -58,6 +58,10 @@ def test_resume_gives_the_same_weights(train_data, tmp_path):
     # Interrupted after 1 batch (a checkpoint is written), then resumed twice.
     first = train(replace(config, stop_after_batches=1), tmp_path / "parts", progress=False)
     assert not first["finished"] and first["position"] == 1
+    # A stopped run leaves a model file of its weights, the checkpoint's.
+    stopped = torch.load(tmp_path / "parts" / "model.pt", weights_only=True)["state_dict"]
+    state = torch.load(tmp_path / "parts" / "checkpoint.pt", weights_only=False)["model"]
+    assert all(torch.equal(stopped[k], state[k]) for k in state)
     second = train(
         replace(config, stop_after_batches=2), tmp_path / "parts", resume=True, progress=False
     )

@@ -435,6 +435,10 @@ def _train(
         bar.close()
         if stopped and run.position < n_batches:
             t.checkpoint()
+            # A run stopped by its limits still leaves a model file of its weights (a
+            # resumed run overwrites it), so that `max_minutes` runs can be evaluated.
+            if ranks.is_main:
+                t.files.write_model(t.model, config, run, t.stages())
             break
         valid = evaluate_loss(t.model, valid_set, config, t.device, config.max_valid_batches, ranks)
         if not (config.select_every and run.position % config.select_every == 0):
