@@ -149,6 +149,10 @@ def test_a_per_frame_stage_freezes_records_and_resumes_exactly(sources, tiny_dat
     )
     train_pfnet_frames(config, tmp_path / "full", progress=False)
     train_pfnet_frames(replace(config, stop_after_batches=7), tmp_path / "part", progress=False)
+    # A stopped run leaves a model file of its weights, the checkpoint's.
+    stopped, _ = load_model(tmp_path / "part" / "model.pt")
+    state = torch.load(tmp_path / "part" / "checkpoint.pt", weights_only=False)["model"]
+    assert all(torch.equal(v, state[k]) for k, v in stopped.state_dict().items())
     train_pfnet_frames(config, tmp_path / "part", resume=True, progress=False)
     full, extra = load_model(tmp_path / "full" / "model.pt")
     part, _ = load_model(tmp_path / "part" / "model.pt")

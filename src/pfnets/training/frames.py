@@ -252,8 +252,10 @@ def run_frame_epochs(
     what an uninterrupted one does; the learning rate is :func:`cosine_lr`'s. The
     mean loss is logged (as ``loss_name``) every ``log_every`` batches; each epoch ends
     with ``validate()`` (its figures as ``valid_*``) and ``save(True)`` (checkpoint and
-    model file); ``save(False)`` (checkpoint only) every ``checkpoint_minutes`` and at
-    the stop (``max_minutes``, ``stop_after_batches``, or the last epoch).
+    model file); ``save(False)`` (checkpoint only) every ``checkpoint_minutes`` and
+    after the last epoch; a stop within an epoch (``max_minutes``,
+    ``stop_after_batches``) ends with ``save(True)``, so that a stopped run leaves a
+    model file of its weights (a resumed run overwrites it).
     """
     start = time.monotonic() - run.elapsed_s
     last_save = time.monotonic()
@@ -306,7 +308,8 @@ def run_frame_epochs(
             run.epochs.append(row)
             run.epoch, run.position = run.epoch + 1, 0
             checkpoint(final_epoch=True)
-    checkpoint(final_epoch=False)
+    # Stopped within an epoch (an epoch's end resets the position to 0).
+    checkpoint(final_epoch=run.position > 0)
 
 
 def train_frames(

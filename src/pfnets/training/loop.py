@@ -180,14 +180,17 @@ class _Trainer:
         self.started = self.last_checkpoint = time.perf_counter()
         self.elapsed_before = self.run.elapsed_s
 
-    def checkpoint(self) -> None:
-        """Write the checkpoint (rank 0); every rank calls it at the same batch."""
+    def checkpoint(self, export: bool = False) -> None:
+        """Write the checkpoint (rank 0), with ``export`` the model file too; every rank
+        calls it at the same batch."""
         self.ranks.check_in_sync(self.model)
         self.run.elapsed_s = self.elapsed()
         if self.ranks.is_main:
             self.files.write_checkpoint(
                 self.config, self.model, self.optimizer, self.scheduler, self.run
             )
+            if export:
+                self.files.write_model(self.model, self.config, self.run, self.stages())
         self.last_checkpoint = time.perf_counter()
 
     def elapsed(self) -> float:
@@ -307,9 +310,7 @@ class _Trainer:
         run.epochs.append(row)
         self.scheduler.step()
         run.epoch, run.position = run.epoch + 1, 0
-        self.checkpoint()
-        if self.ranks.is_main:
-            self.files.write_model(self.model, self.config, run, self.stages())
+        self.checkpoint(export=True)
         return row
 
 
@@ -434,11 +435,9 @@ def _train(
                 t.checkpoint()
         bar.close()
         if stopped and run.position < n_batches:
-            t.checkpoint()
             # A run stopped by its limits still leaves a model file of its weights (a
             # resumed run overwrites it), so that `max_minutes` runs can be evaluated.
-            if ranks.is_main:
-                t.files.write_model(t.model, config, run, t.stages())
+            t.checkpoint(export=True)
             break
         valid = evaluate_loss(t.model, valid_set, config, t.device, config.max_valid_batches, ranks)
         if not (config.select_every and run.position % config.select_every == 0):
