@@ -2,13 +2,14 @@
 
     python scripts/ship_tuned.py NAME RUN_DIR --valid VALID_DIR --test TEST_DIR
         [--tune-trajectories 50] [--tracking-trajectories 820] [--one-room-trajectories 200]
-        [--grid ray_weight=0.25,0.5,1 z_rand=0.05,0.2] [--tasks tracking,one-room]
+        [--grid ray_weight=0.25,0.5,1 z_rand=0.05,0.2 scale_floor=0,0.3]
+        [--tasks tracking,one-room]
         [--model best.pt]
 
 For a floor-plan-depth model (kind ``floorplan-depth``) or a PF-net trained in stages
 (``pfnet-frames`` or end to end; ``--grid observation_scale=0.1,0.3,1``):
 
-1. The likelihood's settings (``ray_weight``, ``z_rand``; PF-net's
+1. The likelihood's settings (``ray_weight``, ``z_rand``, ``scale_floor``; PF-net's
    ``observation_scale``: they do not change the network) are chosen by a grid search
    on ``--tune-trajectories`` one-room
    trajectories of the valid split of ``VALID_DIR`` (the `small` preset's valid split
@@ -141,7 +142,7 @@ def main() -> None:
     shipped = with_settings(net, **chosen)
     save_model(target, shipped, {k: v for k, v in history.items() if k != "log"})
     print(f"wrote {target} with {chosen}")
-    for task in args.tasks.split(","):
+    for task in filter(None, args.tasks.split(",")):  # --tasks "": tuning only
         n = getattr(args, f"{task.replace('-', '_')}_trajectories")
         m = evaluate(target, args.test, task_config(task, max_trajectories=n), out=out / task)
         odo = m["odometry_nf"]
@@ -189,7 +190,8 @@ def model_card(name: str, target: Path, out: Path) -> str:
   ({params / 1e6:.2f} M parameters, float32) reads the `{c.sensor}` camera frame and
   predicts the walls' distance along {c.rays} rays over {c.fov_deg:g} degrees with a
   {c.density} scale per ray; particles are scored by the rays cast in the walls map,
-  `ray_weight={c.ray_weight:g}`, `z_rand={c.z_rand:g}`; the paper's motion model.
+  `ray_weight={c.ray_weight:g}`, `z_rand={c.z_rand:g}`, `scale_floor={c.scale_floor:g}` m;
+  the paper's motion model.
 - **Data**: the `small` preset's training split (generator {GENERATION}): 4,000
   trajectories of 24 steps in 200 houses, read as 96,000 single frames.
 - **Training** (per frame, `pfnets train` with `kind: floorplan-depth`): target the
@@ -202,8 +204,9 @@ def model_card(name: str, target: Path, out: Path) -> str:
   {100 * last.get("valid_median_error_m", float("nan")):.1f} cm, mean
   {100 * last.get("valid_abs_error_m", float("nan")):.1f} cm, within 25 cm
   {100 * last.get("valid_within_0.25m", float("nan")):.1f} % of rays.
-- **Likelihood settings**: `ray_weight` and `z_rand` chosen on {tuning["trajectories"]}
-  one-room trajectories of a 100-step valid split (`results/{name}/tuning.md`).
+- **Likelihood settings**: {", ".join(f"`{k}`" for k in tuning["best"])} chosen on
+  {tuning["trajectories"]} one-room trajectories of a 100-step valid split
+  (`results/{name}/tuning.md`).
 - **Test metrics** (`pfnets evaluate`, the paper's protocol; the `small` test split, 47
   unseen houses, beside Odometry-NF on the same trajectories and initial particles):
 

@@ -63,6 +63,32 @@ def test_a_perfect_range_predictor_ranks_the_true_pose_above_random_poses(tiny_d
         assert (score[1:] < score[0]).all(), t
 
 
+def test_the_scale_floor_widens_the_likelihood_around_the_true_pose(tiny_dataset):
+    ds = TrajectoryDataset(tiny_dataset, "test", sensors=("lidar_w",))
+    batch = collate_trajectories([ds[0]])
+    maps = MapBatch.from_batch(batch)
+    true = batch["poses"][0, 2]
+    # The true pose, one 0.3 m and 5 degrees off, one 2 m off.
+    poses = (true + torch.tensor([[0, 0, 0], [0.3, 0, 0.087], [2.0, 0, 0]])).numpy()[None]
+    mean = batch["lidar_w"][:, 2].numpy()
+    scale = np.full_like(mean, 0.05)
+    scores = {}
+    for floor in (0.0, 0.3):
+        config = FloorplanDepthConfig(z_rand=0.05, ray_weight=0.5, scale_floor=floor)
+        obs = FloorplanDepthPF(config).observation_model(maps)
+        scores[floor] = obs.score(poses, mean, scale)[0]
+        assert scores[floor][0] > scores[floor][1] > scores[floor][2], floor
+    # In quadrature: a floor of 0.3 m on a 5 cm scale is the unfloored likelihood of a
+    # sqrt(0.05^2 + 0.3^2) m scale.
+    plain = FloorplanDepthPF(FloorplanDepthConfig(z_rand=0.05, ray_weight=0.5))
+    widened = np.full_like(mean, math.hypot(0.05, 0.3))
+    wide = plain.observation_model(maps).score(poses, mean, widened)
+    np.testing.assert_allclose(scores[0.3], wide[0], rtol=1e-5)
+    # The near pose loses far less against the true one with the floor: the particles
+    # that surround the truth keep their weight.
+    assert scores[0.3][0] - scores[0.3][1] < 0.5 * (scores[0.0][0] - scores[0.0][1])
+
+
 def test_the_observation_model_scores_frames_through_the_network(tiny_dataset):
     ds = TrajectoryDataset(tiny_dataset, "test", sensors=("depth",))
     batch = collate_trajectories([ds[0], ds[1]])
@@ -159,6 +185,8 @@ def test_bad_settings_are_one_line_errors():
         FloorplanDepthConfig(density="cauchy")
     with pytest.raises(ConfigError, match="camera_fov_deg"):
         FloorplanDepthConfig(fov_deg=90.0)
+    with pytest.raises(ConfigError, match="scale_floor"):
+        FloorplanDepthConfig(scale_floor=-0.1)
     with pytest.raises(ConfigError, match="kind"):
         FrameTrainConfig(kind="pfnet")
 

@@ -13,11 +13,14 @@ the network learns to look past the chairs.
 A particle's log-likelihood compares the predicted rays with the rays cast in
 the map from the particle (the beam model's compiled ray casting on the map's
 distance grid, :func:`~pfnets.localization.classical.kernels.ray_log_likelihood`):
-per ray, ``log((1 - z_rand) f(z* | mean, scale) + z_rand / max_range)``, the
-sum over rays times ``ray_weight`` (neighbouring rays err together, so their
-product is tempered). Motion: the paper's, with the task's noise. The image
-network runs once per step and batch element, not per particle, so a step costs
-one small network call and K ray casts.
+per ray, ``log((1 - z_rand) f(z* | mean, s) + z_rand / max_range)`` with
+``s = sqrt(scale^2 + scale_floor^2)``, the sum over rays times ``ray_weight``
+(neighbouring rays err together, so their product is tempered). The network's
+scale is its error at the true pose; ``scale_floor`` adds, in quadrature, the
+rays' spread over the particles near it (a particle 0.2 m and 5 degrees off reads
+a wall 3 m away about 0.3 m off), as the beam model's ``sigma_hit`` does. Motion:
+the paper's, with the task's noise. The image network runs once per step and batch
+element, not per particle, so a step costs one small network call and K ray casts.
 
 Shapes: images (B, C, 56, 56) as the datasets store them (see
 :mod:`~pfnets.localization.observations`); predicted rays (B, rays) metres, ray 0
@@ -74,6 +77,8 @@ class FloorplanDepthConfig:
         min_scale: the smallest predicted scale, metres.
         z_rand: the likelihood's uniform floor against rays the network got wrong.
         ray_weight: the factor on the sum of the rays' log-likelihoods.
+        scale_floor: metres added in quadrature to the predicted scale in the
+            likelihood (not in training); 0 uses the network's scale as it is.
     """
 
     sensor: str = "depth"
@@ -87,6 +92,7 @@ class FloorplanDepthConfig:
     min_scale: float = 0.02
     z_rand: float = 0.05
     ray_weight: float = 0.5
+    scale_floor: float = 0.0
 
     def __post_init__(self) -> None:
         if self.sensor not in _CAMERA_SENSORS:
@@ -105,10 +111,12 @@ class FloorplanDepthConfig:
             )
         positive = ("max_range", "depth_max", "min_scale", "ray_weight")
         bad = [n for n in positive if not getattr(self, n) > 0]
+        if self.scale_floor < 0:
+            bad.append("scale_floor")
         if bad or not 0 < self.z_rand < 1:
             raise ConfigError(
                 f"{', '.join(bad) or 'z_rand'}: expected max_range, depth_max, min_scale, "
-                f"ray_weight > 0 and 0 < z_rand < 1"
+                f"ray_weight > 0, scale_floor >= 0 and 0 < z_rand < 1"
             )
 
     @property
@@ -248,6 +256,8 @@ class RayObservation(nn.Module):
         c = self.model.config
         out = np.empty(states.shape[:2], np.float32)
         gaussian = int(c.density == "gaussian")
+        if c.scale_floor > 0:
+            scale = np.sqrt(np.square(scale) + np.float32(c.scale_floor) ** 2)
         for b in range(states.shape[0]):  # one map per batch element: a compiled call each
             kernels.ray_log_likelihood(
                 self.dist[b], self.origin[b, 0], self.origin[b, 1], self.resolution[b],
