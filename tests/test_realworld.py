@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from pfnets.cli import main
-from pfnets.errors import LogFileError, MapFileError
+from pfnets.errors import ConfigError, LogFileError, MapFileError
 from pfnets.geometry import compose, relative
 from pfnets.io import OccupancyMap, read_carmen, read_ros_map, write_ros_map
 from pfnets.localization.classical import AMCLOdometryMotion, classical_model, kernels
@@ -525,16 +525,21 @@ def test_cli_map_build_and_localize_on_a_synthetic_log(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------- the Radish logs
-@pytest.mark.parametrize("name", ["aces", "csail"])
-def test_shipped_radish_maps_and_tracking(name):
+@pytest.mark.parametrize(
+    ("name", "mean", "p95"),
+    [("aces", 0.05, 0.12), ("csail", 0.035, 0.09), ("freiburg-079", 0.06, 0.15)],
+)
+def test_shipped_radish_maps_and_tracking(name, mean, p95):
     """The shipped maps are the even scans' maps of the shipped logs, and the
-    likelihood-field filter tracks the odd scans as the README reports."""
+    likelihood-field filter tracks the odd scans as the README reports (ACES 0.045 /
+    0.104 m, CSAIL 0.030 / 0.074, freiburg-079 0.050 / 0.114; the bounds: the issue's
+    for freiburg-079, the runs before the motion outliers for ACES and CSAIL)."""
     log = read_carmen(EXAMPLES / f"{name}-corrected.log.gz")
     shipped = read_ros_map(EXAMPLES / f"{name}.yaml")
     np.testing.assert_array_equal(build_map(log).occupancy, shipped.occupancy)
     m = localize_log(log, shipped, LocalizeConfig(), progress=False).metrics
     assert m["converged_at_scan"] == 0
-    assert m["mean_error_m"] < 0.065 and m["p95_error_m"] < 0.16  # README: <= 0.055 / 0.14
+    assert m["mean_error_m"] < mean and m["p95_error_m"] < p95
 
 
 def test_a_lidar_pfnet_runs_on_a_log_and_other_models_are_refused(tmp_path):
@@ -590,3 +595,99 @@ def test_occupancy_map_resampling_and_set_model():
     assert np.isfinite(loc.update(None, np.full(5, 2.0, np.float32)).pose).all()
     with pytest.raises(ValueError, match=r"lidar scan: expected \(5,\) ranges, got \(6,\)"):
         loc.update(None, np.full(6, 2.0, np.float32))
+
+
+# ------------------------------------------- the Localizer's guards for real robots
+def _half_known_room() -> OccupancyMap:
+    """``_room`` with everything right of x = 2.5 m unknown (a map that ends there)."""
+    grid = _room()
+    occ = grid.occupancy.copy()
+    occ[:, 70:] = -1
+    return OccupancyMap(occ, grid.resolution, grid.origin)
+
+
+def test_particles_driven_past_the_maps_edge_lose_their_weight_and_are_resampled_back():
+    grid = _half_known_room()
+    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+
+    def drive(keep: float | None) -> np.ndarray:
+        loc = Localizer(model, grid, particles=2000, transition_noise=(0.0, 0.0), seed=0,
+                        keep_on_map=keep)  # fmt: skip
+        loc.initialize((2.2, -1.0, 0.0), (0.3, 0.3, 0.0))
+        for _ in range(4):  # odometry drives on, 0.2 m a step, past the map's end
+            loc.update((0.2, 0.0, 0.0), None)
+        return loc.belief.states[0].numpy()
+
+    # Without the guard most particles end past the map's last known-free pixels (x
+    # 2.45..2.5 m); with it every one lies on a pixel whose centre is within 0.3 m of
+    # theirs (x < 2.8 m).
+    assert (drive(None)[:, 0] > 2.8).mean() > 0.6
+    kept = drive(0.3)
+    assert kept[:, 0].max() < 2.8 and len(np.unique(kept[:, 0])) > 50
+    # With no particle left on the map the weights stay as they were (no division by 0).
+    loc = Localizer(model, grid, particles=100, transition_noise=(0.0, 0.0), keep_on_map=0.3)
+    loc.initialize((20.0, 20.0, 0.0), (0.1, 0.1, 0.0))
+    assert not loc.on_map(loc.states).any()
+    e = loc.update((0.1, 0.0, 0.0), None)
+    assert e.ess == pytest.approx(100) and np.isfinite(e.pose).all()
+
+
+def test_motion_outliers_take_their_share_of_particles_along_the_path():
+    grid = _room()
+    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    loc = Localizer(model, grid, particles=20000, transition_noise=(0.0, 0.0), seed=3,
+                    motion_outliers=0.2, outlier_std=(0.0, 0.0, 0.0))  # fmt: skip
+    heading = math.pi / 2  # driving up the y axis: the path's direction is the world's y
+    loc.initialize((1.0, -1.0, heading), (0.0, 0.0, 0.0))
+    loc.update((0.3, 0.0, 0.0), None)
+    states = loc.belief.states[0].numpy()
+    moved = states[:, 1] - (-1.0)
+    odd = ~np.isclose(moved, 0.3, atol=1e-5)
+    # 20 % of 20,000, binomial sd 0.28 %; the outliers' translation 0.3 m x U(-1, 2):
+    # mean 0.15 m, range -0.3..0.6 m, none sideways.
+    assert odd.mean() == pytest.approx(0.2, abs=0.012)
+    assert moved[odd].mean() == pytest.approx(0.15, abs=0.01)
+    assert moved.min() >= -0.3 - 1e-5 and moved.max() <= 0.6 + 1e-5
+    np.testing.assert_allclose(states[:, 0], 1.0, atol=1e-5)
+    np.testing.assert_allclose(states[:, 2], heading, atol=1e-5)
+
+
+def test_recovery_injects_random_particles_once_when_the_likelihood_drops():
+    grid = _room()
+    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    loc = Localizer(model, grid, particles=4000, transition_noise=(0.0, 0.0), seed=1,
+                    recovery=(0.001, 0.1), resample_ess=1e-6)  # fmt: skip
+    loc.initialize((1.0, -1.0, 0.0), (0.0, 0.0, 0.0))
+    likelihood = {"now": -3.0}
+    loc.score = lambda states, reading: np.full(len(states), likelihood["now"])
+    for _ in range(20):  # a steady likelihood: no injection
+        loc.update(None, "scan")
+    assert loc.injection_probability < 1e-12
+    loc.resample()
+    assert loc.injected == 0
+    likelihood["now"] = -6.0  # every particle explains the scan e^3 times worse
+    loc.update(None, "scan")
+    # w_fast / w_slow: (0.9 + 0.1 e^-3) / (0.999 + 0.001 e^-3) after one step.
+    p = 1 - (0.9 + 0.1 * math.exp(-3)) / (0.999 + 0.001 * math.exp(-3))
+    assert loc.injection_probability == pytest.approx(p, rel=1e-6)
+    loc.resample()
+    # About p K = 395 particles (binomial sd 19) drawn anew over the free space...
+    assert abs(loc.injected - p * 4000) < 4 * math.sqrt(4000 * p * (1 - p))
+    fresh = loc.states[~np.all(np.isclose(loc.states, [1.0, -1.0, 0.0]), axis=1)]
+    assert len(fresh) == loc.injected and loc.on_map(fresh).all()
+    # ...and the averages start over, as AMCL's do: one drop injects once.
+    assert loc.injection_probability < 1e-12
+    loc.update(None, "scan")
+    loc.resample()
+    assert loc.injected == 0
+
+
+def test_bad_guard_settings_are_one_line_errors():
+    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    for kwargs, fragment in [
+        ({"keep_on_map": -1.0}, "keep_on_map"),
+        ({"motion_outliers": 1.0}, "motion_outliers"),
+        ({"recovery": (0.1, 0.01)}, "recovery"),
+    ]:
+        with pytest.raises(ConfigError, match=fragment):
+            Localizer(model, _room(), **kwargs)

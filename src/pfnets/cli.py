@@ -106,6 +106,23 @@ def _integer(minimum: int) -> Callable[[str], int]:
     return parse
 
 
+def _off_or(parse: Callable[[str], float]) -> Callable[[str], float | None]:
+    """An argparse type: ``off`` (None) or what ``parse`` reads."""
+
+    def parse_or_off(text: str) -> float | None:
+        return None if text.strip().lower() == "off" else parse(text)
+
+    return parse_or_off
+
+
+def _share(text: str) -> float:
+    """An argparse type: a share in [0, 1)."""
+    value = _number(positive=False)(text)
+    if not value < 1:
+        raise argparse.ArgumentTypeError(f"expected a share in [0, 1), got {value}")
+    return value
+
+
 def _number(positive: bool) -> Callable[[str], float]:
     """An argparse type: a number > 0 (``positive``) or >= 0."""
 
@@ -406,6 +423,8 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     config = LocalizeConfig(
         model=args.model, init=args.init, particles=args.particles, beams=args.beams,
         sigma_hit=args.sigma_hit, seed=args.seed, overrides=tuple(args.overrides),
+        keep_on_map=args.keep_on_map, motion_outliers=args.motion_outliers,
+        recovery=(0.001, 0.1) if args.recovery else None,
     )  # fmt: skip
     result = localize_log(log, grid, config, progress=not args.quiet)
     paths = write_outputs(result, grid, args.out)
@@ -663,6 +682,15 @@ def _add_real(sub: Any) -> None:
                      help="use about this many beams of each scan (default 60)")  # fmt: skip
     loc.add_argument("--sigma-hit", type=_number(positive=True), default=None,
                      help="metres (default 0.1 tracking, 0.3 global)")  # fmt: skip
+    loc.add_argument("--keep-on-map", type=_off_or(_number(positive=False)), default=0.3,
+                     help="metres: particles farther from the map's free space get zero "
+                          "weight (default 0.3; off: no such rule)")  # fmt: skip
+    loc.add_argument("--motion-outliers", type=_share, default=0.05,
+                     help="share of particles per scan that allow for gross odometry "
+                          "errors (default 0.05; 0: none)")  # fmt: skip
+    loc.add_argument("--recovery", action="store_true",
+                     help="AMCL's random-particle injection (alpha_slow 0.001, "
+                          "alpha_fast 0.1)")  # fmt: skip
     loc.add_argument("--seed", type=_integer(0), default=0)
     loc.add_argument("--out", default="runs/localize", type=_output(directory=True),
                      help="output directory")  # fmt: skip

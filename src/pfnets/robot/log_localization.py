@@ -95,6 +95,16 @@ class LocalizeConfig:
         converge_radius: metres, for ``converged_at_scan``.
         score: the scans scored: ``odd`` (default), ``even`` or ``all``.
         seed: seeds every draw.
+        keep_on_map: metres: particles farther than this from the map's known-free
+            space get zero weight (None: off; :class:`~pfnets.robot.localizer.Localizer`).
+        motion_outliers, outlier_std: the share of particles per scan whose odometry
+            translation is scaled by U(-1, 2) and that take an extra jump of
+            ``outlier_std`` (m, m, rad): the freiburg-079 log's odometry reports
+            forward motion for stretches of up to 20 scans where the robot backs up,
+            and without them the filter loses the robot there for good.
+        recovery: (alpha_slow, alpha_fast) of AMCL's random-particle injection, or None
+            (off by default: on freiburg-079 with a global start it injected at a
+            look-alike place in 2 of 5 seeds and lost the robot for 1,500 scans).
         overrides: further ``key=value`` settings of the classical model
             (:class:`~pfnets.localization.classical.ClassicalConfig`), e.g. ``z_rand=0.1``.
     """
@@ -115,6 +125,10 @@ class LocalizeConfig:
     converge_radius: float = 0.5
     score: str = "odd"
     seed: int = 0
+    keep_on_map: float | None = 0.3
+    motion_outliers: float = 0.05
+    outlier_std: tuple[float, float, float] = (0.05, 0.05, 0.05)
+    recovery: tuple[float, float] | None = None
     overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
@@ -311,6 +325,10 @@ def localize_log(
         transition_noise=setup.transition_noise,
         resample_ess=config.resample_ess,
         seed=config.seed,
+        keep_on_map=config.keep_on_map,
+        motion_outliers=config.motion_outliers,
+        outlier_std=config.outlier_std,
+        recovery=config.recovery,
     )
     if config.init == "tracking":
         loc.initialize(log.scans[0].pose, config.init_std)
