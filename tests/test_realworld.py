@@ -691,3 +691,33 @@ def test_bad_guard_settings_are_one_line_errors():
     ]:
         with pytest.raises(ConfigError, match=fragment):
             Localizer(model, _room(), **kwargs)
+
+
+def test_the_odometry_check_flags_increments_no_robot_makes_with_their_log_lines(tmp_path):
+    from pfnets.robot.log_localization import check_odometry
+
+    grid = _room()
+    _write_log(tmp_path / "run.log", grid, n=30)
+    log = read_carmen(tmp_path / "run.log")
+    odometry = log.odometry_at_scans()
+    clean = check_odometry(log, odometry)
+    assert clean["implausible_count"] == 0 and clean["untimed_increments"] == 0
+    # The synthetic odometry drifts 3 % in distance and 0.01 rad a step.
+    assert 0 < clean["drift_percent"] < 20 and clean["path_length_m"] > 3
+    # A 5 m jump between scans 12 and 13 (1 s apart) and a turn of 3.1 rad at scan 20.
+    jumped = odometry.copy()
+    jumped[13:, 0] += 5.0
+    jumped[20:, 2] += 3.1
+    check = check_odometry(log, jumped, max_speed=2.0, max_turn_rate=3.0)
+    flagged = {f["scan"]: f for f in check["implausible"]}
+    assert set(flagged) == {13, 20} and check["implausible_count"] == 2
+    assert flagged[13]["line"] == log.scans[13].line and flagged[13]["speed_m_s"] > 4.5
+    assert 3.0 < flagged[20]["turn_rate_rad_s"] < 3.2
+    # Untimed increments (timestamps that do not advance) are counted, not judged.
+    frozen = read_carmen(tmp_path / "run.log")
+    for i, s in enumerate(frozen.scans):
+        frozen.scans[i] = type(s)(**{**vars(s), "timestamp": 7.0})
+    assert check_odometry(frozen, jumped)["untimed_increments"] == 29
+    assert check_odometry(frozen, jumped)["implausible_count"] == 0
+    with pytest.raises(ConfigError, match="max_speed"):
+        LocalizeConfig(max_speed=0.0)

@@ -444,6 +444,27 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         )
     else:
         print(m["note"])
+    check = m["odometry_check"]
+    drift = (
+        f"drift {check['drift_percent']:.1f} m per 100 m (final "
+        f"{check['odometry_final_error_m']:.1f} m off after {check['path_length_m']:.0f} m); "
+        if check.get("drift_percent") is not None
+        else ""
+    )
+    print(
+        f"odometry: {drift}{check['implausible_count']} increments over "
+        f"{check['max_speed_m_s']:g} m/s or {check['max_turn_rate_rad_s']:g} rad/s"
+        + "".join(
+            f"; scan {f['scan']} (line {f['line']}): {f['speed_m_s']:.2f} m/s, "
+            f"{f['turn_rate_rad_s']:.2f} rad/s"
+            for f in check["implausible"][:3]
+        )
+        + (
+            f"; {check['untimed_increments']} not timed (timestamps do not advance)"
+            if check["untimed_increments"]
+            else ""
+        )  # fmt: skip
+    )
     if log.skipped_lines:
         print(f"{log.skipped_lines} bad lines skipped")
     for kind, path in paths.items():

@@ -35,6 +35,7 @@ from tqdm import tqdm
 
 from pfnets.atomic import atomic_path, atomic_write_csv, atomic_write_text
 from pfnets.errors import ConfigError, LogFileError, check_count
+from pfnets.geometry import relative, wrap_angle
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
 from pfnets.localization.classical import CLASSICAL_KINDS
@@ -44,6 +45,7 @@ from pfnets.robot.log_mapping import scan_indices
 from pfnets.world.house_maps import MapConfig
 
 __all__ = [
+    "check_odometry",
     "LocalizeConfig",
     "LocalizeResult",
     "LogModel",
@@ -102,6 +104,9 @@ class LocalizeConfig:
             ``outlier_std`` (m, m, rad): the freiburg-079 log's odometry reports
             forward motion for stretches of up to 20 scans where the robot backs up,
             and without them the filter loses the robot there for good.
+        max_speed, max_turn_rate: m/s and rad/s: an odometry increment faster than
+            either (over the scans' timestamps) is flagged as one no robot makes
+            (:func:`check_odometry`).
         recovery: (alpha_slow, alpha_fast) of AMCL's random-particle injection, or None
             (off by default: on freiburg-079 with a global start it injected at a
             look-alike place in 2 of 5 seeds and lost the robot for 1,500 scans).
@@ -129,9 +134,16 @@ class LocalizeConfig:
     motion_outliers: float = 0.05
     outlier_std: tuple[float, float, float] = (0.05, 0.05, 0.05)
     recovery: tuple[float, float] | None = None
+    max_speed: float = 2.0
+    max_turn_rate: float = 3.0
     overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        if not (self.max_speed > 0 and self.max_turn_rate > 0):
+            raise ConfigError(
+                f"max_speed, max_turn_rate: expected > 0, got {self.max_speed}, "
+                f"{self.max_turn_rate}"
+            )
         if self.init not in ("tracking", "global"):
             raise ConfigError(f"init: expected tracking or global, got {self.init!r}")
         if self.score not in ("odd", "even", "all"):
@@ -363,6 +375,59 @@ def localize_log(
     return result
 
 
+def check_odometry(
+    log: CarmenLog, odometry: np.ndarray, max_speed: float = 2.0, max_turn_rate: float = 3.0
+) -> dict[str, Any]:
+    """What the recovered raw odometry (N, 3) of ``log``'s scans looks like.
+
+    - ``implausible``: the increments between scans faster than ``max_speed`` (m/s) or
+      turning faster than ``max_turn_rate`` (rad/s) over the scans' timestamps, each
+      with its scan, its line in the file, speed and turn rate (the first 50; the
+      count in ``implausible_count``). Increments whose timestamps do not advance
+      (logs that print them too coarsely, e.g. MIT CSAIL's) cannot be timed: their
+      count is ``untimed_increments``.
+    - With corrected poses (``log.corrected``): ``path_length_m`` (of the corrected
+      path), the odometry's final position and heading errors, and ``drift_percent``,
+      the final position error per 100 m travelled.
+    """
+    ts = np.array([s.timestamp for s in log.scans], np.float64)
+    dt = np.diff(ts)
+    moves = relative(odometry[:-1], odometry[1:])  # (N - 1, 3), robot frame
+    trans = np.hypot(moves[:, 0], moves[:, 1])
+    turn = np.abs(moves[:, 2])
+    timed = dt > 0
+    speed = np.where(timed, trans / np.where(timed, dt, 1.0), 0.0)
+    rate = np.where(timed, turn / np.where(timed, dt, 1.0), 0.0)
+    bad = np.nonzero(timed & ((speed > max_speed) | (rate > max_turn_rate)))[0] + 1
+    out: dict[str, Any] = {
+        "max_speed_m_s": max_speed,
+        "max_turn_rate_rad_s": max_turn_rate,
+        "implausible_count": int(len(bad)),
+        "implausible": [
+            {
+                "scan": int(t),
+                "line": int(log.scans[t].line),
+                "speed_m_s": round(float(speed[t - 1]), 3),
+                "turn_rate_rad_s": round(float(rate[t - 1]), 3),
+            }
+            for t in bad[:50]
+        ],
+        "untimed_increments": int((~timed).sum()),
+    }
+    if log.corrected:
+        truth = log.poses()
+        path = float(np.hypot(*np.diff(truth[:, :2], axis=0).T).sum())
+        final = float(np.hypot(*(odometry[-1, :2] - truth[-1, :2])))
+        heading = float(np.degrees(abs(wrap_angle(odometry[-1, 2] - truth[-1, 2]))))
+        out.update(
+            path_length_m=path,
+            odometry_final_error_m=final,
+            odometry_final_heading_error_deg=heading,
+            drift_percent=100 * final / path if path > 0 else None,
+        )
+    return out
+
+
 def _metrics(r: LocalizeResult, config: LocalizeConfig, k: int, log: CarmenLog) -> dict:
     n = len(r.estimates)
     out: dict[str, Any] = {
@@ -375,6 +440,7 @@ def _metrics(r: LocalizeResult, config: LocalizeConfig, k: int, log: CarmenLog) 
         "ms_per_scan_median": float(np.median(r.seconds) * 1e3),
         "skipped_lines": log.skipped_lines,
         "config": asdict(config),
+        "odometry_check": check_odometry(log, r.odometry, config.max_speed, config.max_turn_rate),
     }
     if r.truth is None:
         out["note"] = "the log has no corrected poses: no error reported"
@@ -462,6 +528,11 @@ def write_outputs(
     if result.truth is not None:
         ax.plot(*result.truth[:, :2].T, color="tab:green", lw=1.2, label="corrected (truth)")
     ax.plot(*result.odometry[:, :2].T, color="tab:orange", lw=0.8, label="raw odometry")
+    check = result.metrics.get("odometry_check", {})
+    flagged = [f["scan"] for f in check.get("implausible", [])]
+    if flagged:
+        ax.plot(*result.odometry[flagged, :2].T, "x", color="tab:red", ms=6,
+                label=f"implausible odometry ({check['implausible_count']})")  # fmt: skip
     ax.plot(*result.estimates[:, :2].T, color="tab:blue", lw=0.8, ls="--", label="estimate")
     m = result.metrics
     title = f"{Path(m['log']).name}: {m['model']}, {m['init']}, K = {m['particles']}"
