@@ -1,13 +1,14 @@
 # Stage 3 of the staged recipe, RGB camera (optional): the stage-2 model
 # (configs/pfnet-fast-rgb-frames.yaml) trained end to end with the paper's loss and
 # obs_nce through the filter, front end and map side still frozen, its likelihood
-# tempered as at test time (observation_scale 0.1, the value tuned for stage 2); the
+# tempered as at test time (observation_scale 0.2, the value tuned for the two-hour
+# recipe's stage 2; the earlier recipe's row (e) used 0.1); the
 # checkpoint chosen by one-room success on 20 valid trajectories of 100 steps.
 # pfnets train --config configs/pfnet-fast-rgb-e2e.yaml --data data/small --out runs/rgb-e2e
 model:
   sensor: rgb
   front_end: true
-  observation_scale: 0.1
+  observation_scale: 0.2
   map_mode: walls
   map_features: global
   orientation_bins: 16
