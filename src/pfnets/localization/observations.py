@@ -31,6 +31,7 @@ observations of ``run`` are a dict of (B, T, ...) tensors.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -87,6 +88,26 @@ def _image(x: Tensor, channels: int, sensor: str, what: str) -> Tensor:
     return x
 
 
+@functools.lru_cache(maxsize=16)
+def _lidar_window(
+    size: int, extent: float, fov: float, beams: int, dtype: torch.dtype, device: torch.device
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The window's fixed geometry for :func:`lidar_image`: per pixel (size, size) its
+    distance from the robot (m), the beam nearest its bearing (flat (size * size,) long,
+    clamped to the beams) and whether that bearing is in the field of view. The same for
+    every scan, so it is computed once per layout (a scan's image costs a gather and a
+    scatter)."""
+    pixel = extent / size
+    step = fov / beams
+    index = torch.arange(size, dtype=dtype, device=device)
+    forward = ((size - 0.5) - index)[:, None] * pixel
+    left = ((size - 1) / 2 - index)[None, :] * pixel
+    distance = torch.hypot(forward, left)
+    beam = torch.floor((fov / 2 - torch.atan2(left, forward)) / step)
+    visible = (beam >= 0) & (beam < beams)
+    return distance, beam.clamp(0, beams - 1).long().reshape(-1), visible
+
+
 def lidar_image(
     ranges: Tensor,
     fov: float = math.radians(60.0),
@@ -110,13 +131,10 @@ def lidar_image(
     batch, beams = ranges.shape
     pixel = extent / size
     step = fov / beams
-    index = torch.arange(size, dtype=ranges.dtype, device=ranges.device)
-    forward = ((size - 0.5) - index)[:, None] * pixel
-    left = ((size - 1) / 2 - index)[None, :] * pixel
-    distance = torch.hypot(forward, left)  # (size, size)
-    beam = torch.floor((fov / 2 - torch.atan2(left, forward)) / step)
-    visible = (beam >= 0) & (beam < beams)
-    reading = ranges[:, beam.clamp(0, beams - 1).long().reshape(-1)].reshape(batch, size, size)
+    distance, beam, visible = _lidar_window(
+        size, float(extent), float(fov), beams, ranges.dtype, ranges.device
+    )
+    reading = ranges[:, beam].reshape(batch, size, size)
     free = visible & (distance < reading)
     # Endpoints: beam i points at fov/2 - (i + 1/2) * step; scatter +1 into their pixels.
     angle = fov / 2 - (torch.arange(beams, dtype=ranges.dtype, device=ranges.device) + 0.5) * step
