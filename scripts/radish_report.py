@@ -90,6 +90,9 @@ def main() -> None:
                 "mean_error_m", "p95_error_m", "converged_at_scan", "first_under_radius_at_scan",
                 "share_under_radius_after", "ms_per_scan", "scans", "odometry_mean_error_m",
             )}  # fmt: skip
+            check = m["odometry_check"]
+            row |= {"odometry_drift_percent": check.get("drift_percent"),
+                    "odometry_implausible": check["implausible_count"]}  # fmt: skip
             summary.append(row)
             print(json.dumps(row), flush=True)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
@@ -106,8 +109,9 @@ def main() -> None:
         "belief is thinned to 2,000 particles once its position spread is under 0.5 m.",
         "",
         "| log | filter | init | seed | K at start | mean error (m) | p95 error (m) "
-        "| converged at scan | ms per scan | raw odometry mean error (m) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| converged at scan | ms per scan | raw odometry mean error (m) | odometry drift (% of "
+        "the path) | implausible odometry increments |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
         conv = "never" if r["converged_at_scan"] is None else str(r["converged_at_scan"])
@@ -115,7 +119,8 @@ def main() -> None:
             f"| {NAMES.get(r['log'], r['log'])} | {r['model']} | {r['init']} | {r['seed']} | "
             f"{r['particles']:,} | "
             f"{r['mean_error_m']:.3f} | {r['p95_error_m']:.3f} | {conv} | "
-            f"{r['ms_per_scan']:.2f} | {r['odometry_mean_error_m']:.1f} |"
+            f"{r['ms_per_scan']:.2f} | {r['odometry_mean_error_m']:.1f} | "
+            f"{r['odometry_drift_percent']:.1f} | {r['odometry_implausible']} |"
         )
     atomic_write_text(out / "README.md", "\n".join(lines) + "\n")
 
