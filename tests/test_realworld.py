@@ -494,7 +494,8 @@ def test_cli_map_build_and_localize_on_a_synthetic_log(tmp_path, capsys):
     )
     assert code == 0
     result = json.loads(capsys.readouterr().out)
-    assert set(result) >= {"mean_error_m", "p95_error_m", "converged_at_scan", "ms_per_scan"}
+    assert set(result) >= {"mean_error_m", "p95_error_m", "converged_at_scan", "ms_per_scan",
+                           "first_scan_ms"}  # fmt: skip
     assert result["mean_error_m"] < 0.1
     # Bad input: one line naming the file and line; --skip-bad-lines counts.
     text = (tmp_path / "run.log").read_text().splitlines()

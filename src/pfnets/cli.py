@@ -431,11 +431,12 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     m = result.metrics
     if args.json:
         keys = ("mean_error_m", "p95_error_m", "converged_at_scan", "ms_per_scan",
-                "scans", "particles", "skipped_lines")  # fmt: skip
+                "first_scan_ms", "scans", "particles", "skipped_lines")  # fmt: skip
         print(json.dumps({k: m.get(k) for k in keys} | {"report": str(paths["json"])}))
         return 0
     print(f"{m['scans']} scans, {m['model']}, {m['init']} (K = {m['particles']}): "
-          f"{m['ms_per_scan']:.2f} ms per scan")  # fmt: skip
+          f"{m['ms_per_scan']:.2f} ms per scan (the first: "
+          f"{m['first_scan_ms']:.0f} ms)")  # fmt: skip
     if "mean_error_m" in m:
         print(
             f"error over the {config.score}-numbered scans: mean {m['mean_error_m']:.3f} m, "

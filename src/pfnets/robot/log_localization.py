@@ -16,7 +16,9 @@ logs), the estimate is scored against them:
   ``first_under_radius_at_scan`` the first scan under it and
   ``share_under_radius_after`` the share of the scans from there on that are (a
   short excursion later on does not hide that the pose was found);
-- ``ms_per_scan``: mean wall time of one update (motion, scan, resampling).
+- ``ms_per_scan``: mean wall time of one update (motion, scan, resampling) after the
+  first; ``first_scan_ms`` the first's, which pays the one-off costs (a learned
+  model's map features).
 
 :func:`write_outputs` writes the trajectory (CSV), a plot over the map (PNG) and the
 report (JSON).
@@ -436,8 +438,11 @@ def _metrics(r: LocalizeResult, config: LocalizeConfig, k: int, log: CarmenLog) 
         "model": config.model,
         "init": config.init,
         "particles": k,
-        "ms_per_scan": float(r.seconds.mean() * 1e3),
-        "ms_per_scan_median": float(np.median(r.seconds) * 1e3),
+        # The first update pays one-off costs (a learned model's map features of the
+        # whole map: 5.6 s for the ACES map at 2 cm): reported apart, not in the mean.
+        "ms_per_scan": float(r.seconds[1:].mean() * 1e3) if n > 1 else float(r.seconds[0] * 1e3),
+        "ms_per_scan_median": float(np.median(r.seconds[1:] if n > 1 else r.seconds) * 1e3),
+        "first_scan_ms": float(r.seconds[0] * 1e3),
         "skipped_lines": log.skipped_lines,
         "config": asdict(config),
         "odometry_check": check_odometry(log, r.odometry, config.max_speed, config.max_turn_rate),
