@@ -92,7 +92,8 @@ def main() -> None:
             )}  # fmt: skip
             check = m["odometry_check"]
             row |= {"odometry_drift_percent": check.get("drift_percent"),
-                    "odometry_implausible": check["implausible_count"]}  # fmt: skip
+                    "odometry_implausible": check["implausible_count"],
+                    "relocalized": m["relocalized_at_scans"]}  # fmt: skip
             summary.append(row)
             print(json.dumps(row), flush=True)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1) + "\n")
@@ -102,7 +103,8 @@ def main() -> None:
         "Maps from the even scans (`pfnets map build`), errors on the odd scans against the",
         "logs' corrected poses; raw odometry; 60 of the scans' beams; `pfnets localize`'s",
         "defaults (particles kept within 0.3 m of the map's free space, 5 % of them per scan",
-        "allowing for gross odometry errors; no random-particle injection). Made by",
+        "allowing for gross odometry errors; the likelihood field localizes afresh when",
+        "lost, `relocalized` lists when; no random-particle injection). Made by",
         "`python scripts/radish_report.py`.",
         "",
         "Global runs: errors from convergence on (all odd scans when it never converges); the",
@@ -110,8 +112,8 @@ def main() -> None:
         "",
         "| log | filter | init | seed | K at start | mean error (m) | p95 error (m) "
         "| converged at scan | ms per scan | raw odometry mean error (m) | odometry drift (% of "
-        "the path) | implausible odometry increments |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "the path) | implausible odometry increments | relocalized at scans |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
         conv = "never" if r["converged_at_scan"] is None else str(r["converged_at_scan"])
@@ -120,7 +122,8 @@ def main() -> None:
             f"{r['particles']:,} | "
             f"{r['mean_error_m']:.3f} | {r['p95_error_m']:.3f} | {conv} | "
             f"{r['ms_per_scan']:.2f} | {r['odometry_mean_error_m']:.1f} | "
-            f"{r['odometry_drift_percent']:.1f} | {r['odometry_implausible']} |"
+            f"{r['odometry_drift_percent']:.1f} | {r['odometry_implausible']} | "
+            f"{', '.join(map(str, r['relocalized'])) or '-'} |"
         )
     atomic_write_text(out / "README.md", "\n".join(lines) + "\n")
 

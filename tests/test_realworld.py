@@ -539,7 +539,7 @@ def test_shipped_radish_maps_and_tracking(name, mean, p95):
     shipped = read_ros_map(EXAMPLES / f"{name}.yaml")
     np.testing.assert_array_equal(build_map(log).occupancy, shipped.occupancy)
     m = localize_log(log, shipped, LocalizeConfig(), progress=False).metrics
-    assert m["converged_at_scan"] == 0
+    assert m["converged_at_scan"] == 0 and m["relocalized_at_scans"] == []
     assert m["mean_error_m"] < mean and m["p95_error_m"] < p95
 
 
@@ -722,3 +722,34 @@ def test_the_odometry_check_flags_increments_no_robot_makes_with_their_log_lines
     assert check_odometry(frozen, jumped)["implausible_count"] == 0
     with pytest.raises(ConfigError, match="max_speed"):
         LocalizeConfig(max_speed=0.0)
+
+
+def test_a_robot_kidnapped_on_a_real_log_is_found_again(monkeypatch):
+    """ACES: at scan 200 the belief is moved 5 m (the robot carried off, as far as the
+    filter can tell). The likelihood field's evidence drops; after 5 such scans
+    `localize` starts a global localization afresh and is back on the robot within 10
+    scans of the kidnap (measured: 8)."""
+    from pfnets.robot import localizer
+
+    update, calls = localizer.Localizer.update, {"n": 0}
+
+    def kidnapping(self, odometry, observation):  # noqa: ANN001, ANN202
+        if calls["n"] == 200:
+            self.states = self.states + np.array([5.0, 0.0, 0.0], np.float32)
+        calls["n"] += 1
+        return update(self, odometry, observation)
+
+    monkeypatch.setattr(localizer.Localizer, "update", kidnapping)
+    log = read_carmen(EXAMPLES / "aces-corrected.log.gz")
+    grid = read_ros_map(EXAMPLES / "aces.yaml")
+    r = localize_log(log, grid, LocalizeConfig(), progress=False)
+    error = np.hypot(*(r.estimates[:, :2] - r.truth[:, :2]).T)
+    assert error[199] < 0.3 and error[200] > 4.0  # tracked, then kidnapped
+    assert r.metrics["relocalized_at_scans"] == [204]
+    assert (error[210:] < 0.5).all() and error[210:].mean() < 0.06
+    # Without relocalization the filter stays lost.
+    calls["n"] = 0
+    lost = localize_log(log, grid, LocalizeConfig(relocalize=None), progress=False)
+    assert np.hypot(*(lost.estimates[300:, :2] - lost.truth[300:, :2]).T).mean() > 2.0
+    with pytest.raises(ConfigError, match="relocalize"):
+        LocalizeConfig(relocalize=(60.0, 0))

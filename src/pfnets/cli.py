@@ -115,6 +115,16 @@ def _off_or(parse: Callable[[str], float]) -> Callable[[str], float | None]:
     return parse_or_off
 
 
+def _relocalize(text: str) -> tuple[float, int] | None:
+    """An argparse type: ``off`` or ``DROP,SCANS`` (a number > 0, an integer >= 1)."""
+    if text.strip().lower() == "off":
+        return None
+    drop, comma, scans = text.partition(",")
+    if not comma:
+        raise argparse.ArgumentTypeError(f"expected DROP,SCANS (e.g. 60,5) or off, got {text!r}")
+    return _number(positive=True)(drop), _integer(1)(scans)
+
+
 def _share(text: str) -> float:
     """An argparse type: a share in [0, 1)."""
     value = _number(positive=False)(text)
@@ -424,7 +434,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         model=args.model, init=args.init, particles=args.particles, beams=args.beams,
         sigma_hit=args.sigma_hit, seed=args.seed, overrides=tuple(args.overrides),
         keep_on_map=args.keep_on_map, motion_outliers=args.motion_outliers,
-        recovery=(0.001, 0.1) if args.recovery else None,
+        recovery=(0.001, 0.1) if args.recovery else None, relocalize=args.relocalize,
     )  # fmt: skip
     result = localize_log(log, grid, config, progress=not args.quiet)
     paths = write_outputs(result, grid, args.out)
@@ -466,6 +476,8 @@ def _cmd_localize(args: argparse.Namespace) -> int:
             else ""
         )  # fmt: skip
     )
+    if m["relocalized_at_scans"]:
+        print(f"lost and localized afresh at scans {m['relocalized_at_scans']}")
     if log.skipped_lines:
         print(f"{log.skipped_lines} bad lines skipped")
     for kind, path in paths.items():
@@ -710,6 +722,10 @@ def _add_real(sub: Any) -> None:
     loc.add_argument("--motion-outliers", type=_share, default=0.05,
                      help="share of particles per scan that allow for gross odometry "
                           "errors (default 0.05; 0: none)")  # fmt: skip
+    loc.add_argument("--relocalize", type=_relocalize, default=(60.0, 5),
+                     help="DROP,SCANS: the likelihood field localizes globally afresh after "
+                          "SCANS scans in a row DROP below its running log evidence (a "
+                          "kidnap; default 60,5; off)")  # fmt: skip
     loc.add_argument("--recovery", action="store_true",
                      help="AMCL's random-particle injection (alpha_slow 0.001, "
                           "alpha_fast 0.1)")  # fmt: skip

@@ -107,6 +107,10 @@ class Localizer:
         self.log_w_fast: float | None = None
         #: Particles injected by recovery at the last resampling.
         self.injected = 0
+        #: log sum_k w_k p(z | x_k) of the last scored update (None before one, or when no
+        #: particle explains the scan at all): the scan's evidence, e.g. to tell when
+        #: the robot is lost.
+        self.log_evidence: float | None = None
         numpy_belief.warm_up()
         self.set_model(model)
 
@@ -179,8 +183,9 @@ class Localizer:
                 states = self._jump(states, np.asarray(odometry, np.float64).reshape(3))
         if observation is not None:
             score = self.score(states, observation)
+            self.log_evidence = _log_sum_exp(log_w + score)
             if self.recovery is not None:
-                self._track_evidence(log_w, score, *self.recovery)
+                self._track_evidence(*self.recovery)
             log_w = log_w + score
         if self.reachable is not None:
             kept = self.on_map(states)
@@ -222,16 +227,12 @@ class Localizer:
             return 0.0
         return max(0.0, 1.0 - math.exp(self.log_w_fast - self.log_w_slow))
 
-    def _track_evidence(
-        self, log_w: np.ndarray, score: np.ndarray, slow: float, fast: float
-    ) -> None:
+    def _track_evidence(self, slow: float, fast: float) -> None:
         """Update recovery's averages (rates ``slow``, ``fast``) with this scan's log
-        evidence, log sum_k w_k p(z | x_k) (AMCL's w_avg with non-uniform weights)."""
-        x = log_w + score
-        top = float(x.max())
-        if not math.isfinite(top):  # no particle explains the scan at all: no evidence
+        evidence (AMCL's w_avg with non-uniform weights)."""
+        log_x = self.log_evidence
+        if log_x is None:  # no particle explains the scan at all: no evidence
             return
-        log_x = top + math.log(float(np.exp(x - top).sum()))
         if self.log_w_slow is None or self.log_w_fast is None:
             self.log_w_slow = self.log_w_fast = log_x
             return
@@ -264,3 +265,11 @@ class Localizer:
         out[jump] += noise.astype(np.float32)
         out[jump, 2] = (out[jump, 2] + math.pi) % (2 * math.pi) - math.pi
         return out
+
+
+def _log_sum_exp(x: np.ndarray) -> float | None:
+    """log sum exp(x) of (K,) log-values; None when all are -inf."""
+    top = float(x.max())
+    if not math.isfinite(top):
+        return None
+    return top + math.log(float(np.exp(x - top).sum()))

@@ -67,6 +67,10 @@ LEARNED_NOISE = (0.1, math.radians(5.0))
 #: position spread sqrt(var_x + var_y) falls under this.
 NARROW_SPREAD = 0.5
 
+#: The rate of the running average of the scans' log evidence that relocalization
+#: compares each scan with.
+EVIDENCE_RATE = 0.02
+
 
 @dataclass(frozen=True)
 class LocalizeConfig:
@@ -109,6 +113,14 @@ class LocalizeConfig:
         max_speed, max_turn_rate: m/s and rad/s: an odometry increment faster than
             either (over the scans' timestamps) is flagged as one no robot makes
             (:func:`check_odometry`).
+        relocalize: (drop, scans): the likelihood field, once gathered, starts a global
+            localization afresh (K = 100,000 -> ``shrink_to``, as ``init`` global) when
+            ``scans`` scans in a row each have a log evidence (``Localizer.log_evidence``)
+            more than ``drop`` below the running average of the scans before them: the
+            robot was kidnapped, or the belief settled on a wrong place. None: off. (The
+            drop is in the likelihood field's log-likelihood units; the beam model and
+            learned models never relocalize.) Tuned on the shipped logs: (60, 5) came
+            back 6-10 scans after a 5 m kidnap on each and never fired without one.
         recovery: (alpha_slow, alpha_fast) of AMCL's random-particle injection, or None
             (off by default: on freiburg-079 with a global start it injected at a
             look-alike place in 2 of 5 seeds and lost the robot for 1,500 scans).
@@ -136,11 +148,18 @@ class LocalizeConfig:
     motion_outliers: float = 0.05
     outlier_std: tuple[float, float, float] = (0.05, 0.05, 0.05)
     recovery: tuple[float, float] | None = None
+    relocalize: tuple[float, int] | None = (60.0, 5)
     max_speed: float = 2.0
     max_turn_rate: float = 3.0
     overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        if self.relocalize is not None and not (
+            self.relocalize[0] > 0 and int(self.relocalize[1]) == self.relocalize[1] >= 1
+        ):
+            raise ConfigError(
+                f"relocalize: expected (drop > 0, scans >= 1) or None, got {self.relocalize}"
+            )
         if not (self.max_speed > 0 and self.max_turn_rate > 0):
             raise ConfigError(
                 f"max_speed, max_turn_rate: expected > 0, got {self.max_speed}, "
@@ -352,6 +371,11 @@ def localize_log(
     est, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
     ess, secs = np.zeros(n), np.zeros(n)
     narrowed, narrowed_at = setup.narrowed, None
+    # The drop is in the likelihood field's nats (60 beams): the beam model's and a learned
+    # model's evidence swing on other scales (the beam model relocalized 20 times on
+    # freiburg-079 with no kidnap), so only the likelihood field is watched.
+    relocalize = config.relocalize if config.model == "likelihood-field" else None
+    average, low, relocalized = None, 0, []
     for t in tqdm(range(n), desc=f"localize {log.path.name}", disable=not progress, leave=False):
         e = loc.update(motions[t] if t else None, {sensor: setup.ranges[t]})
         est[t], cov[t], ess[t], secs[t] = e.pose, e.covariance, e.ess, e.seconds
@@ -361,6 +385,26 @@ def localize_log(
             if config.shrink_to is not None and config.shrink_to < loc.particles:
                 loc.resample(config.shrink_to)
             narrowed, narrowed_at = None, t
+        if relocalize is None or narrowed is not None or loc.log_evidence is None:
+            continue  # only a gathered belief is watched
+        drop, scans = relocalize
+        evidence = loc.log_evidence
+        if average is not None and evidence < average - drop:
+            low += 1
+        else:
+            low = 0
+            average = (
+                evidence if average is None else average + EVIDENCE_RATE * (evidence - average)
+            )
+        if low >= scans:  # lost: a global localization afresh, as --init global
+            start = replace(config, init="global", particles=None)
+            fresh = localize_model(start, log, grid)
+            loc.particles = start.particle_count
+            loc.set_model(fresh.model)
+            loc.initialize_global()
+            narrowed = fresh.narrowed or setup.model
+            average, low = None, 0
+            relocalized.append(t)
     result = LocalizeResult(
         est,
         cov,
@@ -371,6 +415,7 @@ def localize_log(
         np.array([s.timestamp for s in log.scans]),
     )
     result.metrics = _metrics(result, config, k, log)
+    result.metrics["relocalized_at_scans"] = relocalized
     if config.init == "global":
         result.metrics["narrowed_at_scan"] = narrowed_at
         result.metrics["particles_after_narrowing"] = loc.particles
