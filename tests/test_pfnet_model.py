@@ -311,6 +311,17 @@ def test_lidar_image_geometry():
     assert (lidar_image(torch.full((1, beams), 10.0)) != 1).all()
 
 
+
+def test_lidar_image_after_inference_mode_still_trains():
+    """The window's geometry is cached across calls: made first under inference mode
+    (as `pfnets bench` runs), it must still serve a later call that autograd tracks."""
+    ranges = torch.rand(2, 40) * 5 + 0.5  # a layout no other test uses: a fresh cache entry
+    with torch.inference_mode():
+        first = lidar_image(ranges)
+    tracked = ranges.clone().requires_grad_()
+    again = lidar_image(tracked)
+    assert torch.equal(first, again.detach()) and not again.is_inference()
+
 # -------------------------------------------------------------------- transition
 
 

@@ -96,16 +96,18 @@ def _lidar_window(
     distance from the robot (m), the beam nearest its bearing (flat (size * size,) long,
     clamped to the beams) and whether that bearing is in the field of view. The same for
     every scan, so it is computed once per layout (a scan's image costs a gather and a
-    scatter)."""
-    pixel = extent / size
-    step = fov / beams
-    index = torch.arange(size, dtype=dtype, device=device)
-    forward = ((size - 0.5) - index)[:, None] * pixel
-    left = ((size - 1) / 2 - index)[None, :] * pixel
-    distance = torch.hypot(forward, left)
-    beam = torch.floor((fov / 2 - torch.atan2(left, forward)) / step)
-    visible = (beam >= 0) & (beam < beams)
-    return distance, beam.clamp(0, beams - 1).long().reshape(-1), visible
+    scatter). Made as normal tensors even under ``torch.inference_mode`` (the cache
+    outlives the call: an inference tensor could not be used in training later)."""
+    with torch.inference_mode(False):
+        pixel = extent / size
+        step = fov / beams
+        index = torch.arange(size, dtype=dtype, device=device)
+        forward = ((size - 0.5) - index)[:, None] * pixel
+        left = ((size - 1) / 2 - index)[None, :] * pixel
+        distance = torch.hypot(forward, left)
+        beam = torch.floor((fov / 2 - torch.atan2(left, forward)) / step)
+        visible = (beam >= 0) & (beam < beams)
+        return distance, beam.clamp(0, beams - 1).long().reshape(-1), visible
 
 
 def lidar_image(
