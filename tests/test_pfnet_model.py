@@ -311,7 +311,6 @@ def test_lidar_image_geometry():
     assert (lidar_image(torch.full((1, beams), 10.0)) != 1).all()
 
 
-
 def test_lidar_image_after_inference_mode_still_trains():
     """The window's geometry is cached across calls: made first under inference mode
     (as `pfnets bench` runs), it must still serve a later call that autograd tracks."""
@@ -321,6 +320,7 @@ def test_lidar_image_after_inference_mode_still_trains():
     tracked = ranges.clone().requires_grad_()
     again = lidar_image(tracked)
     assert torch.equal(first, again.detach()) and not again.is_inference()
+
 
 # -------------------------------------------------------------------- transition
 
