@@ -16,11 +16,13 @@ import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from pfnets.errors import ConfigError
 
 __all__ = ["main", "build_parser"]
+
+T = TypeVar("T")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -106,19 +108,17 @@ def _integer(minimum: int) -> Callable[[str], int]:
     return parse
 
 
-def _off_or(parse: Callable[[str], float]) -> Callable[[str], float | None]:
+def _off_or(parse: Callable[[str], T]) -> Callable[[str], T | None]:
     """An argparse type: ``off`` (None) or what ``parse`` reads."""
 
-    def parse_or_off(text: str) -> float | None:
+    def parse_or_off(text: str) -> T | None:
         return None if text.strip().lower() == "off" else parse(text)
 
     return parse_or_off
 
 
-def _relocalize(text: str) -> tuple[float, int] | None:
-    """An argparse type: ``off`` or ``DROP,SCANS`` (a number > 0, an integer >= 1)."""
-    if text.strip().lower() == "off":
-        return None
+def _drop_scans(text: str) -> tuple[float, int]:
+    """An argparse type: ``DROP,SCANS`` (a number > 0, an integer >= 1)."""
     drop, comma, scans = text.partition(",")
     if not comma:
         raise argparse.ArgumentTypeError(f"expected DROP,SCANS (e.g. 60,5) or off, got {text!r}")
@@ -722,7 +722,7 @@ def _add_real(sub: Any) -> None:
     loc.add_argument("--motion-outliers", type=_share, default=0.05,
                      help="share of particles per scan that allow for gross odometry "
                           "errors (default 0.05; 0: none)")  # fmt: skip
-    loc.add_argument("--relocalize", type=_relocalize, default=(60.0, 5),
+    loc.add_argument("--relocalize", type=_off_or(_drop_scans), default=(60.0, 5),
                      help="DROP,SCANS: the likelihood field localizes globally afresh after "
                           "SCANS scans in a row DROP below its running log evidence (a "
                           "kidnap; default 60,5; off)")  # fmt: skip

@@ -17,10 +17,11 @@ localize`` turns them on, :class:`~pfnets.robot.log_localization.LocalizeConfig`
   next resampling moves it back among the particles where a robot can be. While no
   particle is on the map the weights are left alone (there is nothing to move back
   to: recovery has to find the robot).
-- ``motion_outliers`` (a share): each update moves that share of the particles by
-  an extra Gaussian jump of ``outlier_std`` (m, m, rad) beyond the odometry's own
-  noise: wheel odometry is now and then wrong by far more than its noise (a slip, a
-  reversal logged as forward motion), and those particles are the ones that follow.
+- ``motion_outliers`` (a share): each update gives that share of the particles the
+  odometry's translation scaled by u ~ U(-1, 2) instead of 1, plus a Gaussian jump of
+  ``outlier_std`` (m, m, rad): wheel odometry is now and then wrong by far more than
+  its noise, along the path (a slip, a stall, a reversal logged as forward motion),
+  and those particles are the ones that follow.
 - ``recovery`` (alpha_slow, alpha_fast): Augmented MCL's random-particle injection,
   as ROS AMCL runs it (:mod:`pfnets.filtering.recovery`): slow and fast averages of
   the observation's evidence (the weighted mean likelihood); at each resampling a
@@ -78,7 +79,7 @@ class Localizer:
         seed: int = 0,
         keep_on_map: float | None = None,
         motion_outliers: float = 0.0,
-        outlier_std: tuple[float, float, float] = (0.2, 0.2, 0.2),
+        outlier_std: tuple[float, float, float] = (0.05, 0.05, 0.05),
         recovery: tuple[float, float] | None = None,
     ) -> None:
         if not 0 < resample_ess <= 1:
@@ -178,9 +179,10 @@ class Localizer:
         states, log_w = self._current()
         start = time.perf_counter()
         if odometry is not None:
-            states = self.motion(states, np.asarray(odometry, np.float64).reshape(3))
+            step = np.asarray(odometry, np.float64).reshape(3)
+            states = self.motion(states, step)
             if self.motion_outliers > 0:
-                states = self._jump(states, np.asarray(odometry, np.float64).reshape(3))
+                states = self._jump(states, step)
         if observation is not None:
             score = self.score(states, observation)
             self.log_evidence = _log_sum_exp(log_w + score)
@@ -236,14 +238,8 @@ class Localizer:
         if self.log_w_slow is None or self.log_w_fast is None:
             self.log_w_slow = self.log_w_fast = log_x
             return
-        self.log_w_slow = float(
-            np.logaddexp(self.log_w_slow + math.log1p(-slow), log_x + math.log(slow))
-        )
-        self.log_w_fast = float(
-            np.logaddexp(self.log_w_fast + math.log1p(-fast), log_x + math.log(fast))
-            if fast < 1
-            else log_x
-        )
+        self.log_w_slow = _log_average(self.log_w_slow, log_x, slow)
+        self.log_w_fast = _log_average(self.log_w_fast, log_x, fast)
 
     def _jump(self, states: np.ndarray, odometry: np.ndarray) -> np.ndarray:
         """``motion_outliers`` of the moved particles (K, 3) given the odometry's translation
@@ -273,3 +269,11 @@ def _log_sum_exp(x: np.ndarray) -> float | None:
     if not math.isfinite(top):
         return None
     return top + math.log(float(np.exp(x - top).sum()))
+
+
+def _log_average(log_w: float, log_x: float, rate: float) -> float:
+    """log(w + rate (x - w)) from log w and log x (the NumPy twin of
+    :meth:`pfnets.filtering.recovery.Injection._average`)."""
+    if rate >= 1:  # log1p(-1) is -inf: the average is the new value
+        return log_x
+    return float(np.logaddexp(log_w + math.log1p(-rate), log_x + math.log(rate)))

@@ -484,9 +484,10 @@ def _metrics(r: LocalizeResult, config: LocalizeConfig, k: int, log: CarmenLog) 
         "init": config.init,
         "particles": k,
         # The first update pays one-off costs (a learned model's map features of the
-        # whole map: 5.6 s for the ACES map at 2 cm): reported apart, not in the mean.
-        "ms_per_scan": float(r.seconds[1:].mean() * 1e3) if n > 1 else float(r.seconds[0] * 1e3),
-        "ms_per_scan_median": float(np.median(r.seconds[1:] if n > 1 else r.seconds) * 1e3),
+        # whole map: 5.6 s for the ACES map at 2 cm): reported apart, not in the mean
+        # (a log has at least 2 scans, localize_log checks).
+        "ms_per_scan": float(r.seconds[1:].mean() * 1e3),
+        "ms_per_scan_median": float(np.median(r.seconds[1:]) * 1e3),
         "first_scan_ms": float(r.seconds[0] * 1e3),
         "skipped_lines": log.skipped_lines,
         "config": asdict(config),
