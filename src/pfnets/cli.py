@@ -125,6 +125,24 @@ def _drop_scans(text: str) -> tuple[float, int]:
     return _number(positive=True)(drop), _integer(1)(scans)
 
 
+def _views(text: str) -> tuple[float, ...] | None:
+    """An argparse type: ``auto`` (None), ``ahead`` ((0,)) or heading offsets in degrees."""
+    word = text.strip().lower()
+    if word in ("auto", "ahead"):
+        return None if word == "auto" else (0.0,)
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected auto, ahead or degrees like 60,0,-60, got {text!r}"
+        ) from None
+
+
+def _numbers(text: str) -> tuple[float, ...]:
+    """An argparse type: numbers > 0, comma-separated."""
+    return tuple(_number(positive=True)(x) for x in text.split(","))
+
+
 def _share(text: str) -> float:
     """An argparse type: a share in [0, 1)."""
     value = _number(positive=False)(text)
@@ -424,17 +442,67 @@ def _cmd_map_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _finetuned_scans(model: str, log: Any) -> int:
+    """The scans of ``log`` that ``model`` (a name or file) was fine-tuned on (0: none)."""
+    from pfnets.localization.classical import CLASSICAL_KINDS
+
+    if model in CLASSICAL_KINDS:
+        return 0
+    from pfnets.evaluate import resolve_model
+    from pfnets.localization.model import load_model
+    from pfnets.robot.log_finetune import finetuned_scans
+
+    return finetuned_scans(load_model(resolve_model(model))[1], log)
+
+
+def _cmd_finetune(args: argparse.Namespace) -> int:
+    from pfnets.io import read_carmen, read_ros_map
+    from pfnets.localization.model import save_model
+    from pfnets.robot.log_finetune import FinetuneConfig, finetune_log, write_card
+    from pfnets.robot.log_localization import LocalizeConfig
+
+    grid = read_ros_map(args.map)
+    log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
+    config = FinetuneConfig(train_share=args.train_share, steps=args.steps, seed=args.seed)
+    localize = LocalizeConfig(sectors=args.sectors, seed=args.seed)
+    model, record = finetune_log(
+        args.model, log, grid, config, localize, args.scales, progress=not args.quiet
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = save_model(out / "model.pt", model, {"finetune": record})
+    card = write_card(out / "README.md", record)
+    if args.json:
+        print(json.dumps({"model": str(path), "card": str(card)} | record))
+        return 0
+    print(f"fine-tuned {args.model} on the first {record['training_scans']} of "
+          f"{len(log.scans)} scans of {log.path.name} ({record['seconds']:.0f} s; loss "
+          f"{record['loss_first']:.3f} -> {record['loss_last']:.3f}); observation_scale "
+          f"{record['observation_scale']:g} chosen on those scans")  # fmt: skip
+    print(f"model: {path}\ncard: {card}")
+    print(f"score it on the rest: pfnets localize --model {path} --map {args.map} "
+          f"--log {args.log}")  # fmt: skip
+    return 0
+
+
 def _cmd_localize(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, read_ros_map
     from pfnets.robot.log_localization import LocalizeConfig, localize_log, write_outputs
 
     grid = read_ros_map(args.map)
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
+    score_from = args.score_from
+    if score_from is None:
+        score_from = _finetuned_scans(args.model, log)
+        if score_from:
+            print(f"{args.model} was fine-tuned on this log's first {score_from} scans: "
+                  f"scoring from scan {score_from} on")  # fmt: skip
     config = LocalizeConfig(
         model=args.model, init=args.init, particles=args.particles, beams=args.beams,
         sigma_hit=args.sigma_hit, seed=args.seed, overrides=tuple(args.overrides),
         keep_on_map=args.keep_on_map, motion_outliers=args.motion_outliers,
         recovery=(0.001, 0.1) if args.recovery else None, relocalize=args.relocalize,
+        sectors=args.sectors, score_from=score_from,
     )  # fmt: skip
     result = localize_log(log, grid, config, progress=not args.quiet)
     paths = write_outputs(result, grid, args.out)
@@ -729,6 +797,13 @@ def _add_real(sub: Any) -> None:
     loc.add_argument("--recovery", action="store_true",
                      help="AMCL's random-particle injection (alpha_slow 0.001, "
                           "alpha_fast 0.1)")  # fmt: skip
+    loc.add_argument("--sectors", type=_views, default=None,
+                     help="a learned LIDAR model's views of the scan: auto (default: the "
+                          "fewest of its field of view that tile the scan's), ahead, or "
+                          "heading offsets in degrees, e.g. 60,0,-60")  # fmt: skip
+    loc.add_argument("--score-from", type=_integer(0), default=None,
+                     help="score from this scan on (default: 0, or for a model fine-tuned "
+                          "on this log the first scan it was not trained on)")  # fmt: skip
     loc.add_argument("--seed", type=_integer(0), default=0)
     loc.add_argument("--out", default="runs/localize", type=_output(directory=True),
                      help="output directory")  # fmt: skip
@@ -739,6 +814,37 @@ def _add_real(sub: Any) -> None:
     loc.add_argument("overrides", nargs="*", metavar="key=value",
                      help="classical model settings, e.g. z_rand=0.1")  # fmt: skip
     loc.set_defaults(func=_cmd_localize)
+
+    ft = sub.add_parser("finetune", help="fine-tune a LIDAR PF-net on the first part of a "
+                        "CARMEN log with corrected poses")  # fmt: skip
+    ft.add_argument("--map", required=True, help="a ROS map_server YAML")
+    ft.add_argument("--log", required=True, help="a CARMEN log with corrected poses")
+    _add_model_flag(ft, "a fast LIDAR PF-net file or shipped name (default staged-lidar-w)",
+                    default="staged-lidar-w")  # fmt: skip
+    ft.add_argument("--train-share", type=_share, default=0.3,
+                    help="the first share of the scans trained on (default 0.3); "
+                         "`pfnets localize` scores the rest")  # fmt: skip
+    ft.add_argument("--steps", type=_integer(1), default=400, help="optimizer steps")
+    ft.add_argument(
+        "--sectors",
+        type=_views,
+        default=None,
+        help="the views trained and read, as `pfnets localize --sectors`",
+    )
+    ft.add_argument(
+        "--scales",
+        type=_numbers,
+        default=(0.05, 0.1, 0.2, 0.4),
+        help="observation_scale candidates, chosen on the trained scans",
+    )
+    ft.add_argument("--seed", type=_integer(0), default=0)
+    ft.add_argument("--out", default="runs/finetune", type=_output(directory=True),
+                    help="output directory (model.pt, README.md)")  # fmt: skip
+    ft.add_argument("--skip-bad-lines", action="store_true",
+                    help="skip (and count) malformed log lines instead of failing")  # fmt: skip
+    ft.add_argument("--json", action="store_true", help="one line of JSON")
+    ft.add_argument("--quiet", action="store_true", help="no progress bar")
+    ft.set_defaults(func=_cmd_finetune)
 
     ex = sub.add_parser("export", help="export a model's observation model to TorchScript or ONNX")
     ex.add_argument("--model", required=True, help="a model file or a shipped name")

@@ -8,7 +8,8 @@ Modules (outside the model packages, which they only call):
 :mod:`~pfnets.bench.classical` (``beam_evals_per_s``, ``likelihood_field_evals_per_s``:
 particles x beams per second of the classical observation models),
 :mod:`~pfnets.bench.realworld` (``localizer_ms_per_update`` by model, log and K, and
-``localize_ms_per_scan``, on the shipped Radish laser logs),
+``localize_ms_per_scan``, on the shipped Radish laser logs; ``learned_ms_per_update``:
+the learned filter at K = 1,000 reading the view ahead or three views),
 ``bf16`` (``bf16_train_speedup``: the fast recipe's training step in float32 over
 bfloat16 autocast, with the CPU's bf16 instruction sets), ``fast-train``
 (``fast_train_iteration_s``: the training step of ``configs/pfnet-fast-rgb.yaml``), and
@@ -86,6 +87,7 @@ def run_bench(quick: bool = False, only: list[str] | None = None, profile: bool 
         result = bench_realworld(scans=60 if quick else 200)
         out["localizer_ms_per_update"] = result["localizer_ms_per_update"]
         out["localize_ms_per_scan"] = result["localize_ms_per_scan"]
+        out["learned_ms_per_update"] = result["learned_ms_per_update"]
         out["realworld"] = result
     if "bf16" in names:
         from pfnets.bench.pfnet import bench_bf16

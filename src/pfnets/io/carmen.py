@@ -164,6 +164,21 @@ class CarmenLog:
         out[1:] = relative(odom[:-1], odom[1:])
         return out
 
+    def head(self, n: int) -> CarmenLog:
+        """The log up to its ``n``-th scan: its first ``n`` scans and the ``ODOM`` lines
+        before the next scan (the same odometry chain over those scans)."""
+        if not 1 <= n <= len(self.scans):
+            raise LogFileError(f"{self.path}: head: expected 1 to {len(self.scans)} scans, got {n}")
+        end = self._before(self.scans[n].line) + 1 if n < len(self.scans) else len(self.odometry)
+        return CarmenLog(
+            self.path,
+            self.scans[:n],
+            self.odometry[:end],
+            self.odometry_lines[:end],
+            self.odometry_after_scan[:end],
+            self.skipped_lines,
+        )
+
     # --------------------------------------------------------------------- scans
     def poses(self) -> np.ndarray:
         """(N, 3) the laser poses written on the scan lines (ground truth when

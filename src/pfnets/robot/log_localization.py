@@ -42,6 +42,7 @@ from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
 from pfnets.localization.classical import CLASSICAL_KINDS
 from pfnets.localization.model import LocalizationModel
+from pfnets.localization.sectors import SectorView, sector_offsets, sector_scans
 from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_mapping import scan_indices
 from pfnets.world.house_maps import MapConfig
@@ -102,6 +103,12 @@ class LocalizeConfig:
         resample_ess: resample when ESS < this x K.
         converge_radius: metres, for ``converged_at_scan``.
         score: the scans scored: ``odd`` (default), ``even`` or ``all``.
+        sectors: a learned LIDAR model's views of the scan, heading offsets in degrees
+            (:class:`~pfnets.localization.sectors.SectorView`); None: the fewest of its
+            field of view that tile the scan's (60-degree views of a 180-degree scan:
+            60, 0, -60), (0,): the view ahead only.
+        score_from: scans before this one are not scored (a model fine-tuned on the
+            log's first scans, :mod:`~pfnets.robot.log_finetune`, is scored on the rest).
         seed: seeds every draw.
         keep_on_map: metres: particles farther than this from the map's known-free
             space get zero weight (None: off; :class:`~pfnets.robot.localizer.Localizer`).
@@ -143,6 +150,8 @@ class LocalizeConfig:
     resample_ess: float = 0.5
     converge_radius: float = 0.5
     score: str = "odd"
+    score_from: int = 0
+    sectors: tuple[float, ...] | None = None
     seed: int = 0
     keep_on_map: float | None = 0.3
     motion_outliers: float = 0.05
@@ -169,6 +178,10 @@ class LocalizeConfig:
             raise ConfigError(f"init: expected tracking or global, got {self.init!r}")
         if self.score not in ("odd", "even", "all"):
             raise ConfigError(f"score: expected odd, even or all, got {self.score!r}")
+        if self.sectors is not None and not len(self.sectors):
+            raise ConfigError("sectors: expected at least one view offset (degrees), or None")
+        if not (int(self.score_from) == self.score_from >= 0):
+            raise ConfigError(f"score_from: expected a scan index >= 0, got {self.score_from}")
         for name in ("particles", "shrink_to"):
             if getattr(self, name) is not None:
                 check_count(name, getattr(self, name))
@@ -240,18 +253,21 @@ def scan_ranges(log: CarmenLog, config: LocalizeConfig) -> np.ndarray:
     return np.ascontiguousarray(np.minimum(ranges, np.float32(config.max_range)))
 
 
-def model_scans(ranges: np.ndarray, log: CarmenLog, model: LocalizationModel) -> np.ndarray:
-    """(N, n) the log's scans (:func:`scan_ranges`) as a LIDAR PF-net trained in simulation
-    reads them: resampled to its beam layout (the nearest real beam to each of its
-    ``lidar_beams`` beams over its ``lidar_fov_deg``, beam 0 leftmost) and capped at
-    its ``lidar_max``. (Classical filters read :func:`scan_ranges` as they are.)"""
-    from pfnets.geometry import scan_angles
-
+def model_scans(
+    ranges: np.ndarray,
+    log: CarmenLog,
+    model: LocalizationModel,
+    offsets_deg: tuple[float, ...] = (0.0,),
+) -> np.ndarray:
+    """(N, S * b) the log's scans (:func:`scan_ranges`) as a LIDAR PF-net trained in
+    simulation reads them: S views of its beam layout (its ``lidar_beams`` beams over
+    its ``lidar_fov_deg``, beam 0 leftmost) turned by ``offsets_deg``, each beam the
+    nearest real one, capped at its ``lidar_max``
+    (:func:`~pfnets.localization.sectors.sector_scans`). (Classical filters read
+    :func:`scan_ranges` as they are.)"""
     fov, _ = scan_layout(log)
-    real = scan_angles(ranges.shape[1], fov)  # descending, as the reversed scans
-    want = scan_angles(model.config.lidar_beams, model.config.lidar_fov_deg)
-    nearest = np.abs(real[None, :] - want[:, None]).argmin(1)
-    return np.ascontiguousarray(np.minimum(ranges[:, nearest], model.config.lidar_max))
+    c = model.config
+    return sector_scans(ranges, fov, offsets_deg, c.lidar_beams, c.lidar_fov_deg, c.lidar_max)
 
 
 @dataclass(frozen=True)
@@ -303,12 +319,24 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
             f"model: {config.model} reads {list(model.sensors)}; a laser log needs a LIDAR "
             f"model (sensor lidar or lidar_w), beam or likelihood-field"
         )
+    offsets = learned_views(config, log, model)
     return LogModel(
-        model,
-        model_scans(ranges, log, model),
+        model if offsets == (0.0,) else SectorView(model, offsets),
+        model_scans(ranges, log, model, offsets),
         grid.resampled(MapConfig.resolution),
         transition_noise=LEARNED_NOISE,
     )
+
+
+def learned_views(
+    config: LocalizeConfig, log: CarmenLog, model: LocalizationModel
+) -> tuple[float, ...]:
+    """The heading offsets (degrees) of the views a learned LIDAR model reads ``log``'s
+    scans in: ``config.sectors``, or by default the fewest of its field of view that
+    tile the scan's (:func:`~pfnets.localization.sectors.sector_offsets`)."""
+    if config.sectors is not None:
+        return tuple(float(o) for o in config.sectors)
+    return sector_offsets(scan_layout(log)[0], model.config.lidar_fov_deg)
 
 
 def _classical_for_log(config: LocalizeConfig, log: CarmenLog, n_beams: int) -> LocalizationModel:
@@ -506,6 +534,9 @@ def _metrics(r: LocalizeResult, config: LocalizeConfig, k: int, log: CarmenLog) 
     first_under = int(under[0]) if len(under) else None
     chosen = np.zeros(n, bool)
     chosen[scan_indices(n, config.score)] = True
+    if config.score_from >= n:
+        raise ConfigError(f"score_from: {config.score_from} is past the log's last scan ({n - 1})")
+    chosen[: config.score_from] = False
     scored = chosen.copy()
     if converged is not None and config.init == "global":  # tracking scores from the start
         scored[:converged] = False
@@ -573,7 +604,7 @@ def write_outputs(
         rows.append(row)
     paths = {k: out / f"{stem}.{k}" for k in ("csv", "png", "json")}
     atomic_write_csv(paths["csv"], rows)
-    fig, ax = plt.subplots(figsize=(8, 8))
+    fig, (ax, err) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.6, 1]})
     shown = np.where(grid.walls, 1.0, np.where(grid.free, 0.0, 0.25))
     ax.imshow(shown, origin="lower", extent=grid.extent, cmap="gray_r", vmin=0, vmax=1)
     if result.truth is not None:
@@ -585,6 +616,16 @@ def write_outputs(
         ax.plot(*result.odometry[flagged, :2].T, "x", color="tab:red", ms=6,
                 label=f"implausible odometry ({check['implausible_count']})")  # fmt: skip
     ax.plot(*result.estimates[:, :2].T, color="tab:blue", lw=0.8, ls="--", label="estimate")
+    # The view: the map's known cells and the true path (raw odometry may wander far off).
+    known = np.argwhere(grid.walls | grid.free)
+    if len(known):
+        lo = grid.origin[:2] + known.min(0)[::-1] * grid.resolution
+        hi = grid.origin[:2] + (known.max(0)[::-1] + 1) * grid.resolution
+        if result.truth is not None:
+            lo = np.minimum(lo, result.truth[:, :2].min(0))
+            hi = np.maximum(hi, result.truth[:, :2].max(0))
+        ax.set_xlim(lo[0] - 1, hi[0] + 1)
+        ax.set_ylim(lo[1] - 1, hi[1] + 1)
     m = result.metrics
     title = f"{Path(m['log']).name}: {m['model']}, {m['init']}, K = {m['particles']}"
     if "mean_error_m" in m:
@@ -592,8 +633,24 @@ def write_outputs(
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(0, -0.12), ncol=4, fontsize=8)
     ax.set_aspect("equal")
+    # The position error over the log (log scale): where the filter strays and recovers.
+    if result.truth is not None:
+        scans = np.arange(len(result.estimates))
+        off = np.hypot(*(result.estimates[:, :2] - result.truth[:, :2]).T)
+        odo = np.hypot(*(result.odometry[:, :2] - result.truth[:, :2]).T)
+        err.semilogy(scans, np.maximum(odo, 1e-3), color="tab:orange", lw=0.8, label="raw odometry")
+        err.semilogy(scans, np.maximum(off, 1e-3), color="tab:blue", lw=0.8, label="estimate")
+        start = int(m.get("config", {}).get("score_from", 0))
+        if start:
+            err.axvspan(0, start, color="0.85", label="not scored")
+        err.set_xlabel("scan")
+        err.set_ylabel("position error (m)")
+        err.legend(fontsize=8)
+        err.grid(True, which="both", alpha=0.3)
+    else:
+        err.axis("off")
     with atomic_path(paths["png"]) as tmp:
         fig.savefig(tmp, dpi=90, format="png", bbox_inches="tight")
     plt.close(fig)

@@ -1,0 +1,335 @@
+"""Fine-tune a simulation-trained LIDAR PF-net on the first part of a real log.
+
+A LIDAR PF-net trained in simulated houses reads a real building's scans through a
+gap: real scans see people, glass and clutter, the map is a SLAM result with its own
+wall thickness and noise. :func:`finetune_on_log` closes it with the per-frame
+training of the staged recipe (:mod:`~pfnets.training.pfnet_frames`) on one log:
+each scan of the **training part** (the first ``train_share`` of the log's scans) is
+scored at its corrected pose against ``near`` poses drawn around it and ``far``
+poses uniform over the map, and the observation model learns to put the true pose
+first (softmax cross-entropy, :func:`~pfnets.training.objectives.nce_loss`).
+
+The scans after the training part are never trained on: ``pfnets localize
+--score-from S`` scores only from scan ``S`` on, and :func:`finetune_on_log` records
+``S`` in the model file (``extra["finetune"]["score_from"]``). The map is the one
+``localize`` uses (built from the log's even scans, as every real-log figure here).
+
+The map branch stays frozen (its feature volume of the whole map is computed once,
+5-8 s for the shipped maps): the observation branch, the joint layer and the dense
+output are trained. The training runs at ``observation_scale`` 1 (the logits the
+model was trained with in simulation); the filter's factor is then chosen on the
+training part (:func:`choose_scale`), as the shipped models' factor is chosen on a
+valid split.
+
+Units: metres, radians.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pfnets.atomic import atomic_write_text
+from pfnets.errors import ConfigError, check_count
+from pfnets.geometry import wrap_angle
+from pfnets.io.carmen import CarmenLog
+from pfnets.io.rosmap import OccupancyMap
+from pfnets.localization.map_features import FeatureVolume
+from pfnets.localization.model import MapBatch, save_model
+from pfnets.localization.pfnet import PFNet, build_pfnet
+from pfnets.localization.pfnet_fast import FastPFNetObservation
+from pfnets.robot.log_localization import (
+    LocalizeConfig,
+    learned_views,
+    localize_log,
+    model_scans,
+    scan_ranges,
+)
+from pfnets.training.objectives import nce_candidates, nce_loss
+from pfnets.world.house_maps import MapConfig
+
+__all__ = [
+    "FinetuneConfig",
+    "SCALES",
+    "finetune_log",
+    "finetune_on_log",
+    "finetuned_scans",
+    "training_scans",
+    "with_scale",
+    "write_card",
+]
+
+
+@dataclass(frozen=True)
+class FinetuneConfig:
+    """How :func:`finetune_on_log` trains.
+
+    Attributes:
+        train_share: the first share of the log's scans trained on (the rest is the
+            scored part).
+        steps: optimizer steps.
+        batch_size: scans per step.
+        lr: AdamW's learning rate (cosine to 0 over ``steps``).
+        near, far: candidate poses per scan around the true pose and uniform over the map.
+        sigma_xy, sigma_theta_deg: the near candidates' spread (m, degrees).
+        fine_share: the share of the near candidates drawn at a quarter of that spread
+            (the filter's accuracy is decided among poses a few centimetres apart).
+        seed: seeds the batches and the candidates.
+    """
+
+    train_share: float = 0.3
+    steps: int = 400
+    batch_size: int = 16
+    lr: float = 1e-4
+    near: int = 32
+    far: int = 16
+    sigma_xy: float = 0.5
+    sigma_theta_deg: float = 20.0
+    fine_share: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.train_share < 1:
+            raise ConfigError(f"train_share: expected a share in (0, 1), got {self.train_share}")
+        for name in ("steps", "batch_size", "near"):
+            check_count(name, getattr(self, name))
+        if self.far < 0 or not (self.lr > 0 and self.sigma_xy > 0 and self.sigma_theta_deg > 0):
+            raise ConfigError(
+                f"far, lr, sigma_xy, sigma_theta_deg: expected >= 0, > 0, > 0, > 0, got "
+                f"{self.far}, {self.lr}, {self.sigma_xy}, {self.sigma_theta_deg}"
+            )
+        if not 0 <= self.fine_share <= 1:
+            raise ConfigError(f"fine_share: expected a share in [0, 1], got {self.fine_share}")
+
+
+def training_scans(n: int, train_share: float) -> int:
+    """The number of leading scans of an ``n``-scan log that are trained on (>= 1, < n)."""
+    return min(n - 1, max(1, int(round(n * train_share))))
+
+
+def finetune_on_log(
+    model: PFNet,
+    ranges: np.ndarray,
+    poses: np.ndarray,
+    grid: OccupancyMap,
+    config: FinetuneConfig = FinetuneConfig(),  # noqa: B008 (immutable)
+    offsets_deg: tuple[float, ...] = (0.0,),
+    progress: bool = True,
+) -> tuple[PFNet, dict[str, Any]]:
+    """Fine-tune a fast LIDAR PF-net on the first ``config.train_share`` of a log.
+
+    Args:
+        model: a fast PF-net reading ``lidar`` or ``lidar_w`` (left unchanged: a trained
+            copy is returned).
+        ranges: (N, S * b) float32 the log's scans as S views of the model's b beams
+            (:func:`~pfnets.localization.sectors.sector_scans`), metres.
+        poses: (N, 3) the scans' corrected poses.
+        grid: the map at the model's resolution.
+        offsets_deg: the S views' heading offsets: each (scan, view) pair is one training
+            frame, at the scan's pose turned by the view's offset
+            (:class:`~pfnets.localization.sectors.SectorView`).
+
+    Returns (the trained model, at ``observation_scale`` 1; a summary: the config, the
+    training scans, the loss and top-1 share of the first and last 10 % of the steps,
+    seconds).
+    """
+    if not isinstance(model, PFNet) or not isinstance(model.observation, FastPFNetObservation):
+        raise ConfigError(
+            f"model: fine-tuning on a log needs a fast PF-net (pfnet-fast), got {model.kind}"
+        )
+    n = len(ranges)
+    if len(poses) != n:
+        raise ConfigError(f"poses: expected {n} (one per scan), got {len(poses)}")
+    views, beams = len(offsets_deg), model.config.lidar_beams
+    if ranges.shape[1] != views * beams:
+        raise ConfigError(
+            f"ranges: expected {views} views x {beams} beams per scan, got {ranges.shape[1]}"
+        )
+    train = training_scans(n, config.train_share)
+    tuned = build_pfnet(replace(model.config, observation_scale=1.0))
+    tuned.load_state_dict(model.state_dict())
+    obs = cast(FastPFNetObservation, tuned.observation)  # the source's kind, checked above
+    for p in obs.map_branch.parameters():
+        p.requires_grad_(False)
+    tuned.train()
+    obs.map_branch.eval()
+    maps = MapBatch.from_grid(grid.walls, grid.resolution, grid.origin)
+    start = time.perf_counter()
+    with torch.no_grad():
+        volume = obs.feature_volume(obs.prepare_map(maps), maps.size)
+    sensor = tuned.sensors[0]
+    trained = [p for p in tuned.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(trained, lr=config.lr, weight_decay=0.0)
+    g = torch.Generator().manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    # One frame per (scan, view): the view's beams, seen from the pose turned by its offset.
+    frame_ranges = torch.from_numpy(
+        np.ascontiguousarray(ranges[:train].reshape(train * views, beams), np.float32)
+    )
+    frame_poses = np.repeat(np.asarray(poses[:train], np.float64), views, 0)
+    frame_poses[:, 2] += np.tile(np.radians(offsets_deg), train)
+    frame_poses[:, 2] = wrap_angle(frame_poses[:, 2])
+    all_poses = torch.from_numpy(frame_poses.astype(np.float32))
+    frames = len(frame_ranges)
+    fine = int(round(config.near * config.fine_share))
+    sigma_theta = math.radians(config.sigma_theta_deg)
+    losses, top1 = [], []
+    for step in tqdm(range(config.steps), desc="fine-tune", disable=not progress, leave=False):
+        lr = 0.5 * config.lr * (1 + math.cos(math.pi * step / config.steps))
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        pick = rng.choice(frames, config.batch_size, replace=frames < config.batch_size)
+        index = torch.from_numpy(pick)
+        m = len(index)
+        truth = all_poses[index]
+        batch_maps = MapBatch(
+            maps.map.expand(m, -1, -1, -1),
+            maps.size.expand(m, -1),
+            maps.resolution.expand(m),
+            maps.origin.expand(m, -1),
+        )
+        wide = nce_candidates(
+            truth, batch_maps, config.near - fine, config.far, config.sigma_xy, sigma_theta, g
+        )
+        close = nce_candidates(truth, batch_maps, fine, 0, config.sigma_xy / 4, sigma_theta / 4, g)
+        candidates = torch.cat([wide, close[:, 1:]], 1)
+        shared = FeatureVolume(
+            volume.volume, volume.centre, volume.cell, volume.bins, torch.zeros(m, dtype=torch.long)
+        )
+        scores = obs(candidates, {sensor: frame_ranges[index]}, shared)
+        loss = nce_loss(scores).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        with torch.no_grad():
+            losses.append(float(loss))
+            best = scores[:, 1:].max(1, keepdim=True).values
+            top1.append(float((scores[:, :1] >= best).float().mean()))
+    tuned.eval()
+    tenth = max(1, config.steps // 10)
+    summary = {
+        "config": asdict(config),
+        "training_scans": train,
+        "views_deg": list(offsets_deg),
+        "score_from": train,
+        "loss_first": float(np.mean(losses[:tenth])),
+        "loss_last": float(np.mean(losses[-tenth:])),
+        "top1_first": float(np.mean(top1[:tenth])),
+        "top1_last": float(np.mean(top1[-tenth:])),
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+    return tuned, summary
+
+
+#: The observation_scale candidates :func:`finetune_log` chooses among on the training part.
+SCALES = (0.05, 0.1, 0.2, 0.4, 0.8)
+
+
+def with_scale(model: PFNet, scale: float) -> PFNet:
+    """A copy of ``model`` with ``observation_scale`` ``scale`` (the same weights)."""
+    out = build_pfnet(replace(model.config, observation_scale=scale))
+    out.load_state_dict(model.state_dict())
+    return out.eval()
+
+
+def finetune_log(
+    model_name: str,
+    log: CarmenLog,
+    grid: OccupancyMap,
+    config: FinetuneConfig = FinetuneConfig(),  # noqa: B008 (immutable)
+    localize: LocalizeConfig = LocalizeConfig(),  # noqa: B008 (immutable)
+    scales: tuple[float, ...] = SCALES,
+    progress: bool = True,
+) -> tuple[PFNet, dict[str, Any]]:
+    """Fine-tune ``model_name`` (a fast LIDAR PF-net file or shipped name) on the first
+    ``config.train_share`` of ``log`` (corrected poses needed) and choose its
+    ``observation_scale`` among ``scales`` by tracking that same part with ``localize``'s
+    settings (K = 1,000 unless ``localize.particles`` says otherwise).
+
+    Returns (the model at the chosen scale, the record that goes into its file's
+    ``extra["finetune"]``: :func:`finetune_on_log`'s summary, the log's file name, the
+    source model, the views and each scale's mean error on the training part).
+    """
+    from pfnets.evaluate import resolve_model
+    from pfnets.localization.model import load_model
+
+    if not log.corrected:
+        raise ConfigError(f"log: {log.path} has no corrected poses to fine-tune on")
+    if not scales or min(scales) <= 0:
+        raise ConfigError(f"scales: expected observation scales > 0, got {list(scales)}")
+    source, _ = load_model(resolve_model(model_name))
+    if not isinstance(source, PFNet) or tuple(source.sensors) not in (("lidar",), ("lidar_w",)):
+        raise ConfigError(f"model: {model_name} is not a LIDAR PF-net ({source.kind})")
+    offsets = learned_views(localize, log, source)
+    ranges = model_scans(scan_ranges(log, localize), log, source, offsets)
+    tuned, summary = finetune_on_log(
+        source, ranges, log.poses(), grid.resampled(MapConfig.resolution), config, offsets,
+        progress,
+    )  # fmt: skip
+    head = log.head(summary["training_scans"])
+    track = replace(
+        localize, init="tracking", score="all", score_from=0, sectors=offsets,
+        particles=localize.particles or 1000,
+    )  # fmt: skip
+    choice = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for scale in scales:
+            path = save_model(Path(tmp) / "candidate.pt", with_scale(tuned, scale))
+            m = localize_log(head, grid, replace(track, model=str(path)), progress=False).metrics
+            choice.append({"observation_scale": scale, "train_mean_error_m": m["mean_error_m"]})
+    best = min(choice, key=lambda row: row["train_mean_error_m"])["observation_scale"]
+    record = {
+        **summary,
+        "log": log.path.name,
+        "source": model_name,
+        "scale_choice": choice,
+        "observation_scale": best,
+    }
+    return with_scale(tuned, best), record
+
+
+def finetuned_scans(extra: dict[str, Any], log: CarmenLog) -> int:
+    """The scans of ``log`` a model was fine-tuned on, from its file's ``extra``:
+    ``extra["finetune"]["score_from"]`` when that record names this log's file, else 0
+    (a model never trained on the log)."""
+    record = extra.get("finetune") or {}
+    return int(record.get("score_from", 0)) if record.get("log") == log.path.name else 0
+
+
+def write_card(path: str | Path, record: dict[str, Any]) -> Path:
+    """A model card (Markdown) of a fine-tuned model's ``record`` (:func:`finetune_log`),
+    written atomically; returns the path."""
+    c = record["config"]
+    rows = "\n".join(
+        f"| {r['observation_scale']:g} | {r['train_mean_error_m']:.3f} |"
+        for r in record["scale_choice"]
+    )
+    text = f"""# Fine-tuned model: `{record["source"]}` on `{record["log"]}`
+
+- **Trained on** the log's first {record["training_scans"]} scans ({c["train_share"]:g} of
+  the log), each read as views at {", ".join(f"{o:g}" for o in record["views_deg"])} degrees;
+  {c["steps"]} AdamW steps of {c["batch_size"]} frames, lr {c["lr"]:g} (cosine), {c["near"]}
+  near poses (half at {c["sigma_xy"]:g} m / {c["sigma_theta_deg"]:g} deg, half at a quarter
+  of it) and {c["far"]} far ones per frame; map branch frozen; {record["seconds"]:.0f} s.
+- **Loss** {record["loss_first"]:.3f} -> {record["loss_last"]:.3f}; the true pose first
+  among its candidates {record["top1_first"]:.0%} -> {record["top1_last"]:.0%} of the frames.
+- **Never trained on**: scans {record["score_from"]} to the end. `pfnets localize` with
+  this model on this log scores from scan {record["score_from"]} on.
+- **observation_scale** {record["observation_scale"]:g}, the lowest mean error tracking the
+  trained scans (K = 1,000):
+
+| observation_scale | mean error on the trained scans (m) |
+|---|---|
+{rows}
+"""
+    path = Path(path)
+    atomic_write_text(path, text)
+    return path
