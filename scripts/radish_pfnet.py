@@ -19,6 +19,8 @@ torch's defaults) unless ``--threads`` says otherwise.
 
     python scripts/radish_pfnet.py [FOLDER ...] [--out results/radish/pfnet] [--threads N]
                                    [--shares 0.1,0.3]
+
+(``results/radish/pfnet/`` was made with ``--shares 0.1,0.3``.)
 """
 
 from __future__ import annotations

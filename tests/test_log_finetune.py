@@ -130,6 +130,11 @@ def test_localize_reads_a_learned_model_in_views_and_scores_from_a_given_scan(tm
     ahead = localize_model(replace(config, sectors=(0.0,)), log, build_map(log))
     assert not isinstance(ahead.model, SectorView) and ahead.ranges.shape == (10, 54)
     np.testing.assert_array_equal(ahead.ranges, setup.ranges[:, 54:108])
+    # A fine-tuned model reads the views it was trained with, unless told otherwise.
+    save_model(tmp_path / "ft.pt", _net(), {"finetune": {"views_deg": [45.0, -45.0]}})
+    tuned = replace(config, model=str(tmp_path / "ft.pt"))
+    assert localize_model(tuned, log, build_map(log)).model.offsets_deg == (45.0, -45.0)
+    assert localize_model(replace(tuned, sectors=(0.0,)), log, build_map(log)).ranges.shape[1] == 54
     m = localize_log(log, build_map(log), replace(config, score_from=6), progress=False).metrics
     assert m["scored_scans"] == 2  # the odd scans 7 and 9
     with pytest.raises(ConfigError, match="score_from: 10 is past the log's last scan"):
@@ -176,9 +181,7 @@ def test_finetuning_on_a_logs_first_scans_lowers_their_loss_and_keeps_the_map_br
         FinetuneConfig(train_share=1.0)
 
 
-def test_cli_finetune_writes_a_model_that_localize_scores_on_the_untrained_scans(
-    tmp_path, capsys
-):
+def test_cli_finetune_writes_a_model_that_localize_scores_on_the_untrained_scans(tmp_path, capsys):
     ft = tmp_path / "ft"
     args = ["--map", str(EXAMPLES / "aces.yaml"), "--log", str(EXAMPLES / "aces-corrected.log.gz")]
     code = main(

@@ -265,10 +265,11 @@ def finetune_log(
         raise ConfigError(f"log: {log.path} has no corrected poses to fine-tune on")
     if not scales or min(scales) <= 0:
         raise ConfigError(f"scales: expected observation scales > 0, got {list(scales)}")
-    source, _ = load_model(resolve_model(model_name))
+    source, extra = load_model(resolve_model(model_name))
     if not isinstance(source, PFNet) or tuple(source.sensors) not in (("lidar",), ("lidar_w",)):
         raise ConfigError(f"model: {model_name} is not a LIDAR PF-net ({source.kind})")
-    offsets = learned_views(localize, log, source)
+    trained = (extra.get("finetune") or {}).get("views_deg")
+    offsets = learned_views(localize, log, source, None if trained is None else tuple(trained))
     ranges = model_scans(scan_ranges(log, localize), log, source, offsets)
     tuned, summary = finetune_on_log(
         source, ranges, log.poses(), grid.resampled(MapConfig.resolution), config, offsets,

@@ -104,9 +104,10 @@ class LocalizeConfig:
         converge_radius: metres, for ``converged_at_scan``.
         score: the scans scored: ``odd`` (default), ``even`` or ``all``.
         sectors: a learned LIDAR model's views of the scan, heading offsets in degrees
-            (:class:`~pfnets.localization.sectors.SectorView`); None: the fewest of its
-            field of view that tile the scan's (60-degree views of a 180-degree scan:
-            60, 0, -60), (0,): the view ahead only.
+            (:class:`~pfnets.localization.sectors.SectorView`); None: the views a
+            fine-tuned model was trained with, else the fewest of its field of view that
+            tile the scan's (60-degree views of a 180-degree scan: 60, 0, -60); (0,): the
+            view ahead only.
         score_from: scans before this one are not scored (a model fine-tuned on the
             log's first scans, :mod:`~pfnets.robot.log_finetune`, is scored on the rest).
         seed: seeds every draw.
@@ -313,13 +314,14 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
         tracking = replace(config, init="tracking")
         narrowed = _classical_for_log(tracking, log, n_beams) if narrow else None
         return LogModel(model, ranges, grid, narrowed=narrowed)
-    model, _ = load_model(resolve_model(config.model))
+    model, extra = load_model(resolve_model(config.model))
     if tuple(model.sensors) not in (("lidar",), ("lidar_w",)):
         raise ConfigError(
             f"model: {config.model} reads {list(model.sensors)}; a laser log needs a LIDAR "
             f"model (sensor lidar or lidar_w), beam or likelihood-field"
         )
-    offsets = learned_views(config, log, model)
+    trained = (extra.get("finetune") or {}).get("views_deg")
+    offsets = learned_views(config, log, model, None if trained is None else tuple(trained))
     return LogModel(
         model if offsets == (0.0,) else SectorView(model, offsets),
         model_scans(ranges, log, model, offsets),
@@ -329,13 +331,19 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
 
 
 def learned_views(
-    config: LocalizeConfig, log: CarmenLog, model: LocalizationModel
+    config: LocalizeConfig,
+    log: CarmenLog,
+    model: LocalizationModel,
+    trained: tuple[float, ...] | None = None,
 ) -> tuple[float, ...]:
     """The heading offsets (degrees) of the views a learned LIDAR model reads ``log``'s
-    scans in: ``config.sectors``, or by default the fewest of its field of view that
-    tile the scan's (:func:`~pfnets.localization.sectors.sector_offsets`)."""
+    scans in: ``config.sectors``; else ``trained``, the views a model was fine-tuned
+    with (its file's ``extra["finetune"]["views_deg"]``); else the fewest of its field
+    of view that tile the scan's (:func:`~pfnets.localization.sectors.sector_offsets`)."""
     if config.sectors is not None:
         return tuple(float(o) for o in config.sectors)
+    if trained is not None:
+        return tuple(float(o) for o in trained)
     return sector_offsets(scan_layout(log)[0], model.config.lidar_fov_deg)
 
 
@@ -374,6 +382,10 @@ def localize_log(
     """Filter ``log`` on ``grid`` with ``config``; returns the estimates and metrics."""
     if len(log.scans) < 2:
         raise LogFileError(f"{log.path}: needs at least 2 scans, got {len(log.scans)}")
+    if config.score_from >= len(log.scans):
+        raise ConfigError(
+            f"score_from: {config.score_from} is past the log's last scan ({len(log.scans) - 1})"
+        )
     setup = localize_model(config, log, grid)
     sensor = setup.model.sensors[0]
     motions = log.motions()
@@ -534,8 +546,6 @@ def _metrics(r: LocalizeResult, config: LocalizeConfig, k: int, log: CarmenLog) 
     first_under = int(under[0]) if len(under) else None
     chosen = np.zeros(n, bool)
     chosen[scan_indices(n, config.score)] = True
-    if config.score_from >= n:
-        raise ConfigError(f"score_from: {config.score_from} is past the log's last scan ({n - 1})")
     chosen[: config.score_from] = False
     scored = chosen.copy()
     if converged is not None and config.init == "global":  # tracking scores from the start
@@ -570,8 +580,10 @@ def _metrics(r: LocalizeResult, config: LocalizeConfig, k: int, log: CarmenLog) 
 def write_outputs(
     result: LocalizeResult, grid: OccupancyMap, out: str | Path, stem: str = "localize"
 ) -> dict[str, Path]:
-    """Write ``<stem>.csv`` (one row per scan), ``<stem>.png`` (the map, the corrected
-    path, the odometry and the estimate) and ``<stem>.json`` (the metrics) into ``out``."""
+    """Write ``<stem>.csv`` (one row per scan), ``<stem>.png`` (the map with the corrected
+    path, the odometry and the estimate; beside it the position error of the estimate
+    and of the odometry over the scans, the unscored ones before ``score_from`` shaded)
+    and ``<stem>.json`` (the metrics) into ``out``."""
     import matplotlib
 
     matplotlib.use("Agg")
