@@ -13,7 +13,7 @@ import torch
 from test_realworld import _room, _write_log
 
 from pfnets.cli import main
-from pfnets.errors import ConfigError, LogFileError
+from pfnets.errors import ConfigError, LogFileError, ShapeError
 from pfnets.io import read_carmen, read_ros_map
 from pfnets.localization.model import MapBatch, load_model, save_model
 from pfnets.localization.pfnet import PFNetConfig, build_pfnet
@@ -100,14 +100,7 @@ def test_a_sector_view_sums_the_models_log_likelihoods_at_the_turned_headings():
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-3)
     # The same through the torch path (a batch of two robots, view by view inside).
     with torch.no_grad():
-        obs = view.observation_model(
-            MapBatch(
-                maps.map.expand(2, -1, -1, -1),
-                maps.size.expand(2, -1),
-                maps.resolution.expand(2),
-                maps.origin.expand(2, -1),
-            )
-        )
+        obs = view.observation_model(maps.expand(2))
         two = obs(
             torch.from_numpy(states)[None].expand(2, -1, -1),
             {"lidar_w": torch.from_numpy(scans)[None].expand(2, -1)},
@@ -115,6 +108,8 @@ def test_a_sector_view_sums_the_models_log_likelihoods_at_the_turned_headings():
     np.testing.assert_allclose(two[0].numpy(), want, rtol=1e-4, atol=1e-3)
     with pytest.raises(ConfigError, match="one sensor and >= 1 view"):
         SectorView(net, ())
+    with pytest.raises(ShapeError, match="expand: expected a one-map batch, got 2 maps"):
+        maps.expand(2).expand(3)
 
 
 def test_localize_reads_a_learned_model_in_views_and_scores_from_a_given_scan(tmp_path):

@@ -458,15 +458,16 @@ def _finetuned_scans(model: str, log: Any) -> int:
 def _cmd_finetune(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, read_ros_map
     from pfnets.localization.model import save_model
-    from pfnets.robot.log_finetune import FinetuneConfig, finetune_log, write_card
+    from pfnets.robot.log_finetune import SCALES, FinetuneConfig, finetune_log, write_card
     from pfnets.robot.log_localization import LocalizeConfig
 
     grid = read_ros_map(args.map)
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
     config = FinetuneConfig(train_share=args.train_share, steps=args.steps, seed=args.seed)
     localize = LocalizeConfig(sectors=args.sectors, seed=args.seed)
+    scales = args.scales or SCALES
     model, record = finetune_log(
-        args.model, log, grid, config, localize, args.scales, progress=not args.quiet
+        args.model, log, grid, config, localize, scales, progress=not args.quiet
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -834,8 +835,9 @@ def _add_real(sub: Any) -> None:
     ft.add_argument(
         "--scales",
         type=_numbers,
-        default=(0.05, 0.1, 0.2, 0.4),
-        help="observation_scale candidates, chosen on the trained scans",
+        default=None,
+        help="observation_scale candidates, chosen on the trained scans (default "
+        "0.05,0.1,0.2,0.4,0.8)",
     )
     ft.add_argument("--seed", type=_integer(0), default=0)
     ft.add_argument("--out", default="runs/finetune", type=_output(directory=True),

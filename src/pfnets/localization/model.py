@@ -125,6 +125,17 @@ class MapBatch:
             zip(_MAP_KEYS, (self.map, self.size, self.resolution, self.origin), strict=True)
         )
 
+    def expand(self, m: int) -> MapBatch:
+        """A one-map batch as a batch of ``m`` views of that map (no copy)."""
+        if self.batch_size != 1:
+            raise ShapeError(f"expand: expected a one-map batch, got {self.batch_size} maps")
+        return MapBatch(
+            self.map.expand(m, -1, -1, -1),
+            self.size.expand(m, -1),
+            self.resolution.expand(m),
+            self.origin.expand(m, -1),
+        )
+
     def to(self, device: torch.device | str) -> MapBatch:
         """The same maps on ``device``."""
         return MapBatch(

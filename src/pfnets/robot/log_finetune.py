@@ -190,12 +190,7 @@ def finetune_on_log(
         index = torch.from_numpy(pick)
         m = len(index)
         truth = all_poses[index]
-        batch_maps = MapBatch(
-            maps.map.expand(m, -1, -1, -1),
-            maps.size.expand(m, -1),
-            maps.resolution.expand(m),
-            maps.origin.expand(m, -1),
-        )
+        batch_maps = maps.expand(m)
         wide = nce_candidates(
             truth, batch_maps, config.near - fine, config.far, config.sigma_xy, sigma_theta, g
         )

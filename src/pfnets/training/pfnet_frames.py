@@ -188,13 +188,7 @@ class HouseScorer:
                 entry["map_resolution"][None].to(self.device),
                 entry["map_origin"][None].to(self.device),
             )
-        one = self._maps[h]
-        return MapBatch(
-            one.map.expand(m, -1, -1, -1),
-            one.size.expand(m, -1),
-            one.resolution.expand(m),
-            one.origin.expand(m, -1),
-        )
+        return self._maps[h].expand(m)
 
     def volume(self, h: int) -> FeatureVolume:
         """House ``h``'s feature volume of the current weights (cached when frozen)."""
