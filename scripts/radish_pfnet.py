@@ -12,7 +12,10 @@ odd ones from scan S = 30 % of the log on, the part a fine-tuned model never tra
 - ``fine-tuned``: ``pfnets finetune`` on the log's first 30 % (its defaults, the same
   views), then ``pfnets localize`` with the model it wrote;
 - ``fine-tuned on P %`` for each smaller share P of ``--shares``: the same on less of
-  the log (still scored from scan S on).
+  the log (still scored from scan S on);
+- ``two views``, ``two views, fine-tuned``: the same with two views at 45 and -45
+  degrees (``--sectors 45,-45``: about 1.5 times the view ahead's time, where three
+  views take about twice it).
 
 Times are per scan after the first, with every CPU thread of the machine (numba's and
 torch's defaults) unless ``--threads`` says otherwise.
@@ -44,6 +47,7 @@ from radish_report import EXAMPLES, NAMES, find_logs, map_of  # noqa: E402
 
 MODEL = "staged-lidar-w"
 TRAIN_SHARE = 0.3
+TWO_VIEWS = (45.0, -45.0)
 
 
 def run_log(name: str, log_path: Path, out: Path, shares: tuple[float, ...]) -> list[dict]:
@@ -55,26 +59,40 @@ def run_log(name: str, log_path: Path, out: Path, shares: tuple[float, ...]) -> 
     folder = out / name
     runs = {"ahead": replace(base, sectors=(0.0,)), "views": base}
     shipped = load_model(resolve_model(MODEL))[0].config.observation_scale
-    scales = {"ahead": shipped, "views": shipped}
-    for share in sorted(set(shares) | {TRAIN_SHARE}, reverse=True):
-        model, record = finetune_log(MODEL, log, grid, FinetuneConfig(train_share=share))
-        suffix = "" if share == TRAIN_SHARE else f"-{round(share * 100)}"
+    scales = {"ahead": shipped, "views": shipped, "two views": shipped}
+    views = {"ahead": (0.0,), "two views": TWO_VIEWS, "two views, fine-tuned": TWO_VIEWS}
+    trainings = [(share, None) for share in sorted(set(shares) | {TRAIN_SHARE}, reverse=True)]
+    for share, sectors in [*trainings, (TRAIN_SHARE, TWO_VIEWS)]:
+        localize = replace(base, sectors=sectors)
+        model, record = finetune_log(
+            MODEL, log, grid, FinetuneConfig(train_share=share), localize=localize
+        )
+        if sectors is not None:
+            row, suffix = "two views, fine-tuned", "-two-views"
+        elif share == TRAIN_SHARE:
+            row, suffix = "fine-tuned", ""
+        else:
+            row, suffix = f"fine-tuned on {share:.0%}", f"-{round(share * 100)}"
         tuned = save_model(folder / f"model{suffix}.pt", model, {"finetune": record})
         write_card(folder / f"README{suffix}.md", record)
-        row = "fine-tuned" if share == TRAIN_SHARE else f"fine-tuned on {share:.0%}"
         runs[row] = replace(base, model=str(tuned))
         scales[row] = record["observation_scale"]
-        views = record["views_deg"]
+        views.setdefault(row, tuple(record["views_deg"]))
+        views.setdefault("views", tuple(record["views_deg"]))
+    runs["two views"] = replace(base, sectors=TWO_VIEWS)
+    last = ("two views", "two views, fine-tuned")  # the two-view rows last, in this order
+    runs = {**{k: v for k, v in runs.items() if k not in last}, **{k: runs[k] for k in last}}
     rows = []
     for row, config in runs.items():
         result = localize_log(log, grid, config)
-        paths = write_outputs(result, grid, folder, stem=row.replace(" ", "-").rstrip("%"))
+        stem = row.replace(",", "").replace(" ", "-").rstrip("%")
+        paths = write_outputs(result, grid, folder, stem=stem)
         m = result.metrics
         rows.append(
             {
                 "log": name,
                 "run": row,
-                "views_deg": list(views) if row != "ahead" else [0.0],
+                "views_deg": list(views[row]),
                 "observation_scale": scales.get(row),
                 "scans": m["scans"],
                 "score_from": start,
@@ -98,22 +116,31 @@ def table(rows: list[dict], threads: str) -> str:
         f"scan's pose, seed 0; {threads}). Every run of a log is scored on the same scans:",
         "the odd ones from scan S (30 % of the log) on. The fine-tuned model was trained",
         "on scans 0 to S - 1 only (`pfnets finetune`; its card: `NAME/README.md`), one",
-        "'fine-tuned on P %' on the log's first P % only (`NAME/README-P.md`). The scale:",
+        "'fine-tuned on P %' on the log's first P % only (`NAME/README-P.md`); the 'two",
+        "views' rows read views at 45 and -45 degrees (`NAME/README-two-views.md`). The scale:",
         "the model's `observation_scale` (the shipped model's 0.05, or the one chosen on",
         "the trained scans).",
         "",
         "| log | run | views (deg) | scale | scored from scan | mean error (m) | p95 (m) | "
-        "ms per scan |",
-        "|---|---|---|---|---|---|---|---|",
+        "ms per scan | x the view ahead's time |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
+    ahead = {r["log"]: r["ms_per_scan"] for r in rows if r["run"] == "ahead"}
     for r in rows:
         views = ", ".join(f"{v:g}" for v in r["views_deg"])
-        scale = r["observation_scale"]
+        ratio = r["ms_per_scan"] / ahead[r["log"]] if r["log"] in ahead else float("nan")
         lines.append(
-            f"| {NAMES.get(r['log'], r['log'])} | {r['run']} | {views} | {scale:g} | "
-            f"{r['score_from']} | "
-            f"{r['mean_error_m']:.3f} | {r['p95_error_m']:.3f} | {r['ms_per_scan']:.1f} |"
+            f"| {NAMES.get(r['log'], r['log'])} | {r['run']} | {views} | "
+            f"{r['observation_scale']:g} | {r['score_from']} | {r['mean_error_m']:.3f} | "
+            f"{r['p95_error_m']:.3f} | {r['ms_per_scan']:.1f} | {ratio:.2f} |"
         )
+    lines += [
+        "",
+        "The times are means per scan after the first on a shared virtual machine whose",
+        "speed varies by up to a half from run to run; the ratio to the same log's view",
+        "ahead, measured minutes apart, varies less. `pfnets bench --only realworld`",
+        "times one update (the median of 200) for the view ahead, two and three views.",
+    ]
     return "\n".join(lines) + "\n"
 
 

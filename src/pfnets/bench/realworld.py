@@ -6,9 +6,10 @@
 - ``localize_ms_per_scan``: what ``pfnets localize`` reports (mean per scan) for each
   log with its defaults (tracking, K = 2,000, 60 beams), with its accuracy beside;
 - ``learned_ms_per_update``: one update of the learned filter (``staged-lidar-w``,
-  K = 1,000) reading the view ahead only and the three views ``pfnets localize`` reads
-  by default (:class:`~pfnets.localization.sectors.SectorView`), median over the
-  scans after the first (which builds the map's feature volume), on every shipped log;
+  K = 1,000) reading the view ahead only, two views (45, -45 degrees) and the three
+  views ``pfnets localize`` reads by default
+  (:class:`~pfnets.localization.sectors.SectorView`), median over the scans after the
+  first (which builds the map's feature volume), on every shipped log;
   ``threads`` the torch and numba threads it ran on.
 
 The maps are built from the logs' even scans as ``pfnets map build`` does. Reported,
@@ -87,7 +88,7 @@ def _learned(scans: int) -> dict[str, dict[str, float]]:
         log = read_carmen(EXAMPLES / f"{name}-corrected.log.gz")
         grid = read_ros_map(EXAMPLES / f"{name}.yaml")
         motions = log.motions()
-        for views, sectors in (("ahead", (0.0,)), ("views", None)):
+        for views, sectors in (("ahead", (0.0,)), ("two views", (45.0, -45.0)), ("views", None)):
             config = LocalizeConfig(model="staged-lidar-w", sectors=sectors)
             setup = localize_model(config, log, grid)
             loc = Localizer(
