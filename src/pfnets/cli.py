@@ -748,6 +748,15 @@ def _add_demo_and_bench(sub: Any) -> None:
     bench.set_defaults(func=_cmd_bench)
 
 
+def _add_log_run_flags(parser: argparse.ArgumentParser) -> None:
+    """The flags of a command that runs over a CARMEN log: ``--skip-bad-lines``,
+    ``--json``, ``--quiet`` (``localize``, ``finetune``)."""
+    parser.add_argument("--skip-bad-lines", action="store_true",
+                        help="skip (and count) malformed log lines instead of failing")  # fmt: skip
+    parser.add_argument("--json", action="store_true", help="one line of JSON")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def _add_real(sub: Any) -> None:
     """The real-robot subcommands: ``map build``, ``localize``, ``export``."""
     mp = sub.add_parser("map", help="occupancy maps (ROS map_server format) from robot logs")
@@ -808,10 +817,7 @@ def _add_real(sub: Any) -> None:
     loc.add_argument("--seed", type=_integer(0), default=0)
     loc.add_argument("--out", default="runs/localize", type=_output(directory=True),
                      help="output directory")  # fmt: skip
-    loc.add_argument("--skip-bad-lines", action="store_true",
-                     help="skip (and count) malformed log lines instead of failing")  # fmt: skip
-    loc.add_argument("--json", action="store_true", help="one line of JSON")
-    loc.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_log_run_flags(loc)
     loc.add_argument("overrides", nargs="*", metavar="key=value",
                      help="classical model settings, e.g. z_rand=0.1")  # fmt: skip
     loc.set_defaults(func=_cmd_localize)
@@ -842,10 +848,7 @@ def _add_real(sub: Any) -> None:
     ft.add_argument("--seed", type=_integer(0), default=0)
     ft.add_argument("--out", default="runs/finetune", type=_output(directory=True),
                     help="output directory (model.pt, README.md)")  # fmt: skip
-    ft.add_argument("--skip-bad-lines", action="store_true",
-                    help="skip (and count) malformed log lines instead of failing")  # fmt: skip
-    ft.add_argument("--json", action="store_true", help="one line of JSON")
-    ft.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_log_run_flags(ft)
     ft.set_defaults(func=_cmd_finetune)
 
     ex = sub.add_parser("export", help="export a model's observation model to TorchScript or ONNX")

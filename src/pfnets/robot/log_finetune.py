@@ -154,8 +154,7 @@ def finetune_on_log(
             f"ranges: expected {views} views x {beams} beams per scan, got {ranges.shape[1]}"
         )
     train = training_scans(n, config.train_share)
-    tuned = build_pfnet(replace(model.config, observation_scale=1.0))
-    tuned.load_state_dict(model.state_dict())
+    tuned = with_scale(model, 1.0)
     obs = cast(FastPFNetObservation, tuned.observation)  # the source's kind, checked above
     for p in obs.map_branch.parameters():
         p.requires_grad_(False)
