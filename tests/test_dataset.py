@@ -17,8 +17,9 @@ from pfnets.data import Dataset, ProcessCache, open_dataset
 from pfnets.data.beliefs import initial_particles
 from pfnets.data.config import SplitConfig, preset
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.data.files import DatasetError, house_path, open_house_file
+from pfnets.data.files import DatasetError, open_house_file
 from pfnets.data.generate import generate_dataset, plan_units
+from pfnets.data.layout import house_path
 from pfnets.data.stats import dataset_stats
 from pfnets.errors import ConfigError
 from pfnets.geometry import compose, wrap_angle

@@ -15,7 +15,8 @@ import pytest
 
 import pfnets.data.generate as generate
 from pfnets.data.config import SplitConfig, preset
-from pfnets.data.files import house_path, open_house_file
+from pfnets.data.files import open_house_file
+from pfnets.data.layout import house_path
 from pfnets.world.bullet import pybullet
 from pfnets.world.floorplan import FloorPlanConfig, generate_house
 from pfnets.world.house_maps import FreeSpace

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from pfnets.data.config import SplitConfig, preset
-from pfnets.data.files import DatasetError, house_path, open_house_file
+from pfnets.data.files import DatasetError, open_house_file
 from pfnets.data.generate import generate_dataset
+from pfnets.data.layout import house_path
 from pfnets.data.stats import (
     COVER_CELL,
     dataset_stats,

@@ -21,6 +21,7 @@ from pfnets.data.beliefs import TASKS, initial_particles
 from pfnets.data.cache import ProcessCache
 from pfnets.data.config import SPLITS
 from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
+from pfnets.data.layout import HOUSE_GLOB, house_files
 from pfnets.errors import ConfigError, check_count
 from pfnets.world.house_maps import (
     MAP_CHANNELS,
@@ -47,9 +48,9 @@ def split_files(root: str | Path, split: str) -> list[Path]:
     if split not in SPLITS:
         raise ConfigError(f"split: expected one of {SPLITS}, got {split!r}")
     folder = Path(root) / split
-    files = sorted(folder.glob("house-*.h5"))
+    files = house_files(folder)
     if not files:
-        raise DatasetError(f"{folder}: no house files (house-*.h5); generate the dataset first")
+        raise DatasetError(f"{folder}: no house files ({HOUSE_GLOB}); generate the dataset first")
     return files
 
 

@@ -1,8 +1,8 @@
 """The on-disk format of a trajectory dataset: one HDF5 file per house.
 
-Layout of ``DIR/<split>/house-<index>.h5`` (format ``pfnets.trajectories``,
-version :data:`FORMAT_VERSION`), N trajectories of T steps, S-pixel images,
-n LIDAR beams::
+What one house file holds (where it sits under the dataset root:
+:mod:`pfnets.data.layout`), format ``pfnets.trajectories``, version
+:data:`FORMAT_VERSION`, N trajectories of T steps, S-pixel images, n LIDAR beams::
 
     attrs       format, format_version, generator, config (JSON), seed, split,
                 house_index, house_seed, sensors (JSON list), map_resolution (m),
@@ -49,7 +49,6 @@ __all__ = [
     "HouseRecord",
     "write_house_file",
     "open_house_file",
-    "house_path",
     "atomic_write_text",
 ]
 
@@ -71,11 +70,6 @@ class HouseRecord:
     plan_json: str
     maps: dict[str, np.ndarray]
     arrays: dict[str, np.ndarray]
-
-
-def house_path(root: str | Path, split: str, index: int) -> Path:
-    """Where house ``index`` of ``split`` lives under the dataset root."""
-    return Path(root) / split / f"house-{index:05d}.h5"
 
 
 def write_house_file(path: str | Path, record: HouseRecord) -> int:

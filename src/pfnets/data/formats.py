@@ -11,13 +11,12 @@ from typing import Any
 
 from pfnets.data.config import SPLITS
 from pfnets.data.dataset import TrajectoryDataset
+from pfnets.data.layout import HOUSE_GLOB, house_files, is_tfrecord, split_tfrecord_files
 from pfnets.data.protocol import Dataset
 from pfnets.errors import ConfigError, DatasetError
 
-__all__ = ["open_dataset", "TFRECORD_SUFFIXES"]
+__all__ = ["open_dataset"]
 
-#: File name endings of TFRecord files.
-TFRECORD_SUFFIXES = (".tfrecord", ".tfrecords")
 #: Options only the TFRecord reader takes, and only the HDF5 reader.
 _TFRECORD_ONLY = ("steps", "resolution", "depth_scale", "image_size", "verify")
 _HDF5_ONLY = ("generation",)
@@ -41,12 +40,12 @@ def open_dataset(root: str | Path, split: str, **kwargs: Any) -> Dataset:
         raise ConfigError(f"split: expected one of {SPLITS}, got {split!r}")
     root = Path(root)
     folder = root / split
-    if any(folder.glob("house-*.h5")):
+    if house_files(folder):
         return TrajectoryDataset(root, split, **_without(kwargs, _TFRECORD_ONLY))
     source = _tfrecord_source(root, split)
     if source is None:
         raise DatasetError(
-            f"{folder}: no house files (house-*.h5) and no TFRecord files ({split}/*.tfrecords "
+            f"{folder}: no house files ({HOUSE_GLOB}) and no TFRecord files ({split}/*.tfrecords "
             f"or {split}.tfrecords); generate the dataset first"
         )
     from pfnets.data.tfrecord import TFRecordTrajectoryDataset
@@ -58,10 +57,9 @@ def _tfrecord_source(root: Path, split: str) -> Path | None:
     """``root/split`` when it holds TFRecord files, else the first ``root/split.tfrecord(s)``
     file, else None."""
     folder = root / split
-    if folder.is_dir() and any(p.suffix in TFRECORD_SUFFIXES for p in folder.iterdir()):
+    if folder.is_dir() and any(is_tfrecord(p) for p in folder.iterdir()):
         return folder
-    files = (root / f"{split}{suffix}" for suffix in TFRECORD_SUFFIXES)
-    return next((f for f in files if f.is_file()), None)
+    return next((f for f in split_tfrecord_files(root, split) if f.is_file()), None)
 
 
 def _without(kwargs: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:

@@ -32,10 +32,10 @@ from pfnets.data.files import (
     DatasetError,
     HouseRecord,
     atomic_write_text,
-    house_path,
     open_house_file,
     write_house_file,
 )
+from pfnets.data.layout import house_path
 from pfnets.errors import ConfigError, check_count
 from pfnets.timing import StageTimes, timed
 from pfnets.world.floorplan import generate_house

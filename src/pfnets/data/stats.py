@@ -30,6 +30,7 @@ import numpy as np
 
 from pfnets.data.config import SPLITS
 from pfnets.data.files import DatasetError, open_house_file
+from pfnets.data.layout import house_files
 from pfnets.geometry import compose, scan_angles
 from pfnets.world.plan import FloorPlan
 
@@ -195,7 +196,7 @@ def dataset_stats(root: str | Path) -> dict:
     }
     building, room, motion = [], [], []
     for split in SPLITS:
-        files = sorted((root / split).glob("house-*.h5"))
+        files = house_files(root / split)
         if not files:
             continue
         s: dict[str, int | float] = {

@@ -47,7 +47,6 @@ from PIL import Image
 from pfnets.data.beliefs import initial_particles
 from pfnets.data.cache import ProcessCache
 from pfnets.data.example import FeatureValue, decode_example
-from pfnets.data.formats import TFRECORD_SUFFIXES
 from pfnets.data.house3d import (
     HOUSE3D_RESOLUTION,
     TFRECORD_SENSORS,
@@ -55,6 +54,7 @@ from pfnets.data.house3d import (
     decode_image,
     full_scale,
 )
+from pfnets.data.layout import TFRECORD_GLOBS, is_tfrecord
 from pfnets.data.records import index_tfrecord, read_record
 from pfnets.errors import ConfigError, DatasetError, check_count
 from pfnets.geometry import wrap_angle
@@ -70,9 +70,9 @@ def tfrecord_files(path: str | Path) -> list[Path]:
     path = Path(path)
     if path.is_file():
         return [path]
-    files = sorted(p for p in path.glob("*") if p.suffix in TFRECORD_SUFFIXES and p.is_file())
+    files = sorted(p for p in path.glob("*") if is_tfrecord(p) and p.is_file())
     if not files:
-        raise DatasetError(f"{path}: no TFRecord files (*.tfrecord, *.tfrecords)")
+        raise DatasetError(f"{path}: no TFRecord files ({TFRECORD_GLOBS})")
     return files
 
 
