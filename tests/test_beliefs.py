@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pfnets.data.beliefs import initial_particles, room_of
-from pfnets.world.floorplan import generate_house, room_graph
+from pfnets.world.floorplan import generate_house
 from pfnets.world.house_maps import FreeSpace
 
 
@@ -46,7 +46,7 @@ def test_room_beliefs_cover_the_right_rooms(house):
     two = initial_particles("two-rooms", pose, 2000, rng, plan, free)
     ids = {room_of(plan, p) for p in two[:, :2]}
     assert len(ids) == 2 and room.id in ids
-    assert (ids - {room.id}) <= room_graph(plan)[room.id]
+    assert (ids - {room.id}) <= plan.room_graph[room.id]
     every = initial_particles("all-rooms", pose, 5000, rng, plan, free)
     assert len({room_of(plan, p) for p in every[:, :2]}) == len(plan.rooms)
 

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pfnets.world.floorplan import FloorPlanConfig, generate_floorplan, generate_house, room_graph
+from pfnets.world.floorplan import FloorPlanConfig, generate_floorplan, generate_house
 from pfnets.world.plan import ROOM_CATEGORIES, TEXTURES, FloorPlan, Light, Rect
 
 SEEDS = range(50)
@@ -43,7 +43,7 @@ def test_area_statistics_match_the_paper(plans: list[FloorPlan]) -> None:
 
 def test_every_room_is_reachable_through_doors(plans: list[FloorPlan]) -> None:
     for plan in plans:
-        graph = room_graph(plan)
+        graph = plan.room_graph
         assert set(graph) == {r.id for r in plan.rooms}
         start = plan.rooms[0].id
         seen, todo = {start}, deque([start])

@@ -23,7 +23,6 @@ import torch
 
 from pfnets.errors import ConfigError, check_count
 from pfnets.geometry import wrap_angle
-from pfnets.world.floorplan import room_graph
 from pfnets.world.house_maps import FreeSpace, room_at
 from pfnets.world.plan import FloorPlan
 
@@ -100,7 +99,7 @@ def initial_particles(
     if task == "one-room":
         rooms = [room]
     elif task == "two-rooms":
-        neighbours = sorted(room_graph(plan).get(room, set()))
+        neighbours = sorted(plan.room_graph.get(room, set()))
         others = neighbours or sorted(r.id for r in plan.rooms if r.id != room)
         rooms = [room] + ([int(rng.choice(others))] if others else [])
     else:

@@ -57,7 +57,7 @@ from pfnets.world.fitout import FitOutConfig, fit_out
 from pfnets.world.furniture import FurnitureConfig, furnish
 from pfnets.world.plan import Door, FloorPlan, Rect, Room, Surface, Wall
 
-__all__ = ["FloorPlanConfig", "generate_floorplan", "generate_house", "room_graph"]
+__all__ = ["FloorPlanConfig", "generate_floorplan", "generate_house"]
 
 #: A rectangle (x0, y0, x1, y1) in integer centimetres.
 _IRect = tuple[int, int, int, int]
@@ -946,16 +946,6 @@ def _reachable(graph: dict[int, set[int]], start: int) -> set[int]:
             seen.add(j)
             todo.append(j)
     return seen
-
-
-def room_graph(plan: FloorPlan) -> dict[int, set[int]]:
-    """Adjacency of the rooms through doors: room id -> ids of the rooms one door away."""
-    graph: dict[int, set[int]] = {r.id: set() for r in plan.rooms}
-    for d in plan.doors:
-        a, b = d.rooms
-        graph[a].add(b)
-        graph[b].add(a)
-    return graph
 
 
 def generate_house(

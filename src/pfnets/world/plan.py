@@ -311,6 +311,17 @@ class FloorPlan:
         """Mean free floor area of a room, square metres."""
         return sum(r.rect.area for r in self.rooms) / max(len(self.rooms), 1)
 
+    @property
+    def room_graph(self) -> dict[int, set[int]]:
+        """Adjacency of the rooms through doors: room id -> ids of the rooms one door away
+        (a new dict on each call, so the caller may change it)."""
+        graph: dict[int, set[int]] = {r.id: set() for r in self.rooms}
+        for d in self.doors:
+            a, b = d.rooms
+            graph[a].add(b)
+            graph[b].add(a)
+        return graph
+
     def room(self, room_id: int) -> Room:
         """The room with id ``room_id``."""
         for r in self.rooms:
