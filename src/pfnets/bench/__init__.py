@@ -22,6 +22,8 @@ segment, forward, backward and the update), both at the top level of the result.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from pfnets.bench.common import machine_info, time_call
 
 __all__ = ["machine_info", "time_call", "run_bench", "BENCHMARKS"]
@@ -44,67 +46,96 @@ def run_bench(quick: bool = False, only: list[str] | None = None, profile: bool 
     """
     names = only or list(BENCHMARKS)
     out: dict = {"machine": machine_info()}
-    if "pfnet" in names:
-        from pfnets.bench.pfnet import (
-            bench_fast_kernel,
-            bench_observation,
-            bench_train_iteration,
-        )
-        from pfnets.localization.pfnet import PFNetConfig
+    for name, bench in _RUNS.items():
+        if name in names:
+            out.update(bench(quick, profile))
+    return out
 
-        obs = bench_observation(repeats=3 if quick else 5)
-        fast = bench_observation(
-            repeats=3 if quick else 5,
-            config=PFNetConfig(map_features="global", observation_width=0.25),
-        )
-        kernel = bench_fast_kernel(repeats=3 if quick else 5)
-        train = bench_train_iteration(repeats=1 if quick else 3)
-        out["ms_per_particle_step"] = obs["ms_per_particle_step"]
-        out["fast_ms_per_particle_step"] = fast["ms_per_particle_step"]
-        out["fast_volume_s"] = fast["volume_s"]
-        out["fast_kernel_ms_per_step"] = kernel["ms_per_step"]
-        out["train_iteration_s"] = train["train_iteration_s"]
-        out["pfnet"] = {
+
+# Each benchmark's entries of the result: its headline figures at the top level, then
+# all its figures under its own key. Each imports its module only when it runs.
+
+
+def _pfnet(quick: bool, profile: bool) -> dict:
+    from pfnets.bench.pfnet import bench_fast_kernel, bench_observation, bench_train_iteration
+    from pfnets.localization.pfnet import PFNetConfig
+
+    obs = bench_observation(repeats=3 if quick else 5)
+    fast = bench_observation(
+        repeats=3 if quick else 5,
+        config=PFNetConfig(map_features="global", observation_width=0.25),
+    )
+    kernel = bench_fast_kernel(repeats=3 if quick else 5)
+    train = bench_train_iteration(repeats=1 if quick else 3)
+    return {
+        "ms_per_particle_step": obs["ms_per_particle_step"],
+        "fast_ms_per_particle_step": fast["ms_per_particle_step"],
+        "fast_volume_s": fast["volume_s"],
+        "fast_kernel_ms_per_step": kernel["ms_per_step"],
+        "train_iteration_s": train["train_iteration_s"],
+        "pfnet": {
             "observation": obs,
             "fast_observation": fast,
             "fast_kernel": kernel,
             "train_iteration": train,
-        }
-    if "classical" in names:
-        from pfnets.bench.classical import bench_classical
+        },
+    }
 
-        result = bench_classical(repeats=3 if quick else 5)
-        out["beam_evals_per_s"] = result["beam_evals_per_s"]
-        out["likelihood_field_evals_per_s"] = result["likelihood_field_evals_per_s"]
-        out["classical"] = result
-    if "generation" in names:
-        from pfnets.bench.generation import bench_generation
 
-        out["generation"] = bench_generation(houses=2 if quick else 4, profile=profile)
-    if "realworld" in names:
-        from pfnets.bench.realworld import bench_realworld
+def _classical(quick: bool, profile: bool) -> dict:
+    from pfnets.bench.classical import bench_classical
 
-        result = bench_realworld(scans=60 if quick else 200)
-        out["localizer_ms_per_update"] = result["localizer_ms_per_update"]
-        out["localize_ms_per_scan"] = result["localize_ms_per_scan"]
-        out["learned_ms_per_update"] = result["learned_ms_per_update"]
-        out["realworld"] = result
-    if "bf16" in names:
-        from pfnets.bench.pfnet import bench_bf16
+    result = bench_classical(repeats=3 if quick else 5)
+    return {
+        "beam_evals_per_s": result["beam_evals_per_s"],
+        "likelihood_field_evals_per_s": result["likelihood_field_evals_per_s"],
+        "classical": result,
+    }
 
-        result = bench_bf16(repeats=1 if quick else 2)
-        out["bf16_train_speedup"] = result["bf16_train_speedup"]
-        out["bf16"] = result
-    if "fast-train" in names:
-        from pfnets.bench.pfnet import bench_fast_train
 
-        result = bench_fast_train(repeats=1 if quick else 3)
-        out["fast_train_iteration_s"] = result["train_iteration_s"]
-        out["fast_train"] = result
-    if "filtering" in names:
-        from pfnets.bench.filtering import run_benchmarks
+def _generation(quick: bool, profile: bool) -> dict:
+    from pfnets.bench.generation import bench_generation
 
-        result = run_benchmarks(quick=quick)
-        result.pop("machine", None)
-        out["filtering"] = result
-    return out
+    return {"generation": bench_generation(houses=2 if quick else 4, profile=profile)}
+
+
+def _realworld(quick: bool, profile: bool) -> dict:
+    from pfnets.bench.realworld import bench_realworld
+
+    result = bench_realworld(scans=60 if quick else 200)
+    keys = ("localizer_ms_per_update", "localize_ms_per_scan", "learned_ms_per_update")
+    return {**{key: result[key] for key in keys}, "realworld": result}
+
+
+def _bf16(quick: bool, profile: bool) -> dict:
+    from pfnets.bench.pfnet import bench_bf16
+
+    result = bench_bf16(repeats=1 if quick else 2)
+    return {"bf16_train_speedup": result["bf16_train_speedup"], "bf16": result}
+
+
+def _fast_train(quick: bool, profile: bool) -> dict:
+    from pfnets.bench.pfnet import bench_fast_train
+
+    result = bench_fast_train(repeats=1 if quick else 3)
+    return {"fast_train_iteration_s": result["train_iteration_s"], "fast_train": result}
+
+
+def _filtering(quick: bool, profile: bool) -> dict:
+    from pfnets.bench.filtering import run_benchmarks
+
+    result = run_benchmarks(quick=quick)
+    result.pop("machine", None)  # run_bench's own
+    return {"filtering": result}
+
+
+#: The benchmarks by name, in the order they run (so the order of the result's keys).
+_RUNS: dict[str, Callable[[bool, bool], dict]] = {
+    "pfnet": _pfnet,
+    "classical": _classical,
+    "generation": _generation,
+    "realworld": _realworld,
+    "bf16": _bf16,
+    "fast-train": _fast_train,
+    "filtering": _filtering,
+}

@@ -39,9 +39,9 @@ from pfnets.data.layout import house_path
 from pfnets.errors import ConfigError, check_count
 from pfnets.timing import StageTimes, timed
 from pfnets.world.floorplan import generate_house
-from pfnets.world.house_maps import FreeSpace, rasterize
+from pfnets.world.house_maps import FreeSpace, HouseMap, rasterize
 from pfnets.world.lidar import GridLidar
-from pfnets.world.motion import random_trajectory
+from pfnets.world.motion import Trajectory, random_trajectory
 from pfnets.world.plan import FloorPlan
 from pfnets.world.scene import HouseScene
 from pfnets.world.sensors import Sensors
@@ -137,16 +137,7 @@ def generate_unit(
     # generator's use of randomness never shifts them (and vice versa).
     rng = np.random.default_rng(np.random.SeedSequence([hseed, 1]))
     n, steps = split.trajectories_in(unit.index), split.steps
-    s, beams = config.sensor.image_size, config.sensor.lidar_beams
-    arrays: dict[str, np.ndarray] = {
-        "poses": np.zeros((n, steps, 3), np.float32),
-        "odometry": np.zeros((n, steps, 3), np.float32),
-        "odometry_true": np.zeros((n, steps, 3), np.float32),
-    }
-    shapes = {"rgb": (3, s, s), "depth": (1, s, s), "lidar": (beams,), "lidar_w": (beams,)}
-    dtypes = {"rgb": np.uint8, "depth": np.uint16, "lidar": np.float32, "lidar_w": np.float32}
-    for name in config.sensors:
-        arrays[name] = np.zeros((n, steps, *shapes[name]), dtypes[name])
+    arrays = _zero_arrays(config, n, steps)
     # The LIDARs cast on grids of the plan (GridLidar): a dataset without a camera needs
     # no pybullet scene.
     camera = "rgb" in config.sensors or "depth" in config.sensors
@@ -160,27 +151,78 @@ def generate_unit(
         for k in range(n):
             with timed(times, "trajectories"):
                 traj = random_trajectory(free, steps, rng, config.motion)
-            arrays["poses"][k] = traj.poses
-            arrays["odometry"][k] = traj.odometry
-            arrays["odometry_true"][k] = traj.odometry_true
-            for t in range(steps):
-                frame = sensors.read(traj.poses[t], config.sensors)
-                if frame.rgb is not None:
-                    arrays["rgb"][k, t] = frame.rgb.transpose(2, 0, 1)
-                if frame.depth is not None:
-                    if not np.isfinite(frame.depth).all():  # never written as garbage
-                        raise DatasetError(
-                            f"{unit.split} house {unit.index}, trajectory {k}, step {t}: the "
-                            f"renderer gave a depth frame with holes at pose {traj.poses[t]}"
-                        )
-                    arrays["depth"][k, t, 0] = np.round(frame.depth * 1000.0).astype(np.uint16)
-                if frame.lidar is not None:
-                    arrays["lidar"][k, t] = frame.lidar
-                if frame.lidar_w is not None:
-                    arrays["lidar_w"][k, t] = frame.lidar_w
+            _store_trajectory(arrays, k, traj, sensors, config.sensors, unit)
     with timed(times, "writing"):
         plan_json = plan.to_json()
-    record = HouseRecord(
+    record = _house_record(config, seed, unit, hseed, house_map, plan_json, arrays)
+    with timed(times, "writing"):
+        write_house_file(house_path(root, unit.split, unit.index), record)
+    return n * steps
+
+
+def _zero_arrays(config: DatasetConfig, n: int, steps: int) -> dict[str, np.ndarray]:
+    """The arrays of a house file's ``n`` trajectories of ``steps`` steps, zeroed: poses,
+    odometry, true odometry (N, T, 3) and each of ``config.sensors`` (shapes and dtypes as
+    :mod:`pfnets.data.files` stores them)."""
+    s, beams = config.sensor.image_size, config.sensor.lidar_beams
+    arrays: dict[str, np.ndarray] = {
+        "poses": np.zeros((n, steps, 3), np.float32),
+        "odometry": np.zeros((n, steps, 3), np.float32),
+        "odometry_true": np.zeros((n, steps, 3), np.float32),
+    }
+    shapes = {"rgb": (3, s, s), "depth": (1, s, s), "lidar": (beams,), "lidar_w": (beams,)}
+    dtypes = {"rgb": np.uint8, "depth": np.uint16, "lidar": np.float32, "lidar_w": np.float32}
+    for name in config.sensors:
+        arrays[name] = np.zeros((n, steps, *shapes[name]), dtypes[name])
+    return arrays
+
+
+def _store_trajectory(
+    arrays: dict[str, np.ndarray],
+    k: int,
+    traj: Trajectory,
+    sensors: GridLidar | Sensors,
+    names: tuple[str, ...],
+    unit: Unit,
+) -> None:
+    """Fill row ``k`` of ``arrays`` (:func:`_zero_arrays`) with ``traj`` and the frames of
+    the sensors ``names`` read along it (depth in millimetres).
+
+    Raises:
+        DatasetError: the renderer gave a depth frame with holes (never written as garbage).
+    """
+    arrays["poses"][k] = traj.poses
+    arrays["odometry"][k] = traj.odometry
+    arrays["odometry_true"][k] = traj.odometry_true
+    for t in range(len(traj.poses)):
+        frame = sensors.read(traj.poses[t], names)
+        if frame.rgb is not None:
+            arrays["rgb"][k, t] = frame.rgb.transpose(2, 0, 1)
+        if frame.depth is not None:
+            if not np.isfinite(frame.depth).all():
+                raise DatasetError(
+                    f"{unit.split} house {unit.index}, trajectory {k}, step {t}: the "
+                    f"renderer gave a depth frame with holes at pose {traj.poses[t]}"
+                )
+            arrays["depth"][k, t, 0] = np.round(frame.depth * 1000.0).astype(np.uint16)
+        if frame.lidar is not None:
+            arrays["lidar"][k, t] = frame.lidar
+        if frame.lidar_w is not None:
+            arrays["lidar_w"][k, t] = frame.lidar_w
+
+
+def _house_record(
+    config: DatasetConfig,
+    seed: int,
+    unit: Unit,
+    hseed: int,
+    house_map: HouseMap,
+    plan_json: str,
+    arrays: dict[str, np.ndarray],
+) -> HouseRecord:
+    """The house file of ``unit`` (house seed ``hseed``) in memory: its attributes, plan,
+    maps and ``arrays``."""
+    return HouseRecord(
         attrs={
             "generator": GENERATOR_VERSION,
             "config": to_json(config),
@@ -201,9 +243,6 @@ def generate_unit(
         },
         arrays=arrays,
     )
-    with timed(times, "writing"):
-        write_house_file(house_path(root, unit.split, unit.index), record)
-    return n * steps
 
 
 def _is_complete(path: Path) -> bool:

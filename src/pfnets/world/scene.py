@@ -318,6 +318,15 @@ class HouseScene:
         return body
 
     def _build(self, furniture: bool) -> None:
+        """Add the plan's bodies: walls, then floors and ceiling, then (if ``furniture``)
+        the rooms' pieces (in this order, so the body ids are always the same)."""
+        self._build_walls()
+        self._build_floors()
+        if furniture:
+            self._build_pieces()
+
+    def _build_walls(self) -> None:
+        """One body per wall surface: every wall's visible faces (built-ins included)."""
         plan = self.plan
         meshes: dict[Surface, _Mesh] = defaultdict(_Mesh)
         for wall, sides in zip(plan.walls, visible_sides(plan), strict=True):
@@ -329,7 +338,11 @@ class HouseScene:
         for surface, mesh in meshes.items():
             self._add_body(mesh, surface)
 
-        meshes = defaultdict(_Mesh)
+    def _build_floors(self) -> None:
+        """One body per floor surface (the rooms' and the door openings', each door with
+        its first room's floor), and the ceiling over the outline."""
+        plan = self.plan
+        meshes: dict[Surface, _Mesh] = defaultdict(_Mesh)
         rooms = {room.id: room for room in plan.rooms}
         floors = [(room.rect, room.floor) for room in plan.rooms]
         floors += [(door.rect, rooms[door.rooms[0]].floor) for door in plan.doors]
@@ -342,43 +355,47 @@ class HouseScene:
         for surface, mesh in meshes.items():
             self._add_body(mesh, surface)
 
-        if furniture:
-            items = plan.furniture + plan.details
-            parts = [part for item in items for part in item.parts]
-            bounds = np.array([_box_bounds(part) for part in parts]).reshape(-1, 2, 3)
-            hidden = covered_faces(bounds, *_occluders(plan, bounds))
-            # Visuals: for a known eye height each room's pieces are bodies of their own,
-            # hidden while they lie outside the camera's view (:meth:`show_in_view`).
-            by_room: dict[int, list[int]] = defaultdict(list)  # items' indices by room
-            for n, item in enumerate(items):
-                by_room[item.room if self.eye_height is not None else -1].append(n)
-            start = np.cumsum([0] + [len(item.parts) for item in items])  # parts' index
-            for room_items in by_room.values():
-                meshes = defaultdict(_Mesh)
-                for j in (start[n] + k for n in room_items for k in range(len(items[n].parts))):
-                    part, (lo, hi), faces = parts[j], bounds[j], hidden[j]
-                    # Every part is textured (by default a faint noise of its colour):
-                    # pybullet's untextured meshes ignore their colour in the tiny renderer.
-                    surface = part.surface
-                    meshes[surface].box(
-                        lo,
-                        hi,
-                        surface.scale,
-                        sides=~faces[:4],
-                        bottom=part.z0 > 0.0 and self._sees_bottom(part.z0) and not faces[5],
-                        top=self._sees_top(part.z1) and not faces[4],
-                    )
-                bodies = [self._add_body(m, surface) for surface, m in meshes.items() if m.indices]
-                if bodies:
-                    footprint = np.array(
-                        [[p.x0, p.y0, p.x1, p.y1] for n in room_items for p in items[n].parts]
-                    )
-                    x0, y0 = footprint[:, :2].min(0)
-                    x1, y1 = footprint[:, 2:].max(0)
-                    self._pieces.append(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
-                    self._piece_bodies.append(bodies)
-            self._piece_shown = np.ones(len(self._pieces), bool)
-            self._piece_corners = np.array(self._pieces).reshape(-1, 4, 2)
+    def _build_pieces(self) -> None:
+        """The furniture and the wall details, less the faces that lie against a wall or a
+        piece of furniture (:func:`covered_faces`): for a known eye height, one group of
+        bodies per room (``_pieces``, ``_piece_bodies``), else one group of them all."""
+        plan = self.plan
+        items = plan.furniture + plan.details
+        parts = [part for item in items for part in item.parts]
+        bounds = np.array([_box_bounds(part) for part in parts]).reshape(-1, 2, 3)
+        hidden = covered_faces(bounds, *_occluders(plan, bounds))
+        # Visuals: for a known eye height each room's pieces are bodies of their own,
+        # hidden while they lie outside the camera's view (:meth:`show_in_view`).
+        by_room: dict[int, list[int]] = defaultdict(list)  # items' indices by room
+        for n, item in enumerate(items):
+            by_room[item.room if self.eye_height is not None else -1].append(n)
+        start = np.cumsum([0] + [len(item.parts) for item in items])  # parts' index
+        for room_items in by_room.values():
+            meshes: dict[Surface, _Mesh] = defaultdict(_Mesh)
+            for j in (start[n] + k for n in room_items for k in range(len(items[n].parts))):
+                part, (lo, hi), faces = parts[j], bounds[j], hidden[j]
+                # Every part is textured (by default a faint noise of its colour):
+                # pybullet's untextured meshes ignore their colour in the tiny renderer.
+                surface = part.surface
+                meshes[surface].box(
+                    lo,
+                    hi,
+                    surface.scale,
+                    sides=~faces[:4],
+                    bottom=part.z0 > 0.0 and self._sees_bottom(part.z0) and not faces[5],
+                    top=self._sees_top(part.z1) and not faces[4],
+                )
+            bodies = [self._add_body(m, surface) for surface, m in meshes.items() if m.indices]
+            if bodies:
+                footprint = np.array(
+                    [[p.x0, p.y0, p.x1, p.y1] for n in room_items for p in items[n].parts]
+                )
+                x0, y0 = footprint[:, :2].min(0)
+                x1, y1 = footprint[:, 2:].max(0)
+                self._pieces.append(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+                self._piece_bodies.append(bodies)
+        self._piece_shown = np.ones(len(self._pieces), bool)
+        self._piece_corners = np.array(self._pieces).reshape(-1, 4, 2)
 
     def show_in_view(self, x: float, y: float, theta: float, tan_half_fov: float) -> None:
         """Hide the rooms' pieces (furniture and details) that a camera at (x, y) looking
