@@ -17,6 +17,7 @@ from pfnets.data.layout import (
     is_tfrecord,
     split_tfrecord_files,
 )
+from pfnets.errors import DatasetError
 
 
 @pytest.mark.parametrize("index", [0, 7, 12345, 99999, 100000])
@@ -40,7 +41,7 @@ def test_house_files_are_the_house_files_sorted(tmp_path):
 
 @pytest.mark.parametrize("name", ["house-.h5", "house-12.hdf5", "flat-00001.h5", "house-1a.h5"])
 def test_other_names_have_no_house_index(name):
-    with pytest.raises(ValueError, match="not a house file name"):
+    with pytest.raises(DatasetError, match="not a house file name"):
         house_index(name)
 
 
@@ -80,5 +81,5 @@ def test_no_import_circle_in_data():
     assert not circles, f"modules that import themselves through others: {circles}"
 
 
-def test_the_layout_imports_nothing_of_pfnets():
-    assert _data_import_graph()["pfnets.data.layout"] == set()
+def test_the_layout_imports_nothing_of_pfnets_but_its_errors():
+    assert _data_import_graph()["pfnets.data.layout"] <= {"pfnets.errors"}

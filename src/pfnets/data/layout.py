@@ -7,12 +7,15 @@
     ROOT/<split>.tfrecord(s)          the authors' one TFRecord file per split
 
 Only names and paths here, no file is opened: every reader and writer imports this
-module, and it imports nothing of pfnets, so it closes no import circle.
+module, and it imports nothing of pfnets but :mod:`pfnets.errors`, so it closes no
+import circle.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+
+from pfnets.errors import DatasetError
 
 __all__ = [
     "HOUSE_GLOB",
@@ -45,12 +48,12 @@ def house_index(path: str | Path) -> int:
     """The index of the house file ``path`` (the inverse of :func:`house_name`).
 
     Raises:
-        ValueError: ``path`` is not named as a house file.
+        DatasetError: ``path`` is not named as a house file.
     """
     name = Path(path).name
     digits = name.removeprefix(_HOUSE_PREFIX).removesuffix(_HOUSE_SUFFIX)
     if f"{_HOUSE_PREFIX}{digits}{_HOUSE_SUFFIX}" != name or not digits.isdigit():
-        raise ValueError(f"{name}: not a house file name ({HOUSE_GLOB})")
+        raise DatasetError(f"{name}: not a house file name ({HOUSE_GLOB})")
     return int(digits)
 
 
