@@ -8,7 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from pfnets.errors import ConfigError, InputTypeError, PfnetsError, ShapeError, check_count
+from pfnets.errors import (
+    ConfigError,
+    InputTypeError,
+    PfnetsError,
+    ShapeError,
+    check_count,
+    check_shape,
+)
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "pfnets"
 
@@ -70,7 +77,6 @@ def test_shape_checks_raise_shape_error_naming_argument_and_shapes():
     import torch
 
     from pfnets.filtering import Belief
-    from pfnets.filtering.belief import check_shape
 
     with pytest.raises(ShapeError, match=r"^expected states of shape \(B, K, 3\) = \(2, \*, 3\), "
                        r"got \(2, 5\)$"):  # fmt: skip

@@ -11,7 +11,12 @@ import pytest
 from test_maps import two_rooms
 
 from pfnets.errors import ConfigError, ShapeError
-from pfnets.sampling import gaussian_poses, uniform_free_points, uniform_free_poses
+from pfnets.sampling import (
+    gaussian_poses,
+    inverse_softplus,
+    uniform_free_points,
+    uniform_free_poses,
+)
 from pfnets.world.house_maps import FreeSpace
 
 
@@ -68,3 +73,24 @@ def test_gaussian_poses() -> None:
     assert poses[:, 2].min() >= -math.pi and poses[:, 2].max() < math.pi
     past_pi = 0.5 * math.erfc((math.pi - 3.1) / 0.3 / math.sqrt(2))  # P(theta > pi), wrapped
     assert (poses[:, 2] < 0).mean() == pytest.approx(past_pi, abs=0.015)
+
+
+@pytest.mark.parametrize("x", [1e-6, 0.04, math.radians(5), 1.0, 2.5, 40.0, 800.0])
+def test_inverse_softplus_inverts_softplus(x):
+    import torch
+
+    raw = torch.tensor(inverse_softplus(x), dtype=torch.float64)
+    assert torch.nn.functional.softplus(raw).item() == pytest.approx(x, rel=1e-12)
+
+
+def test_inverse_softplus_gives_the_ray_nets_start_bit_for_bit():
+    """The ray nets' bias started at log(expm1(x)) of 2.5 m and 1 m (float32): the same."""
+    import torch
+
+    start = torch.tensor([inverse_softplus(2.5), inverse_softplus(1.0)])
+    assert torch.equal(start, torch.tensor([math.log(math.expm1(2.5)), math.log(math.expm1(1.0))]))
+
+
+def test_inverse_softplus_refuses_non_positive_scales():
+    with pytest.raises(ValueError, match="math domain"):
+        inverse_softplus(0.0)

@@ -9,6 +9,12 @@ catch ``ValueError`` keep working.
 from __future__ import annotations
 
 import numbers
+import sys
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = [
     "PfnetsError",
@@ -20,6 +26,7 @@ __all__ = [
     "ShapeError",
     "InputTypeError",
     "check_count",
+    "check_shape",
 ]
 
 
@@ -66,3 +73,24 @@ def check_count(name: str, value: int, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise ConfigError(f"{name}: expected an integer >= {minimum}, got {value!r}")
     return value
+
+
+def check_shape(name: str, tensor: torch.Tensor, expected: Sequence[int | None], what: str) -> None:
+    """Raise ``ShapeError`` unless ``tensor`` has ``expected`` shape (``None`` matches any size).
+
+    ``what`` names the axes, e.g. ``"(B, K, D)"``; the message carries both shapes. A
+    non-tensor raises ``InputTypeError``.
+    """
+    # torch is not imported here: a tensor argument means torch is loaded already, and
+    # processes that never use it (dataset generation's workers) skip its import (~2 s).
+    torch = sys.modules.get("torch")
+    if torch is None or not isinstance(tensor, torch.Tensor):
+        raise InputTypeError(
+            f"expected {name} to be a torch.Tensor {what}, got {type(tensor).__name__}"
+        )
+    shape = tuple(tensor.shape)
+    if len(shape) != len(expected) or any(
+        e is not None and e != s for e, s in zip(expected, shape, strict=False)
+    ):
+        want = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
+        raise ShapeError(f"expected {name} of shape {what} = {want}, got {shape}")

@@ -5,8 +5,9 @@ Used for a global initial belief (:meth:`pfnets.robot.localizer.Localizer.initia
 and for a trajectory's start and a belief's particles in data generation
 (:meth:`pfnets.world.house_maps.FreeSpace.sample`); the authors' one-room particles of the
 TFRecord reader are the same draws with origin (-res / 2, -res / 2) (pixel centres on
-multiples of res). It imports nothing of pfnets but :mod:`pfnets.geometry`, so any
-layer may use it.
+multiples of res). Also :func:`inverse_softplus`, where a learned noise scale starts.
+It imports nothing of pfnets but :mod:`pfnets.geometry` and :mod:`pfnets.errors`, so
+any layer may use it.
 
 Convention: a grid ``free`` (H, W) bool with a resolution ``res`` (metres per
 pixel) and an origin (origin_x, origin_y) metres; pixel (row v, column u) covers
@@ -28,7 +29,7 @@ from numpy.typing import ArrayLike
 from pfnets.errors import ConfigError, ShapeError, check_count
 from pfnets.geometry import wrap_angle
 
-__all__ = ["uniform_free_points", "uniform_free_poses", "gaussian_poses"]
+__all__ = ["uniform_free_points", "uniform_free_poses", "gaussian_poses", "inverse_softplus"]
 
 
 def uniform_free_points(
@@ -77,3 +78,14 @@ def gaussian_poses(pose: ArrayLike, std: ArrayLike, n: int, rng: np.random.Gener
     states = mean + sd * rng.standard_normal((n, 3))
     states[:, 2] = wrap_angle(states[:, 2])
     return states
+
+
+def inverse_softplus(x: float) -> float:
+    """The raw value r with softplus(r) = log(1 + e^r) = ``x`` (> 0): where a positive scale
+    learned as the softplus of a free parameter starts (a motion noise sigma in metres or
+    radians, a ray's predicted range and scale in metres).
+
+    Written ``x + log(1 - e^-x)``, which neither overflows for a large ``x`` nor loses
+    digits for a small one. Raises ValueError (math domain error) for ``x <= 0``.
+    """
+    return x + math.log(-math.expm1(-x))

@@ -23,7 +23,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
-from pfnets.errors import ConfigError, InputTypeError, PfnetsError, ShapeError
+from pfnets.errors import ConfigError, InputTypeError, PfnetsError, ShapeError, check_shape
 from pfnets.geometry import wrap_angle
 
 __all__ = ["Belief", "DegenerateBeliefError", "OnDegenerate"]
@@ -35,24 +35,6 @@ OnDegenerate = Literal["raise", "uniform"]
 
 class DegenerateBeliefError(PfnetsError):
     """Raised when a belief's weights cannot be normalized (all -inf, NaN or +inf)."""
-
-
-def check_shape(name: str, tensor: Tensor, expected: Sequence[int | None], what: str) -> None:
-    """Raise ``ShapeError`` unless ``tensor`` has ``expected`` shape (``None`` matches any size).
-
-    ``what`` names the axes, e.g. ``"(B, K, D)"``; the message carries both shapes. A
-    non-tensor raises ``InputTypeError``.
-    """
-    if not isinstance(tensor, Tensor):
-        raise InputTypeError(
-            f"expected {name} to be a torch.Tensor {what}, got {type(tensor).__name__}"
-        )
-    shape = tuple(tensor.shape)
-    if len(shape) != len(expected) or any(
-        e is not None and e != s for e, s in zip(expected, shape, strict=False)
-    ):
-        want = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
-        raise ShapeError(f"expected {name} of shape {what} = {want}, got {shape}")
 
 
 def angular_index(angular: int | Sequence[int], dim: int) -> list[int]:

@@ -35,12 +35,11 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import torch
 from torch import Tensor, nn
 
-from pfnets.errors import ConfigError, InputTypeError, ShapeError, check_count
+from pfnets.errors import ConfigError, InputTypeError, ShapeError, check_count, check_shape
 from pfnets.filtering.belief import (
     Belief,
     DegenerateBeliefError,
     OnDegenerate,
-    check_shape,
     normalize_log_weights,
 )
 from pfnets.filtering.resampling import Resampler, Schedule, Systematic

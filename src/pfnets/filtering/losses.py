@@ -27,8 +27,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from pfnets.errors import ConfigError
-from pfnets.filtering.belief import angular_index, check_shape, normalize_log_weights
+from pfnets.errors import ConfigError, check_shape
+from pfnets.filtering.belief import angular_index, normalize_log_weights
 from pfnets.geometry import wrap_angle
 
 __all__ = ["weighted_mse", "pose_mse", "mixture_nll", "PAPER_BETA"]

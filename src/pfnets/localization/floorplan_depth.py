@@ -39,8 +39,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from pfnets import raycast
-from pfnets.errors import ConfigError
-from pfnets.filtering.belief import check_shape
+from pfnets.errors import ConfigError, check_shape
 from pfnets.geometry import scan_angles
 from pfnets.localization.classical import kernels
 from pfnets.localization.classical.models import wall_grids

@@ -45,8 +45,7 @@ from dataclasses import dataclass
 
 from torch import Tensor, nn
 
-from pfnets.errors import ConfigError, InputTypeError
-from pfnets.filtering.belief import check_shape
+from pfnets.errors import ConfigError, InputTypeError, check_shape
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.pfnet_core import (
     LOCAL_MAP_CELL,

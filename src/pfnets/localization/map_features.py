@@ -51,8 +51,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from pfnets.errors import ConfigError, check_count
-from pfnets.filtering.belief import check_shape
+from pfnets.errors import ConfigError, check_count, check_shape
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import ParallelConv, as_channels_last, max_pool_same
 from pfnets.localization.local_maps import PreparedMap, local_maps

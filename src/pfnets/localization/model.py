@@ -37,9 +37,8 @@ from torch import Tensor, nn
 import pfnets
 from pfnets.atomic import atomic_torch_save
 from pfnets.config import ConfigError, from_dict, to_dict
-from pfnets.errors import InputTypeError, ModelFileError, ShapeError
+from pfnets.errors import InputTypeError, ModelFileError, ShapeError, check_shape
 from pfnets.filtering import ParticleFilter, Resampler, Systematic
-from pfnets.filtering.belief import check_shape
 
 __all__ = [
     "MapBatch",

@@ -39,8 +39,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from pfnets.errors import ConfigError, InputTypeError, ShapeError
-from pfnets.filtering.belief import check_shape
+from pfnets.errors import ConfigError, InputTypeError, ShapeError, check_shape
 from pfnets.localization.local_maps import LOCAL_MAP_CELL, LOCAL_MAP_SIZE
 from pfnets.world.sensor_config import SensorConfig
 

@@ -77,8 +77,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pfnets.config import from_dict
-from pfnets.errors import ConfigError, ShapeError, check_count
-from pfnets.filtering.belief import check_shape
+from pfnets.errors import ConfigError, ShapeError, check_count, check_shape
 from pfnets.geometry import wrap_angle
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import (

@@ -36,9 +36,8 @@ from scipy import ndimage
 from torch import Tensor, nn
 
 from pfnets import raycast
-from pfnets.errors import ConfigError, ShapeError
+from pfnets.errors import ConfigError, ShapeError, check_shape
 from pfnets.filtering import Injection, KLDSampling, LikelihoodMonitor, ParticleFilter
-from pfnets.filtering.belief import check_shape
 from pfnets.geometry import scan_angles, wrap_angle
 from pfnets.localization.classical import kernels
 from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
