@@ -90,16 +90,32 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
     sensor frames present in ``item`` at four steps of the trajectory, with the
     LIDAR (dots) and LIDAR-W (line) ranges per beam.
     """
-    walls = item["map"][0].numpy()
-    extent = _extent(item)
     poses = item["poses"].numpy()
     sensors = [s for s in ("rgb", "depth", "lidar") if s in item]
     steps = np.linspace(0, len(poses) - 1, 4).round().astype(int)
     rows = 1 + len(sensors)
     fig = new_figure(figsize=(14, 3.4 * rows))
     axes = fig.subplots(rows, 4, squeeze=False)
+    _draw_item_maps(axes[0], item, plan, steps, title)
+    for row, name in enumerate(sensors, start=1):
+        for c, t in enumerate(steps):
+            _draw_sensor_frame(fig, axes[row, c], item, name, t)
+    for ax in axes[0, :3]:
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+    return save_figure(fig, path)
 
-    ax = axes[0, 0]
+
+def _draw_item_maps(
+    axes: np.ndarray, item: dict, plan: FloorPlan, steps: np.ndarray, title: str
+) -> None:
+    """The top row of :func:`show_trajectory_item` on ``axes`` (4,): the walls, doors,
+    furniture and path with headings at ``steps``; the room categories; the room ids;
+    a text panel."""
+    walls = item["map"][0].numpy()
+    extent = _extent(item)
+    poses = item["poses"].numpy()
+    ax = axes[0]
     ax.imshow(walls, origin="lower", extent=extent, cmap="gray_r", vmin=0, vmax=1)
     _draw_plan(ax, plan)
     ax.plot(poses[:, 0], poses[:, 1], "r-", lw=1)
@@ -109,7 +125,7 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
         ax.arrow(x, y, 0.4 * np.cos(th), 0.4 * np.sin(th), color="r", width=0.03)
     ax.set_title("walls, doors (orange), furniture (blue), path")
 
-    ax = axes[0, 1]
+    ax = axes[1]
     for room in plan.rooms:
         c = ROOM_CATEGORIES.index(room.category)
         r = room.rect
@@ -118,7 +134,7 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
     ax.imshow(np.ma.masked_equal(walls, 0), origin="lower", extent=extent, cmap="gray_r")
     ax.set_title("room categories")
 
-    ax = axes[0, 2]
+    ax = axes[2]
     if "room_ids" in item:
         ids = item["room_ids"].numpy().astype(float)
         ax.imshow(np.ma.masked_less(ids, 0), origin="lower", extent=extent, cmap="tab20")
@@ -128,7 +144,7 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
     ax.set_ylim(extent[2:])
     ax.set_title("room ids")
 
-    ax = axes[0, 3]
+    ax = axes[3]
     ax.axis("off")
     text = [
         title,
@@ -138,31 +154,28 @@ def show_trajectory_item(item: dict, plan: FloorPlan, path: str | Path, title: s
     ]
     ax.text(0, 0.9, "\n".join(t for t in text if t), va="top", fontsize=10)
 
-    for row, name in enumerate(sensors, start=1):
-        for c, t in enumerate(steps):
-            ax = axes[row, c]
-            if name == "rgb":
-                ax.imshow(item["rgb"][t].permute(1, 2, 0).numpy())
-                ax.set_title(f"rgb, step {t}")
-            elif name == "depth":
-                im = ax.imshow(item["depth"][t, 0].numpy(), cmap="viridis")
-                fig.colorbar(im, ax=ax, fraction=0.046, label="m")
-                ax.set_title(f"depth, step {t}")
-            else:
-                ax.plot(item["lidar"][t].numpy(), "k.", ms=3, label="lidar")
-                if "lidar_w" in item:
-                    ax.plot(item["lidar_w"][t].numpy(), "g-", lw=1, label="lidar-w")
-                ax.set_xlabel("beam (left to right)")
-                ax.set_ylabel("range (m)")
-                ax.legend(fontsize=7)
-                ax.set_title(f"lidar, step {t}")
-            if name != "lidar":
-                ax.set_xticks([])
-                ax.set_yticks([])
-    for ax in axes[0, :3]:
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-    return save_figure(fig, path)
+
+def _draw_sensor_frame(fig: Figure, ax: Axes, item: dict, name: str, t: int) -> None:
+    """Sensor ``name``'s frame at step ``t`` of ``item`` on ``ax``: an image (rgb, depth
+    in metres with its colour bar on ``fig``) or the ranges (m) per beam (lidar)."""
+    if name == "rgb":
+        ax.imshow(item["rgb"][t].permute(1, 2, 0).numpy())
+        ax.set_title(f"rgb, step {t}")
+    elif name == "depth":
+        im = ax.imshow(item["depth"][t, 0].numpy(), cmap="viridis")
+        fig.colorbar(im, ax=ax, fraction=0.046, label="m")
+        ax.set_title(f"depth, step {t}")
+    else:
+        ax.plot(item["lidar"][t].numpy(), "k.", ms=3, label="lidar")
+        if "lidar_w" in item:
+            ax.plot(item["lidar_w"][t].numpy(), "g-", lw=1, label="lidar-w")
+        ax.set_xlabel("beam (left to right)")
+        ax.set_ylabel("range (m)")
+        ax.legend(fontsize=7)
+        ax.set_title(f"lidar, step {t}")
+    if name != "lidar":
+        ax.set_xticks([])
+        ax.set_yticks([])
 
 
 def plot_error_over_time(metrics: dict, path: str | Path) -> Path:
