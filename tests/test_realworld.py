@@ -458,6 +458,44 @@ def test_localize_log_tracks_and_localizes_globally_on_a_synthetic_log(tmp_path)
     assert paths["png"].stat().st_size > 10_000
 
 
+def test_log_metrics_wrap_the_heading_error_and_score_the_chosen_scans(tmp_path):
+    """An estimate a full turn (and 0.01 rad) off the truth is 0.01 rad off; the scored
+    scans are the odd ones from ``score_from`` on."""
+    from pfnets.robot.log_localization import LocalizeResult
+    from pfnets.robot.log_metrics import run_metrics
+
+    _write_log(tmp_path / "run.log", _room(), n=20)
+    log = read_carmen(tmp_path / "run.log")
+    truth = log.poses()
+    estimates = truth + np.array([0.0, 0.1, 2 * math.pi + 0.01])
+    n = len(truth)
+    result = LocalizeResult(
+        estimates,
+        np.zeros((n, 3, 3)),
+        np.ones(n),
+        np.full(n, 1e-3),
+        log.odometry_at_scans(),
+        truth,
+        np.arange(n, dtype=float),
+    )
+    m = run_metrics(result, LocalizeConfig(score_from=10), log)
+    assert m["mean_heading_error_deg"] == pytest.approx(math.degrees(0.01))
+    assert m["mean_error_m"] == pytest.approx(0.1) and m["scored_scans"] == 5
+    assert m["converged_at_scan"] == 0 and m["ms_per_scan"] == pytest.approx(1.0)
+
+
+def test_outputs_of_a_log_without_corrected_poses_report_no_error(tmp_path):
+    grid = _room()
+    _write_log(tmp_path / "raw.log", grid, n=20, corrected=False)
+    log = read_carmen(tmp_path / "raw.log")
+    result = localize_log(log, grid, LocalizeConfig(particles=200), progress=False)
+    assert result.truth is None and "mean_error_m" not in result.metrics
+    paths = write_outputs(result, grid, tmp_path / "out", stem="raw")
+    assert "no error reported" in json.loads(paths["json"].read_text())["note"]
+    assert "error_m" not in paths["csv"].read_text().splitlines()[0]
+    assert paths["png"].stat().st_size > 10_000
+
+
 def test_cli_map_build_and_localize_on_a_synthetic_log(tmp_path, capsys):
     grid = _room()
     _write_log(tmp_path / "run.log", grid, n=30)

@@ -1,4 +1,5 @@
-"""Figures for people: a house with its maps, furniture, a trajectory and sensor frames.
+"""Figures for people: a house with its maps, furniture, a trajectory and sensor frames;
+localization runs in the simulated houses and over real laser logs.
 
 Plots use the map convention of ``docs/conventions.md``: ``origin='lower'``, x to the right,
 y up, extents in metres. Every figure is written atomically (temporary file,
@@ -20,6 +21,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from pfnets.atomic import atomic_path
+from pfnets.io.rosmap import OccupancyMap
 from pfnets.world.plan import ROOM_CATEGORIES, FloorPlan
 
 __all__ = [
@@ -29,6 +31,7 @@ __all__ = [
     "plot_error_over_time",
     "plot_localization",
     "animate_localization",
+    "plot_log_localization",
     "plot_learning_curve",
     "ROOM_COLORS",
 ]
@@ -277,3 +280,90 @@ def plot_learning_curve(
     if title:
         fig.suptitle(title)
     return save_figure(fig, path)
+
+
+def plot_log_localization(
+    grid: OccupancyMap,
+    estimates: np.ndarray,
+    odometry: np.ndarray,
+    truth: np.ndarray | None,
+    metrics: dict,
+    path: str | Path,
+) -> Path:
+    """A localization run over a laser log (``pfnets localize``) to a PNG.
+
+    Left: the map with the corrected path ``truth`` (None: the log has none), the raw
+    ``odometry`` (its implausible increments, ``metrics["odometry_check"]``, marked)
+    and the ``estimates``, all (N, 3) poses in metres; right: the position error of the
+    estimate and of the odometry over the scans (log scale), the unscored scans before
+    ``metrics["config"]["score_from"]`` shaded. ``metrics`` are the run's
+    (:func:`~pfnets.robot.log_metrics.run_metrics`).
+    """
+    fig = new_figure(figsize=(13, 6))
+    ax, err = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.6, 1]})
+    _draw_log_paths(ax, grid, estimates, odometry, truth, metrics)
+    if truth is not None:
+        start = int(metrics.get("config", {}).get("score_from", 0))
+        _draw_log_errors(err, estimates, odometry, truth, start)
+    else:
+        err.axis("off")
+    return save_figure(fig, path, dpi=90)
+
+
+def _draw_log_paths(
+    ax: Axes,
+    grid: OccupancyMap,
+    estimates: np.ndarray,
+    odometry: np.ndarray,
+    truth: np.ndarray | None,
+    metrics: dict,
+) -> None:
+    """The map panel of :func:`plot_log_localization`."""
+    shown = np.where(grid.walls, 1.0, np.where(grid.free, 0.0, 0.25))
+    ax.imshow(shown, origin="lower", extent=grid.extent, cmap="gray_r", vmin=0, vmax=1)
+    if truth is not None:
+        ax.plot(*truth[:, :2].T, color="tab:green", lw=1.2, label="corrected (truth)")
+    ax.plot(*odometry[:, :2].T, color="tab:orange", lw=0.8, label="raw odometry")
+    check = metrics.get("odometry_check", {})
+    flagged = [f["scan"] for f in check.get("implausible", [])]
+    if flagged:
+        ax.plot(*odometry[flagged, :2].T, "x", color="tab:red", ms=6,
+                label=f"implausible odometry ({check['implausible_count']})")  # fmt: skip
+    ax.plot(*estimates[:, :2].T, color="tab:blue", lw=0.8, ls="--", label="estimate")
+    # The view: the map's known cells and the true path (raw odometry may wander far off).
+    known = np.argwhere(grid.walls | grid.free)
+    if len(known):
+        lo = grid.origin[:2] + known.min(0)[::-1] * grid.resolution
+        hi = grid.origin[:2] + (known.max(0)[::-1] + 1) * grid.resolution
+        if truth is not None:
+            lo = np.minimum(lo, truth[:, :2].min(0))
+            hi = np.maximum(hi, truth[:, :2].max(0))
+        ax.set_xlim(lo[0] - 1, hi[0] + 1)
+        ax.set_ylim(lo[1] - 1, hi[1] + 1)
+    m = metrics
+    title = f"{Path(m['log']).name}: {m['model']}, {m['init']}, K = {m['particles']}"
+    if "mean_error_m" in m:
+        title += f"\nmean error {m['mean_error_m']:.3f} m, p95 {m['p95_error_m']:.3f} m"
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="upper left", bbox_to_anchor=(0, -0.12), ncol=4, fontsize=8)
+    ax.set_aspect("equal")
+
+
+def _draw_log_errors(
+    ax: Axes, estimates: np.ndarray, odometry: np.ndarray, truth: np.ndarray, score_from: int
+) -> None:
+    """The error panel of :func:`plot_log_localization`: where the filter strays and
+    recovers, beside the raw odometry (errors floored at 1 mm for the log scale)."""
+    scans = np.arange(len(estimates))
+    off = np.hypot(*(estimates[:, :2] - truth[:, :2]).T)
+    odo = np.hypot(*(odometry[:, :2] - truth[:, :2]).T)
+    ax.semilogy(scans, np.maximum(odo, 1e-3), color="tab:orange", lw=0.8, label="raw odometry")
+    ax.semilogy(scans, np.maximum(off, 1e-3), color="tab:blue", lw=0.8, label="estimate")
+    if score_from:
+        ax.axvspan(0, score_from, color="0.85", label="not scored")
+    ax.set_xlabel("scan")
+    ax.set_ylabel("position error (m)")
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
