@@ -36,6 +36,11 @@ RUNS: dict[str, tuple[str, tuple[str, ...]]] = {
     "fast-depth": ("fast-depth", ()),
     "fast-lidar-w": ("fast-lidar-w", ()),
     "fast-rgb": ("fast-rgb", ()),
+    "floorplan-depth-depth": ("floorplan-depth-depth", ()),
+    "floorplan-depth-rgb": ("floorplan-depth-rgb", ()),
+    "staged-depth": ("staged-depth", ()),
+    "staged-lidar-w": ("staged-lidar-w", ()),
+    "staged-rgb": ("staged-rgb", ()),
     "beam": ("beam", ("sigma_hit=1.2", "combine=amcl")),
     "likelihood-field": ("likelihood-field", ("sigma_hit=0.4", "combine=amcl")),
 }
@@ -53,10 +58,10 @@ def make_data(root: Path) -> None:
 
 
 def run_one(name: str, data: Path) -> dict:
-    from pfnets.localization.classical import classical_model
+    from pfnets.localization import open_model
 
     source, overrides = RUNS[name]
-    model = classical_model(source, overrides) if overrides else source
+    model = open_model(source, overrides) if overrides else source
     captured: list[np.ndarray] = []
     original = ev.localization_metrics
 

@@ -23,9 +23,9 @@ import torch
 
 from pfnets.atomic import atomic_write_text
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.evaluate import resolve_model, spread_indices
+from pfnets.evaluate import spread_indices
 from pfnets.geometry import wrap_angle
-from pfnets.localization import MapBatch, load_model
+from pfnets.localization import MapBatch, open_model
 
 SHIFTS_M = (0.1, 0.25, 0.5, 1.0, 2.0)
 TURNS_DEG = (10.0, 30.0, 90.0, 180.0)
@@ -43,7 +43,7 @@ def main() -> None:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
 
-    net, _ = load_model(resolve_model(args.model))
+    net = open_model(args.model)
     ds = TrajectoryDataset(
         args.data, args.split, sensors=net.sensors, map_channels=net.map_channels
     )

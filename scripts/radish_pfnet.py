@@ -36,9 +36,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from pfnets.atomic import atomic_write_text
-from pfnets.evaluate import resolve_model
 from pfnets.io import read_carmen
-from pfnets.localization.model import load_model, save_model
+from pfnets.localization import open_model, save_model
 from pfnets.robot.log_finetune import FinetuneConfig, finetune_log, training_scans, write_card
 from pfnets.robot.log_localization import LocalizeConfig, localize_log, write_outputs
 
@@ -58,7 +57,7 @@ def run_log(name: str, log_path: Path, out: Path, shares: tuple[float, ...]) -> 
     base = LocalizeConfig(model=MODEL, particles=1000, score_from=start)
     folder = out / name
     runs = {"ahead": replace(base, sectors=(0.0,)), "views": base}
-    shipped = load_model(resolve_model(MODEL))[0].config.observation_scale
+    shipped = open_model(MODEL).config.observation_scale
     scales = {"ahead": shipped, "views": shipped, "two views": shipped}
     views = {"ahead": (0.0,), "two views": TWO_VIEWS, "two views, fine-tuned": TWO_VIEWS}
     trainings = [(share, None) for share in sorted(set(shares) | {TRAIN_SHARE}, reverse=True)]

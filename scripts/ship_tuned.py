@@ -38,8 +38,13 @@ import torch
 
 from pfnets.atomic import atomic_write_text
 from pfnets.evaluate import evaluate, task_config
-from pfnets.localization import FloorplanDepthPF, LocalizationModel, load_model, save_model
-from pfnets.localization.pfnet import PFNet
+from pfnets.localization import (
+    FloorplanDepthPF,
+    LocalizationModel,
+    PFNetBase,
+    load_model,
+    save_model,
+)
 
 TRAJECTORIES = {"tracking": 820, "one-room": 200, "two-rooms": 200, "all-rooms": 200}
 
@@ -81,7 +86,7 @@ def main() -> None:
         atomic_write_text(target.with_suffix(".md"), model_card(args.name, target, out))
         return
     net, made = load_model(args.run / args.model)
-    if not isinstance(net, (FloorplanDepthPF, PFNet)):
+    if not isinstance(net, (FloorplanDepthPF, PFNetBase)):
         raise SystemExit(
             f"{args.run}/{args.model}: a {net.kind} model, not floorplan-depth or PF-net"
         )
@@ -182,7 +187,7 @@ def model_card(name: str, target: Path, out: Path) -> str:
         "| Odometry-NF success (%) | seconds | report |\n|" + "---|" * 9
     )
     table = "\n".join([header, *rows])
-    if isinstance(model, PFNet):
+    if isinstance(model, PFNetBase):
         return pfnet_card(name, model, extra, train, tuning, table)
     return f"""# Model card: `{name}` (floor-plan-depth localizer)
 
@@ -221,9 +226,9 @@ def _source_name(source: dict, stage: int) -> str:
     """A stage's source as the card names it: a shipped model by its name; a run's model
     file (a path on the machine that trained it) as the stage before's model, or for a
     floor-plan-depth network as the front end's own per-frame run."""
-    from pfnets.evaluate import SHIPPED_MODELS
+    from pfnets.shipped import shipped_names
 
-    if source["source"] in SHIPPED_MODELS:
+    if source["source"] in shipped_names():
         return f"`{source['source']}`"
     if source["kind"] == "floorplan-depth":
         return "a floor-plan-depth network trained per frame against LIDAR-W"
@@ -232,7 +237,7 @@ def _source_name(source: dict, stage: int) -> str:
 
 def pfnet_card(
     name: str,
-    model: PFNet,
+    model: PFNetBase,
     extra: dict,
     train: dict,
     tuning: dict,

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from pfnets.atomic import atomic_write_text
 from pfnets.evaluate import evaluate, task_config
-from pfnets.localization.classical import classical_model
+from pfnets.localization import open_model
 
 GRID = {
     "kind": ("beam", "likelihood-field"),
@@ -59,7 +59,7 @@ def main() -> None:
     config = task_config(args.task, split=args.split, max_trajectories=args.trajectories)
     rows = []
     for kind, sigma, combine in runs():
-        model = classical_model(kind, sensor=args.sensor, sigma_hit=sigma, combine=combine)
+        model = open_model(kind, sensor=args.sensor, sigma_hit=sigma, combine=combine)
         tick = time.perf_counter()
         m = evaluate(model, args.data, config, progress=False)
         row = {

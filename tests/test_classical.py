@@ -15,15 +15,20 @@ from scipy import ndimage
 from pfnets import raycast
 from pfnets.cli import main
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.errors import ConfigError
+from pfnets.errors import ConfigError, ModelFileError
 from pfnets.geometry import compose
-from pfnets.localization import FilterSettings, MapBatch, load_model, save_model
-from pfnets.localization.classical import (
+from pfnets.localization import (
     AMCLOdometryMotion,
+    FilterSettings,
+    MapBatch,
+    load_model,
+    open_model,
+    save_model,
+)
+from pfnets.localization.classical import (
     BeamModelPF,
     ClassicalConfig,
     LikelihoodFieldPF,
-    classical_model,
     scan_angles,
 )
 
@@ -191,7 +196,7 @@ def test_motion_choice_follows_the_config_and_the_task():
 
 
 def test_classical_models_save_and_load_their_settings(tmp_path):
-    model = classical_model("beam", ["sigma_hit=0.1", "combine=amcl"], sensor="lidar")
+    model = open_model("beam", ["sigma_hit=0.1", "combine=amcl"], sensor="lidar")
     loaded, _ = load_model(save_model(tmp_path / "beam.pt", model))
     assert isinstance(loaded, BeamModelPF) and loaded.config == model.config
     assert loaded.sensors == ("lidar",)
@@ -207,8 +212,8 @@ def test_bad_settings_are_one_line_errors():
     ]:
         with pytest.raises(ConfigError, match=message):
             ClassicalConfig(**fields)
-    with pytest.raises(ConfigError, match="model: expected one of"):
-        classical_model("sonar")
+    with pytest.raises(ModelFileError, match="neither a model kind"):
+        open_model("sonar")
     obs = BeamModelPF().observation_model(box_map())
     with pytest.raises(ValueError, match=r"expected lidar_w scans of shape \(B, beams\)"):
         obs(torch.zeros(1, 3, 3), torch.zeros(1, 10))
@@ -246,7 +251,7 @@ def test_a_classical_filter_with_injection_runs_the_task(tiny_dataset):
 
     ds = TrajectoryDataset(tiny_dataset, "test", sensors=("lidar_w",))
     batch = collate_trajectories([ds[0], ds[1]])
-    model = classical_model("likelihood-field", ["inject=true"])
+    model = open_model("likelihood-field", ["inject=true"])
     config = task_config("one-room", particles=100, steps=8)
     pf = model.particle_filter(MapBatch.from_batch(batch), config.filter_settings)
     assert isinstance(pf.resampler, Injection)
@@ -257,9 +262,9 @@ def test_a_classical_filter_with_injection_runs_the_task(tiny_dataset):
 
 def test_defaults_are_the_settings_tuned_on_the_houses():
     """``pfnets evaluate --model beam`` runs the tuned filter; ROS's is one override away."""
-    beam, field = classical_model("beam").config, classical_model("likelihood-field").config
+    beam, field = open_model("beam").config, open_model("likelihood-field").config
     assert (beam.sigma_hit, beam.combine) == (1.2, "amcl")
     assert (field.sigma_hit, field.combine) == (0.4, "amcl")
-    ros = classical_model("beam", ["sigma_hit=0.2", "combine=product"]).config
+    ros = open_model("beam", ["sigma_hit=0.2", "combine=product"]).config
     assert (ros.sigma_hit, ros.combine, ros.z_hit, ros.z_rand) == (0.2, "product", 0.95, 0.05)
     assert BeamModelPF().config == beam and LikelihoodFieldPF().config == field

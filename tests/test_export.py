@@ -15,7 +15,6 @@ import torch
 
 from pfnets.cli import main as cli_main
 from pfnets.errors import ConfigError, PfnetsError
-from pfnets.evaluate import resolve_model
 from pfnets.export import (
     METADATA_FILE,
     check_export,
@@ -27,8 +26,8 @@ from pfnets.export import (
     load_metadata,
     map_features,
 )
-from pfnets.localization.model import MapBatch, load_model
-from pfnets.localization.pfnet import build_pfnet
+from pfnets.localization import MapBatch, build_pfnet, load_model
+from pfnets.shipped import shipped_models
 
 # torch >= 2.13 deprecates torch.jit (in favour of torch.export); TorchScript is the
 # format exported here, so the deprecation notes of the loads below are expected.
@@ -50,7 +49,7 @@ def maps() -> MapBatch:
 def exported(request, maps, tmp_path_factory):
     """(name, eager model, path of its export)."""
     name = request.param
-    model, _ = load_model(resolve_model(name))
+    model, _ = load_model(shipped_models()[name].path)
     path = tmp_path_factory.mktemp("export") / f"{name}.pt"
     assert export_observation_model(model, maps, path, source=name) == path
     return name, model, path
@@ -185,7 +184,7 @@ def onnx_exported(request, maps, tmp_path_factory):
     """(name, eager model, path of its ONNX export)."""
     pytest.importorskip("onnxruntime")
     name = request.param
-    model, _ = load_model(resolve_model(name))
+    model, _ = load_model(shipped_models()[name].path)
     path = tmp_path_factory.mktemp("onnx") / f"{name}.onnx"
     assert export_observation_model(model, maps, path, source=name) == path
     return name, model, path

@@ -12,6 +12,7 @@ import torch
 from numba import njit
 
 from pfnets.bench.pfnet import random_map, random_observation
+from pfnets.localization import MapBatch, PFNetConfig, build_pfnet
 from pfnets.localization.fast_kernels import (
     fma_scalar,
     lane_sum,
@@ -25,8 +26,6 @@ from pfnets.localization.fast_kernels import (
     zeros16,
 )
 from pfnets.localization.map_features import sample_windows
-from pfnets.localization.model import MapBatch
-from pfnets.localization.pfnet import PFNetConfig, build_pfnet
 
 
 @njit

@@ -11,8 +11,7 @@ import torch
 
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.evaluate import evaluate, task_config
-from pfnets.localization import PFNetConfig, build_pfnet
-from pfnets.localization.model import MapBatch
+from pfnets.localization import MapBatch, PFNetConfig, build_pfnet
 from pfnets.runtime import seeded_generator
 from pfnets.training import TrainConfig, run_batch, train
 from pfnets.training.loop import _EpochSampler

@@ -15,8 +15,14 @@ from pfnets.cli import main
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.data.frames import load_frames
 from pfnets.errors import ConfigError
-from pfnets.localization import FloorplanDepthConfig, FloorplanDepthPF, MapBatch, load_model
-from pfnets.localization.floorplan_depth import column_resampler, ray_nll
+from pfnets.localization import (
+    FloorplanDepthConfig,
+    FloorplanDepthPF,
+    MapBatch,
+    load_model,
+    ray_nll,
+)
+from pfnets.localization.ray_net import column_resampler
 from pfnets.training.frames import FrameTrainConfig, config_kind, ray_errors, train_frames
 
 
@@ -212,9 +218,9 @@ def test_amp_on_the_cpu_is_a_one_line_error(tiny_dataset, tmp_path):
 @pytest.mark.parametrize(("name", "sensor"), [("floorplan-depth-depth", "depth"),
                                               ("floorplan-depth-rgb", "rgb")])  # fmt: skip
 def test_the_shipped_models_see_the_walls_of_unseen_houses(name, sensor, tiny_dataset):
-    from pfnets.evaluate import resolve_model
+    from pfnets.shipped import shipped_models
 
-    model, _ = load_model(resolve_model(name))
+    model, _ = load_model(shipped_models()[name].path)
     assert isinstance(model, FloorplanDepthPF) and model.config.sensor == sensor
     frames = load_frames(tiny_dataset, "test", (sensor, "lidar_w"))
     errors = ray_errors(model, frames)

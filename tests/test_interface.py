@@ -17,6 +17,7 @@ from pfnets.errors import ConfigError, ModelFileError, PfnetsError, ShapeError
 from pfnets.evaluate import filter_trajectories, task_config
 from pfnets.geometry import compose
 from pfnets.localization import (
+    FastPFNet,
     FilterSettings,
     LocalizationModel,
     MapBatch,
@@ -111,20 +112,20 @@ def test_version_1_files_without_a_kind_still_load(tmp_path):
 
 
 def test_shipped_pfnets_load_as_pfnets():
-    from pfnets.evaluate import SHIPPED_MODELS, resolve_model
+    from pfnets.shipped import shipped_models
 
     # The floor-plan-depth models are checked in tests/test_floorplan_depth.py, the staged
     # PF-nets in tests/test_staged.py.
-    pfnets = [name for name in SHIPPED_MODELS if not name.startswith(("floorplan-", "staged-"))]
+    pfnets = [name for name in shipped_models() if not name.startswith(("floorplan-", "staged-"))]
     assert len(pfnets) == 5
     for name in pfnets:
-        blob = torch.load(resolve_model(name), weights_only=True)
+        blob = torch.load(shipped_models()[name].path, weights_only=True)
         assert blob["kind"] == "pfnet" and blob["version"] == 2
-        model, extra = load_model(resolve_model(name))
+        model, extra = load_model(shipped_models()[name].path)
         # "fast-depth", "fast-lidar-w": the fast variant (global map features)
         fast = name.startswith("fast-")
         sensor = name.removeprefix("fast-").replace("-", "_")
-        assert isinstance(model, PFNet) and model.sensors == (sensor,)
+        assert isinstance(model, FastPFNet if fast else PFNet) and model.sensors == (sensor,)
         assert model.config.map_features == ("global" if fast else "local")
         assert extra["optimizer_steps"] > 0
 

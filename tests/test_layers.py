@@ -25,6 +25,7 @@ LAYERS: list[set[str]] = [
         "metrics",
         "sampling",
         "raycast",
+        "shipped",
         "timing",
     },
     {"filtering", "world", "io"},
@@ -108,3 +109,109 @@ def test_the_checks_see_a_violation(tmp_path):
     assert [m for m, _, _ in found] == ["pfnets.cli", "pfnets.world.furniture"]
     assert LAYER_OF[_unit(found[0][0])] > LAYER_OF["io"]
     assert found[1][2] == ["_x"]
+
+
+# ------------------------------------------------------------------ import cycles
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the pfnets modules it imports (lazy imports included). ``from pkg import
+    name`` imports the submodule ``pkg.name`` when there is one, else ``pkg`` itself."""
+    modules = {name for _, name in _modules()}
+    graph: dict[str, set[str]] = {}
+    for path, name in _modules():
+        targets = set()
+        for module, _, names in _imports(ast.parse(path.read_text())):
+            subs = {f"{module}.{n}" for n in names} & modules
+            targets |= subs if subs else {module}
+            if subs != {f"{module}.{n}" for n in names}:
+                targets.add(module)  # some names are not submodules: the package itself
+        graph[name] = {t for t in targets if t in modules and t != name}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import cycles of ``graph``: its strongly connected components of two or more
+    modules (Tarjan's algorithm, iterative), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = len(index)
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph.get(child, ())))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                component = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    component.append(member)
+                    if member == node:
+                        break
+                if len(component) > 1:
+                    found.append(sorted(component))
+    return found
+
+
+def test_no_import_cycles():
+    cycles = _cycles(_import_graph())
+    assert not cycles, "import cycles (lazy imports count):\n" + "\n".join(map(str, cycles))
+
+
+def test_the_cycle_check_sees_a_cycle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": {"e"}}
+    assert _cycles(graph) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+# ------------------------------------------------------- localization's two floors
+
+#: The kinds' modules (the top floor): each imports only the shared floor below it.
+KIND_MODULES = {
+    "pfnets.localization.pfnet",
+    "pfnets.localization.pfnet_fast",
+    "pfnets.localization.floorplan_depth",
+    "pfnets.localization.odometry",
+    "pfnets.localization.classical",
+    "pfnets.localization.classical.models",
+}
+
+
+def test_kinds_import_only_the_shared_floor():
+    graph = _import_graph()
+    bad = []
+    for module in sorted(KIND_MODULES):
+        package = "pfnets.localization.classical"
+        for target in graph[module] & KIND_MODULES:
+            if not (module.startswith(package) and target.startswith(package)):
+                bad.append(f"{module} imports the kind {target}")
+        if "pfnets.localization" in graph[module]:
+            bad.append(f"{module} imports the package door pfnets.localization (every kind)")
+    assert not bad, "\n".join(bad)
+
+
+def test_every_registered_kind_lives_in_a_kind_module():
+    import pfnets.localization as loc
+
+    homes = {loc.model_class(kind).__module__ for kind in loc.model_kinds()}
+    assert homes <= KIND_MODULES, homes - KIND_MODULES

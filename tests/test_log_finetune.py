@@ -15,8 +15,7 @@ from test_realworld import _room, _write_log
 from pfnets.cli import main
 from pfnets.errors import ConfigError, LogFileError, ShapeError
 from pfnets.io import read_carmen, read_ros_map
-from pfnets.localization.model import MapBatch, load_model, save_model
-from pfnets.localization.pfnet import PFNetConfig, build_pfnet
+from pfnets.localization import MapBatch, PFNetConfig, build_pfnet, load_model, save_model
 from pfnets.localization.sectors import SectorView, sector_offsets, sector_scans
 from pfnets.robot.log_finetune import (
     FinetuneConfig,

@@ -14,6 +14,7 @@ import torch
 
 from pfnets.bench.pfnet import random_map, random_observation
 from pfnets.errors import ConfigError
+from pfnets.localization import FastPFNetObservation, PFNetConfig, PFNetObservation, build_pfnet
 from pfnets.localization.local_maps import LOCAL_MAP_CELL, prepare_map
 from pfnets.localization.map_features import (
     GlobalMapBranch,
@@ -21,8 +22,6 @@ from pfnets.localization.map_features import (
     reference_windows,
     sample_windows,
 )
-from pfnets.localization.pfnet import PFNetConfig, PFNetObservation, build_pfnet
-from pfnets.localization.pfnet_fast import FastPFNetObservation
 
 BINS = 16
 

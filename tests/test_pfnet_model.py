@@ -186,7 +186,7 @@ def test_parameter_count_is_the_papers():
 def test_every_sensor_and_map_mode(sensor, mode):
     net = build_pfnet(sensor=sensor, map_mode=mode)
     maps, states, obs = setup(batch=2, particles=3, sensor=sensor, mode=mode)
-    assert maps.map.shape[1] == net.config.map_channels == map_mode_channels(mode)
+    assert maps.map.shape[1] == net.config.map_channel_count == map_mode_channels(mode)
     out = net.observation.bind(maps)(states, obs)
     assert out.shape == (2, 3) and torch.isfinite(out).all()
     assert net.config.dataset_map_channels == MAP_MODES[mode]
@@ -464,13 +464,18 @@ def test_fast_pfnet_is_its_own_kind_and_old_files_convert(tmp_path):
     """The fast PF-net is the kind pfnet-fast; a shipped file of kind pfnet with
     map_features=global loads as it, and a converted (re-saved) file gives bitwise-equal
     weights and log-likelihoods."""
-    from pfnets.evaluate import resolve_model
     from pfnets.export import example_maps
-    from pfnets.localization.model import load_model, save_model
-    from pfnets.localization.pfnet import PFNet, PFNetConfig, build_pfnet
-    from pfnets.localization.pfnet_fast import FastPFNet
+    from pfnets.localization import (
+        FastPFNet,
+        PFNet,
+        PFNetConfig,
+        build_pfnet,
+        load_model,
+        save_model,
+    )
+    from pfnets.shipped import shipped_models
 
-    path = resolve_model("fast-depth")
+    path = shipped_models()["fast-depth"].path
     assert torch.load(path, weights_only=False)["kind"] == "pfnet"  # the old layout
     old, _ = load_model(path)
     assert isinstance(old, FastPFNet) and old.kind == "pfnet-fast"

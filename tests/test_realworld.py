@@ -16,8 +16,8 @@ from pfnets.cli import main
 from pfnets.errors import ConfigError, LogFileError, MapFileError
 from pfnets.geometry import compose, relative
 from pfnets.io import OccupancyMap, read_carmen, read_ros_map, write_ros_map
-from pfnets.localization.classical import AMCLOdometryMotion, classical_model, kernels
-from pfnets.localization.model import MapBatch
+from pfnets.localization import AMCLOdometryMotion, MapBatch, open_model
+from pfnets.localization.classical import kernels
 from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_localization import LocalizeConfig, localize_log, write_outputs
 from pfnets.robot.log_mapping import MappingConfig, build_map
@@ -326,7 +326,7 @@ def test_compiled_amcl_motion_matches_the_torch_model():
 def test_compiled_online_methods_equal_the_base_class_ones():
     """The classical filters' compiled online_motion / online_scorer compute what the
     base class's defaults (their torch modules on a batch of one) compute."""
-    from pfnets.localization.model import FilterSettings, LocalizationModel
+    from pfnets.localization import FilterSettings, LocalizationModel
 
     grid = _room()
     maps = MapBatch.from_grid(grid.walls, grid.resolution, grid.origin)
@@ -337,7 +337,7 @@ def test_compiled_online_methods_equal_the_base_class_ones():
     scan = rng.uniform(0.3, 8.0, 9).astype(np.float32)
     for kind in ("likelihood-field", "beam"):
         still = {f"alpha{i}": 0.0 for i in range(1, 5)}
-        model = classical_model(
+        model = open_model(
             kind, sensor="lidar", beams=9, fov_deg=180.0, max_range=8.0, motion="amcl", **still
         )
         compiled = model.online_scorer(maps)
@@ -359,7 +359,7 @@ def test_localizer_draws_every_number_from_its_one_generator():
     from pfnets.sampling import uniform_free_poses
 
     grid = _room()
-    paper = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    paper = open_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
     loc = Localizer(paper, grid, particles=300, transition_noise=(0.1, 0.1), seed=5)
     loc.rng = np.random.default_rng(11)
     loc.initialize_global()
@@ -382,7 +382,7 @@ def test_localizer_tracks_reinitializes_and_swaps_maps(tmp_path):
     grid = _room()
     truth, _ = _write_log(tmp_path / "run.log", grid, n=40)
     log = read_carmen(tmp_path / "run.log")
-    model = classical_model(
+    model = open_model(
         "likelihood-field",
         sensor="lidar",
         beams=61,
@@ -415,10 +415,10 @@ def test_localizer_tracks_reinitializes_and_swaps_maps(tmp_path):
 
 def test_localizer_runs_any_model_through_its_torch_modules():
     """A model without the compiled path (the paper's motion model; a PF-net) runs too."""
-    from pfnets.localization.pfnet import PFNetConfig, build_pfnet
+    from pfnets.localization import PFNetConfig, build_pfnet
 
     grid = _room()
-    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    model = open_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
     loc = Localizer(model, grid, particles=50, transition_noise=(0.0, 0.0))
     loc.initialize((1.0, -1.0, 0.0), (0.0, 0.0, 0.0))
     e = loc.update((0.5, 0.0, 0.0), np.full(5, 3.0, np.float32))
@@ -585,8 +585,7 @@ def test_a_lidar_pfnet_runs_on_a_log_and_other_models_are_refused(tmp_path):
     """The plumbing of ``--model FILE``: the scan resampled to the model's 54 beams over
     its field of view (nearest real beam), the map to its 2 cm; an RGB model refused."""
     from pfnets.errors import ConfigError
-    from pfnets.localization.model import save_model
-    from pfnets.localization.pfnet import PFNetConfig, build_pfnet
+    from pfnets.localization import PFNetConfig, build_pfnet, save_model
     from pfnets.robot.log_localization import model_scans, scan_ranges
 
     grid = _room()
@@ -624,12 +623,12 @@ def test_occupancy_map_resampling_and_set_model():
         u, v = int((x + 1) / 0.05), int((y + 2) / 0.05)
         uf, vf = int((x + 1) / 0.02), int((y + 2) / 0.02)
         assert fine.occupancy[vf, uf] == grid.occupancy[v, u]
-    field = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0,
+    field = open_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0,
                             motion="amcl", sigma_hit=0.3)  # fmt: skip
     loc = Localizer(field, grid, particles=100)
     loc.initialize((1.0, -1.0, 0.0))
     before = loc.belief.states.clone()
-    loc.set_model(classical_model("beam", sensor="lidar", beams=5, fov_deg=180.0))
+    loc.set_model(open_model("beam", sensor="lidar", beams=5, fov_deg=180.0))
     assert torch.equal(loc.belief.states, before) and loc.model.kind == "beam"
     assert np.isfinite(loc.update(None, np.full(5, 2.0, np.float32)).pose).all()
     with pytest.raises(ValueError, match=r"lidar scan: expected \(5,\) ranges, got \(6,\)"):
@@ -647,7 +646,7 @@ def _half_known_room() -> OccupancyMap:
 
 def test_particles_driven_past_the_maps_edge_lose_their_weight_and_are_resampled_back():
     grid = _half_known_room()
-    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    model = open_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
 
     def drive(keep: float | None) -> np.ndarray:
         loc = Localizer(model, grid, particles=2000, transition_noise=(0.0, 0.0), seed=0,
@@ -673,7 +672,7 @@ def test_particles_driven_past_the_maps_edge_lose_their_weight_and_are_resampled
 
 def test_motion_outliers_take_their_share_of_particles_along_the_path():
     grid = _room()
-    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    model = open_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
     loc = Localizer(model, grid, particles=20000, transition_noise=(0.0, 0.0), seed=3,
                     motion_outliers=0.2, outlier_std=(0.0, 0.0, 0.0))  # fmt: skip
     heading = math.pi / 2  # driving up the y axis: the path's direction is the world's y
@@ -693,7 +692,7 @@ def test_motion_outliers_take_their_share_of_particles_along_the_path():
 
 def test_recovery_injects_random_particles_once_when_the_likelihood_drops():
     grid = _room()
-    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    model = open_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
     loc = Localizer(model, grid, particles=4000, transition_noise=(0.0, 0.0), seed=1,
                     recovery=(0.001, 0.1), resample_ess=1e-6)  # fmt: skip
     loc.initialize((1.0, -1.0, 0.0), (0.0, 0.0, 0.0))
@@ -722,7 +721,7 @@ def test_recovery_injects_random_particles_once_when_the_likelihood_drops():
 
 
 def test_bad_guard_settings_are_one_line_errors():
-    model = classical_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
+    model = open_model("likelihood-field", sensor="lidar", beams=5, fov_deg=180.0)
     for kwargs, fragment in [
         ({"keep_on_map": -1.0}, "keep_on_map"),
         ({"motion_outliers": 1.0}, "motion_outliers"),

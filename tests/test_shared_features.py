@@ -11,9 +11,8 @@ import pytest
 import torch
 
 from pfnets.bench.pfnet import random_map, random_observation
-from pfnets.localization import PFNetConfig, build_pfnet
-from pfnets.localization.model import MapBatch
-from pfnets.localization.pfnet import OBSERVATION_FEATURES
+from pfnets.localization import MapBatch, PFNetConfig, build_pfnet
+from pfnets.localization.pfnet_base import OBSERVATION_FEATURES
 from pfnets.runtime import seeded_generator
 from pfnets.training import TrainConfig, optimizer_step, run_batch
 

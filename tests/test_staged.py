@@ -14,11 +14,17 @@ from pfnets.cli import main
 from pfnets.config import apply_overrides
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.errors import ConfigError
-from pfnets.evaluate import SHIPPED_MODELS, resolve_model
-from pfnets.localization import FloorplanDepthConfig, FloorplanDepthPF, MapBatch, load_model
-from pfnets.localization.model import save_model
+from pfnets.localization import (
+    FloorplanDepthConfig,
+    FloorplanDepthPF,
+    MapBatch,
+    PFNetConfig,
+    build_pfnet,
+    load_model,
+    save_model,
+)
 from pfnets.localization.observations import lidar_image
-from pfnets.localization.pfnet import PFNetConfig, build_pfnet
+from pfnets.shipped import shipped_models
 from pfnets.training import TrainConfig, train
 from pfnets.training.pfnet_frames import (
     HouseScorer,
@@ -261,9 +267,9 @@ def test_pfnets_train_runs_a_per_frame_pfnet_config(sources, tiny_dataset, tmp_p
     assert "kind: expected one of" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("name", [m for m in SHIPPED_MODELS if m.startswith("staged-")])
+@pytest.mark.parametrize("name", [m for m in shipped_models() if m.startswith("staged-")])
 def test_shipped_staged_models_say_how_they_were_made(name):
-    model, extra = load_model(resolve_model(name))
+    model, extra = load_model(shipped_models()[name].path)
     sensor = name.removeprefix("staged-").replace("-", "_")
     assert model.kind == "pfnet-fast" and model.sensors == (sensor,)
     camera = sensor != "lidar_w"

@@ -48,7 +48,8 @@ class _Owned(Sequence[str]):
     @functools.cached_property
     def names(self) -> tuple[str, ...]:
         module, attribute = self.where
-        return tuple(getattr(importlib.import_module(module), attribute))
+        value = getattr(importlib.import_module(module), attribute)
+        return tuple(value() if callable(value) else value)
 
     # Sequence also declares a slice overload; argparse only ever indexes with an int.
     def __getitem__(self, index: int) -> str:  # type: ignore[override]
@@ -65,8 +66,8 @@ TASKS = _Owned("pfnets.data.beliefs", "TASKS")
 SPLITS = _Owned("pfnets.data.config", "SPLITS")
 PRESETS = _Owned("pfnets.data.config", "PRESETS")
 DEVICES = _Owned("pfnets.runtime", "DEVICES")
-SHIPPED_MODELS = _Owned("pfnets.evaluate", "SHIPPED_MODELS")
-CLASSICAL_KINDS = _Owned("pfnets.localization.classical", "CLASSICAL_KINDS")
+SHIPPED_MODELS = _Owned("pfnets.shipped", "shipped_names")
+BUILT_KINDS = _Owned("pfnets.localization.model", "built_kinds")
 
 
 def _add_model_flag(parser: argparse.ArgumentParser, what: str, **kwargs: Any) -> None:
@@ -76,7 +77,7 @@ def _add_model_flag(parser: argparse.ArgumentParser, what: str, **kwargs: Any) -
     action = parser.add_argument("--model", help=f"{what}; shipped: %(shipped)s", **kwargs)
     # argparse reads any attribute of the action for %(name)s; the stub declares none.
     action.shipped = SHIPPED_MODELS  # type: ignore[attr-defined]
-    action.classical = CLASSICAL_KINDS  # type: ignore[attr-defined]
+    action.classical = BUILT_KINDS  # type: ignore[attr-defined]
 
 
 def _add_choice(
@@ -333,7 +334,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     from pfnets.config import apply_overrides
     from pfnets.evaluate import EvalConfig, evaluate, metrics_markdown, task_config
-    from pfnets.localization.classical import ClassicalConfig, classical_model
+    from pfnets.localization import ClassicalConfig, open_model
 
     eval_items, classical_items = _split_overrides(args.overrides, EvalConfig, ClassicalConfig)
     keys = [item.split("=", 1)[0].strip() for item in eval_items]
@@ -366,13 +367,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if (asked or {"sigma_t", "sigma_r_deg"} & set(keys)) and "force_noise" not in keys:
         config = replace(config, force_noise=True)
     model = args.model
-    if model in CLASSICAL_KINDS:
+    if model in BUILT_KINDS:
         fields = {"sensor": args.sensor} if args.sensor else {}
-        model = classical_model(model, classical_items, **fields)
+        model = open_model(model, items=classical_items, **fields)
     elif args.sensor or classical_items:
         raise ConfigError(
             f"--sensor and key=value settings are for the classical models "
-            f"{list(CLASSICAL_KINDS)} (ClassicalConfig keys); a trained model reads the sensor "
+            f"{list(BUILT_KINDS)} (ClassicalConfig keys); a trained model reads the sensor "
             f"it was trained on"
         )
     out = args.out or _writable_output(f"runs/eval-{config.task}", directory=True)
@@ -444,15 +445,12 @@ def _cmd_map_build(args: argparse.Namespace) -> int:
 
 def _finetuned_scans(model: str, log: Any) -> int:
     """The scans of ``log`` that ``model`` (a name or file) was fine-tuned on (0: none)."""
-    from pfnets.localization.classical import CLASSICAL_KINDS
-
-    if model in CLASSICAL_KINDS:
-        return 0
-    from pfnets.evaluate import resolve_model
-    from pfnets.localization.model import load_model
+    from pfnets.localization import open_model
     from pfnets.robot.log_finetune import finetuned_scans
 
-    return finetuned_scans(load_model(resolve_model(model))[1], log)
+    if model in BUILT_KINDS:
+        return 0
+    return finetuned_scans(open_model(model).file_extra, log)
 
 
 def _cmd_finetune(args: argparse.Namespace) -> int:

@@ -31,9 +31,13 @@ from typing import Any, cast
 import torch
 
 from pfnets.bench.common import cpuinfo_field, time_call
-from pfnets.localization.model import FilterSettings, MapBatch
-from pfnets.localization.pfnet import PFNetConfig, build_pfnet
-from pfnets.localization.pfnet_fast import BoundFastObservation
+from pfnets.localization import (
+    BoundFastObservation,
+    FilterSettings,
+    MapBatch,
+    PFNetConfig,
+    build_pfnet,
+)
 from pfnets.world.house_maps import MapConfig
 from pfnets.world.sensor_config import SensorConfig
 
@@ -144,7 +148,7 @@ def _bench_observation(
     config = replace(config or PFNetConfig(), sensor=sensor, sigma_t=0.04, sigma_r=0.087)
     torch.manual_seed(seed)
     net = build_pfnet(config).eval()
-    maps = random_map(1, map_side, config.map_channels, seed)
+    maps = random_map(1, map_side, config.map_channel_count, seed)
     observation = random_observation(sensor, 1, seed=seed)
     control = torch.tensor([[0.3, 0.0, 0.1]])
     median: dict[int, float] = {}
@@ -211,7 +215,7 @@ def bench_fast_kernel(
         # The fast kind's bound model (map_features="global").
         bound = cast(
             BoundFastObservation,
-            net.observation_model(random_map(1, map_side, config.map_channels, seed)),
+            net.observation_model(random_map(1, map_side, config.map_channel_count, seed)),
         )
         volume = bound.volume()
         features = bound.model.observation_features(random_observation("rgb", 1, seed=seed))
@@ -291,7 +295,7 @@ def _bench_train_iteration(
     odometry = torch.zeros(batch, steps, 3)
     odometry[..., 0] = 0.3
     data = {
-        **random_map(batch, map_side, model_config.map_channels, seed).as_batch(),
+        **random_map(batch, map_side, model_config.map_channel_count, seed).as_batch(),
         **random_observation(sensor, batch, steps, seed),
         "poses": _uniform_states(batch, steps, extent, seed),
         "odometry": odometry,

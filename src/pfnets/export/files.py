@@ -14,12 +14,11 @@ import torch
 
 import pfnets
 from pfnets.errors import ConfigError, ModelFileError
+from pfnets.localization import FastPFNetObservation, PFNetObservation
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.model import MapBatch
 from pfnets.localization.observations import IMAGE_SIZE
-from pfnets.localization.pfnet import PFNetObservation
 from pfnets.localization.pfnet_export import SENSOR_UNITS
-from pfnets.localization.pfnet_fast import FastPFNetObservation
 from pfnets.world.house_maps import MapConfig
 
 __all__ = [
@@ -74,7 +73,7 @@ def metadata_json(
         f"(B, 8, {c.orientation_bins + 1}, P, P) feature volume; frame (B, 3): lattice "
         "centre x m, y m, cell m"
         if fast
-        else f"(B, {c.map_channels}, H, W) prepared map (+1 wall, -1 free, 0 outside); "
+        else f"(B, {c.map_channel_count}, H, W) prepared map (+1 wall, -1 free, 0 outside); "
         "frame (B, 3): origin x m, y m, resolution m/pixel"
     )
     kind = "pfnet-fast" if fast else "pfnet"
@@ -98,7 +97,8 @@ def metadata_json(
         # The box filter adapts to any resolution; the data generator's maps are 2 cm.
         "map_resolution_m": {"trained": MapConfig().resolution, "example": example},
         "inputs": {
-            "map": f"(B, {c.map_channels}, H, W) float, 1 = {'/'.join(c.dataset_map_channels)}, "
+            "map": f"(B, {c.map_channel_count}, H, W) float, "
+            f"1 = {'/'.join(c.dataset_map_channels)}, "
             "0 = free; row 0 is the bottom (lowest y), zero-padded on top and right",
             "map_size": "(B, 2) int64, the valid (H, W) pixels of each map",
             "map_resolution": "(B,) float, metres per pixel",

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import Tensor
@@ -20,11 +20,17 @@ from pfnets.export.files import (
     load_metadata,
     metadata_json,
 )
-from pfnets.localization.model import LocalizationModel, MapBatch
-from pfnets.localization.observations import IMAGE_SIZE
-from pfnets.localization.pfnet import ObservationModel, PFNet, PFNetObservation
+from pfnets.localization import (
+    IMAGE_SIZE,
+    FastPFNetObservation,
+    LocalizationModel,
+    MapBatch,
+    PFNetBase,
+    PFNetObservation,
+    PFNetObservationBase,
+    open_model,
+)
 from pfnets.localization.pfnet_export import export_module
-from pfnets.localization.pfnet_fast import FastPFNetObservation
 from pfnets.world.house_maps import MapConfig
 
 __all__ = [
@@ -37,11 +43,11 @@ EXPORT_SENSORS = ("rgb", "depth", "rgbd")
 
 
 def observation_of(
-    model: LocalizationModel | ObservationModel,
+    model: LocalizationModel | PFNetObservationBase,
 ) -> PFNetObservation | FastPFNetObservation:
     """The PF-net observation model of ``model`` (a PFNet or its observation model)."""
-    if isinstance(model, PFNet):
-        return model.observation
+    if isinstance(model, PFNetBase):
+        return cast(PFNetObservation | FastPFNetObservation, model.observation)
     if isinstance(model, (PFNetObservation, FastPFNetObservation)):  # the two variants
         return model
     kind = f" of kind {model.kind!r}" if isinstance(model, LocalizationModel) else ""
@@ -63,7 +69,7 @@ def float32_copy(
 
 
 def map_features(
-    model: LocalizationModel | ObservationModel, maps: MapBatch
+    model: LocalizationModel | PFNetObservationBase, maps: MapBatch
 ) -> tuple[Tensor, Tensor]:
     """``(features, frame)`` of ``maps`` as the export's ``map_features`` computes them
     (what an ONNX file's graph reads): float32, no gradient."""
@@ -74,7 +80,10 @@ def map_features(
 
 @torch.no_grad()
 def eager_log_likelihood(
-    model: LocalizationModel | ObservationModel, maps: MapBatch, states: Tensor, observation: Tensor
+    model: LocalizationModel | PFNetObservationBase,
+    maps: MapBatch,
+    states: Tensor,
+    observation: Tensor,
 ) -> Tensor:
     """The eager model's log-likelihoods (B, K) on the torch backend, float32, no grad:
     the reference an export is checked against."""
@@ -89,7 +98,7 @@ def _max_abs_diff(got: Tensor, ref: Tensor) -> float:
 
 
 def export_observation_model(
-    model: LocalizationModel | ObservationModel,
+    model: LocalizationModel | PFNetObservationBase,
     maps: MapBatch | None,
     path: str | Path,
     format: str | None = None,
@@ -125,14 +134,14 @@ def export_observation_model(
             "model: a PF-net with a camera front end or an observation_scale other than 1 "
             "cannot be exported yet (the export holds the observation branch and joint only)"
         )
-    if maps is not None and maps.channels != obs.config.map_channels:
+    if maps is not None and maps.channels != obs.config.map_channel_count:
         raise PfnetsError(
-            f"maps: the model reads {obs.config.map_channels} map channels "
+            f"maps: the model reads {obs.config.map_channel_count} map channels "
             f"({obs.config.map_mode}), got {maps.channels}"
         )
     twin = float32_copy(obs)
     text = metadata_json(twin, maps, source, fmt)
-    check_maps = maps if maps is not None else example_maps(channels=obs.config.map_channels)
+    check_maps = maps if maps is not None else example_maps(channels=obs.config.map_channel_count)
     states, observation = example_inputs(twin, check_maps, 8)
     # Written beside the target first, kept only if it agrees with the model.
     scratch = path.with_name(path.name + ".check" + path.suffix)
@@ -158,7 +167,7 @@ def export_observation_model(
 
 
 def check_export(
-    model: LocalizationModel | ObservationModel,
+    model: LocalizationModel | PFNetObservationBase,
     path: str | Path,
     maps: MapBatch,
     states: Tensor,
@@ -215,7 +224,7 @@ def example_maps(
 
 
 def example_inputs(
-    model: LocalizationModel | ObservationModel,
+    model: LocalizationModel | PFNetObservationBase,
     maps: MapBatch,
     particles: int,
     generator: torch.Generator | None = None,
@@ -252,11 +261,8 @@ def export_main(
     Returns ``path``, ``format``, ``metadata`` (the sidecar), ``variant``, ``sensor``
     and, with ``check``, ``max_abs_diff`` {K: difference}.
     """
-    from pfnets.evaluate import resolve_model
-    from pfnets.localization.model import load_model
-
     fmt = export_format(out, format)  # before loading anything: a bad name fails fast
-    model, _ = load_model(resolve_model(model_ref))
+    model = open_model(model_ref)
     maps = example_maps()
     path = export_observation_model(model, maps, out, fmt, source=model_ref)
     obs = observation_of(model)

@@ -1,35 +1,47 @@
 """``pfnets.localization``: map-based localization models behind one interface.
 
-- :mod:`~pfnets.localization.model`: :class:`LocalizationModel`, the interface
-  every method implements (what it reads, how it builds its filter for a task,
-  how it is saved and loaded), :class:`MapBatch` (a batch of maps),
-  :class:`FilterSettings` (a task's resampling and transition noise), the
-  registry of model kinds and the model files.
-- :mod:`~pfnets.localization.pfnet`: PF-net, kind ``pfnet`` (transition and
-  observation models, config and builder); its fast variant's observation model
-  is :mod:`~pfnets.localization.pfnet_fast`, the tensor code of both
-  :mod:`~pfnets.localization.pfnet_core`.
-- :mod:`~pfnets.localization.odometry`: Odometry-NF, kind ``odometry-nf``.
-- :mod:`~pfnets.localization.classical`: ROS AMCL's beam model (kind ``beam``)
-  and likelihood field (kind ``likelihood-field``).
-- :mod:`~pfnets.localization.floorplan_depth`: the floor-plan-depth localizer (kind
-  ``floorplan-depth``): a camera image network predicting the walls' distances
-  along rays, scored against rays cast in the map (F3Loc / UnLoc).
-- :mod:`~pfnets.localization.local_maps`: the spatial transformer from a global
-  map to one egocentric 28 x 28 local map per particle (its convention: particle
-  at the bottom middle, facing up, row 0 furthest ahead, column 0 leftmost).
-- :mod:`~pfnets.localization.observations`: sensor readings as 56 x 56 images.
-- :mod:`~pfnets.localization.layers`: the network's layers in TF1 semantics.
+This package is the door: import from ``pfnets.localization``, not from its modules
+(they may move). It is built on two floors.
+
+The shared floor, which knows no kind:
+
+- :mod:`~pfnets.localization.model`: :class:`LocalizationModel`, the interface every
+  method implements, :class:`FilterSettings` (a task's resampling and transition
+  noise), the registry of kinds (:func:`register_model`), the model files
+  (:func:`save_model`, :func:`load_model`) and :func:`open_model`, the one door to a
+  model by name (a registered kind, a shipped name, or a path);
+- :mod:`~pfnets.localization.maps`: :class:`MapBatch`, a batch of maps;
+- :mod:`~pfnets.localization.motion`: the paper's odometry transition
+  (:class:`PFNetTransition`), AMCL's odometry motion, :func:`task_transition`;
+- :mod:`~pfnets.localization.ray_net`: :class:`RayNet`, a camera frame read as a scan;
+- :mod:`~pfnets.localization.local_maps`, :mod:`~pfnets.localization.observations`,
+  :mod:`~pfnets.localization.layers`, :mod:`~pfnets.localization.pfnet_core`,
+  :mod:`~pfnets.localization.feature_volume`: the PF-net's pieces; and
+  :mod:`~pfnets.localization.pfnet_base`, what both PF-net kinds share.
+
+The kinds, one file each, which import only the shared floor and register
+themselves: ``pfnet`` (:mod:`~pfnets.localization.pfnet`, the paper's network),
+``pfnet-fast`` (:mod:`~pfnets.localization.pfnet_fast`), ``floorplan-depth``
+(:mod:`~pfnets.localization.floorplan_depth`, F3Loc / UnLoc style), ``beam`` and
+``likelihood-field`` (:mod:`~pfnets.localization.classical`, ROS AMCL's models),
+``odometry-nf`` (:mod:`~pfnets.localization.odometry`). ``docs/design.md`` adds a
+kind in 20 lines.
 
 Typical use, one batch of houses::
 
-    model = build_pfnet(PFNetConfig(sensor="rgb", map_mode="walls"))
+    model = open_model("pfnet", sensor="rgb", map_mode="walls")   # or "staged-rgb", a path
     pf = model.particle_filter(MapBatch.from_batch(batch), FilterSettings())
     out = pf.run(Belief(states0), shifted_controls(batch["odometry"]), model.observations(batch))
 """
 
-from pfnets.localization.classical import BeamModelPF, ClassicalConfig, LikelihoodFieldPF
-from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF, RayNet
+from pfnets.localization.classical import (
+    BeamConfig,
+    BeamModelPF,
+    ClassicalConfig,
+    LikelihoodFieldConfig,
+    LikelihoodFieldPF,
+)
+from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF
 from pfnets.localization.local_maps import (
     LOCAL_MAP_CELL,
     LOCAL_MAP_SIZE,
@@ -40,16 +52,24 @@ from pfnets.localization.local_maps import (
     local_maps,
     prepare_map,
 )
+from pfnets.localization.maps import MapBatch
 from pfnets.localization.model import (
     FilterSettings,
     LocalizationModel,
-    MapBatch,
+    built_kinds,
     load_model,
     model_class,
     model_kinds,
+    open_model,
     register_model,
     save_model,
     shifted_controls,
+)
+from pfnets.localization.motion import (
+    AMCLOdometryMotion,
+    PFNetTransition,
+    SeededTransition,
+    task_transition,
 )
 from pfnets.localization.observations import (
     IMAGE_SIZE,
@@ -59,29 +79,37 @@ from pfnets.localization.observations import (
     sensor_channels,
 )
 from pfnets.localization.odometry import OdometryNF, OdometryNFConfig
-from pfnets.localization.pfnet import (
+from pfnets.localization.pfnet import BoundObservation, PFNet, PFNetObservation
+from pfnets.localization.pfnet_base import (
     MAP_MODES,
-    BoundObservation,
-    PFNet,
+    PFNetBase,
     PFNetConfig,
-    PFNetObservation,
-    PFNetTransition,
-    SeededTransition,
+    PFNetObservationBase,
     build_pfnet,
     map_mode_channels,
 )
 from pfnets.localization.pfnet_fast import BoundFastObservation, FastPFNet, FastPFNetObservation
+from pfnets.localization.ray_net import RayNet, ray_nll
+from pfnets.shipped import ShippedModel, shipped_models
 
 __all__ = [
     "FilterSettings",
     "LocalizationModel",
     "MapBatch",
+    "ShippedModel",
     "load_model",
+    "built_kinds",
     "model_class",
     "model_kinds",
+    "open_model",
     "register_model",
     "save_model",
     "shifted_controls",
+    "shipped_models",
+    "AMCLOdometryMotion",
+    "PFNetTransition",
+    "SeededTransition",
+    "task_transition",
     "LOCAL_MAP_CELL",
     "LOCAL_MAP_SIZE",
     "LocalMaps",
@@ -96,23 +124,26 @@ __all__ = [
     "lidar_image",
     "sensor_channels",
     "MAP_MODES",
-    "BoundObservation",
-    "PFNet",
+    "PFNetBase",
     "PFNetConfig",
-    "PFNetObservation",
-    "PFNetTransition",
-    "SeededTransition",
+    "PFNetObservationBase",
     "build_pfnet",
     "map_mode_channels",
+    "BoundObservation",
+    "PFNet",
+    "PFNetObservation",
     "FastPFNet",
     "FastPFNetObservation",
     "BoundFastObservation",
     "OdometryNF",
     "OdometryNFConfig",
+    "BeamConfig",
     "BeamModelPF",
     "ClassicalConfig",
+    "LikelihoodFieldConfig",
     "LikelihoodFieldPF",
     "FloorplanDepthConfig",
     "FloorplanDepthPF",
     "RayNet",
+    "ray_nll",
 ]

@@ -55,7 +55,7 @@ from numba.extending import models, register_model
 
 from pfnets.errors import ShapeError
 from pfnets.localization.pfnet_core import FAST_POOLED_SIDE as _POOLED
-from pfnets.localization.pfnet_core import FEATURES as _FEATURES
+from pfnets.localization.pfnet_core import FEATURE_SIDE as _FEATURE_SIDE
 
 __all__ = ["fast_log_likelihood", "Float32Vector", "F8", "F16"]
 
@@ -365,7 +365,7 @@ def fast_log_likelihood(
                     f = fma_scalar(f, weights[1, 1, t], load8(flat, at1 + np.uint64(8)))
                     f = fma_scalar(f, weights[1, 2, t], load8(flat, at1 + down))
                     f = fma_scalar(f, weights[1, 3, t], load8(flat, at1 + down + np.uint64(8)))
-                    pos = p * _FEATURES + q
+                    pos = p * _FEATURE_SIDE + q
                     obs = load16(obs_flat, np.uint64((b * 196 + pos) * 16))
                     joint = matvec(obs, f, w_flat, np.uint64(pos * 128))
                     run = vmax(run, joint)  # starting from 0: the ReLU

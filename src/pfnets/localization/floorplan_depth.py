@@ -29,23 +29,21 @@ at +fov/2 - half a ray (left), as the simulated LIDARs; states (B, K, 3).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor, nn
-from torch.nn import functional as F
 
 from pfnets import raycast
 from pfnets.errors import ConfigError, check_shape
 from pfnets.geometry import scan_angles
 from pfnets.localization.classical import kernels
-from pfnets.localization.classical.models import wall_grids
-from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
-from pfnets.localization.observations import IMAGE_SIZE, encode_observation, sensor_channels
-from pfnets.localization.pfnet import PFNetTransition
+from pfnets.localization.maps import MapBatch
+from pfnets.localization.model import LocalizationModel, register_model
+from pfnets.localization.observations import encode_observation
+from pfnets.localization.ray_net import DENSITIES, RayNet, column_resampler, ray_nll
 from pfnets.world.sensor_config import SensorConfig
 
 __all__ = [
@@ -58,7 +56,6 @@ __all__ = [
 ]
 
 _CAMERA_SENSORS = ("rgb", "depth", "rgbd")
-_DENSITIES = ("laplace", "gaussian")
 
 
 @dataclass(frozen=True)
@@ -99,8 +96,8 @@ class FloorplanDepthConfig:
                 f"sensor: the floor-plan-depth model reads a camera, one of "
                 f"{list(_CAMERA_SENSORS)}; got {self.sensor!r}"
             )
-        if self.density not in _DENSITIES:
-            raise ConfigError(f"density: expected one of {list(_DENSITIES)}, got {self.density!r}")
+        if self.density not in DENSITIES:
+            raise ConfigError(f"density: expected one of {list(DENSITIES)}, got {self.density!r}")
         if self.rays < 1 or self.width < 1:
             raise ConfigError(f"rays, width: expected >= 1, got {self.rays}, {self.width}")
         if not (0 < self.fov_deg <= self.camera_fov_deg < 180):
@@ -124,98 +121,6 @@ class FloorplanDepthConfig:
         return ("rgb", "depth") if self.sensor == "rgbd" else (self.sensor,)
 
 
-def column_resampler(rays: int, fov_deg: float, camera_fov_deg: float, columns: int) -> Tensor:
-    """(rays, columns): linear interpolation from image columns to ray directions.
-
-    Ray j at angle a (:func:`~pfnets.geometry.scan_angles`, left positive) crosses the
-    image plane at ``x = (1 - tan(a) / tan(camera_fov / 2)) / 2`` of the width from the
-    left edge; column c's centre lies at ``(c + 1/2) / columns``.
-    """
-    angles = scan_angles(rays, fov_deg)
-    x = (1 - np.tan(angles) / math.tan(math.radians(camera_fov_deg) / 2)) / 2
-    u = np.clip(x * columns - 0.5, 0, columns - 1)
-    lo = np.minimum(np.floor(u).astype(int), columns - 2)
-    frac = u - lo
-    out = np.zeros((rays, columns), np.float32)
-    out[np.arange(rays), lo] = 1 - frac
-    out[np.arange(rays), lo + 1] += frac
-    return torch.from_numpy(out)
-
-
-def _conv(cin: int, cout: int, stride: tuple[int, int]) -> list[nn.Module]:
-    return [nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU()]
-
-
-class _Context(nn.Module):
-    """A residual 1-D convolution along the image columns (dilated: wide context)."""
-
-    def __init__(self, channels: int, dilation: int) -> None:
-        super().__init__()
-        self.conv = nn.Conv1d(channels, channels, 3, padding=dilation, dilation=dilation)
-        self.norm = nn.BatchNorm1d(channels)
-
-    def forward(self, x: Tensor) -> Tensor:
-        return x + F.relu(self.norm(self.conv(x)))
-
-
-class RayNet(nn.Module):
-    """Camera image (B, C, 56, 56) in [-1, 1] -> predicted rays: mean and scale (B, rays) m.
-
-    The image is halved in height three times at full width (each column keeps its
-    own features: a ray's answer lies in its column), the heights of each column
-    are flattened into one vector (the row of the floor's edge is the cue to its
-    distance, so the rows are not pooled away), then dilated 1-D convolutions along
-    the columns give each column the context of its neighbours (a wall behind a
-    chair continues on either side), and the columns are interpolated to the rays'
-    directions. About 0.3 M parameters at ``width`` 32.
-    """
-
-    def __init__(self, config: FloorplanDepthConfig) -> None:
-        super().__init__()
-        c, w = config, config.width
-        self.config = config
-        self.image = nn.Sequential(
-            *_conv(sensor_channels(c.sensor), w, (2, 1)),
-            *_conv(w, 2 * w, (2, 1)),
-            *_conv(2 * w, 2 * w, (2, 1)),
-        )
-        rows = IMAGE_SIZE // 8
-        self.columns = nn.Sequential(
-            nn.Conv1d(2 * w * rows, 4 * w, 1, bias=False), nn.BatchNorm1d(4 * w), nn.ReLU()
-        )
-        self.context = nn.Sequential(*(_Context(4 * w, d) for d in (1, 2, 4, 8)))
-        self.head = nn.Conv1d(4 * w, 2, 1)
-        # Start near the typical wall distance (2.5 m) with a wide scale (1 m).
-        start = torch.tensor([_inverse_softplus(2.5), _inverse_softplus(1.0)])
-        self.head.bias = nn.Parameter(start)
-        resample = column_resampler(c.rays, c.fov_deg, c.camera_fov_deg, IMAGE_SIZE)
-        self.register_buffer("resample", resample, persistent=False)
-
-    def forward(self, image: Tensor) -> tuple[Tensor, Tensor]:
-        """(B, C, 56, 56) -> mean (B, rays) m and scale (B, rays) m (>= min_scale)."""
-        x = self.image(image)  # (B, 2w, 7, 56)
-        x = self.context(self.columns(x.flatten(1, 2)))
-        raw = self.head(x) @ self.resample.T  # (B, 2, rays)
-        mean = F.softplus(raw[:, 0])
-        scale = F.softplus(raw[:, 1]) + self.config.min_scale
-        return mean, scale
-
-
-def _inverse_softplus(x: float) -> float:
-    return math.log(math.expm1(x))
-
-
-def ray_nll(mean: Tensor, scale: Tensor, target: Tensor, density: str = "laplace") -> Tensor:
-    """Per-ray negative log-likelihood (B, rays) of the ``target`` ranges (B, rays) m under
-    the predicted Laplace (``|t - m| / s + log 2s``) or Gaussian
-    (``(t - m)^2 / 2s^2 + log s + log(2 pi) / 2``) of ``mean``, ``scale`` (B, rays) m."""
-    if density == "laplace":
-        return (target - mean).abs() / scale + torch.log(2 * scale)
-    if density == "gaussian":
-        return 0.5 * ((target - mean) / scale).square() + scale.log() + 0.5 * math.log(2 * math.pi)
-    raise ConfigError(f"density: expected one of {list(_DENSITIES)}, got {density!r}")
-
-
 class RayObservation(nn.Module):
     """The floor-plan-depth observation model bound to a map batch:
     ``(states (B, K, 3), one step's frames) -> (B, K)`` log-likelihoods.
@@ -229,7 +134,7 @@ class RayObservation(nn.Module):
         super().__init__()
         self.model = model
         self.batch_size = maps.batch_size
-        self.dist = [raycast.distance_grid(grid) for grid in wall_grids(maps)]
+        self.dist = [raycast.distance_grid(grid) for grid in maps.wall_grids()]
         self.origin = maps.origin.detach().cpu().double().numpy()
         self.resolution = maps.resolution.detach().cpu().double().numpy()
         c = model.config
@@ -280,7 +185,8 @@ class FloorplanDepthPF(LocalizationModel):
     def __init__(self, config: FloorplanDepthConfig | None = None) -> None:
         super().__init__()
         self.config = config or FloorplanDepthConfig()
-        self.net = RayNet(self.config)
+        c = self.config
+        self.net = RayNet(c.sensor, c.rays, c.fov_deg, c.camera_fov_deg, c.width, c.min_scale)
         kernels.warm_up()
 
     @property
@@ -296,13 +202,6 @@ class FloorplanDepthPF(LocalizationModel):
     def predict(self, observation: Tensor | Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
         """One step's frames -> the predicted rays' mean and scale (B, rays), metres."""
         return self.net(self.encode(observation))
-
-    def transition_model(
-        self, settings: FilterSettings, generator: torch.Generator | None = None
-    ) -> nn.Module:
-        """The paper's motion with the task's noise."""
-        sigma_t, sigma_r = settings.transition_noise or (0.0, 0.0)
-        return PFNetTransition(sigma_t, sigma_r).seeded(generator)
 
     def observation_model(self, maps: MapBatch) -> RayObservation:
         """The observation model on ``maps`` (the distance grids built here, once)."""

@@ -56,7 +56,7 @@ from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import ParallelConv, as_channels_last, max_pool_same
 from pfnets.localization.local_maps import PreparedMap, local_maps
 from pfnets.localization.pfnet_core import (
-    FEATURES,
+    FEATURE_SIDE,
     LOCAL_MAP_SIZE,
     RECEPTIVE_MARGIN,
     window_points,
@@ -126,7 +126,7 @@ class GlobalMapBranch(nn.Module):
             raise ConfigError(f"margin must be even, got {margin}")
         out = self(windows)
         m = margin // 2
-        return out[:, :, m : m + FEATURES, m : m + FEATURES]
+        return out[:, :, m : m + FEATURE_SIDE, m : m + FEATURE_SIDE]
 
 
 @dataclass
@@ -211,7 +211,7 @@ def sample_windows(volume: FeatureVolume, states: Tensor) -> Tensor:
     bins, cell = volume.bins, volume.cell
     if volume.index is None:
         return core.sample_windows(volume.volume, volume.centre, states, bins, cell)
-    out = states.new_empty(batch, particles, volume.volume.shape[1], FEATURES, FEATURES)
+    out = states.new_empty(batch, particles, volume.volume.shape[1], FEATURE_SIDE, FEATURE_SIDE)
     for u in range(volume.volume.shape[0]):
         members = (volume.index == u).nonzero().flatten()
         if members.numel() == 0:

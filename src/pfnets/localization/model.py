@@ -17,17 +17,25 @@ evaluation, the demo and the scripts use nothing else:
 - how it is saved and loaded: :func:`save_model` / :func:`load_model`. A model
   file records the model's ``kind`` and the version of that kind's layout; the
   registry (:func:`register_model`) maps kinds to classes, so a file of an
-  unknown kind or version is a one-line :class:`~pfnets.errors.ModelFileError`.
+  unknown kind or version is a one-line :class:`~pfnets.errors.ModelFileError`;
+- the one door to a model by name, :func:`open_model`: a registered kind gives a
+  fresh model, a shipped name its packaged file (:func:`shipped_models`, read
+  from the package's ``models/index.json``, which :func:`write_model_index`
+  writes from the files themselves), anything else a path.
 
 Shapes: B batch, K particles, T time; poses (x m, y m, theta rad), world frame.
 """
 
 from __future__ import annotations
 
+import codecs
+import json
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+import zipfile
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -35,13 +43,15 @@ import torch
 from torch import Tensor, nn
 
 import pfnets
-from pfnets.atomic import atomic_torch_save
-from pfnets.config import ConfigError, from_dict, to_dict
-from pfnets.errors import InputTypeError, ModelFileError, ShapeError, check_shape
+from pfnets.atomic import atomic_torch_save, atomic_write_text
+from pfnets.config import ConfigError, apply_overrides, from_dict, to_dict
+from pfnets.errors import InputTypeError, ModelFileError
 from pfnets.filtering import ParticleFilter, Resampler, Systematic
+from pfnets.localization.maps import MapBatch
+from pfnets.localization.motion import task_transition
+from pfnets.shipped import INDEX_FILE, shipped_dir, shipped_models
 
 __all__ = [
-    "MapBatch",
     "FilterSettings",
     "LocalizationModel",
     "register_model",
@@ -50,6 +60,9 @@ __all__ = [
     "save_model",
     "load_model",
     "model_from_blob",
+    "open_model",
+    "write_model_index",
+    "built_kinds",
     "shifted_controls",
     "MODEL_FORMAT",
     "MODEL_FILE_VERSION",
@@ -61,95 +74,6 @@ CHECKPOINT_FORMAT = "pfnets.checkpoint"
 #: Version of the model-file layout: 2 adds ``kind`` and ``kind_version``. Version 1
 #: files (no kind: always PF-net) are still read.
 MODEL_FILE_VERSION = 2
-
-#: The dataset batch keys of the four map tensors, in :class:`MapBatch` field order.
-_MAP_KEYS = ("map", "map_size", "map_resolution", "map_origin")
-
-
-@dataclass(frozen=True)
-class MapBatch:
-    """A batch of global maps: the four tensors that always travel together.
-
-    Attributes:
-        map: (B, C, H, W) float in {0, 1}, zero-padded to the batch's largest map.
-        size: (B, 2) int64, each map's own (H, W) in pixels (padding excluded).
-        resolution: (B,) metres per pixel.
-        origin: (B, 2) metres, the world (x, y) of the lower-left corner of pixel
-            (row 0, column 0); row 0 is the bottom row.
-    """
-
-    map: Tensor
-    size: Tensor
-    resolution: Tensor
-    origin: Tensor
-
-    def __post_init__(self) -> None:
-        check_shape("map", self.map, (None, None, None, None), "(B, C, H, W)")
-        b = self.map.shape[0]
-        check_shape("map_size", self.size, (b, 2), "(B, 2)")
-        check_shape("map_resolution", self.resolution, (b,), "(B,)")
-        check_shape("map_origin", self.origin, (b, 2), "(B, 2)")
-
-    @classmethod
-    def from_batch(cls, batch: Mapping[str, Tensor]) -> MapBatch:
-        """The maps of a dataset batch (keys ``map``, ``map_size``, ``map_resolution``,
-        ``map_origin``, as :func:`~pfnets.data.dataset.collate_trajectories` gives them)."""
-        missing = [k for k in _MAP_KEYS if k not in batch]
-        if missing:
-            raise ConfigError(
-                f"batch has no {missing}; expected the dataset keys {list(_MAP_KEYS)}"
-            )
-        return cls(*(batch[k] for k in _MAP_KEYS))
-
-    @classmethod
-    def from_grid(
-        cls, walls: np.ndarray, resolution: float, origin: tuple[float, float]
-    ) -> MapBatch:
-        """A one-map batch of the walls channel from a (H, W) grid (True or 1 where a wall
-        is), ``resolution`` metres per pixel and the ``origin`` (x, y) metres of pixel (0, 0)'s
-        lower-left corner, row 0 at the bottom: e.g. an ``OccupancyMap``'s ``walls``, which
-        the classical filters and the LIDAR PF-nets read."""
-        if walls.ndim != 2:
-            raise ShapeError(f"walls: expected a (H, W) grid, got {walls.shape}")
-        return cls(
-            torch.from_numpy(np.asarray(walls, np.float32))[None, None],
-            torch.tensor([list(walls.shape)], dtype=torch.int64),
-            torch.tensor([resolution], dtype=torch.float32),
-            torch.tensor([list(origin)], dtype=torch.float32),
-        )
-
-    def as_batch(self) -> dict[str, Tensor]:
-        """The four tensors under their dataset batch keys."""
-        return dict(
-            zip(_MAP_KEYS, (self.map, self.size, self.resolution, self.origin), strict=True)
-        )
-
-    def expand(self, m: int) -> MapBatch:
-        """A one-map batch as a batch of ``m`` views of that map (no copy)."""
-        if self.batch_size != 1:
-            raise ShapeError(f"expand: expected a one-map batch, got {self.batch_size} maps")
-        return MapBatch(
-            self.map.expand(m, -1, -1, -1),
-            self.size.expand(m, -1),
-            self.resolution.expand(m),
-            self.origin.expand(m, -1),
-        )
-
-    def to(self, device: torch.device | str) -> MapBatch:
-        """The same maps on ``device``."""
-        return MapBatch(
-            *(t.to(device) for t in (self.map, self.size, self.resolution, self.origin))
-        )
-
-    @property
-    def batch_size(self) -> int:
-        """B."""
-        return self.map.shape[0]
-
-    @property
-    def channels(self) -> int:
-        """C."""
-        return self.map.shape[1]
 
 
 @dataclass(frozen=True)
@@ -212,6 +136,11 @@ class LocalizationModel(nn.Module):
     kind_version: ClassVar[int] = 1
     config_class: ClassVar[type]
     config: Any
+    #: Whether the kind has trained weights (a fresh one is untrained: it is read from a
+    #: model file); False for the classical filters and Odometry-NF, used as built.
+    learned: ClassVar[bool] = True
+    #: The ``extra`` dict of the model file it was read from (empty for a fresh model).
+    file_extra: Mapping[str, Any] = MappingProxyType({})
     #: The state dimensions that are angles (the heading), averaged as angles.
     angular: ClassVar[tuple[int, ...]] = (2,)
 
@@ -250,8 +179,12 @@ class LocalizationModel(nn.Module):
         self, settings: FilterSettings, generator: torch.Generator | None = None
     ) -> Callable[[Tensor, Tensor], Tensor]:
         """``transition(states (B, K, 3), control (B, 3)) -> (B, K, 3)`` for ``settings``,
-        drawing its noise from ``generator`` (the model itself is left unchanged)."""
-        raise NotImplementedError
+        drawing its noise from ``generator`` (the model itself is left unchanged).
+
+        By default the paper's motion with the task's noise
+        (:func:`~pfnets.localization.motion.task_transition`; none when it sets none): a
+        kind with a motion model of its own overrides this."""
+        return task_transition(settings.transition_noise, generator)
 
     def observation_model(self, maps: MapBatch) -> Callable[[Tensor, Any], Tensor]:
         """``observation(states (B, K, 3), one step's readings) -> log-likelihood (B, K)``
@@ -371,6 +304,12 @@ def model_kinds() -> tuple[str, ...]:
     return tuple(sorted(_REGISTRY))
 
 
+def built_kinds() -> tuple[str, ...]:
+    """The registered kinds used as built, without a model file (``learned`` False: the
+    classical filters, Odometry-NF), sorted."""
+    return tuple(k for k in model_kinds() if not _REGISTRY[k].learned)
+
+
 def model_class(kind: str) -> type[LocalizationModel]:
     """The class registered for ``kind``; an unknown kind lists the known ones."""
     if kind not in _REGISTRY:
@@ -441,6 +380,7 @@ def model_from_blob(
         raise ModelFileError(
             f"{source}: weights do not match the model config ({str(e).splitlines()[0]})"
         ) from None
+    model.file_extra = dict(extra)
     return model, dict(extra)
 
 
@@ -454,16 +394,120 @@ def load_model(
     :class:`~pfnets.errors.ModelFileError` naming the file.
     """
     path = Path(path)
+    model, extra = model_from_blob(_read_blob(path), path)
+    return model.to(device).eval(), extra
+
+
+def _read_blob(path: Path) -> dict[str, Any]:
+    """The dict stored in a model file or checkpoint (one-line errors for anything else)."""
     if not path.exists():
         raise ModelFileError(f"{path}: model file not found")
     try:
         # Checkpoints hold optimizer state and history: plain containers only.
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many types for a foreign or truncated file
+        # torch's first sentence only: the rest advises weights_only=False, not for pfnets.
+        reason = (str(e).strip().splitlines() or [type(e).__name__])[0].split(". ")[0]
+        what = _foreign_file(path)
+        detail = f"{what}, not a model file" if what else f"not a readable model file ({reason})"
         raise ModelFileError(
-            f"{path}: not a readable model file ({str(e).splitlines()[0]})"
+            f"{path}: {detail}; a model file is what pfnets train, finetune or save_model writes"
         ) from None
     if not isinstance(blob, dict):
         raise ModelFileError(f"{path}: not a pfnets model or checkpoint")
-    model, extra = model_from_blob(blob, path)
-    return model.to(device).eval(), extra
+    return blob
+
+
+def _foreign_file(path: Path) -> str | None:
+    """What ``path``, which torch cannot read as a model file, is instead: an empty file,
+    an export (TorchScript or ONNX, as ``pfnets export`` writes) or a text file; None
+    when it is none of these."""
+    if path.stat().st_size == 0:
+        return "an empty file"
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as archive:
+            script = any(name.endswith("/constants.pkl") for name in archive.namelist())
+        return "a TorchScript export (torch.jit.load reads it)" if script else None
+    with path.open("rb") as f:
+        head = f.read(512)
+    # An ONNX file is a protobuf ModelProto: field 1 (ir_version) first, then the producer.
+    if path.suffix.lower() == ".onnx" or (head.startswith(b"\x08") and b"pytorch" in head[:32]):
+        return "an ONNX export (an ONNX runtime reads it)"
+    try:  # not final: the 512 bytes may end inside a character
+        codecs.getincrementaldecoder("utf-8")().decode(head, final=False)
+    except UnicodeDecodeError:
+        return None
+    return None if b"\x00" in head else "a text file"
+
+
+def write_model_index(directory: str | Path | None = None) -> Path:
+    """Write ``index.json`` of every ``*.pt`` model file in ``directory`` (default: the
+    package's shipped models) from the files themselves: kind, sensors, config."""
+    folder = Path(directory) if directory is not None else shipped_dir()
+    rows = {}
+    for path in sorted(folder.glob("*.pt")):
+        model, _ = load_model(path)
+        rows[path.stem] = {
+            "kind": model.kind,
+            "sensors": list(model.sensors),
+            "config": to_dict(model.config),
+        }
+    path = folder / INDEX_FILE
+    atomic_write_text(path, json.dumps(rows, indent=1) + "\n")
+    return path
+
+
+def open_model(name: str | Path, items: Sequence[str] = (), **overrides: Any) -> LocalizationModel:
+    """The one door to a model by name: a registered kind (``beam``, ``pfnet``, ...) gives a
+    fresh model of that kind, a shipped name (:func:`shipped_models`) its packaged file,
+    anything else a model file's path (or a training checkpoint).
+
+    ``items`` (``key=value`` strings, dotted for nested fields) and then ``overrides``
+    (field values) change the model's config: ``open_model("beam", ["sigma_hit=0.1"],
+    sensor="lidar")``, ``open_model("staged-rgb", observation_scale=0.1)``. A file's
+    weights are loaded into the changed config; its ``extra`` dict is the model's
+    ``file_extra``. Files open in eval mode on the CPU. An unknown name is a
+    :class:`~pfnets.errors.ModelFileError` that lists the kinds and shipped names.
+    """
+    text = str(name)
+    if text in _REGISTRY:
+        cls = _REGISTRY[text]
+        return cls.from_config(to_dict(_changed(cls.config_class(), items, overrides)))
+    shipped = shipped_models()
+    if text in shipped:
+        path = shipped[text].path
+        if not path.exists():
+            raise ModelFileError(f"model: the shipped model {text!r} is missing at {path}")
+    else:
+        path = Path(text)
+        if not path.exists():
+            raise ModelFileError(
+                f"model: {text!r} is neither a model kind {list(model_kinds())}, a shipped "
+                f"model {list(shipped)} nor a file"
+            )
+    blob = _read_blob(path)
+    if items or overrides:
+        blob = _with_config(blob, path, items, overrides)
+    return model_from_blob(blob, path)[0].eval()
+
+
+def _changed(config: Any, items: Sequence[str], overrides: Mapping[str, Any]) -> Any:
+    config = apply_overrides(config, items)
+    try:
+        return replace(config, **overrides) if overrides else config
+    except TypeError as e:  # an unknown field
+        raise ConfigError(f"model config: {e}") from None
+
+
+def _with_config(
+    blob: dict[str, Any], path: Path, items: Sequence[str], overrides: Mapping[str, Any]
+) -> dict[str, Any]:
+    """``blob`` with its model config changed by ``items`` and ``overrides``."""
+    key = "model_config" if blob.get("format") == CHECKPOINT_FORMAT else "config"
+    kind = blob.get("kind", "pfnet")
+    cls = model_class(kind)
+    try:
+        config: Any = from_dict(cls.config_class, dict(blob.get(key) or {}))
+    except ConfigError as e:
+        raise ModelFileError(f"{path}: bad model config ({e})") from None
+    return {**blob, key: to_dict(_changed(config, items, overrides))}

@@ -15,8 +15,8 @@ import torch
 from torch import Tensor
 
 from pfnets.filtering import ParticleFilter
-from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
-from pfnets.localization.pfnet import PFNetTransition, SeededTransition
+from pfnets.localization.maps import MapBatch
+from pfnets.localization.model import FilterSettings, LocalizationModel, register_model
 
 __all__ = ["OdometryNFConfig", "OdometryNF"]
 
@@ -37,6 +37,7 @@ class OdometryNF(LocalizationModel):
     kind = "odometry-nf"
     kind_version = 1
     config_class = OdometryNFConfig
+    learned = False
 
     def __init__(self, config: OdometryNFConfig | None = None) -> None:
         super().__init__()
@@ -46,13 +47,6 @@ class OdometryNF(LocalizationModel):
     def sensors(self) -> tuple[str, ...]:
         """None: Odometry-NF reads no sensor."""
         return ()
-
-    def transition_model(
-        self, settings: FilterSettings, generator: torch.Generator | None = None
-    ) -> SeededTransition:
-        """The paper's motion model with the task's noise (none when it sets none)."""
-        sigma_t, sigma_r = settings.transition_noise or (0.0, 0.0)
-        return PFNetTransition(sigma_t, sigma_r).seeded(generator)
 
     def observation_model(self, maps: MapBatch) -> Any:
         """A log-likelihood of 0 for every particle: the weights never change."""

@@ -36,9 +36,9 @@ from torch import Tensor
 __all__ = [
     "LOCAL_MAP_SIZE",
     "LOCAL_MAP_CELL",
-    "FEATURES",
-    "MAP_FEATURES",
-    "OBS_FEATURES",
+    "FEATURE_SIDE",
+    "MAP_FEATURE_CHANNELS",
+    "OBS_FEATURE_CHANNELS",
     "JOINT_CHANNELS",
     "JOINT_SIDE",
     "POOLED_SIDE",
@@ -69,20 +69,20 @@ LOCAL_MAP_SIZE = 28
 """Local map side in cells (the paper's 28)."""
 LOCAL_MAP_CELL = 0.16
 """Local map cell side in metres: 28 * 0.16 m = 4.48 m, the paper's window."""
-FEATURES = 14
+FEATURE_SIDE = 14
 """Side of the map and observation feature grids (32 cm cells)."""
-MAP_FEATURES = 8
+MAP_FEATURE_CHANNELS = 8
 """Channels of the map branch's output."""
-OBS_FEATURES = 16
+OBS_FEATURE_CHANNELS = 16
 """Channels of the observation branch's output."""
 JOINT_CHANNELS = 16
 """Output channels of the joint layer(s) (faithful: 8 + 8 of its two layers)."""
-JOINT_SIDE = FEATURES - 2
+JOINT_SIDE = FEATURE_SIDE - 2
 """Side of the faithful joint layers' output (3x3 'valid' on 14 x 14)."""
 POOLED_SIDE = (JOINT_SIDE - 3) // 2 + 1
 """Side of the faithful joint output after max-pool 3/2 'valid' (5): the dense layer
 reads POOLED_SIDE^2 * JOINT_CHANNELS values."""
-FAST_POOLED_SIDE = (FEATURES - 3) // 2 + 1
+FAST_POOLED_SIDE = (FEATURE_SIDE - 3) // 2 + 1
 """The same for the fast variant's 14 x 14 joint output (6)."""
 RECEPTIVE_MARGIN = 14
 """Cells of 16 cm that a fast map feature's receptive field reaches beyond its own
@@ -358,7 +358,9 @@ def stack_volume(features: Tensor, bins: int) -> Tensor:
 
 
 # ------------------------------------------------------------------ fast: per particle
-def window_points(states: Tensor, cell: float = LOCAL_MAP_CELL, features: int = FEATURES) -> Tensor:
+def window_points(
+    states: Tensor, cell: float = LOCAL_MAP_CELL, features: int = FEATURE_SIDE
+) -> Tensor:
     """World (x, y) of each particle's 14 x 14 feature anchors: (B, K, 14, 14, 2).
 
     Feature (p, q) of a particle summarizes its local map's cells 2p..2p+2 x
@@ -381,7 +383,7 @@ def sample_windows(
     bins: int,
     cell: float = LOCAL_MAP_CELL,
     ring: int = RING,
-    features: int = FEATURES,
+    features: int = FEATURE_SIDE,
 ) -> Tensor:
     """Every particle's 14 x 14 feature window from a volume row per element: (B*K, F, 14, 14).
 
@@ -424,7 +426,10 @@ def sample_windows(
 
 
 def pointwise_halves(
-    weight: Tensor, bias: Tensor, observation_features: Tensor, map_channels: int = MAP_FEATURES
+    weight: Tensor,
+    bias: Tensor,
+    observation_features: Tensor,
+    map_channels: int = MAP_FEATURE_CHANNELS,
 ) -> tuple[Tensor, Tensor]:
     """The fast joint layer (an untied 1x1 layer, ``weight`` (196, 24, 1, 1, 16), ``bias``
     (196, 16)) split by input: its map half (196, 8, 16) and its observation half plus
@@ -440,7 +445,7 @@ def pointwise_head(
     map_weight: Tensor,
     dense_weight: Tensor,
     dense_bias: Tensor,
-    features: int = FEATURES,
+    features: int = FEATURE_SIDE,
 ) -> Tensor:
     """The fast joint part: windows (B*K, 8, 14, 14) and the observation half
     (196, B, 16) of :func:`pointwise_halves` -> log-likelihoods (B*K,).

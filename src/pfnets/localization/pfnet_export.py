@@ -34,7 +34,8 @@ from pfnets.errors import ConfigError, InputTypeError, ShapeError
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import as_channels_last
 from pfnets.localization.observations import IMAGE_SIZE
-from pfnets.localization.pfnet import ObservationModel, PFNetObservation
+from pfnets.localization.pfnet import PFNetObservation
+from pfnets.localization.pfnet_base import PFNetObservationBase
 from pfnets.localization.pfnet_fast import FastPFNetObservation
 
 __all__ = ["ExportModule", "FaithfulExport", "FastExport", "export_module", "SENSOR_UNITS"]
@@ -120,18 +121,21 @@ class ExportModule(nn.Module):
             self, features: Tensor, frame: Tensor, states: Tensor, observation: Tensor
         ) -> Tensor: ...
 
-    def __init__(self, obs: ObservationModel, metadata: str, trace: bool) -> None:
+    def __init__(self, obs: PFNetObservationBase, metadata: str, trace: bool) -> None:
         super().__init__()
         config = obs.config
         self.metadata_json = metadata
-        self.map_channels = config.map_channels
+        self.map_channels = config.map_channel_count
         self.sensor = config.sensor
         self.channels = config.observation_channels
         self.depth_scale = 2.0 / config.depth_max
         self.units = SENSOR_UNITS[config.sensor]
         # TorchScript reads no module-level numbers: the constants become attributes.
         self.image_size, self.cell = IMAGE_SIZE, core.LOCAL_MAP_CELL
-        self.lattice_chunk, self.map_feature_channels = core.LATTICE_CHUNK, core.MAP_FEATURES
+        self.lattice_chunk, self.map_feature_channels = (
+            core.LATTICE_CHUNK,
+            core.MAP_FEATURE_CHANNELS,
+        )
         example = torch.zeros(2, self.channels, IMAGE_SIZE, IMAGE_SIZE)
         self.observation_branch = _branch(
             obs.observation_branch, config.channels_last, example, trace
@@ -199,10 +203,12 @@ class FaithfulExport(ExportModule):
         # Particles per block of the map branch (cache blocking, as the eager model);
         # 0: one block (ONNX, whose graph cannot loop over a dynamic count).
         self.chunk = (config.chunk_size or 1 << 30) if trace else 0
-        example = torch.zeros(3, config.map_channels, core.LOCAL_MAP_SIZE, core.LOCAL_MAP_SIZE)
+        example = torch.zeros(3, config.map_channel_count, core.LOCAL_MAP_SIZE, core.LOCAL_MAP_SIZE)
         self.map_branch = _branch(obs.map_branch, config.channels_last, example, trace)
-        half = slice(core.MAP_FEATURES, core.MAP_FEATURES + core.OBS_FEATURES)
-        map_weight, bias = obs.joint_weights(slice(0, core.MAP_FEATURES))
+        half = slice(
+            core.MAP_FEATURE_CHANNELS, core.MAP_FEATURE_CHANNELS + core.OBS_FEATURE_CHANNELS
+        )
+        map_weight, bias = obs.joint_weights(slice(0, core.MAP_FEATURE_CHANNELS))
         self.register_buffer("map_weight", map_weight.detach().clone())  # (144, 200, 16)
         self.register_buffer("obs_weight", obs.joint_weights(half)[0].detach().clone())
         self.register_buffer("joint_bias", bias.detach().clone())  # (144, 16)
@@ -259,7 +265,7 @@ class FastExport(ExportModule):
         super().__init__(obs, metadata, trace)
         self.bins = obs.config.orientation_bins
         # Traced on a 48-cell lattice; the trace keeps its side dynamic (tested).
-        example = torch.zeros(2, obs.config.map_channels, 48, 48)
+        example = torch.zeros(2, obs.config.map_channel_count, 48, 48)
         self.map_branch = _branch(obs.map_branch, False, example, trace)
         self.register_buffer("joint_weight", obs.joint1.weight.detach().clone())
         self.register_buffer("joint_bias", obs.joint1.bias.detach().clone())

@@ -48,26 +48,27 @@ from pfnets.localization.map_features import (
     feature_volume,
     sample_windows,
 )
-from pfnets.localization.model import MapBatch, register_model
-from pfnets.localization.pfnet import ObservationModel, PFNet, PFNetConfig
+from pfnets.localization.maps import MapBatch
+from pfnets.localization.model import register_model
+from pfnets.localization.pfnet_base import PFNetBase, PFNetConfig, PFNetObservationBase
 from pfnets.localization.pfnet_core import (
     FAST_POOLED_SIDE,
-    FEATURES,
+    FEATURE_SIDE,
     JOINT_CHANNELS,
-    MAP_FEATURES,
-    OBS_FEATURES,
+    MAP_FEATURE_CHANNELS,
+    OBS_FEATURE_CHANNELS,
     RING,
 )
 
 __all__ = ["FastPFNet", "FastPFNetObservation", "BoundFastObservation"]
 
 
-class FastPFNetObservation(ObservationModel):
+class FastPFNetObservation(PFNetObservationBase):
     """The fast PF-net's observation model: log f(o | s) from a feature volume (see the module).
 
     Call as ``model(states (B, K, 3), observation, volume) -> (B, K)`` with a volume
     from :meth:`feature_volume`, or bind the maps once: ``model.bind(maps)(states,
-    obs)``. ``observation`` as :class:`~pfnets.localization.pfnet.PFNetObservation`'s.
+    obs)``. ``observation`` as the faithful :class:`~pfnets.localization.pfnet.PFNetObservation`'s.
     """
 
     def __init__(self, config: PFNetConfig | None = None) -> None:
@@ -79,12 +80,15 @@ class FastPFNetObservation(ObservationModel):
             )
         # The pointwise joint layer: 24 -> 16 at each of the 14 x 14 positions.
         joint = LocallyConnected2d(
-            MAP_FEATURES + OBS_FEATURES, JOINT_CHANNELS, (FEATURES, FEATURES), 1
+            MAP_FEATURE_CHANNELS + OBS_FEATURE_CHANNELS,
+            JOINT_CHANNELS,
+            (FEATURE_SIDE, FEATURE_SIDE),
+            1,
         )
         self.joint1: LocallyConnected2d
         self.map_branch: GlobalMapBranch
         pooled = FAST_POOLED_SIDE * FAST_POOLED_SIDE * JOINT_CHANNELS
-        branch = GlobalMapBranch(config.map_channels, config.merge_convs)
+        branch = GlobalMapBranch(config.map_channel_count, config.merge_convs)
         super().__init__(config, branch, {"joint1": joint}, pooled)
 
     def bind(self, maps: MapBatch) -> BoundFastObservation:
@@ -246,7 +250,7 @@ class BoundFastObservation(nn.Module):
 
 
 @register_model
-class FastPFNet(PFNet):
+class FastPFNet(PFNetBase):
     """The fast PF-net, kind ``pfnet-fast`` (``map_features="global"``): PF-net's
     transition with :class:`FastPFNetObservation`. Its weights have the faithful kind's
     layout of names; model files of kind ``pfnet`` with ``map_features="global"``
@@ -254,9 +258,15 @@ class FastPFNet(PFNet):
 
     kind = "pfnet-fast"
     kind_version = 1
-    map_features = "global"
+    observation: FastPFNetObservation
 
-    def _observation(self, config: PFNetConfig) -> FastPFNetObservation:
+    @classmethod
+    def default_config(cls) -> PFNetConfig:
+        """The paper's RGB setting with map features once per map."""
+        return PFNetConfig(map_features="global")
+
+    def make_observation(self, config: PFNetConfig) -> FastPFNetObservation:
+        """The fast observation model."""
         return FastPFNetObservation(config)
 
 

@@ -1,6 +1,6 @@
 """Online localization for a robot loop: :class:`Localizer`, one robot's belief on one map::
 
-    loc = Localizer(classical_model("likelihood-field", ...), occupancy_map, particles=2000)
+    loc = Localizer(open_model("likelihood-field", ...), occupancy_map, particles=2000)
     loc.initialize(pose=(x, y, theta), std=(0.1, 0.1, 0.05))   # or loc.initialize_global()
     for odometry, scan in robot:
         estimate = loc.update(odometry, scan)      # estimate.pose (3,), .covariance (3, 3)

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import tempfile
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, cast
@@ -42,10 +43,15 @@ from pfnets.errors import ConfigError, check_count
 from pfnets.geometry import wrap_angle
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
+from pfnets.localization import (
+    FastPFNetObservation,
+    MapBatch,
+    PFNetBase,
+    build_pfnet,
+    open_model,
+    save_model,
+)
 from pfnets.localization.map_features import FeatureVolume
-from pfnets.localization.model import MapBatch, save_model
-from pfnets.localization.pfnet import PFNet, build_pfnet
-from pfnets.localization.pfnet_fast import FastPFNetObservation
 from pfnets.robot.log_localization import (
     LocalizeConfig,
     learned_views,
@@ -116,14 +122,14 @@ def training_scans(n: int, train_share: float) -> int:
 
 
 def finetune_on_log(
-    model: PFNet,
+    model: PFNetBase,
     ranges: np.ndarray,
     poses: np.ndarray,
     grid: OccupancyMap,
     config: FinetuneConfig = FinetuneConfig(),  # noqa: B008 (immutable)
     offsets_deg: tuple[float, ...] = (0.0,),
     progress: bool = True,
-) -> tuple[PFNet, dict[str, Any]]:
+) -> tuple[PFNetBase, dict[str, Any]]:
     """Fine-tune a fast LIDAR PF-net on the first ``config.train_share`` of a log.
 
     Args:
@@ -141,7 +147,7 @@ def finetune_on_log(
     training scans, the loss and top-1 share of the first and last 10 % of the steps,
     seconds).
     """
-    if not isinstance(model, PFNet) or not isinstance(model.observation, FastPFNetObservation):
+    if not isinstance(model, PFNetBase) or not isinstance(model.observation, FastPFNetObservation):
         raise ConfigError(
             f"model: fine-tuning on a log needs a fast PF-net (pfnet-fast), got {model.kind}"
         )
@@ -227,7 +233,7 @@ def finetune_on_log(
 SCALES = (0.05, 0.1, 0.2, 0.4, 0.8)
 
 
-def with_scale(model: PFNet, scale: float) -> PFNet:
+def with_scale(model: PFNetBase, scale: float) -> PFNetBase:
     """A copy of ``model`` with ``observation_scale`` ``scale`` (the same weights)."""
     out = build_pfnet(replace(model.config, observation_scale=scale))
     out.load_state_dict(model.state_dict())
@@ -242,7 +248,7 @@ def finetune_log(
     localize: LocalizeConfig = LocalizeConfig(),  # noqa: B008 (immutable)
     scales: tuple[float, ...] = SCALES,
     progress: bool = True,
-) -> tuple[PFNet, dict[str, Any]]:
+) -> tuple[PFNetBase, dict[str, Any]]:
     """Fine-tune ``model_name`` (a fast LIDAR PF-net file or shipped name) on the first
     ``config.train_share`` of ``log`` (corrected poses needed) and choose its
     ``observation_scale`` among ``scales`` by tracking that same part with ``localize``'s
@@ -252,15 +258,13 @@ def finetune_log(
     ``extra["finetune"]``: :func:`finetune_on_log`'s summary, the log's file name, the
     source model, the views and each scale's mean error on the training part).
     """
-    from pfnets.evaluate import resolve_model
-    from pfnets.localization.model import load_model
-
     if not log.corrected:
         raise ConfigError(f"log: {log.path} has no corrected poses to fine-tune on")
     if not scales or min(scales) <= 0:
         raise ConfigError(f"scales: expected observation scales > 0, got {list(scales)}")
-    source, extra = load_model(resolve_model(model_name))
-    if not isinstance(source, PFNet) or tuple(source.sensors) not in (("lidar",), ("lidar_w",)):
+    source = open_model(model_name)
+    extra = source.file_extra
+    if not isinstance(source, PFNetBase) or tuple(source.sensors) not in (("lidar",), ("lidar_w",)):
         raise ConfigError(f"model: {model_name} is not a LIDAR PF-net ({source.kind})")
     trained = (extra.get("finetune") or {}).get("views_deg")
     offsets = learned_views(localize, log, source, None if trained is None else tuple(trained))
@@ -291,7 +295,7 @@ def finetune_log(
     return with_scale(tuned, best), record
 
 
-def finetuned_scans(extra: dict[str, Any], log: CarmenLog) -> int:
+def finetuned_scans(extra: Mapping[str, Any], log: CarmenLog) -> int:
     """The scans of ``log`` a model was fine-tuned on, from its file's ``extra``:
     ``extra["finetune"]["score_from"]`` when that record names this log's file, else 0
     (a model never trained on the log)."""

@@ -30,8 +30,7 @@ from pfnets.atomic import atomic_write_csv, atomic_write_text
 from pfnets.errors import ConfigError, LogFileError
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
-from pfnets.localization.classical import CLASSICAL_KINDS
-from pfnets.localization.model import LocalizationModel
+from pfnets.localization import LocalizationModel, model_class, model_kinds, open_model
 from pfnets.localization.sectors import SectorView, sector_offsets, sector_scans
 from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_metrics import check_odometry, run_metrics
@@ -135,19 +134,18 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
     (a LIDAR PF-net trained in simulation): its own beam layout (:func:`model_scans`)
     on ``grid`` at its training resolution, with ``LEARNED_NOISE``.
     """
-    from pfnets.evaluate import resolve_model
-    from pfnets.localization.model import load_model
-
     ranges = scan_ranges(log, config)
     n_beams = ranges.shape[1]
-    # The one place the model's name is read: a classical kind or a model file.
-    if config.model in CLASSICAL_KINDS:
+    # The one place the model's name is read: a kind used as built (the classical
+    # filters) or a model file.
+    if config.model in model_kinds() and not model_class(config.model).learned:
         model = _classical_for_log(config, log, n_beams)
         narrow = config.init == "global" and config.sigma_hit is None
         tracking = replace(config, init="tracking")
         narrowed = _classical_for_log(tracking, log, n_beams) if narrow else None
         return LogModel(model, ranges, grid, narrowed=narrowed)
-    model, extra = load_model(resolve_model(config.model))
+    model = open_model(config.model)
+    extra = model.file_extra
     if tuple(model.sensors) not in (("lidar",), ("lidar_w",)):
         raise ConfigError(
             f"model: {config.model} reads {list(model.sensors)}; a laser log needs a LIDAR "
@@ -182,14 +180,12 @@ def learned_views(
 
 def _classical_for_log(config: LocalizeConfig, log: CarmenLog, n_beams: int) -> LocalizationModel:
     """The classical filter ``config.model`` for the log's scan layout of ``n_beams``."""
-    from pfnets.localization.classical import classical_model
-
     fov, _ = scan_layout(log)
     a1, a2, a3, a4 = config.alphas
     mixture = {"z_hit": config.z_hit, "z_rand": config.z_rand}
-    return classical_model(
+    return open_model(
         config.model,
-        config.overrides,
+        items=config.overrides,
         **(mixture if config.model == "likelihood-field" else {}),
         sensor="lidar",
         beams=n_beams,

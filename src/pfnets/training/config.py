@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pfnets.errors import ConfigError, check_count
-from pfnets.localization.pfnet import PFNetConfig
+from pfnets.localization import PFNetConfig
 from pfnets.runtime import DEVICES
 from pfnets.training.distributed import MODES
 from pfnets.training.objectives import parse_objectives

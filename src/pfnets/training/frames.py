@@ -43,7 +43,7 @@ from pfnets.atomic import atomic_torch_save, atomic_write_csv, atomic_write_text
 from pfnets.config import ConfigError, apply_overrides, from_dict, to_dict, to_json
 from pfnets.data.frames import Frames, frame_readings, load_frames
 from pfnets.errors import check_count
-from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF, ray_nll
+from pfnets.localization import FloorplanDepthConfig, FloorplanDepthPF, ray_nll
 from pfnets.localization.model import CHECKPOINT_FORMAT, save_model
 from pfnets.runtime import DEVICES, resolve_device, seeded_generator
 from pfnets.training.checkpoints import RunState, restore

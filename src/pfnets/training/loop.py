@@ -27,8 +27,8 @@ import torch
 
 from pfnets.config import ConfigError
 from pfnets.data import Dataset, collate_trajectories, open_dataset
+from pfnets.localization import build_pfnet
 from pfnets.localization.model import LocalizationModel
-from pfnets.localization.pfnet import build_pfnet
 from pfnets.runtime import EPOCH_ORDER_STREAM, VALIDATION_EPOCH, seeded_generator
 from pfnets.training import distributed
 from pfnets.training.checkpoints import RunFiles, RunState, restore, resumed_config

@@ -42,10 +42,9 @@ from pfnets.data.dataset import TrajectoryDataset
 from pfnets.data.frames import Frames, frame_readings, load_frames
 from pfnets.errors import check_count
 from pfnets.evaluate import spread_indices
+from pfnets.localization import FastPFNetObservation, PFNetBase, PFNetConfig, build_pfnet
 from pfnets.localization.map_features import FeatureVolume
 from pfnets.localization.model import CHECKPOINT_FORMAT, MapBatch, save_model
-from pfnets.localization.pfnet import PFNet, PFNetConfig, build_pfnet
-from pfnets.localization.pfnet_fast import FastPFNetObservation
 from pfnets.runtime import DEVICES, VALIDATION_EPOCH, resolve_device, seeded_generator
 from pfnets.training.checkpoints import RunState, restore
 from pfnets.training.frames import frame_summary, resumed_checkpoint, run_frame_epochs
@@ -170,7 +169,7 @@ class HouseScorer:
     at every call, with the current weights.
     """
 
-    def __init__(self, model: PFNet, dataset: TrajectoryDataset, device: torch.device) -> None:
+    def __init__(self, model: PFNetBase, dataset: TrajectoryDataset, device: torch.device) -> None:
         self.model, self.dataset, self.device = model, dataset, device
         obs = model.observation
         self.fast = isinstance(obs, FastPFNetObservation)

@@ -26,8 +26,7 @@ import torch
 from torch import nn
 
 from pfnets.errors import ConfigError
-from pfnets.evaluate import resolve_model
-from pfnets.localization.model import LocalizationModel, load_model
+from pfnets.localization import LocalizationModel, open_model
 
 __all__ = [
     "LAYERS",
@@ -86,8 +85,8 @@ def transfer_weights(model: LocalizationModel, sources: Sequence[str]) -> list[d
     records: list[dict[str, Any]] = []
     own = model.state_dict()
     for source in sources:
-        path = resolve_model(source)
-        other, extra = load_model(path)
+        other = open_model(source)
+        extra = other.file_extra
         old, new = _RENAMES.get(other.kind, ("", ""))
         copied: list[str] = []
         with torch.no_grad():

@@ -8,8 +8,6 @@ the paper's protocol. Their observation models run as compiled kernels
 """
 
 from pfnets.localization.classical.models import (
-    CLASSICAL_KINDS,
-    AMCLOdometryMotion,
     BeamConfig,
     BeamModelPF,
     ClassicalConfig,
@@ -17,14 +15,10 @@ from pfnets.localization.classical.models import (
     LikelihoodFieldConfig,
     LikelihoodFieldPF,
     ScanObservation,
-    classical_model,
     scan_angles,
 )
 
 __all__ = [
-    "CLASSICAL_KINDS",
-    "classical_model",
-    "AMCLOdometryMotion",
     "BeamModelPF",
     "BeamConfig",
     "ClassicalConfig",

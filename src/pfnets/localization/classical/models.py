@@ -26,7 +26,7 @@ Shapes: states (B, K, 3) (x m, y m, theta rad); one step's scan (B, n) metres.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -38,10 +38,11 @@ from torch import Tensor, nn
 from pfnets import raycast
 from pfnets.errors import ConfigError, ShapeError, check_shape
 from pfnets.filtering import Injection, KLDSampling, LikelihoodMonitor, ParticleFilter
-from pfnets.geometry import scan_angles, wrap_angle
+from pfnets.geometry import scan_angles
 from pfnets.localization.classical import kernels
-from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, register_model
-from pfnets.localization.pfnet import PFNetTransition
+from pfnets.localization.maps import MapBatch
+from pfnets.localization.model import FilterSettings, LocalizationModel, register_model
+from pfnets.localization.motion import AMCLOdometryMotion
 from pfnets.world.sensor_config import SensorConfig
 
 __all__ = [
@@ -50,19 +51,12 @@ __all__ = [
     "LikelihoodFieldConfig",
     "BeamModelPF",
     "LikelihoodFieldPF",
-    "AMCLOdometryMotion",
     "ScanObservation",
     "InteriorSampler",
-    "wall_grids",
     "scan_angles",
-    "CLASSICAL_KINDS",
-    "classical_model",
 ]
 
 _SCAN_SENSORS = ("lidar", "lidar_w")
-
-#: The kinds of the classical filters (names usable as ``pfnets evaluate --model``).
-CLASSICAL_KINDS: tuple[str, ...] = ("beam", "likelihood-field")
 
 
 @dataclass(frozen=True)
@@ -178,13 +172,6 @@ class LikelihoodFieldConfig(ClassicalConfig):
     combine: str = "amcl"
 
 
-def wall_grids(maps: MapBatch) -> list[np.ndarray]:
-    """Each map's walls channel as a bool grid (H_b, W_b), cropped to its own size."""
-    walls = maps.map[:, 0].detach().cpu().numpy() > 0.5
-    sizes = maps.size.detach().cpu().numpy()
-    return [walls[b, : int(h), : int(w)] for b, (h, w) in enumerate(sizes)]
-
-
 class _MapGrids:
     """Per map of a batch, cropped to the map's own size and computed once per bind: the
     ray caster's wall distance grid in pixels (``raycast.distance_grid``, uint8) and
@@ -196,7 +183,7 @@ class _MapGrids:
         self.field: list[np.ndarray] = []
         self.origin = maps.origin.detach().cpu().double().numpy()
         self.resolution = maps.resolution.detach().cpu().double().numpy()
-        for b, grid in enumerate(wall_grids(maps)):
+        for b, grid in enumerate(maps.wall_grids()):
             if not field:
                 self.dist.append(raycast.distance_grid(grid))
                 continue
@@ -220,7 +207,7 @@ class InteriorSampler:
 
     def __init__(self, maps: MapBatch) -> None:
         cells = []
-        for grid in wall_grids(maps):
+        for grid in maps.wall_grids():
             labels, _ = ndimage.label(~grid)
             border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
             inside = (labels > 0) & ~np.isin(labels, border)
@@ -308,55 +295,12 @@ class ScanObservation(nn.Module):
             kernels.field_log_likelihood(g.field[b], *args, g.outside, combine, out)
 
 
-class AMCLOdometryMotion(nn.Module):
-    """AMCL's odometry motion model: ``transition(states (B, K, 3), control (B, 3))``.
-
-    The odometry (dx, dy, dtheta) in the robot frame is decomposed into a rotation
-    rot1 towards the motion, a translation and a final rotation rot2, each
-    perturbed by Gaussian noise with variance ``alpha1 rot^2 + alpha2 trans^2``
-    (rotations) and ``alpha3 trans^2 + alpha4 (rot1^2 + rot2^2)`` (translation);
-    for a backward motion the rotations' noise uses the angle to the reverse
-    direction, as AMCL does.
-    """
-
-    def __init__(self, alphas: tuple[float, float, float, float], generator=None) -> None:
-        super().__init__()
-        self.alphas = alphas
-        self.generator = generator
-
-    def forward(self, states: Tensor, control: Tensor) -> Tensor:
-        """states (B, K, 3), control (B, 3) -> (B, K, 3)."""
-        check_shape("control (odometry)", control, (states.shape[0], 3), "(B, 3)")
-        a1, a2, a3, a4 = self.alphas
-        dx, dy, dtheta = control.to(states.dtype)[:, None, :].unbind(-1)  # (B, 1) each
-        trans = torch.hypot(dx, dy)
-        rot1 = torch.where(trans < 0.01, torch.zeros_like(trans), torch.atan2(dy, dx))
-        rot2 = wrap_angle(dtheta - rot1)
-        # The angle to the nearer of forward and backward, so reversing is not a big turn.
-        n1 = torch.minimum(wrap_angle(rot1).abs(), wrap_angle(rot1 - math.pi).abs())
-        n2 = torch.minimum(wrap_angle(rot2).abs(), wrap_angle(rot2 - math.pi).abs())
-        eps = torch.randn(
-            states.shape, generator=self.generator, dtype=states.dtype, device=states.device
-        )
-        # Noise scales from the measured motion (AMCL's delta_rot1, delta_trans, delta_rot2).
-        s_rot1 = (a1 * n1**2 + a2 * trans**2).sqrt()
-        s_trans = (a3 * trans**2 + a4 * (n1**2 + n2**2)).sqrt()
-        s_rot2 = (a1 * n2**2 + a2 * trans**2).sqrt()
-        rot1 = rot1 + s_rot1 * eps[..., 0]
-        trans = trans + s_trans * eps[..., 1]
-        rot2 = rot2 + s_rot2 * eps[..., 2]
-        x, y, theta = states.unbind(-1)
-        heading = theta + rot1
-        x = x + trans * torch.cos(heading)
-        y = y + trans * torch.sin(heading)
-        return torch.stack([x, y, wrap_angle(heading + rot2)], -1)
-
-
 class _ClassicalPF(LocalizationModel):
     """The classical filters' shared part: sensors, motion, config; no parameters."""
 
     config_class = ClassicalConfig
     observation_kind: Literal["beam", "field"]
+    learned = False
 
     def __init__(self, config: ClassicalConfig | None = None) -> None:
         super().__init__()
@@ -370,13 +314,12 @@ class _ClassicalPF(LocalizationModel):
 
     def transition_model(
         self, settings: FilterSettings, generator: torch.Generator | None = None
-    ) -> nn.Module:
+    ) -> Callable[[Tensor, Tensor], Tensor]:
         """The paper's motion with the task's noise, or AMCL's odometry model."""
         c = self.config
         if c.motion == "amcl":
             return AMCLOdometryMotion((c.alpha1, c.alpha2, c.alpha3, c.alpha4), generator)
-        sigma_t, sigma_r = settings.transition_noise or (0.0, 0.0)
-        return PFNetTransition(sigma_t, sigma_r).seeded(generator)
+        return super().transition_model(settings, generator)
 
     def observation_model(self, maps: MapBatch) -> ScanObservation:
         """The observation model on ``maps`` (distance transforms computed here, once)."""
@@ -465,18 +408,3 @@ class LikelihoodFieldPF(_ClassicalPF):
 
     kind = "likelihood-field"
     observation_kind = "field"
-
-
-def classical_model(kind: str, overrides: Sequence[str] = (), **fields: Any) -> LocalizationModel:
-    """A classical filter of ``kind`` (``beam``, ``likelihood-field``) from config fields
-    and ``key=value`` overrides over the kind's tuned defaults (:class:`BeamConfig`,
-    :class:`LikelihoodFieldConfig`): ``classical_model("beam", ["sigma_hit=0.1"],
-    sensor="lidar")``; ``sigma_hit=0.2 combine=product`` is ROS's model."""
-    from pfnets.config import apply_overrides
-    from pfnets.localization.model import model_class
-
-    if kind not in CLASSICAL_KINDS:
-        raise ConfigError(f"model: expected one of {list(CLASSICAL_KINDS)}, got {kind!r}")
-    cls = model_class(kind)
-    config = apply_overrides(cls.config_class(**fields), overrides)
-    return cls(config)
