@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import sys
 from dataclasses import replace
+from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -25,9 +27,11 @@ from pfnets.localization import (
     PFNet,
     PFNetConfig,
     build_pfnet,
+    built_kinds,
     load_model,
     model_class,
     model_kinds,
+    open_model,
     save_model,
     shifted_controls,
 )
@@ -236,7 +240,7 @@ def test_library_errors_name_values_and_the_cli_names_flags(tiny_dataset, tmp_pa
     assert issubclass(ConfigError, PfnetsError) and issubclass(ModelFileError, ValueError)
     code = main(["train", "--out", str(tmp_path / "fresh"), "--resume", "--quiet"])
     err = capsys.readouterr().err
-    assert code == 2 and err.startswith("pfnets: error: --resume: no checkpoint at")
+    assert code == 2 and err.startswith("pfnets train: error: argument --resume: no checkpoint at")
     assert len(err.strip().splitlines()) == 1
 
 
@@ -314,3 +318,75 @@ def test_which_room_holds_a_point_has_one_answer(room_plan):
     assert room_at(room_plan, points).tolist() == [0, -1, -1]
     assert room_at(room_plan, points, nearest=True).tolist() == [0, 0, 0]
     assert [room_of(room_plan, p) for p in points] == [0, 0, 0]
+
+
+# ------------------------------------------------------------ a new kind, as the docs add it
+
+
+def _design_example() -> str:
+    """The Python block under "A new kind in 20 lines" in docs/design.md."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "design.md").read_text()
+    section = text.split("### A new kind in 20 lines", 1)[1]
+    return section.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+@pytest.fixture(scope="module")
+def gaussian_beams():
+    namespace: dict[str, Any] = {}
+    if "gaussian-beams" not in model_kinds():
+        exec(compile(_design_example(), "docs/design.md", "exec"), namespace)
+    return model_class("gaussian-beams")
+
+
+def test_the_design_docs_new_kind_localizes(gaussian_beams, tiny_dataset, tmp_path):
+    from pfnets.evaluate import evaluate
+
+    model = open_model("gaussian-beams", sigma=0.3)
+    assert isinstance(model, gaussian_beams) and model.config.sigma == 0.3
+    assert "gaussian-beams" in built_kinds()
+    # Its filter is the interface's: the paper's motion with the task's noise, its
+    # observation model, evaluated beside Odometry-NF on the same trajectories.
+    # Tracking on the tiny test split: 21 cm against Odometry-NF's 51 cm when written.
+    config = task_config("tracking", split="test")
+    m = evaluate(model, tiny_dataset, config, out=tmp_path / "eval", progress=False)
+    assert m["model_kind"] == "gaussian-beams"
+    assert m["rmse_cm"] < m["odometry_nf"]["rmse_cm"], (m["rmse_cm"], m["odometry_nf"])
+    loaded, _ = load_model(save_model(tmp_path / "gb.pt", model))
+    assert isinstance(loaded, gaussian_beams) and loaded.config == model.config
+
+
+# ------------------------------------------------------------------ the one door
+
+
+def test_the_shipped_index_is_what_the_files_say():
+    from pfnets.localization.model import model_index
+    from pfnets.shipped import INDEX_FILE, shipped_dir, shipped_models
+
+    written = json.loads((shipped_dir() / INDEX_FILE).read_text())
+    assert written == model_index(), "stale models/index.json: run write_model_index()"
+    shipped = shipped_models()
+    assert sorted(shipped) == sorted(p.stem for p in shipped_dir().glob("*.pt"))
+    assert all(m.path.exists() and m.card.exists() for m in shipped.values())
+    # No shipped name shadows a kind (open_model tries kinds first).
+    assert not set(shipped) & set(model_kinds())
+
+
+def test_open_model_opens_kinds_shipped_names_and_files(tmp_path):
+    beam = open_model("beam", ["sigma_hit=0.1"], sensor="lidar")
+    assert beam.kind == "beam" and beam.config.sigma_hit == 0.1 and beam.config.sensor == "lidar"
+    assert beam.file_extra == {} and not beam.learned and "beam" in built_kinds()
+    fresh = open_model("pfnet-fast", sensor="depth")
+    assert fresh.kind == "pfnet-fast" and fresh.config.map_features == "global"
+    shipped = open_model("fast-depth")
+    assert shipped.kind == "pfnet-fast" and not shipped.training
+    assert shipped.file_extra["optimizer_steps"] > 0
+    # A file by path, its config changed: the weights load into the changed config.
+    path = save_model(tmp_path / "m.pt", shipped, extra={"note": 2})
+    scaled = open_model(path, observation_scale=0.25)
+    assert scaled.config.observation_scale == 0.25 and scaled.file_extra == {"note": 2}
+    for key, value in shipped.state_dict().items():
+        assert torch.equal(scaled.state_dict()[key], value), key
+    with pytest.raises(ModelFileError, match=r"neither a model kind \[.*'beam'.*\], a shipped"):
+        open_model("sonar")
+    with pytest.raises(ConfigError, match="no_such_field"):
+        open_model("beam", no_such_field=1)

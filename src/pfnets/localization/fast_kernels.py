@@ -280,6 +280,74 @@ def _taps(
         weights[s, 3, n] = down * tj
 
 
+@njit(inline="always", fastmath=True)
+def _particle_taps(
+    anchors, x, y, theta, centre_x, centre_y, cell, bins, half, lo, hi, limit, pside,
+    offsets, weights,
+):  # fmt: skip
+    """One particle's taps into its two neighbouring heading bins (``_taps`` for each,
+    weighted by the heading's share of each); returns the lower bin. Inlined into
+    :func:`fast_log_likelihood` (numba's IR inlining: the same code as written there)."""
+    two_pi = 2.0 * math.pi
+    z = (theta % two_pi) * (bins / two_pi)
+    low = min(max(int(math.floor(z)), 0), bins - 1)
+    frac = z - low
+    dx = (x - centre_x) / cell
+    dy = (y - centre_y) / cell
+    for s in range(2):
+        a = (low + s) * two_pi / bins
+        cf = math.cos(theta - a)
+        sf = math.sin(a - theta)
+        fwd = dx * math.cos(a) + dy * math.sin(a)  # d.f_a
+        left = dy * math.cos(a) - dx * math.sin(a)  # d.l_a
+        row0 = 0.5 * (half - 0.5 - fwd - 27.5 * cf - 13.5 * sf)
+        col0 = 0.5 * (half - 0.5 - left + 27.5 * sf - 13.5 * cf)
+        share = np.float32(1.0 - frac) if s == 0 else np.float32(frac)
+        _taps(
+            anchors, np.float32(row0), np.float32(col0), np.float32(cf),
+            np.float32(sf), share, lo, hi, limit, np.int32(pside), offsets, weights, s,
+        )  # fmt: skip
+    return low
+
+
+@njit(inline="always", fastmath=True)
+def _pooled_joint(flat, base0, base1, down, offsets, weights, obs_flat, b, w_flat, pooled):
+    """The joint layer at each of the window's positions, ReLU and max-pool 3/2 into
+    ``pooled`` (P x P x 16), for one particle of element ``b`` whose features are read
+    at the taps ``offsets``, ``weights`` from the two bins at ``base0`` and ``base1``.
+    Inlined into :func:`fast_log_likelihood`."""
+    zero = zeros16()
+    for c in range(_POOLED * _POOLED):
+        store(pooled, np.uint64(16 * c), zero)
+    for p in range(_USED):
+        # The pool rows that window row p belongs to (2 i <= p <= 2 i + 2): one or
+        # two; when one, both name it (a max is idempotent).
+        row_a = np.uint64(min(p // 2, _POOLED - 1) * _POOLED * 16)
+        row_b = np.uint64(max((p - 1) // 2, 0) * _POOLED * 16)
+        run = zero  # max over this row's anchors of the pool cell in progress
+        for q in range(_USED):
+            t = p * _USED + q
+            at0 = np.uint64(base0 + offsets[0, t])
+            at1 = np.uint64(base1 + offsets[1, t])
+            f = fma_scalar(zeros8(), weights[0, 0, t], load8(flat, at0))
+            f = fma_scalar(f, weights[0, 1, t], load8(flat, at0 + np.uint64(8)))
+            f = fma_scalar(f, weights[0, 2, t], load8(flat, at0 + down))
+            f = fma_scalar(f, weights[0, 3, t], load8(flat, at0 + down + np.uint64(8)))
+            f = fma_scalar(f, weights[1, 0, t], load8(flat, at1))
+            f = fma_scalar(f, weights[1, 1, t], load8(flat, at1 + np.uint64(8)))
+            f = fma_scalar(f, weights[1, 2, t], load8(flat, at1 + down))
+            f = fma_scalar(f, weights[1, 3, t], load8(flat, at1 + down + np.uint64(8)))
+            pos = p * _FEATURE_SIDE + q
+            obs = load16(obs_flat, np.uint64((b * 196 + pos) * 16))
+            joint = matvec(obs, f, w_flat, np.uint64(pos * 128))
+            run = vmax(run, joint)  # starting from 0: the ReLU
+            if q % 2 == 0 and q > 0:  # pool column q / 2 - 1 is complete
+                o = np.uint64((q // 2 - 1) * 16)
+                store(pooled, row_a + o, vmax(load16(pooled, row_a + o), run))
+                store(pooled, row_b + o, vmax(load16(pooled, row_b + o), run))
+                run = vmax(zero, joint)  # column q also opens the next cell
+
+
 @njit(parallel=True, fastmath=True, cache=True)
 def fast_log_likelihood(
     volume: np.ndarray,  # (U, bins + 1, P, P, F) float32, channels last
@@ -308,7 +376,6 @@ def fast_log_likelihood(
     lo = np.float32(ring)
     hi = np.float32(pside - 1 - ring)
     limit = np.int32(pside - 2)
-    two_pi = 2.0 * math.pi
     down = np.uint64(pside * 8)  # one lattice row further, in floats
     anchors = np.empty((2, _USED * _USED), dtype=np.float32)
     for t in range(_USED * _USED):
@@ -324,56 +391,15 @@ def fast_log_likelihood(
             k = n - b * particles
             u = rows[b]
             x, y, theta = states[b, k, 0], states[b, k, 1], states[b, k, 2]
-            z = (theta % two_pi) * (bins / two_pi)
-            low = min(max(int(math.floor(z)), 0), bins - 1)
-            frac = z - low
-            dx = (x - centre[u, 0]) / cell
-            dy = (y - centre[u, 1]) / cell
-            for s in range(2):
-                a = (low + s) * two_pi / bins
-                cf = math.cos(theta - a)
-                sf = math.sin(a - theta)
-                fwd = dx * math.cos(a) + dy * math.sin(a)  # d.f_a
-                left = dy * math.cos(a) - dx * math.sin(a)  # d.l_a
-                row0 = 0.5 * (half - 0.5 - fwd - 27.5 * cf - 13.5 * sf)
-                col0 = 0.5 * (half - 0.5 - left + 27.5 * sf - 13.5 * cf)
-                share = np.float32(1.0 - frac) if s == 0 else np.float32(frac)
-                _taps(
-                    anchors, np.float32(row0), np.float32(col0), np.float32(cf),
-                    np.float32(sf), share, lo, hi, limit, np.int32(pside), offsets, weights, s,
-                )  # fmt: skip
+            low = _particle_taps(
+                anchors, x, y, theta, centre[u, 0], centre[u, 1], cell, bins, half, lo, hi,
+                limit, pside, offsets, weights,
+            )  # fmt: skip
             base0 = (u * (bins + 1) + low) * pside * pside * 8
-            base1 = base0 + pside * pside * 8
-            zero = zeros16()
-            for c in range(_POOLED * _POOLED):
-                store(pooled, np.uint64(16 * c), zero)
-            for p in range(_USED):
-                # The pool rows that window row p belongs to (2 i <= p <= 2 i + 2): one or
-                # two; when one, both name it (a max is idempotent).
-                row_a = np.uint64(min(p // 2, _POOLED - 1) * _POOLED * 16)
-                row_b = np.uint64(max((p - 1) // 2, 0) * _POOLED * 16)
-                run = zero  # max over this row's anchors of the pool cell in progress
-                for q in range(_USED):
-                    t = p * _USED + q
-                    at0 = np.uint64(base0 + offsets[0, t])
-                    at1 = np.uint64(base1 + offsets[1, t])
-                    f = fma_scalar(zeros8(), weights[0, 0, t], load8(flat, at0))
-                    f = fma_scalar(f, weights[0, 1, t], load8(flat, at0 + np.uint64(8)))
-                    f = fma_scalar(f, weights[0, 2, t], load8(flat, at0 + down))
-                    f = fma_scalar(f, weights[0, 3, t], load8(flat, at0 + down + np.uint64(8)))
-                    f = fma_scalar(f, weights[1, 0, t], load8(flat, at1))
-                    f = fma_scalar(f, weights[1, 1, t], load8(flat, at1 + np.uint64(8)))
-                    f = fma_scalar(f, weights[1, 2, t], load8(flat, at1 + down))
-                    f = fma_scalar(f, weights[1, 3, t], load8(flat, at1 + down + np.uint64(8)))
-                    pos = p * _FEATURE_SIDE + q
-                    obs = load16(obs_flat, np.uint64((b * 196 + pos) * 16))
-                    joint = matvec(obs, f, w_flat, np.uint64(pos * 128))
-                    run = vmax(run, joint)  # starting from 0: the ReLU
-                    if q % 2 == 0 and q > 0:  # pool column q / 2 - 1 is complete
-                        o = np.uint64((q // 2 - 1) * 16)
-                        store(pooled, row_a + o, vmax(load16(pooled, row_a + o), run))
-                        store(pooled, row_b + o, vmax(load16(pooled, row_b + o), run))
-                        run = vmax(zero, joint)  # column q also opens the next cell
+            _pooled_joint(
+                flat, base0, base0 + pside * pside * 8, down, offsets, weights, obs_flat, b,
+                w_flat, pooled,
+            )  # fmt: skip
             acc = zeros16()
             for c in range(_POOLED * _POOLED):
                 at = np.uint64(16 * c)

@@ -61,6 +61,7 @@ __all__ = [
     "load_model",
     "model_from_blob",
     "open_model",
+    "model_index",
     "write_model_index",
     "built_kinds",
     "shifted_controls",
@@ -273,6 +274,11 @@ class LocalizationModel(nn.Module):
 
     # ---------------------------------------------------------------------- files
     @classmethod
+    def default_config(cls) -> Any:
+        """The kind's config when none is given (``config_class()`` unless the kind says)."""
+        return cls.config_class()
+
+    @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> LocalizationModel:
         """A fresh model from a config dict (as a model file stores it)."""
         return cls(from_dict(cls.config_class, dict(config)))
@@ -402,37 +408,44 @@ def _read_blob(path: Path) -> dict[str, Any]:
     """The dict stored in a model file or checkpoint (one-line errors for anything else)."""
     if not path.exists():
         raise ModelFileError(f"{path}: model file not found")
+
+    def unreadable(why: str) -> ModelFileError:
+        return ModelFileError(
+            f"{path}: not a readable model file ({why}); a model file is what pfnets train, "
+            "finetune or save_model writes"
+        )
+
+    # Named before torch reads it: torch warns on a TorchScript file, fails on an empty one.
+    what = _foreign_file(path)
+    if what is not None:
+        raise unreadable(what)
     try:
         # Checkpoints hold optimizer state and history: plain containers only.
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many types for a foreign or truncated file
         # torch's first sentence only: the rest advises weights_only=False, not for pfnets.
         reason = (str(e).strip().splitlines() or [type(e).__name__])[0].split(". ")[0]
-        what = _foreign_file(path)
-        detail = f"{what}, not a model file" if what else f"not a readable model file ({reason})"
-        raise ModelFileError(
-            f"{path}: {detail}; a model file is what pfnets train, finetune or save_model writes"
-        ) from None
+        raise unreadable(reason) from None
     if not isinstance(blob, dict):
         raise ModelFileError(f"{path}: not a pfnets model or checkpoint")
     return blob
 
 
 def _foreign_file(path: Path) -> str | None:
-    """What ``path``, which torch cannot read as a model file, is instead: an empty file,
-    an export (TorchScript or ONNX, as ``pfnets export`` writes) or a text file; None
-    when it is none of these."""
+    """What ``path`` is when it is no model file at all: an empty file, an export
+    (TorchScript or ONNX, as ``pfnets export`` writes) or a text file; None otherwise
+    (a model file, a checkpoint, or a file torch then fails to read)."""
     if path.stat().st_size == 0:
         return "an empty file"
     if zipfile.is_zipfile(path):
         with zipfile.ZipFile(path) as archive:
             script = any(name.endswith("/constants.pkl") for name in archive.namelist())
-        return "a TorchScript export (torch.jit.load reads it)" if script else None
+        return "a TorchScript export: torch.jit.load reads it" if script else None
     with path.open("rb") as f:
         head = f.read(512)
     # An ONNX file is a protobuf ModelProto: field 1 (ir_version) first, then the producer.
     if path.suffix.lower() == ".onnx" or (head.startswith(b"\x08") and b"pytorch" in head[:32]):
-        return "an ONNX export (an ONNX runtime reads it)"
+        return "an ONNX export: an ONNX runtime reads it"
     try:  # not final: the 512 bytes may end inside a character
         codecs.getincrementaldecoder("utf-8")().decode(head, final=False)
     except UnicodeDecodeError:
@@ -440,9 +453,9 @@ def _foreign_file(path: Path) -> str | None:
     return None if b"\x00" in head else "a text file"
 
 
-def write_model_index(directory: str | Path | None = None) -> Path:
-    """Write ``index.json`` of every ``*.pt`` model file in ``directory`` (default: the
-    package's shipped models) from the files themselves: kind, sensors, config."""
+def model_index(directory: str | Path | None = None) -> dict[str, dict[str, Any]]:
+    """What each ``*.pt`` model file in ``directory`` (default: the package's shipped
+    models) is, read from the file itself: {name: {kind, sensors, config}}."""
     folder = Path(directory) if directory is not None else shipped_dir()
     rows = {}
     for path in sorted(folder.glob("*.pt")):
@@ -452,8 +465,14 @@ def write_model_index(directory: str | Path | None = None) -> Path:
             "sensors": list(model.sensors),
             "config": to_dict(model.config),
         }
+    return rows
+
+
+def write_model_index(directory: str | Path | None = None) -> Path:
+    """Write :func:`model_index` of ``directory`` to its ``index.json`` (atomically)."""
+    folder = Path(directory) if directory is not None else shipped_dir()
     path = folder / INDEX_FILE
-    atomic_write_text(path, json.dumps(rows, indent=1) + "\n")
+    atomic_write_text(path, json.dumps(model_index(folder), indent=1) + "\n")
     return path
 
 
@@ -472,7 +491,7 @@ def open_model(name: str | Path, items: Sequence[str] = (), **overrides: Any) ->
     text = str(name)
     if text in _REGISTRY:
         cls = _REGISTRY[text]
-        return cls.from_config(to_dict(_changed(cls.config_class(), items, overrides)))
+        return cls.from_config(to_dict(_changed(cls.default_config(), items, overrides)))
     shipped = shipped_models()
     if text in shipped:
         path = shipped[text].path

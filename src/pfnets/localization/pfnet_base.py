@@ -425,7 +425,7 @@ class PFNetBase(LocalizationModel):
 
     @classmethod
     def default_config(cls) -> PFNetConfig:
-        """The kind's config when none is given: the paper's RGB setting."""
+        """The paper's RGB setting."""
         return PFNetConfig()
 
     def make_observation(self, config: PFNetConfig) -> PFNetObservationBase:
