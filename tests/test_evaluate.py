@@ -17,14 +17,14 @@ from pfnets.data.records import write_tfrecord
 from pfnets.demo import run_demo
 from pfnets.evaluate import (
     _initial_beliefs,
+    eval_config_from,
     evaluate,
     filter_trajectories,
-    resolve_model,
     spread_indices,
     task_config,
 )
 from pfnets.geometry import compose
-from pfnets.localization import OdometryNF, PFNetConfig, build_pfnet, save_model
+from pfnets.localization import OdometryNF, PFNetConfig, build_pfnet, open_model, save_model
 from pfnets.world.house_maps import FreeSpace
 
 
@@ -48,6 +48,19 @@ def test_task_defaults_are_the_papers():
     assert task_config("all-rooms", particles=500).particles == 500
     with pytest.raises(ValueError, match="^task: expected one of"):
         task_config("kidnapped")
+
+
+def test_eval_config_from_reads_the_task_first_and_forces_the_noise_asked_for():
+    config = eval_config_from(None, ["particles=7", "task=one-room"])
+    assert (config.task, config.particles, config.steps) == ("one-room", 7, 100)
+    assert eval_config_from("tracking", particles=None).particles == 300  # None: not given
+    assert eval_config_from("tracking", ["particles=9"], particles=5).particles == 9
+    assert eval_config_from("one-room", sigma_t=0.02).force_noise
+    assert eval_config_from("one-room", ["sigma_r_deg=2"]).force_noise
+    assert not eval_config_from("one-room", ["sigma_t=0.02", "force_noise=false"]).force_noise
+    assert not eval_config_from("one-room").force_noise
+    with pytest.raises(ValueError, match="^task: required, one of"):
+        eval_config_from(None)
 
 
 def test_evaluate_reports_both_methods(tiny_dataset, depth_model, tmp_path):
@@ -155,5 +168,5 @@ def test_cli_errors_name_the_flag(tiny_dataset, tmp_path, capsys):
     assert "--particles" in capsys.readouterr().err
     assert run("train", "--out", str(tmp_path), "epochs=0") == 2
     assert "epochs" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="neither a shipped model"):
-        resolve_model(tmp_path / "missing.pt")
+    with pytest.raises(ValueError, match="neither a model kind"):
+        open_model(tmp_path / "missing.pt")

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
-from importlib import resources
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,19 +30,19 @@ import torch
 from torch import Tensor
 
 from pfnets.atomic import atomic_write_text
-from pfnets.config import to_dict
+from pfnets.config import apply_overrides, to_dict
 from pfnets.data import Dataset, collate_trajectories, open_dataset
 from pfnets.data.beliefs import TASKS
-from pfnets.errors import ConfigError, ModelFileError, check_count
+from pfnets.errors import ConfigError, check_count
 from pfnets.filtering import Belief
-from pfnets.localization.model import (
+from pfnets.localization import (
     FilterSettings,
     LocalizationModel,
     MapBatch,
-    load_model,
+    OdometryNF,
+    open_model,
     shifted_controls,
 )
-from pfnets.localization.odometry import OdometryNF
 from pfnets.metrics import localization_metrics
 from pfnets.runtime import FILTER_STREAM, resolve_device, seeded_generator
 
@@ -50,27 +50,12 @@ __all__ = [
     "EvalConfig",
     "TASK_DEFAULTS",
     "task_config",
-    "resolve_model",
-    "SHIPPED_MODELS",
+    "eval_config_from",
     "method_name",
     "evaluate",
     "filter_trajectories",
     "spread_indices",
 ]
-
-#: Names usable wherever a model path is.
-SHIPPED_MODELS: tuple[str, ...] = (
-    "rgb",
-    "depth",
-    "fast-depth",
-    "fast-lidar-w",
-    "fast-rgb",
-    "floorplan-depth-depth",
-    "floorplan-depth-rgb",
-    "staged-lidar-w",
-    "staged-depth",
-    "staged-rgb",
-)
 
 
 @dataclass(frozen=True)
@@ -162,20 +147,31 @@ def task_config(task: str, **overrides: Any) -> EvalConfig:
     return EvalConfig(task=task, **values)
 
 
-def resolve_model(name_or_path: str | Path) -> Path:
-    """A shipped model name (``rgb``, ``depth``) or a file path -> the model file."""
-    text = str(name_or_path)
-    if text in SHIPPED_MODELS:
-        path = Path(str(resources.files("pfnets") / "models" / f"{text}.pt"))
-        if not path.exists():
-            raise ModelFileError(f"model: the shipped model {text!r} is missing at {path}")
-        return path
-    path = Path(text)
-    if not path.exists():
-        raise ModelFileError(
-            f"model: {text!r} is neither a shipped model {list(SHIPPED_MODELS)} nor a file"
-        )
-    return path
+def eval_config_from(task: str | None, items: Sequence[str] = (), **flags: Any) -> EvalConfig:
+    """The :class:`EvalConfig` of settings given as ``pfnets evaluate`` takes them.
+
+    The task (a ``task=`` item wins over ``task``) picks every other field's default
+    (:func:`task_config`), so it is read first; then ``flags`` apply (field values,
+    None: not given), then the other ``key=value`` ``items``. A transition noise asked
+    for explicitly (``sigma_t`` or ``sigma_r_deg``, as a flag or an item) is applied even
+    to a model that learned its own (``force_noise``), unless an item sets
+    ``force_noise`` itself.
+    """
+    keys = [item.split("=", 1)[0].strip() for item in items]
+    rest = []
+    for key, item in zip(keys, items, strict=True):
+        if key == "task" and "=" in item:
+            task = item.split("=", 1)[1].strip()
+        else:
+            rest.append(item)
+    if task is None:
+        raise ConfigError(f"task: required, one of {list(TASKS)}")
+    config = apply_overrides(task_config(task, **flags), rest)
+    noise = ("sigma_t", "sigma_r_deg")
+    asked = any(flags.get(k) is not None or k in keys for k in noise)
+    if asked and "force_noise" not in keys:
+        config = replace(config, force_noise=True)
+    return config
 
 
 def spread_indices(total: int, n: int | None) -> list[int]:
@@ -240,8 +236,68 @@ def _initial_beliefs(
     return torch.as_tensor(np.stack(init), dtype=torch.float32, device=batch["poses"].device)
 
 
+@dataclass
+class _Batches:
+    """The batches of one evaluation as they are filtered: each method's estimates, the
+    true poses (numpy, float64) and the seconds the model's filter took."""
+
+    net: LocalizationModel
+    odometry_nf: LocalizationModel
+    ds: Dataset
+    config: EvalConfig
+    device: torch.device
+    estimates: list[np.ndarray] = field(default_factory=list)
+    odometry: list[np.ndarray] = field(default_factory=list)
+    truth: list[np.ndarray] = field(default_factory=list)
+    filter_seconds: float = 0.0
+
+    def filter(self, indices: list[int], first: int, example: dict[str, Any]) -> None:
+        """Filter the trajectories ``indices`` (the batch at ``first`` of the selection)
+        with the model and Odometry-NF; the first batch fills ``example``."""
+        config, device = self.config, self.device
+        batch = _trim(collate_trajectories([self.ds[i] for i in indices]), config.steps)
+        batch = {k: v.to(device) for k, v in batch.items()}
+        states = _initial_beliefs(self.ds, config, batch, indices)
+        tick = time.perf_counter()
+        estimates, beliefs = filter_trajectories(
+            self.net, batch, states, config,
+            seeded_generator(device, config.seed, first, FILTER_STREAM),
+            return_beliefs=first == 0,
+        )  # fmt: skip
+        self.filter_seconds += time.perf_counter() - tick
+        odo, _ = filter_trajectories(
+            self.odometry_nf,
+            batch,
+            states,
+            config,
+            seeded_generator(device, config.seed, first, FILTER_STREAM),
+        )
+        if beliefs is not None:  # the first batch's (return_beliefs)
+            example.update(
+                {
+                    "batch": {k: v[:1].cpu() for k, v in batch.items()},
+                    # A list: the count may change between steps (KLD-sampling).
+                    "particles": [b.states[0].cpu() for b in beliefs],
+                    "estimates": estimates[0].cpu(),
+                    "odometry_nf": odo[0].cpu(),
+                    "plan": self.ds.plan(int(batch["house"][0])),
+                }
+            )
+        self.estimates.append(estimates.cpu().double().numpy())
+        self.odometry.append(odo.cpu().double().numpy())
+        self.truth.append(batch["poses"].cpu().double().numpy())
+
+
+def _clipped(config: EvalConfig, steps: int) -> EvalConfig:
+    """``config`` as run on trajectories of ``steps`` steps: ``steps`` past their length
+    filters them whole."""
+    if config.steps is not None and config.steps > steps:
+        return replace(config, steps=steps)
+    return config
+
+
 def _load(model: str | Path | LocalizationModel, device: torch.device) -> LocalizationModel:
-    net = model if isinstance(model, LocalizationModel) else load_model(resolve_model(model))[0]
+    net = model if isinstance(model, LocalizationModel) else open_model(model)
     return net.to(device).eval()
 
 
@@ -260,10 +316,10 @@ def evaluate(
 
     Returns the metrics dict that ``metrics.json`` holds: ``task``, ``particles``,
     ``trajectories``, ``rmse_cm``, ``mean_rmse_cm``, ``success_rate``, per-step
-    errors, the same under ``odometry_nf``, and the settings.
+    errors, the same under ``odometry_nf``, and the settings. ``config.steps`` past the
+    trajectories' length filters them whole: the settings record the steps filtered,
+    and ``steps_asked`` the number asked for.
     """
-    from tqdm import tqdm
-
     device = resolve_device(config.device)
     net, odometry_nf = _load(model, device), OdometryNF().to(device)
     # House files or the authors' TFRecords, whichever the folder holds.
@@ -271,47 +327,20 @@ def evaluate(
     selected = spread_indices(len(ds), config.max_trajectories)
     if not selected:
         raise ConfigError(f"{data}: no trajectories to evaluate in split {config.split}")
-    est_pf, est_odo, truth = [], [], []
+    from tqdm import tqdm
+
     example = {} if example is None else example
-    start, filter_seconds = time.perf_counter(), 0.0
+    start = time.perf_counter()
+    runs = _Batches(net, odometry_nf, ds, config, device)
     desc = f"{config.task} K={config.particles}"
-    bar = tqdm(total=len(selected), disable=not progress, desc=desc, unit="traj")
-    for first in range(0, len(selected), config.batch_size):
-        indices = selected[first : first + config.batch_size]
-        batch = _trim(collate_trajectories([ds[i] for i in indices]), config.steps)
-        batch = {k: v.to(device) for k, v in batch.items()}
-        states = _initial_beliefs(ds, config, batch, indices)
-        tick = time.perf_counter()
-        estimates, beliefs = filter_trajectories(
-            net, batch, states, config, seeded_generator(device, config.seed, first, FILTER_STREAM),
-            return_beliefs=first == 0,
-        )  # fmt: skip
-        filter_seconds += time.perf_counter() - tick
-        odo, _ = filter_trajectories(
-            odometry_nf,
-            batch,
-            states,
-            config,
-            seeded_generator(device, config.seed, first, FILTER_STREAM),
-        )
-        if beliefs is not None:  # the first batch's (return_beliefs)
-            example.update(
-                {
-                    "batch": {k: v[:1].cpu() for k, v in batch.items()},
-                    # A list: the count may change between steps (KLD-sampling).
-                    "particles": [b.states[0].cpu() for b in beliefs],
-                    "estimates": estimates[0].cpu(),
-                    "odometry_nf": odo[0].cpu(),
-                    "plan": ds.plan(int(batch["house"][0])),
-                }
-            )
-        est_pf.append(estimates.cpu().double().numpy())
-        est_odo.append(odo.cpu().double().numpy())
-        truth.append(batch["poses"].cpu().double().numpy())
-        bar.update(len(indices))
-    bar.close()
-    poses = np.concatenate(truth)
-    metrics = localization_metrics(np.concatenate(est_pf), poses)
+    with tqdm(total=len(selected), disable=not progress, desc=desc, unit="traj") as bar:
+        for first in range(0, len(selected), config.batch_size):
+            indices = selected[first : first + config.batch_size]
+            runs.filter(indices, first, example)
+            bar.update(len(indices))
+    poses = np.concatenate(runs.truth)
+    metrics = localization_metrics(np.concatenate(runs.estimates), poses)
+    filtered = _clipped(config, poses.shape[1])
     particle_steps = len(selected) * poses.shape[1] * config.particles
     metrics.update(
         {
@@ -322,10 +351,11 @@ def evaluate(
             "model_config": to_dict(net.config),
             "data": str(data),
             "split": config.split,
-            "config": to_dict(config),
+            "config": to_dict(filtered),
+            **({"steps_asked": config.steps} if filtered != config else {}),
             "seconds": round(time.perf_counter() - start, 2),
-            "ms_per_particle_step": round(1000 * filter_seconds / particle_steps, 5),
-            "odometry_nf": localization_metrics(np.concatenate(est_odo), poses),
+            "ms_per_particle_step": round(1000 * runs.filter_seconds / particle_steps, 5),
+            "odometry_nf": localization_metrics(np.concatenate(runs.odometry), poses),
         }
     )
     if out is not None:
@@ -341,9 +371,11 @@ def method_name(metrics: dict[str, Any]) -> str:
 
 def metrics_markdown(metrics: dict[str, Any]) -> str:
     """The headline numbers of the model and Odometry-NF as a Markdown table."""
+    asked = metrics.get("steps_asked")
     head = (
         f"{metrics['task']}, K = {metrics['particles']}, {metrics['trajectories']} "
-        f"trajectories of {metrics['steps']} steps ({metrics['split']} split)"
+        f"trajectories of {metrics['steps']} steps ({metrics['split']} split"
+        + (f"; {asked} steps asked, the trajectories have {metrics['steps']})" if asked else ")")
     )
     rows = [(method_name(metrics), metrics), ("Odometry-NF", metrics["odometry_nf"])]
     lines = [head, "", "| method | RMSE (cm) | mean RMSE (cm) | success (%) |", "|---|---|---|---|"]
