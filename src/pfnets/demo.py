@@ -13,7 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-__all__ = ["run_demo", "DEMO_SEED_OFFSET"]
+__all__ = ["run_demo", "demo_lines", "DEMO_SEED_OFFSET"]
 
 #: Demo houses use dataset seeds from here on, far from any preset's default seed.
 DEMO_SEED_OFFSET = 1_000_003
@@ -38,8 +38,10 @@ def run_demo(
     from pfnets.data.dataset import TrajectoryDataset
     from pfnets.data.generate import generate_dataset
     from pfnets.evaluate import evaluate, method_name, task_config
+    from pfnets.localization import open_model
     from pfnets.viz import animate_localization, plot_localization, show_trajectory_item
 
+    net = open_model(model)  # before the house is made: a bad model fails at once
     out = Path(out)
     config = replace(
         preset("tiny"),
@@ -53,13 +55,14 @@ def run_demo(
     house = show_trajectory_item(ds[0], ds.plan(0), out / "house.png", title="pfnets demo house")
     examples: dict[str, Any] = {}
     metrics = evaluate(
-        model,
+        net,
         root,
         task_config("one-room", particles=particles, steps=steps, seed=seed),
         out=None,
         progress=progress,
         example=examples,
     )
+    metrics["model"] = model  # the name, not "(in memory)"
     figure = plot_localization(
         examples,
         out / "localization.png",
@@ -71,3 +74,23 @@ def run_demo(
     write_report(metrics, examples, out)
     metrics["figures"] = {"house": str(house), "localization": str(figure), "gif": str(gif)}
     return metrics
+
+
+def demo_lines(metrics: dict[str, Any]) -> list[str]:
+    """:func:`run_demo`'s result for people: the error per step beside Odometry-NF's, the
+    verdict by the paper's criterion, and the figures written."""
+    from pfnets.evaluate import method_name
+
+    errors = metrics["error_per_step_cm"]
+    odometry = metrics["odometry_nf"]["error_per_step_cm"]
+    lines = ["step  error (cm)  Odometry-NF (cm)"]
+    lines += [
+        f"{t:4d}  {e:10.1f}  {o:16.1f}"
+        for t, (e, o) in enumerate(zip(errors, odometry, strict=True))
+    ]
+    verdict = "succeeded" if metrics["success_rate"] == 1.0 else "did not succeed"
+    lines.append(
+        f"{method_name(metrics)} {verdict} (the paper's criterion: error below 1 m at each of "
+        f"the last {metrics['success_window']} steps); final error {errors[-1]:.0f} cm"
+    )
+    return lines + [f"{name}: {path}" for name, path in metrics["figures"].items()]

@@ -28,6 +28,7 @@ __all__ = [
     "card_generation",
     "card_metrics",
     "shipped_summary",
+    "shipped_table",
 ]
 
 #: The shipped models' folder inside the package, and its index (what each file is).
@@ -167,3 +168,30 @@ def shipped_summary() -> list[dict[str, Any]]:
             }
         )
     return rows
+
+
+#: The columns of :func:`shipped_table`: heading and :func:`shipped_summary`'s key.
+_TABLE = (
+    ("name", "name"),
+    ("kind", "kind"),
+    ("sensor", "sensors"),
+    ("generation", "generation"),
+    ("tracking RMSE (cm)", "tracking_rmse_cm"),
+    ("one-room success (%)", "one_room_success_percent"),
+)
+
+
+def shipped_table() -> list[str]:
+    """:func:`shipped_summary` as lines of aligned columns (``-``: the card has no figure)."""
+
+    def cell(value: Any) -> str:
+        if isinstance(value, list):
+            return ",".join(value)
+        return "-" if value is None else str(value)
+
+    rows = [[head for head, _ in _TABLE]]
+    rows += [[cell(row[key]) for _, key in _TABLE] for row in shipped_summary()]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(_TABLE))]
+    return [
+        "  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip() for row in rows
+    ]

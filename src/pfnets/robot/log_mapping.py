@@ -26,7 +26,11 @@ from pfnets.errors import ConfigError, LogFileError
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
-__all__ = ["MappingConfig", "build_map", "scan_indices", "integrate_scans"]
+__all__ = ["MappingConfig", "RESOLUTIONS", "build_map", "scan_indices", "integrate_scans"]
+
+#: The resolutions a map is built at, metres per pixel (least, most): finer makes a
+#: building's map gigabytes (1e-6 m does not fit in memory), coarser a few pixels.
+RESOLUTIONS = (0.01, 1.0)
 
 
 @dataclass(frozen=True)
@@ -34,7 +38,7 @@ class MappingConfig:
     """How :func:`build_map` turns scans into an occupancy grid.
 
     Attributes:
-        resolution: metres per pixel.
+        resolution: metres per pixel, within :data:`RESOLUTIONS`.
         scans: ``even`` (scans 0, 2, 4, ...: the default, so that the odd ones stay
             unseen for scoring), ``odd`` or ``all``.
         usable_range: beams are trusted up to this range, metres.
@@ -59,10 +63,15 @@ class MappingConfig:
     def __post_init__(self) -> None:
         if self.scans not in ("even", "odd", "all"):
             raise ConfigError(f"scans: expected even, odd or all, got {self.scans!r}")
-        if not (self.resolution > 0 and self.usable_range > 0 and self.margin >= 0):
+        least, most = RESOLUTIONS
+        if not least <= self.resolution <= most:
             raise ConfigError(
-                f"resolution, usable_range: expected > 0 and margin >= 0, got "
-                f"{self.resolution}, {self.usable_range}, {self.margin}"
+                f"resolution: expected {least} to {most} metres per pixel, got {self.resolution}"
+            )
+        if not (self.usable_range > 0 and self.margin >= 0):
+            raise ConfigError(
+                f"usable_range, margin: expected > 0 and >= 0, got {self.usable_range}, "
+                f"{self.margin}"
             )
         if not (self.log_odds_hit > 0 > self.log_odds_free and self.clamp > 0):
             raise ConfigError(
