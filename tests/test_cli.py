@@ -117,6 +117,7 @@ OUT_COMMANDS = [
     (["localize", "--map", "m.yaml", "--log", "run.log"], False),
     (["map", "build", "--log", "run.log"], True),
     (["demo"], False),
+    (["export", "--model", "rgb"], True),
 ]
 
 
@@ -235,9 +236,9 @@ def _option(path: list[str], flag: str) -> argparse.Action:
 def test_choices_come_from_the_modules_that_own_them(capsys, monkeypatch):
     from pfnets.data.beliefs import TASKS
     from pfnets.data.config import PRESETS, SPLITS
-    from pfnets.evaluate import SHIPPED_MODELS
-    from pfnets.localization.classical import CLASSICAL_KINDS
+    from pfnets.localization import built_kinds
     from pfnets.runtime import DEVICES
+    from pfnets.shipped import shipped_models, shipped_names
 
     assert tuple(_option(["evaluate"], "--task").choices) == TASKS
     assert tuple(_option(["evaluate"], "--split").choices) == SPLITS
@@ -245,11 +246,16 @@ def test_choices_come_from_the_modules_that_own_them(capsys, monkeypatch):
     assert tuple(_option(["evaluate"], "--device").choices) == DEVICES
     assert tuple(_option(["data", "generate"], "--preset").choices) == tuple(PRESETS)
     monkeypatch.setenv("COLUMNS", "1000")  # help on one line per flag: no wrapped names
-    for path in (["evaluate"], ["demo"], ["localize"]):
-        model_help = next(line for line in _subparser(path).format_help().splitlines()
+    laser = [n for n, m in shipped_models().items() if m.sensors in (("lidar",), ("lidar_w",))]
+    exportable = ["depth", "fast-depth", "fast-rgb", "rgb"]  # docs/export.md says why only these
+    accepted = {"evaluate": shipped_names(), "demo": shipped_names(), "localize": laser,
+                "finetune": laser, "export": exportable}  # fmt: skip
+    for path, names in accepted.items():
+        model_help = next(line for line in _subparser([path]).format_help().splitlines()
                           if "--model" in line and "shipped" in line)  # fmt: skip
-        assert model_help.endswith("shipped: " + ", ".join(SHIPPED_MODELS)), model_help
-    assert ", ".join(CLASSICAL_KINDS) in _subparser(["evaluate"]).format_help()
+        assert model_help.endswith("shipped: " + ", ".join(names)), model_help
+    assert "(beam, likelihood-field)" in _subparser(["localize"]).format_help()
+    assert ", ".join(built_kinds()) in _subparser(["evaluate"]).format_help()
     code, _, err = run(capsys, "evaluate", "--model", "rgb", "--data", "d", "--task", "global")
     assert code == 2 and all(repr(t) in err for t in TASKS)
 

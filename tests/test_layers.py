@@ -33,7 +33,7 @@ LAYERS: list[set[str]] = [
     {"training", "evaluate"},
     {"robot", "export"},
     {"bench", "demo"},
-    {"cli"},
+    {"cli", "cli_flags"},
 ]
 LAYER_OF = {unit: i for i, units in enumerate(LAYERS) for unit in units}
 

@@ -553,7 +553,7 @@ def test_cli_map_build_and_localize_on_a_synthetic_log(tmp_path, capsys):
     ]
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("pfnets: error: ") and "bad.log:21: bad FLASER line" in err
+    assert err.startswith("pfnets localize: error: ") and "bad.log:21: bad FLASER line" in err
     assert "\n" not in err
     assert main([*args, "--skip-bad-lines"]) == 0
     assert "1 bad lines skipped" in capsys.readouterr().out

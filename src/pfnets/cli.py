@@ -1,246 +1,143 @@
 """The ``pfnets`` command: a thin layer over functions a user can import.
 
-Every subcommand parses its flags, calls one library function and prints its
-result (``--json`` for machines). Bad input ends with a one-line error naming
-the flag, file or key, and exit status 2.
+Every subcommand parses its flags, calls one library function and prints its result
+(``--json`` for machines). A flag stands for a config field or a function parameter of
+the same name (its ``dest``) and defaults to "not given": the library's default applies,
+and help shows it, read from the library (:mod:`pfnets.cli_flags`). Bad input ends with
+one line, ``pfnets CMD: error: ...`` naming the flag, file or key, and exit status 2.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
-import importlib
+import dataclasses
 import json
-import os
 import sys
-import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
+import pfnets
+from pfnets import cli_flags as flags
 from pfnets.errors import ConfigError
 
 __all__ = ["main", "build_parser"]
 
-T = TypeVar("T")
-
 
 class _Parser(argparse.ArgumentParser):
-    """Argument errors as one line naming the flag (no usage dump), exit status 2."""
+    """Argument errors as one line naming the flag (no usage dump), exit status 2. Each
+    parser records its flags (``dest`` -> flag) and puts them and its name into the
+    namespace it parses: :func:`main` names the flag of a value a library error names."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.flags: dict[str, str] = {}  # before super(): it adds --help
+        super().__init__(*args, **kwargs)
+        self.set_defaults(command_prog=self.prog, command_flags=self.flags)
+
+    def add_argument(self, *args: Any, **kwargs: Any) -> argparse.Action:
+        action = super().add_argument(*args, **kwargs)
+        if action.option_strings:
+            self.flags[action.dest] = action.option_strings[0]
+        return action
 
     # argparse types error() as NoReturn; exit() never returns either, the stub says None.
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-class _Owned(Sequence[str]):
-    """Names another module defines (``module.attribute``), imported when first read.
-
-    Each list of names (tasks, splits, devices, presets, shipped models) is written
-    once, in the module that owns the concept; reading it lazily keeps building the
-    parser (and ``pfnets --help``) free of torch and numba. argparse reads it as
-    ``choices``; ``str()`` lists it in help text.
-    """
-
-    def __init__(self, module: str, attribute: str) -> None:
-        self.where = (module, attribute)
-
-    @functools.cached_property
-    def names(self) -> tuple[str, ...]:
-        module, attribute = self.where
-        value = getattr(importlib.import_module(module), attribute)
-        return tuple(value() if callable(value) else value)
-
-    # Sequence also declares a slice overload; argparse only ever indexes with an int.
-    def __getitem__(self, index: int) -> str:  # type: ignore[override]
-        return self.names[index]
-
-    def __len__(self) -> int:
-        return len(self.names)
-
-    def __str__(self) -> str:
-        return ", ".join(self.names)
+def _option(
+    parser: argparse.ArgumentParser,
+    flag: str,
+    help: str,
+    shown: Any = None,
+    names: flags.Owned | None = None,
+    **kwargs: Any,
+) -> argparse.Action:
+    """A flag, "not given" (None) unless ``kwargs`` say otherwise. Its help says ``shown``
+    (its default: a :class:`~pfnets.cli_flags.Shown` or ``"%(default)s"``) where it says
+    `` {default}``, else at its end; with ``names``, the values it takes (both are read
+    when help is shown)."""
+    if names is not None:
+        kwargs.update(choices=names, metavar=flag.lstrip("-").upper().replace("-", "_"))
+        help += "; one of %(choices)s"
+    text = shown if isinstance(shown, str) else "%(shown)s"  # a Shown: read when help is shown
+    said = "" if shown is None else f" (default {text})"
+    help = help.replace(" {default}", said) if "{default}" in help else help + said
+    action = parser.add_argument(flag, help=help, **kwargs)
+    action.shown = shown  # type: ignore[attr-defined]  # argparse reads %(shown)s from it
+    return action
 
 
-TASKS = _Owned("pfnets.data.beliefs", "TASKS")
-SPLITS = _Owned("pfnets.data.config", "SPLITS")
-PRESETS = _Owned("pfnets.data.config", "PRESETS")
-DEVICES = _Owned("pfnets.runtime", "DEVICES")
-SHIPPED_MODELS = _Owned("pfnets.shipped", "shipped_names")
-BUILT_KINDS = _Owned("pfnets.localization.model", "built_kinds")
+def _model_flag(parser: argparse.ArgumentParser, what: str, shipped: flags.Owned,
+                built: flags.Owned | None = None, **kwargs: Any) -> None:  # fmt: skip
+    """``--model``: ``what`` it takes (``%(built)s``: the kinds used as built it takes),
+    then the ``shipped`` models it takes."""
+    action = _option(parser, "--model", f"{what} {{default}}; shipped: %(shipped)s", **kwargs)
+    action.shipped, action.built = shipped, built  # type: ignore[attr-defined]
 
 
-def _add_model_flag(parser: argparse.ArgumentParser, what: str, **kwargs: Any) -> None:
-    """``--model``: ``what`` it takes, then the shipped model names. The names are read
-    when help is shown: argparse fills ``%(name)s`` in help from the action's attributes,
-    so ``what`` may name the classical filters as ``%(classical)s``."""
-    action = parser.add_argument("--model", help=f"{what}; shipped: %(shipped)s", **kwargs)
-    # argparse reads any attribute of the action for %(name)s; the stub declares none.
-    action.shipped = SHIPPED_MODELS  # type: ignore[attr-defined]
-    action.classical = BUILT_KINDS  # type: ignore[attr-defined]
+def _common(parser: argparse.ArgumentParser, overrides: str = "", json: str = "one line of "
+            "JSON", quiet: bool = True) -> None:  # fmt: skip
+    """``--json``, ``--quiet`` (with ``quiet``) and the ``key=value`` items (with help)."""
+    parser.add_argument("--json", action="store_true", help=json)
+    if quiet:
+        parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    if overrides:
+        parser.add_argument("overrides", nargs="*", metavar="key=value", help=overrides)
 
 
-def _add_choice(
-    parser: argparse.ArgumentParser, flag: str, names: _Owned, what: str = "", **kwargs: Any
-) -> None:
-    """A flag whose value is one of ``names``. The metavar keeps argparse from reading
-    the names while it builds the parser; they are listed when help is shown."""
-    metavar = flag.lstrip("-").upper().replace("-", "_")
-    text = f"{what}; one of %(choices)s" if what else "one of %(choices)s"
-    parser.add_argument(flag, choices=names, metavar=metavar, help=text, **kwargs)
+def _fields(config: type) -> tuple[str, ...]:
+    """The field names of the dataclass ``config``."""
+    return tuple(f.name for f in dataclasses.fields(config))
 
 
-# The argparse types below name no flag: argparse prefixes their message with
-# "argument --flag: ".
-
-
-def _integer(minimum: int) -> Callable[[str], int]:
-    """An argparse type: an integer >= ``minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
-        return value
-
-    return parse
-
-
-def _off_or(parse: Callable[[str], T]) -> Callable[[str], T | None]:
-    """An argparse type: ``off`` (None) or what ``parse`` reads."""
-
-    def parse_or_off(text: str) -> T | None:
-        return None if text.strip().lower() == "off" else parse(text)
-
-    return parse_or_off
-
-
-def _drop_scans(text: str) -> tuple[float, int]:
-    """An argparse type: ``DROP,SCANS`` (a number > 0, an integer >= 1)."""
-    drop, comma, scans = text.partition(",")
-    if not comma:
-        raise argparse.ArgumentTypeError(f"expected DROP,SCANS (e.g. 60,5) or off, got {text!r}")
-    return _number(positive=True)(drop), _integer(1)(scans)
-
-
-def _views(text: str) -> tuple[float, ...] | None:
-    """An argparse type: ``auto`` (None), ``ahead`` ((0,)) or heading offsets in degrees."""
-    word = text.strip().lower()
-    if word in ("auto", "ahead"):
-        return None if word == "auto" else (0.0,)
-    try:
-        return tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected auto, ahead or degrees like 60,0,-60, got {text!r}"
-        ) from None
-
-
-def _numbers(text: str) -> tuple[float, ...]:
-    """An argparse type: numbers > 0, comma-separated."""
-    return tuple(_number(positive=True)(x) for x in text.split(","))
-
-
-def _share(text: str) -> float:
-    """An argparse type: a share in [0, 1)."""
-    value = _number(positive=False)(text)
-    if not value < 1:
-        raise argparse.ArgumentTypeError(f"expected a share in [0, 1), got {value}")
-    return value
-
-
-def _number(positive: bool) -> Callable[[str], float]:
-    """An argparse type: a number > 0 (``positive``) or >= 0."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not (value > 0 if positive else value >= 0):
-            bound = "> 0" if positive else ">= 0"
-            raise argparse.ArgumentTypeError(f"expected a number {bound}, got {value}")
-        return value
-
-    return parse
-
-
-def _writable_output(text: str, directory: bool) -> str:
-    """``text`` when pfnets can write there: a directory (``directory``) or a file.
-
-    Checked before any work starts, by creating (and removing) a probe directory in
-    the nearest folder that exists: every pfnets file is written to a temporary name
-    beside its target and renamed, so that folder's permission is what counts.
-    Raises ConfigError naming the path otherwise.
-    """
-    path = Path(text)
-    if path.exists() and path.is_dir() != directory:
-        expected = "a directory" if directory else "a file, not a directory"
-        raise ConfigError(f"out: {text} exists and is not {expected}")
-    existing = path if directory else path.parent
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir():
-        raise ConfigError(f"out: {text} cannot be created: {existing} is not a directory")
-    try:
-        probe = tempfile.mkdtemp(prefix=".pfnets-probe-", dir=existing)
-    except OSError as e:
-        raise ConfigError(f"out: {text} cannot be created ({existing}: {e.strerror})") from None
-    os.rmdir(probe)
-    return text
-
-
-def _output(directory: bool) -> Callable[[str], str]:
-    """An argparse type: a path pfnets can write (see :func:`_writable_output`)."""
-
-    def parse(text: str) -> str:
-        try:
-            return _writable_output(text, directory)
-        except ConfigError as e:
-            raise argparse.ArgumentTypeError(str(e).removeprefix("out: ")) from None
-
-    return parse
+def _given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """The flags among ``names`` that were given, by name (a flag not given, None, leaves
+    the library's default), ``off`` as None and lists as tuples."""
+    given = {k: v for k, v in vars(args).items() if k in names and v is not None}
+    return {k: None if v is flags.OFF else tuple(v) if isinstance(v, list) else v
+            for k, v in given.items()}  # fmt: skip
 
 
 def _split_overrides(items: Sequence[str], *configs: type) -> tuple[list[str], ...]:
-    """``key=value`` items sorted by the config (a dataclass) each key belongs to.
-
-    One list per config, in order; a key of none of them is a ConfigError listing
-    every config's keys.
-    """
-    from dataclasses import fields
-
-    keys = [{f.name for f in fields(c)} for c in configs]
+    """``key=value`` items sorted by the config (a dataclass) each key belongs to: one list
+    per config; a key of none of them is a ConfigError listing every config's keys."""
+    keys = [set(_fields(c)) for c in configs]
     out: tuple[list[str], ...] = tuple([] for _ in configs)
     for item in items:
         key = item.split("=", 1)[0].strip()
         owner = next((i for i, names in enumerate(keys) if key.split(".")[0] in names), None)
         if owner is None and "=" in item:
             valid = "; ".join(
-                f"{c.__name__}: {sorted(names)}" for c, names in zip(configs, keys, strict=True)
+                f"{c.__name__}: {sorted(k)}" for c, k in zip(configs, keys, strict=True)
             )
             raise ConfigError(f"unknown config key {key!r}; valid keys: {valid}")
         out[owner or 0].append(item)  # an item without '=' is reported by apply_overrides
     return out
 
 
+def _with_flag(message: str, flag_of: Mapping[str, str]) -> str:
+    """The first line of a library error, the field names it begins with (``particles:``,
+    ``sigma_t, sigma_r_deg:``) replaced by the command's flags of those names."""
+    first = (message.splitlines() or [""])[0].removeprefix("config: ")
+    names, sep, rest = first.partition(": ")
+    fields = names.split(", ")
+    if not sep or not any(f in flag_of for f in fields):
+        return first
+    return f"argument {', '.join(flag_of.get(f, f) for f in fields)}: {rest}"
+
+
+# ------------------------------------------------------------------------ the commands
+
+
 def _cmd_data_generate(args: argparse.Namespace) -> int:
     from pfnets.config import apply_overrides
     from pfnets.data.config import preset
-    from pfnets.data.generate import generate_dataset, parse_shard
+    from pfnets.data.generate import generate_dataset
 
     config = apply_overrides(preset(args.preset), args.overrides)
-    summary = generate_dataset(
-        args.out,
-        config,
-        seed=args.seed,
-        workers=args.workers,
-        shard=parse_shard(args.shard),
-        progress=not args.quiet,
-    )
+    given = _given(args, "seed", "workers", "shard")
+    summary = generate_dataset(args.out, config, **given, progress=not args.quiet)
     summary["preset"] = args.preset
     if args.json:
         print(json.dumps(summary))
@@ -268,58 +165,36 @@ def _cmd_data_show(args: argparse.Namespace) -> int:
     probe = TrajectoryDataset(args.dir, args.split, sensors=(), room_ids=True, generation=None)
     if not 0 <= args.index < len(probe):
         raise ConfigError(
-            f"--index: expected 0..{len(probe) - 1} for split {args.split}, got {args.index}"
+            f"index: expected 0..{len(probe) - 1} for split {args.split}, got {args.index}"
         )
     h = probe.houses_of_items()[args.index]
     sensors = tuple(probe.attrs(h)["sensors"])
     ds = TrajectoryDataset(args.dir, args.split, sensors=sensors, room_ids=True, generation=None)
-    item = ds[args.index]
-    path = show_trajectory_item(
-        item,
-        ds.plan(h),
-        args.out,
-        title=f"{args.split} trajectory {args.index} ({ds.files[h].name})",
-    )
-    print(path)
+    title = f"{args.split} trajectory {args.index} ({ds.files[h].name})"
+    print(show_trajectory_item(ds[args.index], ds.plan(h), args.out, title=title))
     return 0
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from pfnets.config import apply_overrides, load_yaml
-    from pfnets.training import TrainConfig, train
-    from pfnets.training.frames import FRAME_KIND, FrameTrainConfig, config_kind, train_frames
-    from pfnets.training.pfnet_frames import (
-        PFNET_FRAME_KIND,
-        PFNetFrameConfig,
-        train_pfnet_frames,
-    )
+    from pfnets.training import config_kind, trainer_for
 
-    # The config's kind picks the trainer: floorplan-depth (the floor-plan-depth model
-    # per frame), pfnet-frames (PF-net's observation model per frame), none (PF-net end
-    # to end). All take the same flags and overrides.
-    trainers: dict[str | None, tuple[type[Any], Callable[..., dict[str, Any]]]] = {
-        None: (TrainConfig, train),
-        FRAME_KIND: (FrameTrainConfig, train_frames),
-        PFNET_FRAME_KIND: (PFNetFrameConfig, train_pfnet_frames),
-    }
+    # The config's kind picks the trainer (pfnets.training's registry); all take the same
+    # flags and overrides.
     kind = config_kind(args.config, args.out if args.resume else None, args.overrides)
-    if kind not in trainers:
+    config_class, run = trainer_for(kind)
+    # Before anything is written: a run directory is continued, never overwritten.
+    held = [n for n in ("config.json", "checkpoint.pt") if (Path(args.out) / n).exists()]
+    if held and not args.resume:
         raise ConfigError(
-            f"kind: expected one of {[k for k in trainers if k]} (or none: PF-net end to end), "
-            f"got {kind!r}"
+            f"out: {args.out} holds a run ({held[0]}); continue it with --resume or name "
+            f"another directory"
         )
-    config_class, run = trainers[kind]
     config = load_yaml(config_class, args.config) if args.config else config_class()
-    config = apply_overrides(config, args.overrides)
-    if args.data:
-        config = apply_overrides(config, [f"data={args.data}"])
-    summary = run(
-        config,
-        args.out,
-        resume=args.resume,
-        progress=not args.quiet,
-        resume_overrides=tuple(args.overrides) if args.resume else (),
-    )
+    data = [f"data={args.data}"] if args.data else []
+    config = apply_overrides(config, [*args.overrides, *data])
+    summary = run(config, args.out, resume=args.resume, progress=not args.quiet,
+                  resume_overrides=tuple(args.overrides) if args.resume else ())  # fmt: skip
     print(
         json.dumps(summary)
         if args.json
@@ -330,74 +205,33 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from pfnets.config import apply_overrides
-    from pfnets.evaluate import EvalConfig, evaluate, metrics_markdown, task_config
+    from pfnets.evaluate import EvalConfig, eval_config_from, evaluate, metrics_markdown
     from pfnets.localization import ClassicalConfig, open_model
 
-    eval_items, classical_items = _split_overrides(args.overrides, EvalConfig, ClassicalConfig)
-    keys = [item.split("=", 1)[0].strip() for item in eval_items]
-    # The task picks the defaults of every other field, so it is read first; the other
-    # key=value items apply after the flags, which are their aliases.
-    task, items = args.task, []
-    for key, item in zip(keys, eval_items, strict=True):
-        if key == "task" and "=" in item:
-            task = item.split("=", 1)[1].strip()
-        else:
-            items.append(item)
-    if task is None:
-        raise ConfigError(f"task: required (--task or task=), one of {list(TASKS)}")
-    config = task_config(
-        task,
-        particles=args.particles,
-        steps=args.steps,
-        seed=args.seed,
-        batch_size=args.batch_size,
-        max_trajectories=args.max_trajectories,
-        split=args.split,
-        device=args.device,
-        resample=args.resample,
-        sigma_t=args.sigma_t,
-        sigma_r_deg=args.sigma_r_deg,
-    )
-    config = apply_overrides(config, items)
-    # Noise asked for explicitly is applied even to a model that learned its own.
-    asked = args.sigma_t is not None or args.sigma_r_deg is not None
-    if (asked or {"sigma_t", "sigma_r_deg"} & set(keys)) and "force_noise" not in keys:
-        config = replace(config, force_noise=True)
+    eval_items, model_items = _split_overrides(args.overrides, EvalConfig, ClassicalConfig)
+    given = _given(args, *_fields(EvalConfig))
+    config = eval_config_from(given.pop("task", None), eval_items, **given)
     model = args.model
-    if model in BUILT_KINDS:
-        fields = {"sensor": args.sensor} if args.sensor else {}
-        model = open_model(model, items=classical_items, **fields)
-    elif args.sensor or classical_items:
+    if model in flags.BUILT_KINDS:
+        model = open_model(model, items=model_items, **_given(args, "sensor"))
+    elif args.sensor or model_items:
         raise ConfigError(
             f"--sensor and key=value settings are for the classical models "
-            f"{list(BUILT_KINDS)} (ClassicalConfig keys); a trained model reads the sensor "
+            f"{list(flags.BUILT_KINDS)} (ClassicalConfig keys); a trained model reads the sensor "
             f"it was trained on"
         )
-    out = args.out or _writable_output(f"runs/eval-{config.task}", directory=True)
+    out = args.out or flags.writable_output(f"runs/eval-{config.task}", directory=True)
     metrics = evaluate(model, args.data, config, out=out, progress=not args.quiet)
     print(json.dumps(metrics) if args.json else metrics_markdown(metrics) + f"\nreport: {out}")
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from pfnets.demo import run_demo
-    from pfnets.evaluate import method_name
+    from pfnets.demo import demo_lines, run_demo
 
-    m = run_demo(args.out, seed=args.seed, model=args.model, particles=args.particles)
-    errors = m["error_per_step_cm"]
-    print("step  error (cm)  Odometry-NF (cm)")
-    for t, (e, o) in enumerate(zip(errors, m["odometry_nf"]["error_per_step_cm"], strict=True)):
-        print(f"{t:4d}  {e:10.1f}  {o:16.1f}")
-    verdict = "succeeded" if m["success_rate"] == 1.0 else "did not succeed"
-    print(
-        f"{method_name(m)} {verdict} (the paper's criterion: error below 1 m at each of the last "
-        f"{m['success_window']} steps); final error {errors[-1]:.0f} cm"
-    )
-    for name, path in m["figures"].items():
-        print(f"{name}: {path}")
+    if args.out is None:  # the library's folder, checked as a given --out is
+        flags.writable_output(str(flags.default_of(run_demo, "out")), directory=True)
+    print("\n".join(demo_lines(run_demo(**_given(args, "out", "seed", "model", "particles")))))
     return 0
 
 
@@ -417,14 +251,21 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_models(args: argparse.Namespace) -> int:
+    from pfnets.shipped import shipped_summary, shipped_table
+
+    print(json.dumps(shipped_summary()) if args.json else "\n".join(shipped_table()))
+    return 0
+
+
 def _cmd_map_build(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, write_ros_map
     from pfnets.robot.log_mapping import MappingConfig, build_map, scan_indices
 
+    config = MappingConfig(**_given(args, *_fields(MappingConfig)))
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
-    config = MappingConfig(resolution=args.resolution, scans=args.scans)
     grid = build_map(log, config)
-    image = write_ros_map(grid, args.out, image_format=args.image_format)
+    image = write_ros_map(grid, args.out, **_given(args, "image_format"))
     h, w = grid.shape
     summary = {
         "map": args.out, "image": str(image), "width": w, "height": h,
@@ -443,112 +284,54 @@ def _cmd_map_build(args: argparse.Namespace) -> int:
     return 0
 
 
-def _finetuned_scans(model: str, log: Any) -> int:
-    """The scans of ``log`` that ``model`` (a name or file) was fine-tuned on (0: none)."""
-    from pfnets.localization import open_model
-    from pfnets.robot.log_finetune import finetuned_scans
-
-    if model in BUILT_KINDS:
-        return 0
-    return finetuned_scans(open_model(model).file_extra, log)
-
-
 def _cmd_finetune(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, read_ros_map
     from pfnets.localization.model import save_model
-    from pfnets.robot.log_finetune import SCALES, FinetuneConfig, finetune_log, write_card
+    from pfnets.robot.log_finetune import FinetuneConfig, finetune_log, write_card
     from pfnets.robot.log_localization import LocalizeConfig
+    from pfnets.robot.report import finetune_lines
 
+    config = FinetuneConfig(**_given(args, *_fields(FinetuneConfig)))
+    localize = LocalizeConfig(**_given(args, "sectors", "seed"))
     grid = read_ros_map(args.map)
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
-    config = FinetuneConfig(train_share=args.train_share, steps=args.steps, seed=args.seed)
-    localize = LocalizeConfig(sectors=args.sectors, seed=args.seed)
-    scales = args.scales or SCALES
-    model, record = finetune_log(
-        args.model, log, grid, config, localize, scales, progress=not args.quiet
-    )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    path = save_model(out / "model.pt", model, {"finetune": record})
-    card = write_card(out / "README.md", record)
+    model, record = finetune_log(args.model, log, grid, config, localize,
+                                 **_given(args, "scales"), progress=not args.quiet)  # fmt: skip
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    path = save_model(Path(args.out) / "model.pt", model, {"finetune": record})
+    card = write_card(Path(args.out) / "README.md", record)
     if args.json:
         print(json.dumps({"model": str(path), "card": str(card)} | record))
         return 0
-    print(f"fine-tuned {args.model} on the first {record['training_scans']} of "
-          f"{len(log.scans)} scans of {log.path.name} ({record['seconds']:.0f} s; loss "
-          f"{record['loss_first']:.3f} -> {record['loss_last']:.3f}); observation_scale "
-          f"{record['observation_scale']:g} chosen on those scans")  # fmt: skip
-    print(f"model: {path}\ncard: {card}")
-    print(f"score it on the rest: pfnets localize --model {path} --map {args.map} "
-          f"--log {args.log}")  # fmt: skip
+    print("\n".join(finetune_lines(record, len(log.scans), path, card)))
+    print(f"score it on the rest: pfnets localize --model {path} --map {args.map} --log {args.log}")
     return 0
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, read_ros_map
+    from pfnets.localization import ClassicalConfig
     from pfnets.robot.log_localization import LocalizeConfig, localize_log, write_outputs
+    from pfnets.robot.report import localize_lines, localize_summary, trained_scans
 
+    # --recovery: AMCL's random-particle injection at ClassicalConfig's rates.
+    rates = tuple(flags.default_of(ClassicalConfig, k) for k in ("alpha_slow", "alpha_fast"))
+    recovery: dict[str, Any] = {"recovery": rates} if args.amcl_recovery else {}
+    config = LocalizeConfig(**_given(args, *_fields(LocalizeConfig)), **recovery)
     grid = read_ros_map(args.map)
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
-    score_from = args.score_from
-    if score_from is None:
-        score_from = _finetuned_scans(args.model, log)
-        if score_from:
-            print(f"{args.model} was fine-tuned on this log's first {score_from} scans: "
-                  f"scoring from scan {score_from} on")  # fmt: skip
-    config = LocalizeConfig(
-        model=args.model, init=args.init, particles=args.particles, beams=args.beams,
-        sigma_hit=args.sigma_hit, seed=args.seed, overrides=tuple(args.overrides),
-        keep_on_map=args.keep_on_map, motion_outliers=args.motion_outliers,
-        recovery=(0.001, 0.1) if args.recovery else None, relocalize=args.relocalize,
-        sectors=args.sectors, score_from=score_from,
-    )  # fmt: skip
+    if args.score_from is None:
+        config = dataclasses.replace(config, score_from=trained_scans(config.model, log))
+        if config.score_from:  # on stderr with --json: stdout is one line of JSON
+            print(f"{config.model} was fine-tuned on this log's first {config.score_from} scans: "
+                  f"scoring from scan {config.score_from} on",
+                  file=sys.stderr if args.json else sys.stdout)  # fmt: skip
     result = localize_log(log, grid, config, progress=not args.quiet)
     paths = write_outputs(result, grid, args.out)
-    m = result.metrics
     if args.json:
-        keys = ("mean_error_m", "p95_error_m", "converged_at_scan", "ms_per_scan",
-                "first_scan_ms", "scans", "particles", "skipped_lines")  # fmt: skip
-        print(json.dumps({k: m.get(k) for k in keys} | {"report": str(paths["json"])}))
-        return 0
-    print(f"{m['scans']} scans, {m['model']}, {m['init']} (K = {m['particles']}): "
-          f"{m['ms_per_scan']:.2f} ms per scan (the first: "
-          f"{m['first_scan_ms']:.0f} ms)")  # fmt: skip
-    if "mean_error_m" in m:
-        print(
-            f"error over the {config.score}-numbered scans: mean {m['mean_error_m']:.3f} m, "
-            f"95th percentile {m['p95_error_m']:.3f} m; converged at scan "
-            f"{m['converged_at_scan']} (error < {config.converge_radius} m to the end)"
-        )
+        print(json.dumps(localize_summary(result.metrics, paths)))
     else:
-        print(m["note"])
-    check = m["odometry_check"]
-    drift = (
-        f"drift {check['drift_percent']:.1f} m per 100 m (final "
-        f"{check['odometry_final_error_m']:.1f} m off after {check['path_length_m']:.0f} m); "
-        if check.get("drift_percent") is not None
-        else ""
-    )
-    print(
-        f"odometry: {drift}{check['implausible_count']} increments over "
-        f"{check['max_speed_m_s']:g} m/s or {check['max_turn_rate_rad_s']:g} rad/s"
-        + "".join(
-            f"; scan {f['scan']} (line {f['line']}): {f['speed_m_s']:.2f} m/s, "
-            f"{f['turn_rate_rad_s']:.2f} rad/s"
-            for f in check["implausible"][:3]
-        )
-        + (
-            f"; {check['untimed_increments']} not timed (timestamps do not advance)"
-            if check["untimed_increments"]
-            else ""
-        )  # fmt: skip
-    )
-    if m["relocalized_at_scans"]:
-        print(f"lost and localized afresh at scans {m['relocalized_at_scans']}")
-    if log.skipped_lines:
-        print(f"{log.skipped_lines} bad lines skipped")
-    for kind, path in paths.items():
-        print(f"{kind}: {path}")
+        print("\n".join(localize_lines(result.metrics, config, paths)))
     return 0
 
 
@@ -569,31 +352,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
-#: Library errors name the value ("particles: ..."); the command names the flag that
-#: set it. Value name -> flag, for the values that come from flags.
-_FLAGS: dict[str, str] = {
-    "task": "--task",
-    "particles": "--particles",
-    "steps": "--steps",
-    "batch_size": "--batch-size",
-    "model": "--model",
-    "resume": "--resume",
-    "device": "--device",
-    "sigma_t, sigma_r_deg": "--sigma-t, --sigma-r-deg",
-    "split": "--split",
-    "init": "--init",
-    "beams, max_range, sigma_hit": "--beams, --sigma-hit",
-    "out": "--out",
-    "sensor": "--sensor",
-}
-
-
-def _with_flag(message: str) -> str:
-    """The first line of ``message``, its leading value name replaced by that value's flag."""
-    first = message.splitlines()[0] if message else message
-    name, sep, rest = first.partition(": ")
-    flag = _FLAGS.get(name)
-    return f"{flag}: {rest}" if sep and flag is not None else first
+# ------------------------------------------------------------------------- the parser
 
 
 def _add_data(sub: Any) -> None:
@@ -602,261 +361,207 @@ def _add_data(sub: Any) -> None:
     dsub = data.add_subparsers(dest="data_command", required=True)
 
     gen = dsub.add_parser("generate", help="generate a dataset (train / valid / test splits)")
-    _add_choice(gen, "--preset", PRESETS, required=True)
-    gen.add_argument("--out", required=True, type=_output(directory=True),
-                     help="dataset directory")  # fmt: skip
-    gen.add_argument("--seed", type=_integer(0), default=0)
-    gen.add_argument("--workers", type=_integer(1), default=1)
-    gen.add_argument("--shard", default="0/1", help="I/N: make only units I, I+N, I+2N, ...")
-    gen.add_argument("--json", action="store_true", help="end with a JSON summary")
-    gen.add_argument("--quiet", action="store_true", help="no progress bar")
-    gen.add_argument(
-        "overrides",
-        nargs="*",
-        metavar="key=value",
-        help="config overrides, e.g. train.houses=10 sensor.render_size=112",
-    )
+    _option(gen, "--preset", "the dataset's sizes", names=flags.PRESETS, required=True)
+    _option(gen, "--out", "dataset directory", type=flags.output(directory=True), required=True)
+    _option(gen, "--seed", "the dataset's seed", flags.GENERATE("seed"), type=flags.integer(0))
+    _option(gen, "--workers", "processes", flags.GENERATE("workers"), type=flags.integer(1))
+    _option(gen, "--shard", "I/N: make only units I, I+N, I+2N, ...",
+            flags.GENERATE("shard", "/"), type=flags.shard)  # fmt: skip
+    _common(gen, "config overrides, e.g. train.houses=10 sensor.render_size=112",
+            "end with a JSON summary")  # fmt: skip
     gen.set_defaults(func=_cmd_data_generate)
 
     stats = dsub.add_parser(
-        "stats",
-        help="houses, rooms, trajectories, steps, areas, turns, near-wall frames per split",
+        "stats", help="houses, rooms, trajectories, steps, areas, turns, near-wall frames per split"
     )
-    stats.add_argument("dir")
-    stats.add_argument("--json", action="store_true")
+    stats.add_argument("dir", help="dataset directory")
+    _common(stats, json="JSON instead of a Markdown table", quiet=False)
     stats.set_defaults(func=_cmd_data_stats)
 
     show = dsub.add_parser("show", help="draw a house, a trajectory and its sensor frames")
-    show.add_argument("dir")
-    show.add_argument("--out", required=True, type=_output(directory=False),
-                      help="PNG file to write")  # fmt: skip
-    _add_choice(show, "--split", SPLITS, "default train", default="train")
-    show.add_argument("--index", type=_integer(0), default=0)
+    show.add_argument("dir", help="dataset directory")
+    _option(show, "--out", "PNG file", type=flags.output(directory=False), required=True)
+    _option(show, "--split", "the split", "%(default)s", names=flags.SPLITS, default="train")
+    _option(show, "--index", "the trajectory's index in the split", "%(default)s",
+            type=flags.integer(0), default=0)  # fmt: skip
     show.set_defaults(func=_cmd_data_show)
 
 
 def _add_train_and_evaluate(sub: Any) -> None:
     """The ``train`` and ``evaluate`` subcommands."""
-    tr = sub.add_parser("train", help="train PF-net end to end (the paper's recipe by default)")
-    tr.add_argument("--config", help="YAML file of TrainConfig values (see configs/)")
-    tr.add_argument("--data", help="dataset directory (overrides the config's data)")
-    tr.add_argument("--out", default="runs/train", type=_output(directory=True),
-                    help="run directory (checkpoints, logs)")  # fmt: skip
+    tr = sub.add_parser("train", help="train a model (PF-net end to end by default)")
+    _option(tr, "--config", "YAML file of training config values (see configs/)",
+            "none: the trainer's own")  # fmt: skip
+    _option(tr, "--data", "dataset directory", "the config's data")
+    _option(tr, "--out", "run directory (checkpoints, logs)", "%(default)s",
+            type=flags.output(directory=True), default="runs/train")  # fmt: skip
     tr.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
-    tr.add_argument("--json", action="store_true")
-    tr.add_argument("--quiet", action="store_true", help="no progress bar")
-    tr.add_argument(
-        "overrides",
-        nargs="*",
-        metavar="key=value",
-        help="config overrides, e.g. epochs=2 model.sensor=depth batch_size=8",
-    )
+    _common(tr, "config overrides, e.g. epochs=2 model.sensor=depth batch_size=8",
+            "end with a JSON summary")  # fmt: skip
     tr.set_defaults(func=_cmd_train)
 
     ev = sub.add_parser(
-        "evaluate",
-        help="evaluate a model and Odometry-NF (paper's protocol)",
+        "evaluate", help="evaluate a model and Odometry-NF (paper's protocol)",
         description="The flags from --task to --device are aliases of EvalConfig keys, "
         "--sensor of ClassicalConfig's sensor; key=value sets any EvalConfig key (after the "
         "flags) and, for a classical filter, any ClassicalConfig key.",
-    )
-    _add_model_flag(
-        ev, "a model file, a shipped name, or a classical filter: %(classical)s", required=True
-    )
-    ev.add_argument(
-        "--sensor",
-        help="the scan a classical filter reads (ClassicalConfig's sensor, default lidar_w)",
-    )
-    ev.add_argument(
-        "overrides",
-        nargs="*",
-        metavar="key=value",
-        help="EvalConfig keys (e.g. particles=500 max_trajectories=20) and, for a classical "
-        "filter, ClassicalConfig keys (e.g. sigma_hit=0.1 combine=amcl motion=amcl)",
-    )
-    ev.add_argument("--data", required=True, help="dataset directory")
-    _add_choice(ev, "--task", TASKS, "the task (or task=...)")
-    ev.add_argument("--particles", type=_integer(1))
-    ev.add_argument("--steps", type=_integer(1), help="steps per trajectory")
-    ev.add_argument(
-        "--max-trajectories",
-        type=_integer(1),
-        help="evaluate N trajectories evenly spread over the split (default: all)",
-    )
-    ev.add_argument("--batch-size", type=_integer(1))
-    ev.add_argument(
-        "--resample",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="systematic resampling every step (default: per task)",
-    )
-    ev.add_argument(
-        "--sigma-t",
-        type=_number(positive=False),
-        help="transition noise on x, y, metres (default: per task)",
-    )
-    ev.add_argument(
-        "--sigma-r-deg",
-        type=_number(positive=False),
-        help="transition noise on the heading, degrees (default: per task)",
-    )
-    _add_choice(ev, "--split", SPLITS, "default test")
-    ev.add_argument("--seed", type=_integer(0))
-    _add_choice(ev, "--device", DEVICES, "default auto")
-    ev.add_argument("--out", type=_output(directory=True),
-                    help="report directory (default runs/eval-TASK)")  # fmt: skip
-    ev.add_argument("--json", action="store_true")
-    ev.add_argument("--quiet", action="store_true")
+    )  # fmt: skip
+    _model_flag(ev, "a model file, a shipped name, or a model used as built: %(built)s",
+                flags.SHIPPED_MODELS, flags.BUILT_KINDS, required=True)  # fmt: skip
+    _option(ev, "--sensor", "the scan a classical filter reads", flags.CLASSICAL("sensor"))
+    _option(ev, "--data", "dataset directory", required=True)
+    _option(ev, "--task", "the task", "none: task= names it", names=flags.TASKS)
+    _option(ev, "--particles", "K", flags.per_task("particles"), type=flags.integer(1))
+    _option(ev, "--steps", "steps per trajectory (at most its length)", flags.per_task("steps"),
+            type=flags.integer(1))  # fmt: skip
+    _option(ev, "--max-trajectories", "evaluate N trajectories evenly spread over the split",
+            "all", type=flags.integer(1))  # fmt: skip
+    _option(ev, "--batch-size", "trajectories filtered at once", flags.EVAL("batch_size"),
+            type=flags.integer(1))  # fmt: skip
+    _option(ev, "--resample", "systematic resampling every step", flags.per_task("resample"),
+            action=argparse.BooleanOptionalAction)  # fmt: skip
+    _option(ev, "--sigma-t", "transition noise on x, y, metres", flags.per_task("sigma_t"),
+            type=flags.number(">= 0"))  # fmt: skip
+    _option(ev, "--sigma-r-deg", "transition noise on the heading, degrees",
+            flags.per_task("sigma_r_deg"), type=flags.number(">= 0"))  # fmt: skip
+    _option(ev, "--split", "the split", flags.EVAL("split"), names=flags.SPLITS)
+    _option(ev, "--seed", "seeds the initial beliefs and the filter", flags.EVAL("seed"),
+            type=flags.integer(0))  # fmt: skip
+    _option(ev, "--device", "where the filter runs", flags.EVAL("device"), names=flags.DEVICES)
+    _option(ev, "--out", "report directory", "runs/eval-TASK", type=flags.output(directory=True))
+    _common(ev, "EvalConfig keys (e.g. particles=500 max_trajectories=20) and, for a "
+            "classical filter, ClassicalConfig keys (e.g. sigma_hit=0.1 combine=amcl)",
+            "print the metrics as JSON")  # fmt: skip
     ev.set_defaults(func=_cmd_evaluate)
 
 
-def _add_demo_and_bench(sub: Any) -> None:
-    """The ``demo`` and ``bench`` subcommands."""
+def _add_demo_bench_models(sub: Any) -> None:
+    """The ``demo``, ``bench`` and ``models`` subcommands."""
     demo = sub.add_parser(
         "demo", help="a shipped model localizing a robot in a house generated on the spot"
     )
-    demo.add_argument("--out", default="demo", type=_output(directory=True),
-                      help="output directory")  # fmt: skip
-    demo.add_argument("--seed", type=_integer(0), default=0)
-    _add_model_flag(
-        demo,
-        "a model file or a shipped name (default staged-rgb)",
-        default="staged-rgb",
-    )
-    demo.add_argument("--particles", type=_integer(1), default=1000)
+    _option(demo, "--out", "output directory", flags.DEMO("out"),
+            type=flags.output(directory=True))  # fmt: skip
+    _option(demo, "--seed", "the house's and the filter's seed", flags.DEMO("seed"),
+            type=flags.integer(0))  # fmt: skip
+    _model_flag(demo, "a model file or a shipped name", flags.SHIPPED_MODELS,
+                shown=flags.DEMO("model"))  # fmt: skip
+    _option(demo, "--particles", "K", flags.DEMO("particles"), type=flags.integer(1))
     demo.set_defaults(func=_cmd_demo)
+
+    from pfnets.bench import BENCHMARKS
 
     bench = sub.add_parser("bench", help="benchmarks of this machine (timings, not tests)")
     bench.add_argument("--json", action="store_true", help="one line of JSON")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions")
-    bench.add_argument(
-        "--profile",
-        action="store_true",
-        help="also time each stage of the generation benchmark (in the JSON as "
-        "generation.stages; a table on stderr without --json)",
-    )
-    from pfnets.bench import BENCHMARKS
-
-    bench.add_argument(
-        "--only",
-        action="append",
-        choices=BENCHMARKS,
-        help="run only these benchmarks (repeatable)",
-    )
+    bench.add_argument("--profile", action="store_true",
+                       help="also time each stage of the generation benchmark (in the JSON as "
+                       "generation.stages; a table on stderr without --json)")  # fmt: skip
+    _option(bench, "--only", "run only these benchmarks (repeatable)", "all", action="append",
+            choices=BENCHMARKS)  # fmt: skip
     bench.set_defaults(func=_cmd_bench)
 
+    models = sub.add_parser("models", help="the shipped models: kind, sensor, generation, "
+                            "figures from their model cards")  # fmt: skip
+    _common(models, json="JSON instead of a table", quiet=False)
+    models.set_defaults(func=_cmd_models)
 
-def _add_log_run_flags(parser: argparse.ArgumentParser) -> None:
-    """The flags of a command that runs over a CARMEN log: ``--skip-bad-lines``,
-    ``--json``, ``--quiet`` (``localize``, ``finetune``)."""
+
+def _add_log_run(sub: Any, name: str, help: str, out: str) -> argparse.ArgumentParser:
+    """A command over a ROS map and a CARMEN log that writes into ``out`` (its default)."""
+    parser: argparse.ArgumentParser = sub.add_parser(name, help=help)
+    _option(parser, "--map", "a ROS map_server YAML", required=True)
+    _option(parser, "--log", "a CARMEN log (plain or .gz)", required=True)
+    _option(parser, "--out", "output directory", "%(default)s",
+            type=flags.output(directory=True), default=out)  # fmt: skip
     parser.add_argument("--skip-bad-lines", action="store_true",
                         help="skip (and count) malformed log lines instead of failing")  # fmt: skip
-    parser.add_argument("--json", action="store_true", help="one line of JSON")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
 
 
-def _add_real(sub: Any) -> None:
-    """The real-robot subcommands: ``map build``, ``localize``, ``export``."""
+def _add_map(sub: Any) -> None:
+    """The ``map build`` subcommand."""
     mp = sub.add_parser("map", help="occupancy maps (ROS map_server format) from robot logs")
     msub = mp.add_subparsers(dest="map_command", required=True)
     build = msub.add_parser("build", help="map a CARMEN log's scans at their (corrected) poses")
-    build.add_argument("--log", required=True, help="a CARMEN log (plain or .gz)")
-    build.add_argument("--out", required=True, type=_output(directory=False),
-                       help="the map's YAML file (the image goes beside)")  # fmt: skip
-    build.add_argument("--resolution", type=_number(positive=True), default=0.05,
-                       help="metres per pixel (default 0.05)")  # fmt: skip
-    build.add_argument("--scans", choices=("even", "odd", "all"), default="even",
-                       help="the scans mapped (default even: the odd ones stay unseen for "
-                            "scoring `pfnets localize`)")  # fmt: skip
-    build.add_argument("--image-format", choices=("pgm", "png"), default="pgm")
+    _option(build, "--log", "a CARMEN log (plain or .gz)", required=True)
+    _option(build, "--out", "the map's YAML file (the image goes beside)",
+            type=flags.output(directory=False), required=True)  # fmt: skip
+    _option(build, "--resolution", "metres per pixel", flags.resolutions(),
+            type=flags.number("> 0"))  # fmt: skip
+    _option(build, "--scans", "the scans mapped (even: the odd ones stay unseen for scoring "
+            "`pfnets localize`)", flags.MAPPING("scans"),
+            choices=("even", "odd", "all"))  # fmt: skip
+    _option(build, "--image-format", "the image beside the YAML",
+            flags.WRITE_MAP("image_format"), choices=("pgm", "png"))  # fmt: skip
     build.add_argument("--skip-bad-lines", action="store_true",
                        help="skip (and count) malformed log lines instead of failing")  # fmt: skip
-    build.add_argument("--json", action="store_true", help="one line of JSON")
+    _common(build, quiet=False)
     build.set_defaults(func=_cmd_map_build)
 
-    loc = sub.add_parser("localize", help="run a filter over a CARMEN log on a ROS map")
-    loc.add_argument("--map", required=True, help="a ROS map_server YAML")
-    loc.add_argument("--log", required=True, help="a CARMEN log (plain or .gz)")
-    _add_model_flag(loc, "beam, likelihood-field (default), a model file or a shipped name",
-                    default="likelihood-field")  # fmt: skip
-    loc.add_argument(
-        "--init",
-        choices=("tracking", "global"),
-        default="tracking",
-        help="tracking: around the first scan's pose; global: uniform",
-    )
-    loc.add_argument("--particles", type=_integer(1), default=None,
-                     help="K (default 2,000 tracking; 100,000 global, "
-                          "thinned to 2,000 once the belief has gathered)")  # fmt: skip
-    loc.add_argument("--beams", type=_integer(1), default=60,
-                     help="use about this many beams of each scan (default 60)")  # fmt: skip
-    loc.add_argument("--sigma-hit", type=_number(positive=True), default=None,
-                     help="metres (default 0.1 tracking, 0.3 global)")  # fmt: skip
-    loc.add_argument("--keep-on-map", type=_off_or(_number(positive=False)), default=0.3,
-                     help="metres: particles farther from the map's free space get zero "
-                          "weight (default 0.3; off: no such rule)")  # fmt: skip
-    loc.add_argument("--motion-outliers", type=_share, default=0.05,
-                     help="share of particles per scan that allow for gross odometry "
-                          "errors (default 0.05; 0: none)")  # fmt: skip
-    loc.add_argument("--relocalize", type=_off_or(_drop_scans), default=(60.0, 5),
-                     help="DROP,SCANS: the likelihood field localizes globally afresh after "
-                          "SCANS scans in a row DROP below its running log evidence (a "
-                          "kidnap; default 60,5; off)")  # fmt: skip
-    loc.add_argument("--recovery", action="store_true",
-                     help="AMCL's random-particle injection (alpha_slow 0.001, "
-                          "alpha_fast 0.1)")  # fmt: skip
-    loc.add_argument("--sectors", type=_views, default=None,
-                     help="a learned LIDAR model's views of the scan: auto (default: the "
-                          "fewest of its field of view that tile the scan's), ahead, or "
-                          "heading offsets in degrees, e.g. 60,0,-60")  # fmt: skip
-    loc.add_argument("--score-from", type=_integer(0), default=None,
-                     help="score from this scan on (default: 0, or for a model fine-tuned "
-                          "on this log the first scan it was not trained on)")  # fmt: skip
-    loc.add_argument("--seed", type=_integer(0), default=0)
-    loc.add_argument("--out", default="runs/localize", type=_output(directory=True),
-                     help="output directory")  # fmt: skip
-    _add_log_run_flags(loc)
-    loc.add_argument("overrides", nargs="*", metavar="key=value",
-                     help="classical model settings, e.g. z_rand=0.1")  # fmt: skip
+
+def _add_localize(sub: Any) -> None:
+    """The ``localize`` subcommand."""
+    loc = _add_log_run(sub, "localize", "run a filter over a CARMEN log on a ROS map",
+                       "runs/localize")  # fmt: skip
+    _model_flag(loc, "a laser filter (%(built)s), a LIDAR model file or shipped name",
+                flags.LASER_MODELS, flags.SCAN_FILTERS, shown=flags.LOCALIZE("model"))  # fmt: skip
+    _option(loc, "--init", "tracking: around the first scan's pose; global: uniform",
+            flags.LOCALIZE("init"), choices=("tracking", "global"))  # fmt: skip
+    _option(loc, "--particles", "K", flags.localize_particles(), type=flags.integer(1))
+    _option(loc, "--beams", "use about this many beams of each scan", flags.LOCALIZE("beams"),
+            type=flags.integer(1))  # fmt: skip
+    _option(loc, "--sigma-hit", "metres", flags.by_init("hit_sigma"), type=flags.number("> 0"))
+    _option(loc, "--keep-on-map", "metres: particles farther from the map's free space get "
+            "zero weight (off: no such rule)", flags.LOCALIZE("keep_on_map"),
+            type=flags.off_or(flags.number(">= 0")))  # fmt: skip
+    _option(loc, "--motion-outliers", "share of particles per scan that allow for gross "
+            "odometry errors (0: none)", flags.LOCALIZE("motion_outliers"),
+            type=flags.share)  # fmt: skip
+    _option(loc, "--relocalize", "DROP,SCANS: the likelihood field localizes globally afresh "
+            "after SCANS scans in a row DROP below its running log evidence (a kidnap; off)",
+            flags.LOCALIZE("relocalize"), type=flags.off_or(flags.drop_scans))  # fmt: skip
+    recovery = loc.add_argument("--recovery", dest="amcl_recovery", action="store_true",
+                                help="AMCL's random-particle injection at ClassicalConfig's "
+                                "alpha_slow, alpha_fast (%(rates)s)")  # fmt: skip
+    recovery.rates = flags.recovery_rates()  # type: ignore[attr-defined]
+    _option(loc, "--sectors", "a learned LIDAR model's views of the scan: auto (the fewest of "
+            "its field of view that tile the scan's), ahead, or heading offsets in degrees, "
+            "e.g. 60,0,-60", "auto", type=flags.views)  # fmt: skip
+    _option(loc, "--score-from", "score from this scan on", "0, or for a model fine-tuned on "
+            "this log the first scan it was not trained on", type=flags.integer(0))  # fmt: skip
+    _option(loc, "--seed", "seeds every draw", flags.LOCALIZE("seed"), type=flags.integer(0))
+    _common(loc, "classical model settings, e.g. z_rand=0.1")
     loc.set_defaults(func=_cmd_localize)
 
-    ft = sub.add_parser("finetune", help="fine-tune a LIDAR PF-net on the first part of a "
-                        "CARMEN log with corrected poses")  # fmt: skip
-    ft.add_argument("--map", required=True, help="a ROS map_server YAML")
-    ft.add_argument("--log", required=True, help="a CARMEN log with corrected poses")
-    _add_model_flag(ft, "a fast LIDAR PF-net file or shipped name (default staged-lidar-w)",
-                    default="staged-lidar-w")  # fmt: skip
-    ft.add_argument("--train-share", type=_share, default=0.3,
-                    help="the first share of the scans trained on (default 0.3); "
-                         "`pfnets localize` scores the rest")  # fmt: skip
-    ft.add_argument("--steps", type=_integer(1), default=400, help="optimizer steps")
-    ft.add_argument(
-        "--sectors",
-        type=_views,
-        default=None,
-        help="the views trained and read, as `pfnets localize --sectors`",
-    )
-    ft.add_argument(
-        "--scales",
-        type=_numbers,
-        default=None,
-        help="observation_scale candidates, chosen on the trained scans (default "
-        "0.05,0.1,0.2,0.4,0.8)",
-    )
-    ft.add_argument("--seed", type=_integer(0), default=0)
-    ft.add_argument("--out", default="runs/finetune", type=_output(directory=True),
-                    help="output directory (model.pt, README.md)")  # fmt: skip
-    _add_log_run_flags(ft)
+
+def _add_finetune_and_export(sub: Any) -> None:
+    """The ``finetune`` and ``export`` subcommands."""
+    ft = _add_log_run(sub, "finetune", "fine-tune a LIDAR PF-net on the first part of a "
+                      "CARMEN log with corrected poses", "runs/finetune")  # fmt: skip
+    _model_flag(ft, "a LIDAR PF-net file or shipped name", flags.LASER_MODELS,
+                shown="%(default)s", default="staged-lidar-w")  # fmt: skip
+    _option(ft, "--train-share", "the first share of the scans trained on; `pfnets localize` "
+            "scores the rest", flags.FINETUNE("train_share"), type=flags.number())  # fmt: skip
+    _option(ft, "--steps", "optimizer steps", flags.FINETUNE("steps"), type=flags.integer(1))
+    _option(ft, "--sectors", "the views trained and read, as `pfnets localize --sectors`",
+            "auto", type=flags.views)  # fmt: skip
+    _option(ft, "--scales", "observation_scale candidates, chosen on the trained scans",
+            flags.FINETUNE_LOG("scales"), type=flags.numbers)  # fmt: skip
+    _option(ft, "--seed", "seeds the batches and the candidates", flags.FINETUNE("seed"),
+            type=flags.integer(0))  # fmt: skip
+    _common(ft)
     ft.set_defaults(func=_cmd_finetune)
 
     ex = sub.add_parser("export", help="export a model's observation model to TorchScript or ONNX")
-    ex.add_argument("--model", required=True, help="a model file or a shipped name")
-    ex.add_argument("--out", required=True, help="the file to write (FILE.pt or FILE.onnx)")
-    ex.add_argument("--format", choices=["torchscript", "onnx"], default=None,
-                    help="default: from the --out suffix (.pt, .onnx); a contradicting "
-                    "suffix is refused")  # fmt: skip
+    _model_flag(ex, "a PF-net model file (camera or depth sensor) or shipped name",
+                flags.EXPORTABLE_MODELS, required=True)  # fmt: skip
+    _option(ex, "--out", "the file to write (FILE.pt or FILE.onnx)",
+            type=flags.output(directory=False), required=True)  # fmt: skip
+    _option(ex, "--format", "a contradicting --out suffix is refused",
+            "from the --out suffix: .pt, .onnx", choices=["torchscript", "onnx"])  # fmt: skip
     ex.add_argument("--check", action="store_true", help="compare the file with the eager model")
-    ex.add_argument("--json", action="store_true", help="one line of JSON")
+    _common(ex, quiet=False)
     ex.set_defaults(func=_cmd_export)
 
 
@@ -866,31 +571,28 @@ def build_parser() -> argparse.ArgumentParser:
         prog="pfnets",
         description="Particle Filter Networks: simulated houses, training, evaluation, real logs.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {pfnets.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-
-    _add_data(sub)
-    _add_train_and_evaluate(sub)
-    _add_demo_and_bench(sub)
-    _add_real(sub)
+    for add in (_add_data, _add_train_and_evaluate, _add_demo_bench_models, _add_map,
+                _add_localize, _add_finetune_and_export):  # fmt: skip
+        add(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pfnets`` console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        return int(args.func(args))
     except ValueError as e:  # pfnets' errors (PfnetsError) and bad values from libraries
-        print(f"pfnets: error: {_with_flag(str(e))}", file=sys.stderr)
-        return 2
+        message = _with_flag(str(e), args.command_flags)
     except OSError as e:  # a file that could not be read or written, named by the error
-        where = f"{e.filename}: " if e.filename else ""
-        print(f"pfnets: error: {where}{e.strerror or e}", file=sys.stderr)
-        return 2
+        message = (f"{e.filename}: " if e.filename else "") + str(e.strerror or e)
     except KeyboardInterrupt:
         print("pfnets: interrupted", file=sys.stderr)
         return 130
+    print(f"{args.command_prog}: error: {message}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":
