@@ -86,34 +86,12 @@ def _common(parser: argparse.ArgumentParser, overrides: str = "", json: str = "o
         parser.add_argument("overrides", nargs="*", metavar="key=value", help=overrides)
 
 
-def _fields(config: type) -> tuple[str, ...]:
-    """The field names of the dataclass ``config``."""
-    return tuple(f.name for f in dataclasses.fields(config))
-
-
 def _given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
     """The flags among ``names`` that were given, by name (a flag not given, None, leaves
     the library's default), ``off`` as None and lists as tuples."""
     given = {k: v for k, v in vars(args).items() if k in names and v is not None}
     return {k: None if v is flags.OFF else tuple(v) if isinstance(v, list) else v
             for k, v in given.items()}  # fmt: skip
-
-
-def _split_overrides(items: Sequence[str], *configs: type) -> tuple[list[str], ...]:
-    """``key=value`` items sorted by the config (a dataclass) each key belongs to: one list
-    per config; a key of none of them is a ConfigError listing every config's keys."""
-    keys = [set(_fields(c)) for c in configs]
-    out: tuple[list[str], ...] = tuple([] for _ in configs)
-    for item in items:
-        key = item.split("=", 1)[0].strip()
-        owner = next((i for i, names in enumerate(keys) if key.split(".")[0] in names), None)
-        if owner is None and "=" in item:
-            valid = "; ".join(
-                f"{c.__name__}: {sorted(k)}" for c, k in zip(configs, keys, strict=True)
-            )
-            raise ConfigError(f"unknown config key {key!r}; valid keys: {valid}")
-        out[owner or 0].append(item)  # an item without '=' is reported by apply_overrides
-    return out
 
 
 def _with_flag(message: str, flag_of: Mapping[str, str]) -> str:
@@ -208,8 +186,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from pfnets.evaluate import EvalConfig, eval_config_from, evaluate, metrics_markdown
     from pfnets.localization import ClassicalConfig, open_model
 
-    eval_items, model_items = _split_overrides(args.overrides, EvalConfig, ClassicalConfig)
-    given = _given(args, *_fields(EvalConfig))
+    eval_items, model_items = flags.split_overrides(args.overrides, EvalConfig, ClassicalConfig)
+    given = _given(args, *flags.fields_of(EvalConfig))
     config = eval_config_from(given.pop("task", None), eval_items, **given)
     model = args.model
     if model in flags.BUILT_KINDS:
@@ -262,7 +240,7 @@ def _cmd_map_build(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, write_ros_map
     from pfnets.robot.log_mapping import MappingConfig, build_map, scan_indices
 
-    config = MappingConfig(**_given(args, *_fields(MappingConfig)))
+    config = MappingConfig(**_given(args, *flags.fields_of(MappingConfig)))
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
     grid = build_map(log, config)
     image = write_ros_map(grid, args.out, **_given(args, "image_format"))
@@ -291,7 +269,7 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
     from pfnets.robot.log_localization import LocalizeConfig
     from pfnets.robot.report import finetune_lines
 
-    config = FinetuneConfig(**_given(args, *_fields(FinetuneConfig)))
+    config = FinetuneConfig(**_given(args, *flags.fields_of(FinetuneConfig)))
     localize = LocalizeConfig(**_given(args, "sectors", "seed"))
     grid = read_ros_map(args.map)
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
@@ -317,7 +295,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     # --recovery: AMCL's random-particle injection at ClassicalConfig's rates.
     rates = tuple(flags.default_of(ClassicalConfig, k) for k in ("alpha_slow", "alpha_fast"))
     recovery: dict[str, Any] = {"recovery": rates} if args.amcl_recovery else {}
-    config = LocalizeConfig(**_given(args, *_fields(LocalizeConfig)), **recovery)
+    config = LocalizeConfig(**_given(args, *flags.fields_of(LocalizeConfig)), **recovery)
     grid = read_ros_map(args.map)
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
     if args.score_from is None:
@@ -528,8 +506,9 @@ def _add_localize(sub: Any) -> None:
     _option(loc, "--sectors", "a learned LIDAR model's views of the scan: auto (the fewest of "
             "its field of view that tile the scan's), ahead, or heading offsets in degrees, "
             "e.g. 60,0,-60", "auto", type=flags.views)  # fmt: skip
-    _option(loc, "--score-from", "score from this scan on", "0, or for a model fine-tuned on "
-            "this log the first scan it was not trained on", type=flags.integer(0))  # fmt: skip
+    _option(
+        loc, "--score-from", "score from this scan on", flags.score_start(), type=flags.integer(0)
+    )
     _option(loc, "--seed", "seeds every draw", flags.LOCALIZE("seed"), type=flags.integer(0))
     _common(loc, "classical model settings, e.g. z_rand=0.1")
     loc.set_defaults(func=_cmd_localize)

@@ -1,5 +1,6 @@
 """The words of the ``pfnets`` command's flags, for :mod:`pfnets.cli`: argparse types that
-check a flag's text before any work starts, and the names and defaults its help lists.
+check a flag's text before any work starts, the names and defaults its help lists, and
+the sorting of ``key=value`` items by the config each key belongs to.
 
 The names (tasks, splits, models, ...) and the defaults are read from the modules that
 own them, and only when help is shown or a flag is checked: building the parser imports
@@ -185,6 +186,12 @@ def localize_particles() -> Shown:
     return by_init("particle_count", thinned)
 
 
+def score_start() -> Shown:
+    """Where a localization is scored from: LocalizeConfig's, or past a fine-tuned model's."""
+    return Shown(lambda: f"{LOCALIZE('score_from')}, or for a model fine-tuned on this log "
+                 "the first scan it was not trained on")  # fmt: skip
+
+
 def recovery_rates() -> Shown:
     """ClassicalConfig's rates of AMCL's recovery (alpha_slow, alpha_fast)."""
     return Shown(lambda: f"{CLASSICAL('alpha_slow')}, {CLASSICAL('alpha_fast')}")
@@ -195,6 +202,31 @@ def resolutions() -> Shown:
     mapping = "pfnets.robot.log_mapping"
     return Shown(lambda: "{}; from {} to {}".format(
         MAPPING("resolution"), *attribute(mapping, "RESOLUTIONS")))  # fmt: skip
+
+
+# ------------------------------------------------------------------ key=value items
+
+
+def fields_of(config: type) -> tuple[str, ...]:
+    """The field names of the dataclass ``config``."""
+    return tuple(f.name for f in dataclasses.fields(config))
+
+
+def split_overrides(items: Sequence[str], *configs: type) -> tuple[list[str], ...]:
+    """``key=value`` items sorted by the config (a dataclass) each key belongs to: one list
+    per config; a key of none of them is a ConfigError listing every config's keys."""
+    keys = [set(fields_of(c)) for c in configs]
+    out: tuple[list[str], ...] = tuple([] for _ in configs)
+    for item in items:
+        key = item.split("=", 1)[0].strip()
+        owner = next((i for i, names in enumerate(keys) if key.split(".")[0] in names), None)
+        if owner is None and "=" in item:
+            valid = "; ".join(
+                f"{c.__name__}: {sorted(k)}" for c, k in zip(configs, keys, strict=True)
+            )
+            raise ConfigError(f"unknown config key {key!r}; valid keys: {valid}")
+        out[owner or 0].append(item)  # an item without '=' is reported by apply_overrides
+    return out
 
 
 # -------------------------------------------------------------------------- types
