@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import json
 import sys
+import types
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import pytest
 import torch
@@ -332,10 +332,22 @@ def _design_example() -> str:
 
 @pytest.fixture(scope="module")
 def gaussian_beams():
-    namespace: dict[str, Any] = {}
-    if "gaussian-beams" not in model_kinds():
-        exec(compile(_design_example(), "docs/design.md", "exec"), namespace)
-    return model_class("gaussian-beams")
+    """The example's class, defined as a module would (tests/test_readme.py runs the
+    block too: the same class defined again replaces the first)."""
+    module = types.ModuleType("design_example")
+    with pytest.MonkeyPatch.context() as patch:
+        # Registered for these tests only: the registry is restored after them.
+        patch.setattr("pfnets.localization.model._REGISTRY", dict(_registry()))
+        patch.setitem(sys.modules, module.__name__, module)
+        code = compile(_design_example(), "docs/design.md", "exec", dont_inherit=True)
+        exec(code, module.__dict__)
+        yield model_class("gaussian-beams")
+
+
+def _registry() -> dict[str, type]:
+    import pfnets.localization.model as model_module
+
+    return model_module._REGISTRY
 
 
 def test_the_design_docs_new_kind_localizes(gaussian_beams, tiny_dataset, tmp_path):
@@ -390,3 +402,20 @@ def test_open_model_opens_kinds_shipped_names_and_files(tmp_path):
         open_model("sonar")
     with pytest.raises(ConfigError, match="no_such_field"):
         open_model("beam", no_such_field=1)
+
+
+def test_a_kind_is_taken_by_one_class_but_a_redefinition_replaces_it(monkeypatch):
+    from pfnets.localization import register_model
+
+    monkeypatch.setattr("pfnets.localization.model._REGISTRY", dict(_registry()))
+
+    def define(name: str) -> type:
+        return type(name, (OdometryNF,), {"kind": "toy-kind", "__qualname__": name})
+
+    first = register_model(define("Toy"))
+    again = register_model(define("Toy"))  # the same class defined again: it replaces
+    assert model_class("toy-kind") is again and again is not first
+    with pytest.raises(ConfigError, match="model kind 'toy-kind' is already registered"):
+        register_model(define("OtherToy"))
+    with pytest.raises(ConfigError, match="model kind 'beam' is already registered"):
+        register_model(type("Beam2", (OdometryNF,), {"kind": "beam", "__qualname__": "Beam2"}))

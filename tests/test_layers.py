@@ -213,5 +213,9 @@ def test_kinds_import_only_the_shared_floor():
 def test_every_registered_kind_lives_in_a_kind_module():
     import pfnets.localization as loc
 
+    # Kinds a user (or a test, or a docs example) registers live elsewhere: the package's own.
     homes = {loc.model_class(kind).__module__ for kind in loc.model_kinds()}
-    assert homes <= KIND_MODULES, homes - KIND_MODULES
+    ours = {home for home in homes if home.startswith("pfnets.")}
+    assert ours <= KIND_MODULES, ours - KIND_MODULES
+    expected = {"pfnet", "pfnet-fast", "floorplan-depth", "beam", "likelihood-field", "odometry-nf"}
+    assert expected <= set(loc.model_kinds())

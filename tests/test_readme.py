@@ -12,6 +12,8 @@ the paper's equations one way.
 from __future__ import annotations
 
 import re
+import sys
+import types
 from pathlib import Path
 
 import pytest
@@ -42,8 +44,12 @@ def test_python_block_runs(page, index, code, tiny_dataset, tmp_path, monkeypatc
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "small").symlink_to(tiny_dataset, target_is_directory=True)
     monkeypatch.chdir(tmp_path)
-    compiled = compile(code, f"{_name(page)} python block {index}", "exec")
-    exec(compiled, {"__name__": f"doc_block_{index}"})
+    # Run as a user runs it: a module of its own (dataclasses look their module up),
+    # without this file's __future__ imports.
+    module = types.ModuleType(f"doc_block_{index}")
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    compiled = compile(code, f"{_name(page)} python block {index}", "exec", dont_inherit=True)
+    exec(compiled, module.__dict__)
 
 
 def test_the_readme_is_a_front_page():

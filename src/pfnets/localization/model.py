@@ -295,12 +295,17 @@ _REGISTRY: dict[str, type[LocalizationModel]] = {}
 
 
 def register_model(cls: type[LocalizationModel]) -> type[LocalizationModel]:
-    """Class decorator: make ``cls`` loadable from model files of kind ``cls.kind``."""
+    """Class decorator: make ``cls`` loadable from model files of kind ``cls.kind`` and
+    open by that name (:func:`open_model`). Another class of that kind is refused; the
+    same class defined again (its name unchanged) replaces the earlier definition."""
     kind = getattr(cls, "kind", None)
     if not isinstance(kind, str) or not kind:
         raise InputTypeError(f"{cls.__name__} needs a class attribute kind (a non-empty string)")
-    if kind in _REGISTRY and _REGISTRY[kind] is not cls:
-        raise ConfigError(f"model kind {kind!r} is already registered by {_REGISTRY[kind]}")
+    old = _REGISTRY.get(kind)
+    # A class of the same name defined again (a notebook cell or a script run twice)
+    # replaces its earlier self; another class may not take a kind.
+    if old is not None and old is not cls and old.__qualname__ != cls.__qualname__:
+        raise ConfigError(f"model kind {kind!r} is already registered by {old}")
     _REGISTRY[kind] = cls
     return cls
 
