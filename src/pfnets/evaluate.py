@@ -40,6 +40,8 @@ from pfnets.localization import (
     LocalizationModel,
     MapBatch,
     OdometryNF,
+    model_class,
+    model_kinds,
     open_model,
     shifted_controls,
 )
@@ -366,7 +368,8 @@ def evaluate(
 def method_name(metrics: dict[str, Any]) -> str:
     """How reports name the evaluated method: PF-net, or the model's kind."""
     kind = metrics.get("model_kind", "pfnet")
-    return {"pfnet": "PF-net", "pfnet-fast": "PF-net (fast)"}.get(kind, kind)
+    title = model_class(kind).title if kind in model_kinds() else None
+    return title or kind
 
 
 def metrics_markdown(metrics: dict[str, Any]) -> str:

@@ -140,6 +140,8 @@ class LocalizationModel(nn.Module):
     #: Whether the kind has trained weights (a fresh one is untrained: it is read from a
     #: model file); False for the classical filters and Odometry-NF, used as built.
     learned: ClassVar[bool] = True
+    #: How reports name the method (None: by its kind).
+    title: ClassVar[str | None] = None
     #: The ``extra`` dict of the model file it was read from (empty for a fresh model).
     file_extra: Mapping[str, Any] = MappingProxyType({})
     #: The state dimensions that are angles (the heading), averaged as angles.

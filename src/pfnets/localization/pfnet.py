@@ -262,6 +262,7 @@ class PFNet(PFNetBase):
 
     kind = "pfnet"
     kind_version = 1
+    title = "PF-net"
     observation: PFNetObservation
 
     def make_observation(self, config: PFNetConfig) -> PFNetObservation:
