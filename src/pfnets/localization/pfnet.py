@@ -10,12 +10,7 @@ modules (:mod:`~pfnets.localization.pfnet_export`).
 The layers, conventions and our departures from the authors' code are written
 out in ``docs/network.md``; the summary:
 
-Transition (paper eq. 2), per particle, odometry
-u = (dx, dy, dtheta) in the robot frame::
-
-    theta' = theta + N(0, sigma_r)
-    (x, y) += R(theta') (dx, dy) + N(0, sigma_t^2 I)
-    theta  = wrap(theta' + dtheta)
+Transition: the paper's (eq. 2, :class:`~pfnets.localization.motion.PFNetTransition`).
 
 Observation: the log-likelihood
 ``log f(o | s)`` of a 56 x 56 observation image o for a particle s is a network
@@ -52,14 +47,14 @@ element: that is the authors' "about 1.7 million parameters" (TF1's
 ``tf.contrib.layers.layer_norm`` would learn one per channel, ~1.03 M in all).
 Initialization as TF1's variance scaling (truncated normal, std sqrt(1/fan_in)).
 
-Binding: a map batch (:class:`~pfnets.localization.model.MapBatch`) is prepared
+Binding: a map batch (:class:`~pfnets.localization.maps.MapBatch`) is prepared
 (scaled, filtered) once by :meth:`PFNetObservation.bind`, which returns a
 :class:`BoundObservation`, a plain ``observation(states, observation) ->
 log_likelihood`` model for :class:`~pfnets.filtering.ParticleFilter`.
 :class:`PFNet` is the :class:`~pfnets.localization.model.LocalizationModel` of
 kind ``pfnet`` (the faithful network) that joins both models; the fast one is the kind
 ``pfnet-fast`` (:class:`~pfnets.localization.pfnet_fast.FastPFNet`), and
-:func:`build_pfnet` picks the kind of a config.
+:func:`~pfnets.localization.pfnet_base.build_pfnet` picks the kind of a config.
 Shapes: B batch, K particles; poses (x m, y m, theta rad) in the world frame.
 """
 
