@@ -166,6 +166,11 @@ class FeatureVolume:
         """S, the lattice side in cells."""
         return 2 * self.volume.shape[-1]
 
+    def reindexed(self, index: Tensor) -> FeatureVolume:
+        """The same volume read by another batch: element b reads row ``index[b]`` ((B',)
+        long, on the volume's device)."""
+        return FeatureVolume(self.volume, self.centre, self.cell, self.bins, index)
+
 
 def feature_volume(
     branch: GlobalMapBranch,

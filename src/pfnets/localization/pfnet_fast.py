@@ -240,9 +240,7 @@ class BoundFastObservation(nn.Module):
         pick = torch.tensor(first, device=size.device)
         sub = PreparedMap(prep.maps[pick], prep.resolution[pick], prep.origin[pick], prep.cell)
         vol = self.model.feature_volume(sub, size[pick])
-        return FeatureVolume(
-            vol.volume, vol.centre, vol.cell, vol.bins, torch.tensor(index, device=size.device)
-        )
+        return vol.reindexed(torch.tensor(index, device=size.device))
 
     def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
         """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""

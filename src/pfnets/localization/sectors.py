@@ -161,7 +161,7 @@ class SectorView(LocalizationModel):
                 rows = v.index if v.index is not None else torch.arange(b, device=v.volume.device)
                 made[b] = (
                     v,
-                    FeatureVolume(v.volume, v.centre, v.cell, v.bins, rows.repeat_interleave(s)),
+                    v.reindexed(rows.repeat_interleave(s)),
                 )
             return made[b][1]
 
