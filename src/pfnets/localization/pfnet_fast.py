@@ -256,6 +256,7 @@ class FastPFNet(PFNetBase):
 
     kind = "pfnet-fast"
     kind_version = 1
+    title = "PF-net (fast)"
     observation: FastPFNetObservation
 
     @classmethod
