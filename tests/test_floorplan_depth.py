@@ -23,7 +23,8 @@ from pfnets.localization import (
     ray_nll,
 )
 from pfnets.localization.ray_net import column_resampler
-from pfnets.training.frames import FrameTrainConfig, config_kind, ray_errors, train_frames
+from pfnets.training import config_kind
+from pfnets.training.frames import FrameTrainConfig, ray_errors, train_frames
 
 
 def test_rays_are_interpolated_from_the_columns_they_cross():

@@ -26,12 +26,8 @@ from pfnets.localization import (
 from pfnets.localization.observations import lidar_image
 from pfnets.shipped import shipped_models
 from pfnets.training import TrainConfig, train
-from pfnets.training.pfnet_frames import (
-    HouseScorer,
-    PFNetFrameConfig,
-    frame_batches,
-    train_pfnet_frames,
-)
+from pfnets.training.frames import PFNetFrameConfig, frame_batches, train_frames
+from pfnets.training.scoring import HouseScorer, dataset_maps
 from pfnets.training.transfer import freeze_layers, transfer_weights
 
 
@@ -118,7 +114,8 @@ def test_cached_volumes_equal_fresh_ones_and_score_as_the_bound_model(tiny_datas
     model = build_pfnet(replace(_fast(), backend="torch"))
     freeze_layers(model, ["map_branch"])
     ds = TrajectoryDataset(tiny_dataset, "train", ("lidar_w",), ("walls",))
-    scorer = HouseScorer(model, ds, torch.device("cpu"))
+    cpu = torch.device("cpu")
+    scorer = HouseScorer(model, dataset_maps(ds, cpu), cpu)
     assert scorer.cached
     item = ds.houses_of_items().index(1)  # a trajectory of house 1
     batch = collate_trajectories([ds[item]])
@@ -136,7 +133,7 @@ def test_cached_volumes_equal_fresh_ones_and_score_as_the_bound_model(tiny_datas
         bound = model.observation_model(maps)(states, reading)
     torch.testing.assert_close(ours, bound, rtol=0, atol=1e-5)
     # A trainable map side is recomputed at every call, with the current weights.
-    assert not HouseScorer(build_pfnet(_fast()), ds, torch.device("cpu")).cached
+    assert not HouseScorer(build_pfnet(_fast()), dataset_maps(ds, cpu), cpu).cached
 
 
 def test_a_per_frame_stage_freezes_records_and_resumes_exactly(sources, tiny_dataset, tmp_path):
@@ -153,13 +150,13 @@ def test_a_per_frame_stage_freezes_records_and_resumes_exactly(sources, tiny_dat
         log_every=1,
         device="cpu",
     )
-    train_pfnet_frames(config, tmp_path / "full", progress=False)
-    train_pfnet_frames(replace(config, stop_after_batches=7), tmp_path / "part", progress=False)
+    train_frames(config, tmp_path / "full", progress=False)
+    train_frames(replace(config, stop_after_batches=7), tmp_path / "part", progress=False)
     # A stopped run leaves a model file of its weights, the checkpoint's.
     stopped, _ = load_model(tmp_path / "part" / "model.pt")
     state = torch.load(tmp_path / "part" / "checkpoint.pt", weights_only=False)["model"]
     assert all(torch.equal(v, state[k]) for k, v in stopped.state_dict().items())
-    train_pfnet_frames(config, tmp_path / "part", resume=True, progress=False)
+    train_frames(config, tmp_path / "part", resume=True, progress=False)
     full, extra = load_model(tmp_path / "full" / "model.pt")
     part, _ = load_model(tmp_path / "part" / "model.pt")
     for (key, a), b in zip(full.state_dict().items(), part.state_dict().values(), strict=True):
@@ -194,7 +191,7 @@ def test_a_short_epoch_trains_its_first_batches_and_an_unfrozen_map_side_learns(
         model=_fast(), init_from=(str(root / "lidar.pt"),), data=str(tiny_dataset), epochs=2,
         batch_size=4, epoch_batches=3, lr=1e-3, valid_frames=0, log_every=1, device="cpu",
     )  # fmt: skip
-    summary = train_pfnet_frames(config, tmp_path / "run", progress=False)
+    summary = train_frames(config, tmp_path / "run", progress=False)
     assert summary["global_step"] == 6
     log = (tmp_path / "run" / "log.csv").read_text().splitlines()[1:]
     assert [tuple(line.split(",")[:2]) for line in log] == [(e, b) for e in "01" for b in "123"]

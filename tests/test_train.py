@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import pytest
 import torch
 
+from pfnets.errors import ConfigError
 from pfnets.evaluate import evaluate, task_config
-from pfnets.localization import PFNetConfig, load_model, save_model, shifted_controls
-from pfnets.training import TrainConfig, train
+from pfnets.localization import (
+    FloorplanDepthConfig,
+    FloorplanDepthPF,
+    PFNetConfig,
+    build_pfnet,
+    load_model,
+    save_model,
+    shifted_controls,
+)
+from pfnets.training import TrainConfig, build_model, model_kind, train
 
 
 def tiny_config(root, **changes) -> TrainConfig:
@@ -175,3 +184,44 @@ def test_legacy_loss_key_of_old_checkpoints():
         "objectives": ["mixture_nll"],
     }
     assert legacy_config({"loss": "mse"})["objectives"] == ["pose_mse"]
+
+
+def test_the_end_to_end_model_is_the_registrys_kind_of_its_config():
+    torch.manual_seed(1)
+    built = build_model(TrainConfig(model=PFNetConfig(sensor="depth", map_features="global")))
+    torch.manual_seed(1)
+    direct = build_pfnet(PFNetConfig(sensor="depth", map_features="global"))
+    assert built.kind == "pfnet-fast" and model_kind(PFNetConfig()) == "pfnet"
+    for (key, a), b in zip(built.state_dict().items(), direct.state_dict().values(), strict=True):
+        assert torch.equal(a, b), key  # the same draws as before the registry
+    assert model_kind(FloorplanDepthConfig()) == "floorplan-depth"
+    with pytest.raises(ConfigError, match="TrainConfig is the config of no registered kind"):
+        model_kind(TrainConfig())
+
+
+@dataclass(frozen=True)
+class _DepthEndToEnd(TrainConfig):
+    """End to end with another kind: the floor-plan-depth model's config as ``model``."""
+
+    model: FloorplanDepthConfig = field(  # type: ignore[assignment]
+        default_factory=lambda: FloorplanDepthConfig(sensor="depth", width=8)
+    )
+
+
+def test_the_end_to_end_trainer_trains_any_kind(train_data, tmp_path):
+    config = _DepthEndToEnd(
+        data=str(train_data), epochs=1, batch_size=4, particles=8, bptt_steps=4, lr=1e-3,
+        workers=0, seed=3, max_batches=1, max_valid_batches=1, device="cpu",
+    )  # fmt: skip
+    train(config, tmp_path / "run", progress=False)
+    model, extra = load_model(tmp_path / "run" / "model.pt")
+    assert isinstance(model, FloorplanDepthPF) and model.config == config.model
+    assert extra["stages"][-1]["trainer"] == "end-to-end"
+    torch.manual_seed(config.seed)
+    fresh = build_model(config).state_dict()
+    assert any(not torch.equal(v, fresh[k]) for k, v in model.state_dict().items())
+    # The checkpoint's config is read back as the subclass: the run extends.
+    summary = train(
+        config, tmp_path / "run", resume=True, progress=False, resume_overrides=["epochs=2"]
+    )
+    assert summary["finished"] and summary["epoch"] == 2

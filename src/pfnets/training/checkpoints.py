@@ -156,8 +156,9 @@ def restore(state: dict[str, Any]) -> RunState:
 def resumed_config(
     state: dict[str, Any], config: TrainConfig, overrides: Sequence[str]
 ) -> TrainConfig:
-    """The checkpoint's config with this process's stopping limits and the ``key=value``
-    overrides of :data:`~pfnets.training.config.RESUMABLE_KEYS`; any other key is an error."""
+    """The checkpoint's config (read as ``config``'s class) with this process's stopping
+    limits and the ``key=value`` overrides of
+    :data:`~pfnets.training.config.RESUMABLE_KEYS`; any other key is an error."""
     for item in overrides:
         key = item.split("=", 1)[0].strip()
         if key not in RESUMABLE_KEYS:
@@ -165,7 +166,7 @@ def resumed_config(
                 f"resume: {key!r} cannot change when a run is resumed (the checkpoint's "
                 f"value is kept); these can: {', '.join(RESUMABLE_KEYS)}"
             )
-    saved = from_dict(TrainConfig, legacy_config(state["config"]))
+    saved = from_dict(type(config), legacy_config(state["config"]))
     resumed = replace(
         saved, stop_after_batches=config.stop_after_batches, max_minutes=config.max_minutes
     )

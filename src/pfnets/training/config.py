@@ -32,6 +32,7 @@ RESUMABLE_KEYS: tuple[str, ...] = (
 class TrainConfig:
     """Training settings; the defaults are the paper's."""
 
+    #: The model's config; its kind is the one trained (``training.loop.build_model``).
     model: PFNetConfig = field(default_factory=PFNetConfig)
     #: Dataset directory (``pfnets data generate --out``); ``--data`` overrides it.
     data: str = "data/small"
@@ -136,7 +137,8 @@ class TrainConfig:
                 f"select_trajectories >= 0 and select_every >= 1 (or null) expected, got "
                 f"{self.select_trajectories}, {self.select_every}"
             )
-        check_front_end(self.model.front_end, self.freeze)
+        # (A subclass may train another kind, whose config has no front end.)
+        check_front_end(getattr(self.model, "front_end", False), self.freeze)
         if self.house_group < 0 or (self.house_group and self.batch_size % self.house_group):
             raise ConfigError(
                 f"house_group must be 0 or divide batch_size {self.batch_size}, "

@@ -24,25 +24,45 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from pfnets.config import ConfigError
 from pfnets.data import Dataset, collate_trajectories, open_dataset
-from pfnets.localization import build_pfnet
-from pfnets.localization.model import LocalizationModel
+from pfnets.localization import LocalizationModel, model_class, model_kinds
 from pfnets.runtime import EPOCH_ORDER_STREAM, VALIDATION_EPOCH, seeded_generator
 from pfnets.training import distributed
 from pfnets.training.checkpoints import RunFiles, RunState, restore, resumed_config
 from pfnets.training.config import TrainConfig
 from pfnets.training.distributed import Ranks
+from pfnets.training.engine import limits_reached
 from pfnets.training.step import TRAJECTORY_STREAM, optimizer_step, run_batch, trajectory_states
+from pfnets.training.trainers import register_trainer
 from pfnets.training.transfer import freeze_layers, frozen_to_eval, stage_record, transfer_weights
 
-__all__ = ["train", "evaluate_loss", "build_model"]
+__all__ = ["train", "evaluate_loss", "build_model", "model_kind"]
+
+
+def model_kind(model_config: Any) -> str:
+    """The registered kind a model config builds: the config's own ``kind`` when it has
+    one (PF-net's: ``pfnet`` or ``pfnet-fast`` by ``map_features``), else the kind whose
+    ``config_class`` it is (``floorplan-depth`` for a
+    :class:`~pfnets.localization.FloorplanDepthConfig`)."""
+    kind = getattr(model_config, "kind", None)
+    if isinstance(kind, str):
+        return kind
+    kinds = [k for k in model_kinds() if model_class(k).config_class is type(model_config)]
+    if len(kinds) != 1:
+        raise ConfigError(
+            f"model: {type(model_config).__name__} is the config of {kinds or 'no'} registered "
+            f"kind; expected exactly one"
+        )
+    return kinds[0]
 
 
 def build_model(config: TrainConfig) -> LocalizationModel:
-    """A fresh model of the config (seeded by ``torch.manual_seed`` beforehand)."""
-    return build_pfnet(config.model)
+    """A fresh model of ``config.model``'s kind (:func:`model_kind`), as the registry builds
+    it (seeded by ``torch.manual_seed`` beforehand)."""
+    return model_class(model_kind(config.model))(config.model)
 
 
 class _EpochSampler(torch.utils.data.Sampler[int]):
@@ -179,6 +199,7 @@ class _Trainer:
         self.step = optimizer_step(self.model, self.optimizer, config.l2, sync)
         self.started = self.last_checkpoint = time.perf_counter()
         self.elapsed_before = self.run.elapsed_s
+        self.batches_this_run = 0
 
     def checkpoint(self, export: bool = False) -> None:
         """Write the checkpoint (rank 0), with ``export`` the model file too; every rank
@@ -195,9 +216,6 @@ class _Trainer:
 
     def elapsed(self) -> float:
         return self.elapsed_before + time.perf_counter() - self.started
-
-    def minutes_this_process(self) -> float:
-        return (time.perf_counter() - self.started) / 60
 
     def loader(self, dataset: Dataset, n_batches: int) -> torch.utils.data.DataLoader:
         """The rest of this epoch's batches (this rank's share), in the epoch's seeded order."""
@@ -290,6 +308,54 @@ class _Trainer:
             self.files.write_best(self.model, c, run, self.stages())
         return row
 
+    def train_epoch(self, train_set: Dataset, n_batches: int, writer: Any, progress: bool) -> bool:
+        """The rest of this epoch's batches (logged, checked, checkpointed when due);
+        returns whether the run's limits stopped it (every rank at the same batch)."""
+        c, run = self.config, self.run
+        self.model.train()
+        frozen_to_eval(self.model, c.freeze)
+        loader = self.loader(train_set, n_batches)
+        desc = f"epoch {run.epoch + 1}/{c.epochs}"
+        bar = tqdm(loader, total=len(loader), disable=not (progress and self.ranks.is_main),
+                   desc=desc)  # fmt: skip
+        stop = False
+        for batch in bar:
+            row = self.train_batch(batch)
+            run.history.append(row)
+            self.batches_this_run += 1
+            if c.select_every and run.position % c.select_every == 0:
+                self.select()
+            if writer is not None:
+                writer.add_scalar("train/loss", row["loss"], run.global_step)
+                writer.add_scalar("train/rmse_cm", row["rmse_cm"], run.global_step)
+            bar.set_postfix(loss=f"{row['loss']:.4f}", rmse=f"{row['rmse_cm']:.1f}cm",
+                            s_per_batch=f"{row['seconds']:.2f}")  # fmt: skip
+            # The limits count this process's batches and time (not the resumed run's).
+            stop = limits_reached(c, self.batches_this_run, time.perf_counter() - self.started)
+            due = time.perf_counter() - self.last_checkpoint > 60 * c.checkpoint_minutes
+            # Each rank has its own clock: stop and checkpoint when any rank says so, all
+            # at the same batch (a rank that stopped alone would leave the others waiting).
+            stop, due = self.ranks.any(stop, due)
+            if stop:
+                break
+            if due:
+                self.checkpoint()
+        bar.close()
+        return stop
+
+    def validate(self, valid_set: Dataset, writer: Any) -> dict[str, float]:
+        """The epoch's validation loss and (unless one just ran) its one-room check."""
+        c, run = self.config, self.run
+        valid = evaluate_loss(
+            self.model, valid_set, c, self.device, c.max_valid_batches, self.ranks
+        )
+        if not (c.select_every and run.position % c.select_every == 0):
+            self.select()  # every epoch ends with a check (unless one just ran)
+        if writer is not None:
+            writer.add_scalar("valid/loss", valid["loss"], run.global_step)
+            writer.add_scalar("valid/rmse_cm", valid["rmse_cm"], run.global_step)
+        return valid
+
     def _counted_step(self, loss: torch.Tensor) -> None:
         self.step(loss)
         self.run.global_step += 1
@@ -343,6 +409,7 @@ def _batches_per_epoch(config: TrainConfig, train_set: Dataset, world_size: int 
     return n
 
 
+@register_trainer(TrainConfig)
 def train(
     config: TrainConfig,
     out: str | Path,
@@ -350,8 +417,13 @@ def train(
     progress: bool = True,
     resume_overrides: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Train a model; writes ``out/checkpoint.pt``, ``out/model.pt``, ``out/log.csv``,
-    ``out/epochs.csv``, ``out/config.json`` (and TensorBoard events when asked).
+    """Train a model end to end through its filter; writes ``out/checkpoint.pt``,
+    ``out/model.pt``, ``out/log.csv``, ``out/epochs.csv``, ``out/config.json`` (and
+    TensorBoard events when asked).
+
+    The model is ``config.model``'s kind (:func:`build_model`): PF-net's with a
+    :class:`TrainConfig`; a subclass whose ``model`` field is another kind's config
+    trains that kind.
 
     With ``resume`` the run continues from ``out/checkpoint.pt``: its config wins
     except for the stopping limits ``stop_after_batches`` / ``max_minutes`` of
@@ -377,8 +449,6 @@ def _train(
     resume_overrides: Sequence[str],
     ranks: Ranks,
 ) -> dict[str, Any]:
-    from tqdm import tqdm
-
     files = RunFiles(out)
     state = None
     if resume:
@@ -391,61 +461,25 @@ def _train(
         # Rank 0 reads and sends: the other machines need not see the run directory.
         state = ranks.from_main(read)
         config = resumed_config(state, config, resume_overrides)
-    main = ranks.is_main
     writer = None
-    if main:
+    if ranks.is_main:
         writer = _summary_writer(config, out, state["global_step"] if state is not None else None)
         out.mkdir(parents=True, exist_ok=True)
     t = _Trainer(config, out, state, ranks)
-    if main:
+    if ranks.is_main:
         files.write_config(config)
         ranks.write_layout(out, config.batch_size)
     train_set, valid_set = _datasets(config, t.model)
     n_batches = _batches_per_epoch(config, train_set, ranks.world_size)
-    run, stopped, steps_this_run = t.run, False, 0
+    run, stopped = t.run, False
     while run.epoch < config.epochs and not stopped:
-        t.model.train()
-        frozen_to_eval(t.model, config.freeze)
-        loader = t.loader(train_set, n_batches)
-        desc = f"epoch {run.epoch + 1}/{config.epochs}"
-        bar = tqdm(loader, total=len(loader), disable=not (progress and main), desc=desc)
-        for batch in bar:
-            row = t.train_batch(batch)
-            run.history.append(row)
-            steps_this_run += 1
-            if config.select_every and run.position % config.select_every == 0:
-                t.select()
-            if writer is not None:
-                writer.add_scalar("train/loss", row["loss"], run.global_step)
-                writer.add_scalar("train/rmse_cm", row["rmse_cm"], run.global_step)
-            bar.set_postfix(loss=f"{row['loss']:.4f}", rmse=f"{row['rmse_cm']:.1f}cm",
-                            s_per_batch=f"{row['seconds']:.2f}")  # fmt: skip
-            limit = config.stop_after_batches
-            stop = (limit is not None and steps_this_run >= limit) or (
-                config.max_minutes is not None and t.minutes_this_process() >= config.max_minutes
-            )
-            due = time.perf_counter() - t.last_checkpoint > 60 * config.checkpoint_minutes
-            # Each rank has its own clock: stop and checkpoint when any rank says so, all
-            # at the same batch (a rank that stopped alone would leave the others waiting).
-            stop, due = ranks.any(stop, due)
-            if stop:
-                stopped = True
-                break
-            if due:
-                t.checkpoint()
-        bar.close()
+        stopped = t.train_epoch(train_set, n_batches, writer, progress)
         if stopped and run.position < n_batches:
             # A run stopped by its limits still leaves a model file of its weights (a
             # resumed run overwrites it), so that `max_minutes` runs can be evaluated.
             t.checkpoint(export=True)
             break
-        valid = evaluate_loss(t.model, valid_set, config, t.device, config.max_valid_batches, ranks)
-        if not (config.select_every and run.position % config.select_every == 0):
-            t.select()  # every epoch ends with a check (unless one just ran)
-        if writer is not None:
-            writer.add_scalar("valid/loss", valid["loss"], run.global_step)
-            writer.add_scalar("valid/rmse_cm", valid["rmse_cm"], run.global_step)
-        t.end_epoch(valid)
+        t.end_epoch(t.validate(valid_set, writer))
     if writer is not None:
         writer.close()
     return {

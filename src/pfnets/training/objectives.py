@@ -216,6 +216,12 @@ def nce_loss(log_likelihood: Tensor) -> Tensor:
     return torch.logsumexp(log_likelihood, 1) - log_likelihood[:, 0]
 
 
+def nce_top1(log_likelihood: Tensor) -> Tensor:
+    """(B, 1 + N) scores, the true pose first -> (B,) bool: the true pose scores at least
+    as high as every candidate."""
+    return log_likelihood[:, 0] >= log_likelihood[:, 1:].max(1).values
+
+
 @register_objective("obs_nce")
 def obs_nce(segment: ObjectiveContext) -> Tensor:
     """Per-frame InfoNCE of the true pose against near and far poses (see the module)."""
