@@ -3,7 +3,7 @@
 A LIDAR PF-net trained in simulated houses reads a real building's scans through a
 gap: real scans see people, glass and clutter, the map is a SLAM result with its own
 wall thickness and noise. :func:`finetune_on_log` closes it with the per-frame
-training of the staged recipe (:mod:`~pfnets.training.pfnet_frames`) on one log:
+training of the staged recipe (:mod:`~pfnets.training.frames`) on one log:
 each scan of the **training part** (the first ``train_share`` of the log's scans) is
 scored at its corrected pose against ``near`` poses drawn around it and ``far``
 poses uniform over the map, and the observation model learns to put the true pose
@@ -32,13 +32,13 @@ import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from pfnets.atomic import atomic_write_text
+from pfnets.data.frames import Frames
 from pfnets.errors import ConfigError, check_count
 from pfnets.geometry import wrap_angle
 from pfnets.io.carmen import CarmenLog
@@ -51,7 +51,6 @@ from pfnets.localization import (
     open_model,
     save_model,
 )
-from pfnets.localization.map_features import FeatureVolume
 from pfnets.robot.log_localization import (
     LocalizeConfig,
     learned_views,
@@ -59,7 +58,11 @@ from pfnets.robot.log_localization import (
     model_scans,
     scan_ranges,
 )
-from pfnets.training.objectives import nce_candidates, nce_loss
+from pfnets.training.checkpoints import RunState
+from pfnets.training.engine import EpochPlan, run_epochs
+from pfnets.training.objectives import nce_top1
+from pfnets.training.scoring import Candidates, HouseScorer, nce_frame_loss
+from pfnets.training.transfer import freeze_layers, frozen_to_eval
 from pfnets.world.house_maps import MapConfig
 
 __all__ = [
@@ -143,76 +146,48 @@ def finetune_on_log(
             frame, at the scan's pose turned by the view's offset
             (:class:`~pfnets.localization.sectors.SectorView`).
 
+    The per-frame NCE loss of the staged recipe
+    (:func:`~pfnets.training.scoring.nce_frame_loss`) in the epoch engine
+    (:func:`~pfnets.training.engine.run_epochs`): one epoch of ``config.steps`` batches
+    of frames drawn (with replacement when there are fewer frames than a batch) from one
+    generator seeded by ``config.seed``, the candidates from one torch generator of that
+    seed (a run is never resumed), the learning rate a cosine to 0.
+
     Returns (the trained model, at ``observation_scale`` 1; a summary: the config, the
     training scans, the loss and top-1 share of the first and last 10 % of the steps,
     seconds).
     """
-    if not isinstance(model, PFNetBase) or not isinstance(model.observation, FastPFNetObservation):
-        raise ConfigError(
-            f"model: fine-tuning on a log needs a fast PF-net (pfnet-fast), got {model.kind}"
-        )
-    n = len(ranges)
-    if len(poses) != n:
-        raise ConfigError(f"poses: expected {n} (one per scan), got {len(poses)}")
-    views, beams = len(offsets_deg), model.config.lidar_beams
-    if ranges.shape[1] != views * beams:
-        raise ConfigError(
-            f"ranges: expected {views} views x {beams} beams per scan, got {ranges.shape[1]}"
-        )
-    train = training_scans(n, config.train_share)
+    _check_log_frames(model, ranges, poses, offsets_deg)
+    train = training_scans(len(ranges), config.train_share)
     tuned = with_scale(model, 1.0)
-    obs = cast(FastPFNetObservation, tuned.observation)  # the source's kind, checked above
-    for p in obs.map_branch.parameters():
-        p.requires_grad_(False)
+    frozen = ("map_branch",)
+    optimizer = torch.optim.AdamW(freeze_layers(tuned, frozen), lr=config.lr, weight_decay=0.0)
     tuned.train()
-    obs.map_branch.eval()
+    frozen_to_eval(tuned, frozen)
+    frames = _log_frames(ranges[:train], poses[:train], offsets_deg, tuned.sensors[0])
     maps = MapBatch.from_grid(grid.walls, grid.resolution, grid.origin)
     start = time.perf_counter()
-    with torch.no_grad():
-        volume = obs.feature_volume(obs.prepare_map(maps), maps.size)
-    sensor = tuned.sensors[0]
-    trained = [p for p in tuned.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(trained, lr=config.lr, weight_decay=0.0)
-    g = torch.Generator().manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
-    # One frame per (scan, view): the view's beams, seen from the pose turned by its offset.
-    frame_ranges = torch.from_numpy(
-        np.ascontiguousarray(ranges[:train].reshape(train * views, beams), np.float32)
-    )
-    frame_poses = np.repeat(np.asarray(poses[:train], np.float64), views, 0)
-    frame_poses[:, 2] += np.tile(np.radians(offsets_deg), train)
-    frame_poses[:, 2] = wrap_angle(frame_poses[:, 2])
-    all_poses = torch.from_numpy(frame_poses.astype(np.float32))
-    frames = len(frame_ranges)
+    scorer = HouseScorer(tuned, lambda _house: maps, torch.device("cpu"))
     fine = int(round(config.near * config.fine_share))
     sigma_theta = math.radians(config.sigma_theta_deg)
+    candidates = Candidates(config.near, config.far, config.sigma_xy, sigma_theta, fine)
+    rng = np.random.default_rng(config.seed)
+    n, size = len(frames), config.batch_size
+    picks = [rng.choice(n, size, replace=n < size) for _ in range(config.steps)]
+    g = torch.Generator().manual_seed(config.seed)
     losses, top1 = [], []
-    for step in tqdm(range(config.steps), desc="fine-tune", disable=not progress, leave=False):
-        lr = 0.5 * config.lr * (1 + math.cos(math.pi * step / config.steps))
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        pick = rng.choice(frames, config.batch_size, replace=frames < config.batch_size)
-        index = torch.from_numpy(pick)
-        m = len(index)
-        truth = all_poses[index]
-        batch_maps = maps.expand(m)
-        wide = nce_candidates(
-            truth, batch_maps, config.near - fine, config.far, config.sigma_xy, sigma_theta, g
-        )
-        close = nce_candidates(truth, batch_maps, fine, 0, config.sigma_xy / 4, sigma_theta / 4, g)
-        candidates = torch.cat([wide, close[:, 1:]], 1)
-        shared = FeatureVolume(
-            volume.volume, volume.centre, volume.cell, volume.bins, torch.zeros(m, dtype=torch.long)
-        )
-        scores = obs(candidates, {sensor: frame_ranges[index]}, shared)
-        loss = nce_loss(scores).mean()
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        with torch.no_grad():
-            losses.append(float(loss))
-            best = scores[:, 1:].max(1, keepdim=True).values
-            top1.append(float((scores[:, :1] >= best).float().mean()))
+
+    def batch_loss(index: np.ndarray, generator: torch.Generator) -> torch.Tensor:
+        loss, scores = nce_frame_loss(scorer, frames, index, candidates, generator)
+        losses.append(float(loss.detach()))
+        top1.append(float(nce_top1(scores).float().mean()))
+        return loss
+
+    plan = EpochPlan(epochs=1, lr=config.lr, seed=config.seed, log_every=config.steps)
+    run_epochs(
+        plan, RunState(), optimizer, config.steps, lambda _epoch: picks, batch_loss, None,
+        lambda _final: None, progress=progress, generator=lambda _epoch, _batch: g,
+    )  # fmt: skip
     tuned.eval()
     tenth = max(1, config.steps // 10)
     summary = {
@@ -227,6 +202,40 @@ def finetune_on_log(
         "seconds": round(time.perf_counter() - start, 1),
     }
     return tuned, summary
+
+
+def _check_log_frames(
+    model: PFNetBase, ranges: np.ndarray, poses: np.ndarray, offsets_deg: tuple[float, ...]
+) -> None:
+    """One-line errors for a model that is not a fast PF-net and for scans (N, S * b)
+    or poses (N, 3) that do not fit it and the S views."""
+    if not isinstance(model, PFNetBase) or not isinstance(model.observation, FastPFNetObservation):
+        raise ConfigError(
+            f"model: fine-tuning on a log needs a fast PF-net (pfnet-fast), got {model.kind}"
+        )
+    n = len(ranges)
+    if len(poses) != n:
+        raise ConfigError(f"poses: expected {n} (one per scan), got {len(poses)}")
+    views, beams = len(offsets_deg), model.config.lidar_beams
+    if ranges.shape[1] != views * beams:
+        raise ConfigError(
+            f"ranges: expected {views} views x {beams} beams per scan, got {ranges.shape[1]}"
+        )
+
+
+def _log_frames(
+    ranges: np.ndarray, poses: np.ndarray, offsets_deg: tuple[float, ...], sensor: str
+) -> Frames:
+    """The frames of N scans (N, S * b) at poses (N, 3), one per (scan, view): the view's
+    b beams as ``sensor``, seen from the pose turned by its offset; all of one map."""
+    n, views = len(ranges), len(offsets_deg)
+    frame_poses = np.repeat(np.asarray(poses, np.float64), views, 0)
+    frame_poses[:, 2] = wrap_angle(frame_poses[:, 2] + np.tile(np.radians(offsets_deg), n))
+    data = {
+        sensor: np.ascontiguousarray(ranges.reshape(n * views, -1), np.float32),
+        "poses": frame_poses.astype(np.float32),
+    }
+    return Frames(data, np.zeros(n * views, np.int32))
 
 
 #: The observation_scale candidates :func:`finetune_log` chooses among on the training part.
