@@ -22,8 +22,8 @@ from pathlib import Path
 import torch
 
 from pfnets.atomic import atomic_write_text
+from pfnets.data import spread_indices
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
-from pfnets.evaluate import spread_indices
 from pfnets.geometry import wrap_angle
 from pfnets.localization import MapBatch, open_model
 

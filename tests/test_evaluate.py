@@ -10,7 +10,7 @@ import torch
 from test_tfrecord import record
 
 from pfnets.cli import main
-from pfnets.data import Dataset, open_dataset
+from pfnets.data import Dataset, open_dataset, spread_indices
 from pfnets.data.beliefs import initial_particles
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.data.records import write_tfrecord
@@ -20,7 +20,6 @@ from pfnets.evaluate import (
     eval_config_from,
     evaluate,
     filter_trajectories,
-    spread_indices,
     task_config,
 )
 from pfnets.geometry import compose

@@ -30,7 +30,9 @@ LAYERS: list[set[str]] = [
     },
     {"filtering", "world", "io"},
     {"data", "localization", "viz"},
-    {"training", "evaluate"},
+    # Training selects its checkpoints by the paper's protocol: evaluation lies below it.
+    {"evaluate"},
+    {"training"},
     {"robot", "export"},
     {"bench", "demo"},
     {"cli", "cli_flags"},

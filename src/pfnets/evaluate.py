@@ -31,7 +31,7 @@ from torch import Tensor
 
 from pfnets.atomic import atomic_write_text
 from pfnets.config import apply_overrides, to_dict
-from pfnets.data import Dataset, collate_trajectories, open_dataset
+from pfnets.data import Dataset, collate_trajectories, open_dataset, spread_indices
 from pfnets.data.beliefs import TASKS
 from pfnets.errors import ConfigError, check_count
 from pfnets.filtering import Belief
@@ -56,7 +56,6 @@ __all__ = [
     "method_name",
     "evaluate",
     "filter_trajectories",
-    "spread_indices",
 ]
 
 
@@ -174,19 +173,6 @@ def eval_config_from(task: str | None, items: Sequence[str] = (), **flags: Any) 
     if asked and "force_noise" not in keys:
         config = replace(config, force_noise=True)
     return config
-
-
-def spread_indices(total: int, n: int | None) -> list[int]:
-    """``n`` of ``range(total)`` evenly spread, first and last included (all when ``n`` is None).
-
-    The splits store a house's trajectories one after another, so the first ``n``
-    would come from the first few houses only.
-    """
-    if n is None or n >= total:
-        return list(range(total))
-    if n == 1:
-        return [0]
-    return [round(j * (total - 1) / (n - 1)) for j in range(n)]
 
 
 @torch.no_grad()

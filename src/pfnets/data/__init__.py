@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from pfnets.data.files import DatasetError
     from pfnets.data.formats import open_dataset
     from pfnets.data.generate import generate_dataset
-    from pfnets.data.protocol import Dataset
+    from pfnets.data.protocol import Dataset, spread_indices
 
 # The names load with their module on first use (PEP 562), so that a process that uses
 # only the generator (dataset generation's workers) never imports torch (~2 s each).
@@ -50,6 +50,7 @@ _MODULE_OF = {
     "open_dataset": "formats",
     "generate_dataset": "generate",
     "Dataset": "protocol",
+    "spread_indices": "protocol",
 }
 
 
@@ -81,4 +82,5 @@ __all__ = [
     "open_dataset",
     "generate_dataset",
     "Dataset",
+    "spread_indices",
 ]

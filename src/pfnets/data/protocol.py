@@ -17,7 +17,7 @@ if TYPE_CHECKING:
 
     from pfnets.world.plan import FloorPlan
 
-__all__ = ["Dataset"]
+__all__ = ["Dataset", "spread_indices"]
 
 
 @runtime_checkable
@@ -83,3 +83,16 @@ class Dataset(Protocol):
     def close(self) -> None:
         """Release open files (the dataset stays usable: files reopen on the next read)."""
         ...
+
+
+def spread_indices(total: int, n: int | None) -> list[int]:
+    """``n`` of ``range(total)`` evenly spread, first and last included (all when ``n`` is None).
+
+    The splits store a house's trajectories one after another, so the first ``n``
+    would come from the first few houses only.
+    """
+    if n is None or n >= total:
+        return list(range(total))
+    if n == 1:
+        return [0]
+    return [round(j * (total - 1) / (n - 1)) for j in range(n)]

@@ -60,10 +60,10 @@ from torch import Tensor, nn
 
 from pfnets.atomic import atomic_torch_save, atomic_write_csv, atomic_write_text
 from pfnets.config import ConfigError, apply_overrides, from_dict, to_dict, to_json
+from pfnets.data import spread_indices
 from pfnets.data.dataset import TrajectoryDataset
 from pfnets.data.frames import Frames, frame_readings, load_frames
 from pfnets.errors import check_count
-from pfnets.evaluate import spread_indices
 from pfnets.localization import (
     FloorplanDepthConfig,
     FloorplanDepthPF,
