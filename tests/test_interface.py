@@ -337,7 +337,9 @@ def gaussian_beams():
     module = types.ModuleType("design_example")
     with pytest.MonkeyPatch.context() as patch:
         # Registered for these tests only: the registry is restored after them.
-        patch.setattr("pfnets.localization.model._REGISTRY", dict(_registry()))
+        # (without the docs block's own run by tests/test_readme.py, another module's class)
+        kinds = {k: v for k, v in _registry().items() if k != "gaussian-beams"}
+        patch.setattr("pfnets.localization.model._REGISTRY", kinds)
         patch.setitem(sys.modules, module.__name__, module)
         code = compile(_design_example(), "docs/design.md", "exec", dont_inherit=True)
         exec(code, module.__dict__)
@@ -387,8 +389,11 @@ def test_open_model_opens_kinds_shipped_names_and_files(tmp_path):
     beam = open_model("beam", ["sigma_hit=0.1"], sensor="lidar")
     assert beam.kind == "beam" and beam.config.sigma_hit == 0.1 and beam.config.sensor == "lidar"
     assert beam.file_extra == {} and not beam.learned and "beam" in built_kinds()
-    fresh = open_model("pfnet-fast", sensor="depth")
+    fresh = open_model("pfnet-fast", fresh=True, sensor="depth")
     assert fresh.kind == "pfnet-fast" and fresh.config.map_features == "global"
+    # A learned kind's name alone is no trained model: commands that need one refuse it.
+    with pytest.raises(ModelFileError, match="'pfnet' is a kind whose weights are learned"):
+        open_model("pfnet")
     shipped = open_model("fast-depth")
     assert shipped.kind == "pfnet-fast" and not shipped.training
     assert shipped.file_extra["optimizer_steps"] > 0

@@ -161,13 +161,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
     # flags and overrides.
     kind = config_kind(args.config, args.out if args.resume else None, args.overrides)
     config_class, run = trainer_for(kind)
-    # Before anything is written: a run directory is continued, never overwritten.
-    held = [n for n in ("config.json", "checkpoint.pt") if (Path(args.out) / n).exists()]
-    if held and not args.resume:
-        raise ConfigError(
-            f"out: {args.out} holds a run ({held[0]}); continue it with --resume or name "
-            f"another directory"
-        )
     config = load_yaml(config_class, args.config) if args.config else config_class()
     data = [f"data={args.data}"] if args.data else []
     config = apply_overrides(config, [*args.overrides, *data])
@@ -190,13 +183,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     given = _given(args, *flags.fields_of(EvalConfig))
     config = eval_config_from(given.pop("task", None), eval_items, **given)
     model = args.model
-    if model in flags.BUILT_KINDS:
+    if model in flags.SCAN_FILTERS:
         model = open_model(model, items=model_items, **_given(args, "sensor"))
     elif args.sensor or model_items:
         raise ConfigError(
             f"--sensor and key=value settings are for the classical models "
-            f"{list(flags.BUILT_KINDS)} (ClassicalConfig keys); a trained model reads the sensor "
-            f"it was trained on"
+            f"{list(flags.SCAN_FILTERS)} (ClassicalConfig keys); a trained model reads the "
+            f"sensor it was trained on"
         )
     out = args.out or flags.writable_output(f"runs/eval-{config.task}", directory=True)
     metrics = evaluate(model, args.data, config, out=out, progress=not args.quiet)

@@ -94,11 +94,11 @@ def _is_exportable(model: Any) -> bool:
     )
 
 
-def _scan_filters() -> list[str]:
+def _scan_filters() -> tuple[str, ...]:
     """The kinds used as built that filter a laser scan (ClassicalConfig's kinds)."""
-    from pfnets.localization import ClassicalConfig, built_kinds, model_class
+    from pfnets.localization import scan_filter_kinds
 
-    return [k for k in built_kinds() if issubclass(model_class(k).config_class, ClassicalConfig)]
+    return scan_filter_kinds()
 
 
 TASKS = names_of("pfnets.data.beliefs", "TASKS")

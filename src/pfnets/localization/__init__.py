@@ -16,8 +16,9 @@ The shared floor, which knows no kind:
 - :mod:`~pfnets.localization.ray_net`: :class:`RayNet`, a camera frame read as a scan;
 - :mod:`~pfnets.localization.local_maps`, :mod:`~pfnets.localization.observations`,
   :mod:`~pfnets.localization.layers`, :mod:`~pfnets.localization.pfnet_core`,
-  :mod:`~pfnets.localization.feature_volume`: the PF-net's pieces; and
-  :mod:`~pfnets.localization.pfnet_base`, what both PF-net kinds share.
+  :mod:`~pfnets.localization.map_features` (the fast variant's feature volume) and
+  :mod:`~pfnets.localization.fast_kernels` (its compiled kernel): the PF-net's pieces;
+  and :mod:`~pfnets.localization.pfnet_base`, what both PF-net kinds share.
 
 The kinds, one file each, which import only the shared floor and register
 themselves: ``pfnet`` (:mod:`~pfnets.localization.pfnet`, the paper's network),
@@ -25,11 +26,13 @@ themselves: ``pfnet`` (:mod:`~pfnets.localization.pfnet`, the paper's network),
 (:mod:`~pfnets.localization.floorplan_depth`, F3Loc / UnLoc style), ``beam`` and
 ``likelihood-field`` (:mod:`~pfnets.localization.classical`, ROS AMCL's models),
 ``odometry-nf`` (:mod:`~pfnets.localization.odometry`). ``docs/design.md`` adds a
-kind in 20 lines.
+kind in 20 lines. Above the kinds, using them: :mod:`~pfnets.localization.sectors` (a
+wide scan read as narrow views) and :mod:`~pfnets.localization.pfnet_export` (the
+PF-nets' scriptable export modules).
 
 Typical use, one batch of houses::
 
-    model = open_model("pfnet", sensor="rgb", map_mode="walls")   # or "staged-rgb", a path
+    model = open_model("staged-rgb")   # a shipped model; or a path, or a kind ("beam")
     pf = model.particle_filter(MapBatch.from_batch(batch), FilterSettings())
     out = pf.run(Belief(states0), shifted_controls(batch["odometry"]), model.observations(batch))
 """
@@ -40,6 +43,7 @@ from pfnets.localization.classical import (
     ClassicalConfig,
     LikelihoodFieldConfig,
     LikelihoodFieldPF,
+    scan_filter_kinds,
 )
 from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF
 from pfnets.localization.local_maps import (
@@ -142,6 +146,7 @@ __all__ = [
     "ClassicalConfig",
     "LikelihoodFieldConfig",
     "LikelihoodFieldPF",
+    "scan_filter_kinds",
     "FloorplanDepthConfig",
     "FloorplanDepthPF",
     "RayNet",

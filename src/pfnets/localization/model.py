@@ -299,14 +299,18 @@ _REGISTRY: dict[str, type[LocalizationModel]] = {}
 def register_model(cls: type[LocalizationModel]) -> type[LocalizationModel]:
     """Class decorator: make ``cls`` loadable from model files of kind ``cls.kind`` and
     open by that name (:func:`open_model`). Another class of that kind is refused; the
-    same class defined again (its name unchanged) replaces the earlier definition."""
+    same class defined again (its module and name unchanged) replaces the earlier one."""
     kind = getattr(cls, "kind", None)
     if not isinstance(kind, str) or not kind:
         raise InputTypeError(f"{cls.__name__} needs a class attribute kind (a non-empty string)")
     old = _REGISTRY.get(kind)
-    # A class of the same name defined again (a notebook cell or a script run twice)
+    # A class defined again in its module (a notebook cell or a script run twice)
     # replaces its earlier self; another class may not take a kind.
-    if old is not None and old is not cls and old.__qualname__ != cls.__qualname__:
+    same = old is not None and (old.__module__, old.__qualname__) == (
+        cls.__module__,
+        cls.__qualname__,
+    )
+    if old is not None and old is not cls and not same:
         raise ConfigError(f"model kind {kind!r} is already registered by {old}")
     _REGISTRY[kind] = cls
     return cls
@@ -350,9 +354,13 @@ def save_model(
 
 
 def model_from_blob(
-    blob: Mapping[str, Any], source: str | Path
+    blob: Mapping[str, Any],
+    source: str | Path,
+    items: Sequence[str] = (),
+    overrides: Mapping[str, Any] | None = None,
 ) -> tuple[LocalizationModel, dict[str, Any]]:
-    """Rebuild the model of a loaded model file or training checkpoint ``blob``.
+    """Rebuild the model of a loaded model file or training checkpoint ``blob``, its
+    config changed by ``items`` (``key=value``) and ``overrides`` (fields) when given.
 
     ``source`` names the file in errors. Returns (model, the file's ``extra`` dict).
     """
@@ -384,6 +392,9 @@ def model_from_blob(
             f"version {cls.kind_version}"
         )
     try:
+        if items or overrides:
+            changed = _changed(from_dict(cls.config_class, dict(config)), items, overrides or {})
+            config = to_dict(changed)
         model = cls.from_config(config)
     except ConfigError as e:
         raise ModelFileError(f"{source}: bad model config ({e})") from None
@@ -394,7 +405,7 @@ def model_from_blob(
             f"{source}: weights do not match the model config ({str(e).splitlines()[0]})"
         ) from None
     model.file_extra = dict(extra)
-    return model, dict(extra)
+    return model, model.file_extra
 
 
 def load_model(
@@ -483,10 +494,17 @@ def write_model_index(directory: str | Path | None = None) -> Path:
     return path
 
 
-def open_model(name: str | Path, items: Sequence[str] = (), **overrides: Any) -> LocalizationModel:
-    """The one door to a model by name: a registered kind (``beam``, ``pfnet``, ...) gives a
-    fresh model of that kind, a shipped name (:func:`shipped_models`) its packaged file,
-    anything else a model file's path (or a training checkpoint).
+def open_model(
+    name: str | Path, items: Sequence[str] = (), *, fresh: bool = False, **overrides: Any
+) -> LocalizationModel:
+    """The one door to a model by name: a registered kind gives a fresh model of that
+    kind, a shipped name (:func:`shipped_models`) its packaged file, anything else a
+    model file's path (or a training checkpoint).
+
+    A kind used as built (:func:`built_kinds`: ``beam``, ``likelihood-field``,
+    ``odometry-nf``) opens by its name; a kind whose weights are learned (``pfnet``, ...)
+    only with ``fresh=True`` (an untrained model, to train), so that a command that
+    needs a trained model never runs random weights because it was given a kind.
 
     ``items`` (``key=value`` strings, dotted for nested fields) and then ``overrides``
     (field values) change the model's config: ``open_model("beam", ["sigma_hit=0.1"],
@@ -498,6 +516,12 @@ def open_model(name: str | Path, items: Sequence[str] = (), **overrides: Any) ->
     text = str(name)
     if text in _REGISTRY:
         cls = _REGISTRY[text]
+        if cls.learned and not fresh:
+            raise ModelFileError(
+                f"model: {text!r} is a kind whose weights are learned; name a trained model "
+                f"(a shipped model {list(shipped_models())} or a model file), or open it "
+                "with fresh=True for an untrained one"
+            )
         return cls.from_config(to_dict(_changed(cls.default_config(), items, overrides)))
     shipped = shipped_models()
     if text in shipped:
@@ -511,10 +535,7 @@ def open_model(name: str | Path, items: Sequence[str] = (), **overrides: Any) ->
                 f"model: {text!r} is neither a model kind {list(model_kinds())}, a shipped "
                 f"model {list(shipped)} nor a file"
             )
-    blob = _read_blob(path)
-    if items or overrides:
-        blob = _with_config(blob, path, items, overrides)
-    return model_from_blob(blob, path)[0].eval()
+    return model_from_blob(_read_blob(path), path, items, overrides)[0].eval()
 
 
 def _changed(config: Any, items: Sequence[str], overrides: Mapping[str, Any]) -> Any:
@@ -523,17 +544,3 @@ def _changed(config: Any, items: Sequence[str], overrides: Mapping[str, Any]) ->
         return replace(config, **overrides) if overrides else config
     except TypeError as e:  # an unknown field
         raise ConfigError(f"model config: {e}") from None
-
-
-def _with_config(
-    blob: dict[str, Any], path: Path, items: Sequence[str], overrides: Mapping[str, Any]
-) -> dict[str, Any]:
-    """``blob`` with its model config changed by ``items`` and ``overrides``."""
-    key = "model_config" if blob.get("format") == CHECKPOINT_FORMAT else "config"
-    kind = blob.get("kind", "pfnet")
-    cls = model_class(kind)
-    try:
-        config: Any = from_dict(cls.config_class, dict(blob.get(key) or {}))
-    except ConfigError as e:
-        raise ModelFileError(f"{path}: bad model config ({e})") from None
-    return {**blob, key: to_dict(_changed(config, items, overrides))}

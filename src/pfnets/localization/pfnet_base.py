@@ -129,7 +129,7 @@ class PFNetConfig:
             ConfigError) or ``"auto"`` (numba on CPU when no gradient is required,
             else torch). The faithful variant runs torch only (``"numba"`` is refused).
         front_end: a camera ``sensor`` (rgb, depth, rgbd) read through a floor-plan-depth
-            network (:class:`~pfnets.localization.floorplan_depth.RayNet`, layer
+            network (:class:`~pfnets.localization.ray_net.RayNet`, layer
             ``front_end``) that predicts the walls-only LIDAR's scan (``lidar_beams``
             rays over ``lidar_fov_deg``, up to ``lidar_max``) from the image; the
             observation branch then reads that scan as LIDAR-W's top-down image. The

@@ -30,7 +30,7 @@ from pfnets.atomic import atomic_write_csv, atomic_write_text
 from pfnets.errors import ConfigError, LogFileError
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
-from pfnets.localization import LocalizationModel, model_class, model_kinds, open_model
+from pfnets.localization import LocalizationModel, open_model, scan_filter_kinds
 from pfnets.localization.sectors import SectorView, sector_offsets, sector_scans
 from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_metrics import check_odometry, run_metrics
@@ -136,9 +136,9 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
     """
     ranges = scan_ranges(log, config)
     n_beams = ranges.shape[1]
-    # The one place the model's name is read: a kind used as built (the classical
+    # The one place the model's name is read: a scan filter used as built (the classical
     # filters) or a model file.
-    if config.model in model_kinds() and not model_class(config.model).learned:
+    if config.model in scan_filter_kinds():
         model = _classical_for_log(config, log, n_beams)
         narrow = config.init == "global" and config.sigma_hit is None
         tracking = replace(config, init="tracking")
@@ -182,7 +182,7 @@ def _classical_for_log(config: LocalizeConfig, log: CarmenLog, n_beams: int) -> 
     """The classical filter ``config.model`` for the log's scan layout of ``n_beams``."""
     fov, _ = scan_layout(log)
     a1, a2, a3, a4 = config.alphas
-    mixture = {"z_hit": config.z_hit, "z_rand": config.z_rand}
+    mixture: dict[str, Any] = {"z_hit": config.z_hit, "z_rand": config.z_rand}
     return open_model(
         config.model,
         items=config.overrides,

@@ -36,10 +36,10 @@ SUMMARY_KEYS = (
 def trained_scans(model: str, log: CarmenLog) -> int:
     """The leading scans of ``log`` that ``model`` (a kind, a shipped name or a file) was
     fine-tuned on, which a fair score leaves out (0: none, as for every kind used as built)."""
-    from pfnets.localization import model_class, model_kinds, open_model
+    from pfnets.localization import built_kinds, open_model
     from pfnets.robot.log_finetune import finetuned_scans
 
-    if model in model_kinds() and not model_class(model).learned:
+    if model in built_kinds():
         return 0
     return finetuned_scans(open_model(model).file_extra, log)
 

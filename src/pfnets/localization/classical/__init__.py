@@ -16,6 +16,7 @@ from pfnets.localization.classical.models import (
     LikelihoodFieldPF,
     ScanObservation,
     scan_angles,
+    scan_filter_kinds,
 )
 
 __all__ = [
@@ -26,5 +27,6 @@ __all__ = [
     "InteriorSampler",
     "LikelihoodFieldPF",
     "ScanObservation",
+    "scan_filter_kinds",
     "scan_angles",
 ]

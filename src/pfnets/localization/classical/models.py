@@ -52,6 +52,7 @@ __all__ = [
     "BeamModelPF",
     "LikelihoodFieldPF",
     "ScanObservation",
+    "scan_filter_kinds",
     "InteriorSampler",
     "scan_angles",
 ]
@@ -398,6 +399,17 @@ class BeamModelPF(_ClassicalPF):
 
     kind = "beam"
     observation_kind = "beam"
+
+
+def scan_filter_kinds() -> tuple[str, ...]:
+    """The registered kinds that filter a laser scan as built, with a
+    :class:`ClassicalConfig` (``beam``, ``likelihood-field``): what a log or a LIDAR
+    task can run without a model file, set by ``ClassicalConfig`` fields."""
+    from pfnets.localization.model import built_kinds, model_class
+
+    return tuple(
+        k for k in built_kinds() if issubclass(model_class(k).config_class, ClassicalConfig)
+    )
 
 
 @register_model
