@@ -202,11 +202,12 @@ KIND_MODULES = {
 def test_kinds_import_only_the_shared_floor():
     graph = _import_graph()
     bad = []
+    package = "pfnets.localization.classical"  # a kind's package: its modules are its own
     for module in sorted(KIND_MODULES):
-        package = "pfnets.localization.classical"
-        for target in graph[module] & KIND_MODULES:
-            if not (module.startswith(package) and target.startswith(package)):
-                bad.append(f"{module} imports the kind {target}")
+        for target in graph[module]:
+            foreign = target in KIND_MODULES or target.startswith(package + ".")
+            if foreign and not (module.startswith(package) and target.startswith(package)):
+                bad.append(f"{module} imports {target}, a module of another kind")
         if "pfnets.localization" in graph[module]:
             bad.append(f"{module} imports the package door pfnets.localization (every kind)")
     assert not bad, "\n".join(bad)

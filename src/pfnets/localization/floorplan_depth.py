@@ -12,7 +12,7 @@ the network learns to look past the chairs.
 
 A particle's log-likelihood compares the predicted rays with the rays cast in
 the map from the particle (the beam model's compiled ray casting on the map's
-distance grid, :func:`~pfnets.localization.classical.kernels.ray_log_likelihood`):
+distance grid, :func:`~pfnets.localization.ray_kernels.ray_log_likelihood`):
 per ray, ``log((1 - z_rand) f(z* | mean, s) + z_rand / max_range)`` with
 ``s = sqrt(scale^2 + scale_floor^2)``, the sum over rays times ``ray_weight``
 (neighbouring rays err together, so their product is tempered). The network's
@@ -39,21 +39,14 @@ from torch import Tensor, nn
 from pfnets import raycast
 from pfnets.errors import ConfigError, check_shape
 from pfnets.geometry import scan_angles
-from pfnets.localization.classical import kernels
+from pfnets.localization import ray_kernels
 from pfnets.localization.maps import MapBatch
 from pfnets.localization.model import LocalizationModel, register_model
 from pfnets.localization.observations import encode_observation
-from pfnets.localization.ray_net import DENSITIES, RayNet, column_resampler, ray_nll
+from pfnets.localization.ray_net import DENSITIES, RayNet
 from pfnets.world.sensor_config import SensorConfig
 
-__all__ = [
-    "FloorplanDepthConfig",
-    "RayNet",
-    "RayObservation",
-    "FloorplanDepthPF",
-    "ray_nll",
-    "column_resampler",
-]
+__all__ = ["FloorplanDepthConfig", "RayObservation", "FloorplanDepthPF"]
 
 _CAMERA_SENSORS = ("rgb", "depth", "rgbd")
 
@@ -163,7 +156,7 @@ class RayObservation(nn.Module):
         if c.scale_floor > 0:
             scale = np.sqrt(np.square(scale) + np.float32(c.scale_floor) ** 2)
         for b in range(states.shape[0]):  # one map per batch element: a compiled call each
-            kernels.ray_log_likelihood(
+            ray_kernels.ray_log_likelihood(
                 self.dist[b], self.origin[b, 0], self.origin[b, 1], self.resolution[b],
                 np.ascontiguousarray(states[b], np.float32), self.cos_b, self.sin_b,
                 np.ascontiguousarray(mean[b], np.float32),
@@ -187,7 +180,7 @@ class FloorplanDepthPF(LocalizationModel):
         self.config = config or FloorplanDepthConfig()
         c = self.config
         self.net = RayNet(c.sensor, c.rays, c.fov_deg, c.camera_fov_deg, c.width, c.min_scale)
-        kernels.warm_up()
+        ray_kernels.warm_up()
 
     @property
     def sensors(self) -> tuple[str, ...]:

@@ -26,7 +26,6 @@ from pfnets.raycast import BLOCK, CHUNK, cast_block
 __all__ = [
     "beam_log_likelihood",
     "field_log_likelihood",
-    "ray_log_likelihood",
     "amcl_motion",
     "warm_up",
 ]
@@ -138,56 +137,6 @@ def field_log_likelihood(field, origin_x, origin_y, res, states, cos_b, sin_b, r
         out[i] = total if combine == _COMBINE_PRODUCT else math.log(1.0 + total)
 
 
-@njit(parallel=True, fastmath=True, cache=True)
-def ray_log_likelihood(
-    dist, origin_x, origin_y, res, states, cos_b, sin_b, mean, scale, max_range, z_rand,
-    gaussian, weight, out,
-):  # fmt: skip
-    """A predicted scan's log-likelihood for K poses, into ``out`` (K,): per ray j,
-    ``p = (1 - z_rand) f(z* | mean_j, scale_j) + z_rand / max_range`` with ``z*`` the
-    range ray cast in ``dist`` from the pose (as :func:`beam_log_likelihood`) and ``f``
-    the Laplace density ``exp(-|z* - m| / s) / 2s`` (``gaussian`` 0) or the Gaussian
-    ``exp(-(z* - m)^2 / 2s^2) / (sqrt(2 pi) s)`` (1); ``out = weight * sum_j log p``.
-
-    ``mean``, ``scale`` (n,) metres: what an image network predicts for each ray (the
-    floor-plan-depth model); ``weight`` < 1 tempers rays whose errors are correlated.
-    """
-    k = states.shape[0]
-    n = mean.shape[0]
-    h, w = dist.shape
-    flat = dist.ravel()
-    max_px = max_range / res
-    peak = np.empty(n)
-    inv = np.empty(n)
-    for j in range(n):
-        inv[j] = 1.0 / scale[j]
-        norm = 2.0 * scale[j] if gaussian == 0 else math.sqrt(2.0 * math.pi) * scale[j]
-        peak[j] = (1.0 - z_rand) / norm
-    floor = z_rand / max_range
-    for c in prange((k + CHUNK - 1) // CHUNK):  # pragma: no cover (compiled)
-        size = BLOCK * n  # one block's scratch, allocated apart (see beam_log_likelihood)
-        px = np.empty(size)
-        py = np.empty(size)
-        cs = np.empty(size)
-        ss = np.empty(size)
-        r = np.empty(size)
-        fin = np.empty(size)
-        idx = np.empty(size, np.int32)
-        live = np.empty(size, np.uint8)
-        got = np.empty(size)
-        for i0 in range(c * CHUNK, min(k, (c + 1) * CHUNK), BLOCK):
-            i1 = min(k, i0 + BLOCK, (c + 1) * CHUNK)
-            cast_block(flat, h, w, origin_x, origin_y, res, states, i0, i1, cos_b, sin_b,
-                       max_px, px, py, cs, ss, r, fin, idx, live, got)  # fmt: skip
-            for i in range(i0, i1):
-                total = 0.0
-                for j in range(n):
-                    gap = (mean[j] - got[(i - i0) * n + j] * res) * inv[j]
-                    e = abs(gap) if gaussian == 0 else 0.5 * gap * gap
-                    total += math.log(peak[j] * math.exp(-e) + floor)
-                out[i] = weight * total
-
-
 @njit(fastmath=True, cache=True)
 def amcl_motion(states, dx, dy, dtheta, a1, a2, a3, a4, eps, out):
     """AMCL's odometry motion model on K poses (the same maths as
@@ -225,6 +174,5 @@ def warm_up() -> None:
     field_log_likelihood(
         np.ones((4, 4), np.float32), 0.0, 0.0, 1.0, states, cb, sb, z, 2.0, -1.0, 0, out
     )
-    ray_log_likelihood(dist, 0.0, 0.0, 1.0, states, cb, sb, z, z, 2.0, 0.05, 0, 1.0, out)
     amcl_motion(states, 0.1, 0.0, 0.1, 0.1, 0.1, 0.1, 0.1, np.zeros((1, 3), np.float32),
                 np.empty_like(states))  # fmt: skip
