@@ -126,3 +126,20 @@ def test_the_engine_resumes_exactly_and_logs_every_log_every_batches():
     resumed, _ = _toy_run(plan, part)
     for a, b in zip(whole.parameters(), resumed.parameters(), strict=True):
         assert torch.equal(a, b)
+
+
+def test_a_new_run_never_overwrites_a_run_directory(tmp_path):
+    from pfnets.errors import ConfigError
+    from pfnets.training import TrainConfig, train
+    from pfnets.training.frames import FrameTrainConfig, train_frames
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text('{"kept": true}')
+    missing = str(tmp_path / "missing")
+    for trainer, config in ((train, TrainConfig(data=missing)),
+                            (train_frames, FrameTrainConfig(data=missing))):  # fmt: skip
+        with pytest.raises(ConfigError, match=r"^out: .* holds a run \(config.json\); continue"):
+            trainer(config, run, progress=False)
+        assert (run / "config.json").read_text() == '{"kept": true}'
+        assert sorted(p.name for p in run.iterdir()) == ["config.json"]

@@ -5,9 +5,37 @@ poses (:func:`build_map`, ``pfnets map build``). The file formats they read (ROS
 map_server maps, CARMEN logs) are :mod:`pfnets.io`'s.
 """
 
-from pfnets.robot.localizer import Estimate, Localizer
-from pfnets.robot.log_localization import LocalizeConfig, LocalizeResult, localize_log
-from pfnets.robot.log_mapping import MappingConfig, build_map
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from pfnets.robot.localizer import Estimate, Localizer
+    from pfnets.robot.log_localization import LocalizeConfig, LocalizeResult, localize_log
+    from pfnets.robot.log_mapping import MappingConfig, build_map
+
+# The names load with their module on first use (PEP 562): mapping a log and reading
+# MappingConfig's defaults (``pfnets map build --help``) need no torch.
+_MODULE_OF = {
+    "Estimate": "localizer",
+    "Localizer": "localizer",
+    "LocalizeConfig": "log_localization",
+    "LocalizeResult": "log_localization",
+    "localize_log": "log_localization",
+    "MappingConfig": "log_mapping",
+    "build_map": "log_mapping",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "Estimate",

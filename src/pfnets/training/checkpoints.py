@@ -66,6 +66,16 @@ class RunFiles:
         """``best.pt``: the model of the best one-room validation check (``select_*``)."""
         return self.out / "best.pt"
 
+    def check_fresh(self) -> None:
+        """Refuse to start a new run in a directory that holds one (its ``config.json`` or
+        checkpoint): a run is continued with ``resume``, never overwritten."""
+        held = [p.name for p in (self.out / "config.json", self.checkpoint) if p.exists()]
+        if held:
+            raise ConfigError(
+                f"out: {self.out} holds a run ({held[0]}); continue it (resume, pfnets train "
+                f"--resume) or name another directory"
+            )
+
     def read_checkpoint(self) -> dict[str, Any]:
         """The checkpoint as saved; a missing or foreign one is a one-line error."""
         path = self.checkpoint

@@ -9,7 +9,7 @@ runs either config, each with its loss (a :class:`FrameObjective`):
 
 - ``kind: floorplan-depth`` (:class:`FrameTrainConfig`, :class:`RayObjective`): the
   floor-plan-depth model's
-  :class:`~pfnets.localization.floorplan_depth.RayNet` learns the scan a walls-only
+  :class:`~pfnets.localization.ray_net.RayNet` learns the scan a walls-only
   LIDAR reads from the frame's pose (``lidar_w``, used at training time only) from
   the image alone, with the negative log-likelihood of its predicted Laplace (or
   Gaussian) per ray (:func:`~pfnets.localization.ray_nll`), on shuffled frames of
@@ -75,7 +75,7 @@ from pfnets.localization import (
 )
 from pfnets.localization.model import CHECKPOINT_FORMAT
 from pfnets.runtime import DEVICES, VALIDATION_EPOCH, resolve_device, seeded_generator
-from pfnets.training.checkpoints import RunState, restore
+from pfnets.training.checkpoints import RunFiles, RunState, restore
 from pfnets.training.engine import EpochPlan, run_epochs
 from pfnets.training.objectives import nce_top1
 from pfnets.training.scoring import Candidates, HouseScorer, dataset_maps, nce_frame_loss
@@ -308,6 +308,8 @@ def train_frames(
     state: dict[str, Any] | None = None
     if resume:
         config, state = _resumed(out, config, resume_overrides)
+    else:
+        RunFiles(out).check_fresh()  # before anything is written
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     device = resolve_device(config.device)

@@ -461,6 +461,8 @@ def _train(
         # Rank 0 reads and sends: the other machines need not see the run directory.
         state = ranks.from_main(read)
         config = resumed_config(state, config, resume_overrides)
+    elif ranks.is_main:
+        files.check_fresh()  # before anything is written
     writer = None
     if ranks.is_main:
         writer = _summary_writer(config, out, state["global_step"] if state is not None else None)
