@@ -257,7 +257,7 @@ def _cmd_map_build(args: argparse.Namespace) -> int:
 
 def _cmd_finetune(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, read_ros_map
-    from pfnets.localization.model import save_model
+    from pfnets.localization import save_model
     from pfnets.robot.log_finetune import FinetuneConfig, finetune_log, write_card
     from pfnets.robot.log_localization import LocalizeConfig
     from pfnets.robot.report import finetune_lines

@@ -58,7 +58,7 @@ def run_bench(quick: bool = False, only: list[str] | None = None, profile: bool 
 
 def _pfnet(quick: bool, profile: bool) -> dict:
     from pfnets.bench.pfnet import bench_fast_kernel, bench_observation, bench_train_iteration
-    from pfnets.localization.pfnet import PFNetConfig
+    from pfnets.localization import PFNetConfig
 
     obs = bench_observation(repeats=3 if quick else 5)
     fast = bench_observation(

@@ -27,7 +27,7 @@ BEAMS = SensorConfig.lidar_beams
 
 
 def _house_maps(seed: int) -> tuple[Any, Any]:
-    from pfnets.localization.model import MapBatch
+    from pfnets.localization import MapBatch
     from pfnets.world.floorplan import generate_floorplan
     from pfnets.world.house_maps import FreeSpace, rasterize
 

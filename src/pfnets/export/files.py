@@ -14,9 +14,8 @@ import torch
 
 import pfnets
 from pfnets.errors import ConfigError, ModelFileError
-from pfnets.localization import FastPFNetObservation, PFNetObservation
+from pfnets.localization import FastPFNetObservation, MapBatch, PFNetObservation
 from pfnets.localization import pfnet_core as core
-from pfnets.localization.model import MapBatch
 from pfnets.localization.observations import IMAGE_SIZE
 from pfnets.localization.pfnet_export import SENSOR_UNITS
 from pfnets.world.house_maps import MapConfig

@@ -30,7 +30,8 @@ from torch import Tensor
 from pfnets.errors import ConfigError, check_count
 from pfnets.geometry import scan_angles, wrap_angle
 from pfnets.localization.map_features import FeatureVolume
-from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch
+from pfnets.localization.maps import MapBatch
+from pfnets.localization.model import FilterSettings, LocalizationModel
 from pfnets.localization.pfnet_fast import BoundFastObservation
 
 __all__ = ["MAX_VIEWS", "SectorView", "sector_offsets", "sector_scans", "wrap_degrees"]

@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike
 from pfnets.errors import ConfigError, check_count
 from pfnets.filtering import Belief, numpy_belief
 from pfnets.io.rosmap import OccupancyMap
-from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch
+from pfnets.localization import FilterSettings, LocalizationModel, MapBatch
 from pfnets.sampling import gaussian_poses, uniform_free_poses
 
 __all__ = ["Estimate", "Localizer"]

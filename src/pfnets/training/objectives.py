@@ -40,7 +40,7 @@ from pfnets.errors import ConfigError
 from pfnets.filtering import Belief, losses
 
 if TYPE_CHECKING:
-    from pfnets.localization.model import LocalizationModel, MapBatch
+    from pfnets.localization import LocalizationModel, MapBatch
 
 __all__ = [
     "ObjectiveContext",

@@ -21,7 +21,7 @@ from torch import Tensor
 
 from pfnets.data.beliefs import tracking_states
 from pfnets.filtering import Belief, resampling
-from pfnets.localization.model import FilterSettings, LocalizationModel, MapBatch, shifted_controls
+from pfnets.localization import FilterSettings, LocalizationModel, MapBatch, shifted_controls
 from pfnets.runtime import seeded_generator
 from pfnets.training.config import TrainConfig
 from pfnets.training.objectives import ObjectiveContext, total_objective
