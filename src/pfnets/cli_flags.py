@@ -77,21 +77,16 @@ def _is_pfnet(kind: str) -> bool:
 
 def _is_laser_pfnet(model: Any) -> bool:
     """A LIDAR PF-net: the learned model ``localize_log`` and ``finetune_log`` take."""
-    return model.sensors in (("lidar",), ("lidar_w",)) and _is_pfnet(model.kind)
+    from pfnets.localization import reads_one_scan
+
+    return reads_one_scan(model.sensors) and _is_pfnet(model.kind)
 
 
 def _is_exportable(model: Any) -> bool:
-    """What ``export_observation_model`` takes: a PF-net reading a sensor of
-    ``EXPORT_SENSORS``, without a camera front end, at observation_scale 1."""
-    from pfnets.export.observation import EXPORT_SENSORS
+    """What ``export_observation_model`` takes (a PF-net it does not refuse)."""
+    from pfnets.export.observation import export_refusal
 
-    c = model.config
-    return (
-        _is_pfnet(model.kind)
-        and c.get("sensor") in EXPORT_SENSORS
-        and not c.get("front_end")
-        and c.get("observation_scale") == 1
-    )
+    return _is_pfnet(model.kind) and export_refusal(model.config) is None
 
 
 def _scan_filters() -> tuple[str, ...]:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, cast
@@ -12,6 +13,7 @@ import torch
 from torch import Tensor
 
 from pfnets.atomic import atomic_path, atomic_write_text
+from pfnets.config import to_dict
 from pfnets.errors import PfnetsError
 from pfnets.export.files import (
     METADATA_FILE,
@@ -34,12 +36,29 @@ from pfnets.localization.pfnet_export import export_module
 from pfnets.world.house_maps import MapConfig
 
 __all__ = [
-    "EXPORT_SENSORS", "observation_of", "float32_copy", "map_features", "eager_log_likelihood",
-    "export_observation_model", "check_export", "example_maps", "example_inputs", "export_main",
+    "EXPORT_SENSORS", "export_refusal", "observation_of", "float32_copy", "map_features",
+    "eager_log_likelihood", "export_observation_model", "check_export", "example_maps",
+    "example_inputs", "export_main",
 ]  # fmt: skip
 
 #: Sensors whose encoding the exports hold (LIDAR scan rasterization is not exportable).
 EXPORT_SENSORS = ("rgb", "depth", "rgbd")
+
+
+def export_refusal(config: Mapping[str, Any]) -> str | None:
+    """Why a PF-net of model config ``config`` (a dict, as model files and the shipped
+    index store it) cannot be exported, or None when it can."""
+    if config.get("sensor") not in EXPORT_SENSORS:
+        return (
+            f"sensor {config.get('sensor')!r} cannot be exported (its scan rasterization is "
+            f"not exportable); exportable sensors: {list(EXPORT_SENSORS)}"
+        )
+    if config.get("front_end") or config.get("observation_scale", 1) != 1:
+        return (
+            "a PF-net with a camera front end or an observation_scale other than 1 "
+            "cannot be exported yet (the export holds the observation branch and joint only)"
+        )
+    return None
 
 
 def observation_of(
@@ -124,16 +143,9 @@ def export_observation_model(
     path = Path(path)
     fmt = export_format(path, format)
     obs = observation_of(model)
-    if obs.config.sensor not in EXPORT_SENSORS:
-        raise PfnetsError(
-            f"model: sensor {obs.config.sensor!r} cannot be exported (its scan rasterization is "
-            f"not exportable); exportable sensors: {list(EXPORT_SENSORS)}"
-        )
-    if obs.config.front_end or obs.config.observation_scale != 1:
-        raise PfnetsError(
-            "model: a PF-net with a camera front end or an observation_scale other than 1 "
-            "cannot be exported yet (the export holds the observation branch and joint only)"
-        )
+    refusal = export_refusal(to_dict(obs.config))
+    if refusal is not None:
+        raise PfnetsError(f"model: {refusal}")
     if maps is not None and maps.channels != obs.config.map_channel_count:
         raise PfnetsError(
             f"maps: the model reads {obs.config.map_channel_count} map channels "

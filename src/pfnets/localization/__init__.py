@@ -77,9 +77,11 @@ from pfnets.localization.motion import (
 )
 from pfnets.localization.observations import (
     IMAGE_SIZE,
+    SCAN_SENSORS,
     SENSORS,
     encode_observation,
     lidar_image,
+    reads_one_scan,
     sensor_channels,
 )
 from pfnets.localization.odometry import OdometryNF, OdometryNFConfig
@@ -123,7 +125,9 @@ __all__ = [
     "local_maps",
     "prepare_map",
     "IMAGE_SIZE",
+    "SCAN_SENSORS",
     "SENSORS",
+    "reads_one_scan",
     "encode_observation",
     "lidar_image",
     "sensor_channels",

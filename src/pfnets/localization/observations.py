@@ -45,6 +45,8 @@ from pfnets.world.sensor_config import SensorConfig
 
 __all__ = [
     "SENSORS",
+    "SCAN_SENSORS",
+    "reads_one_scan",
     "IMAGE_SIZE",
     "sensor_channels",
     "check_sensor",
@@ -57,6 +59,15 @@ IMAGE_SIZE = 56
 
 SENSORS: dict[str, int] = {"rgb": 3, "depth": 1, "rgbd": 4, "lidar": 1, "lidar_w": 1}
 """Sensor name -> the number of observation-image channels it gives."""
+
+SCAN_SENSORS = ("lidar", "lidar_w")
+"""The planar laser scans (ranges per beam): what a real robot's laser gives."""
+
+
+def reads_one_scan(sensors: tuple[str, ...]) -> bool:
+    """Whether a model reading ``sensors`` reads one laser scan alone (a real laser log's
+    reading): ``("lidar",)`` or ``("lidar_w",)``."""
+    return len(sensors) == 1 and sensors[0] in SCAN_SENSORS
 
 
 def check_sensor(sensor: str) -> str:

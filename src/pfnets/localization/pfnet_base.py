@@ -423,11 +423,6 @@ class PFNetBase(LocalizationModel):
         )
         self.observation = self.make_observation(config)
 
-    @classmethod
-    def default_config(cls) -> PFNetConfig:
-        """The paper's RGB setting."""
-        return PFNetConfig()
-
     def make_observation(self, config: PFNetConfig) -> PFNetObservationBase:
         """The kind's observation model for ``config``."""
         raise NotImplementedError

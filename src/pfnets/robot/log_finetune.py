@@ -49,6 +49,7 @@ from pfnets.localization import (
     PFNetBase,
     build_pfnet,
     open_model,
+    reads_one_scan,
     save_model,
 )
 from pfnets.robot.log_localization import (
@@ -273,7 +274,7 @@ def finetune_log(
         raise ConfigError(f"scales: expected observation scales > 0, got {list(scales)}")
     source = open_model(model_name)
     extra = source.file_extra
-    if not isinstance(source, PFNetBase) or tuple(source.sensors) not in (("lidar",), ("lidar_w",)):
+    if not isinstance(source, PFNetBase) or not reads_one_scan(source.sensors):
         raise ConfigError(f"model: {model_name} is not a LIDAR PF-net ({source.kind})")
     trained = (extra.get("finetune") or {}).get("views_deg")
     offsets = learned_views(localize, log, source, None if trained is None else tuple(trained))

@@ -30,7 +30,7 @@ from pfnets.atomic import atomic_write_csv, atomic_write_text
 from pfnets.errors import ConfigError, LogFileError
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
-from pfnets.localization import LocalizationModel, open_model, scan_filter_kinds
+from pfnets.localization import LocalizationModel, open_model, reads_one_scan, scan_filter_kinds
 from pfnets.localization.sectors import SectorView, sector_offsets, sector_scans
 from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_metrics import check_odometry, run_metrics
@@ -146,7 +146,7 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
         return LogModel(model, ranges, grid, narrowed=narrowed)
     model = open_model(config.model)
     extra = model.file_extra
-    if tuple(model.sensors) not in (("lidar",), ("lidar_w",)):
+    if not reads_one_scan(model.sensors):
         raise ConfigError(
             f"model: {config.model} reads {list(model.sensors)}; a laser log needs a LIDAR "
             f"model (sensor lidar or lidar_w), beam or likelihood-field"

@@ -355,12 +355,12 @@ def _resumed(
     """The config of the per-frame run in ``out`` (with ``overrides`` of
     :data:`FRAME_RESUMABLE` and ``config``'s stopping limits) and its checkpoint;
     one-line errors for a missing or foreign checkpoint and an override of another key."""
-    path = out / "checkpoint.pt"
-    if not path.exists():
-        raise ConfigError(f"resume: no checkpoint at {path}")
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    if state.get("format") != CHECKPOINT_FORMAT or state.get("trainer") != config.kind:
-        raise ConfigError(f"{path}: not a checkpoint of a per-frame ({config.kind}) run")
+    files = RunFiles(out)
+    state = files.read_checkpoint()  # missing, unreadable or foreign: one line
+    if state.get("trainer") != config.kind:
+        raise ConfigError(
+            f"{files.checkpoint}: not a checkpoint of a per-frame ({config.kind}) run"
+        )
     bad = [o for o in overrides if o.split("=", 1)[0].strip() not in FRAME_RESUMABLE]
     if bad:
         raise ConfigError(f"resume: {bad} cannot change in a resumed run; only {FRAME_RESUMABLE}")

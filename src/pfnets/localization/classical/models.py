@@ -43,6 +43,7 @@ from pfnets.localization.classical import kernels
 from pfnets.localization.maps import MapBatch
 from pfnets.localization.model import FilterSettings, LocalizationModel, register_model
 from pfnets.localization.motion import AMCLOdometryMotion
+from pfnets.localization.observations import SCAN_SENSORS
 from pfnets.world.sensor_config import SensorConfig
 
 __all__ = [
@@ -56,8 +57,6 @@ __all__ = [
     "InteriorSampler",
     "scan_angles",
 ]
-
-_SCAN_SENSORS = ("lidar", "lidar_w")
 
 
 @dataclass(frozen=True)
@@ -116,8 +115,8 @@ class ClassicalConfig:
     kld_max: int = 5000
 
     def __post_init__(self) -> None:
-        if self.sensor not in _SCAN_SENSORS:
-            raise ConfigError(f"sensor: expected one of {list(_SCAN_SENSORS)}, got {self.sensor!r}")
+        if self.sensor not in SCAN_SENSORS:
+            raise ConfigError(f"sensor: expected one of {list(SCAN_SENSORS)}, got {self.sensor!r}")
         if self.beams < 1 or self.beam_step < 1:
             raise ConfigError(
                 f"beams and beam_step: expected >= 1, got {self.beams}, {self.beam_step}"
