@@ -10,7 +10,6 @@ one line, ``pfnets CMD: error: ...`` naming the flag, file or key, and exit stat
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from collections.abc import Mapping, Sequence
@@ -283,7 +282,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     from pfnets.io import read_carmen, read_ros_map
     from pfnets.localization import ClassicalConfig
     from pfnets.robot.log_localization import LocalizeConfig, localize_log, write_outputs
-    from pfnets.robot.report import localize_lines, localize_summary, trained_scans
+    from pfnets.robot.report import localize_lines, localize_summary
 
     # --recovery: AMCL's random-particle injection at ClassicalConfig's rates.
     rates = tuple(flags.default_of(ClassicalConfig, k) for k in ("alpha_slow", "alpha_fast"))
@@ -291,13 +290,12 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     config = LocalizeConfig(**_given(args, *flags.fields_of(LocalizeConfig)), **recovery)
     grid = read_ros_map(args.map)
     log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
-    if args.score_from is None:
-        config = dataclasses.replace(config, score_from=trained_scans(config.model, log))
-        if config.score_from:  # on stderr with --json: stdout is one line of JSON
-            print(f"{config.model} was fine-tuned on this log's first {config.score_from} scans: "
-                  f"scoring from scan {config.score_from} on",
-                  file=sys.stderr if args.json else sys.stdout)  # fmt: skip
     result = localize_log(log, grid, config, progress=not args.quiet)
+    scored_from = result.metrics["config"]["score_from"]
+    if config.score_from is None and scored_from:  # on stderr with --json: one JSON line
+        print(f"{config.model} was fine-tuned on this log's first {scored_from} scans: "
+              f"scoring from scan {scored_from} on",
+              file=sys.stderr if args.json else sys.stdout)  # fmt: skip
     paths = write_outputs(result, grid, args.out)
     if args.json:
         print(json.dumps(localize_summary(result.metrics, paths)))

@@ -182,9 +182,10 @@ def localize_particles() -> Shown:
 
 
 def score_start() -> Shown:
-    """Where a localization is scored from: LocalizeConfig's, or past a fine-tuned model's."""
-    return Shown(lambda: f"{LOCALIZE('score_from')}, or for a model fine-tuned on this log "
-                 "the first scan it was not trained on")  # fmt: skip
+    """Where a localization is scored from when LocalizeConfig's score_from is None (its
+    default): scan 0, or past the scans a fine-tuned model was trained on."""
+    return Shown(lambda: "0, or for a model fine-tuned on this log the first scan it was not "
+                 "trained on")  # fmt: skip
 
 
 def recovery_rates() -> Shown:

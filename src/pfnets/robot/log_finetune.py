@@ -29,7 +29,6 @@ from __future__ import annotations
 import math
 import tempfile
 import time
-from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -54,6 +53,7 @@ from pfnets.localization import (
 )
 from pfnets.robot.log_localization import (
     LocalizeConfig,
+    finetuned_scans,
     learned_views,
     localize_log,
     model_scans,
@@ -303,14 +303,6 @@ def finetune_log(
         "observation_scale": best,
     }
     return with_scale(tuned, best), record
-
-
-def finetuned_scans(extra: Mapping[str, Any], log: CarmenLog) -> int:
-    """The scans of ``log`` a model was fine-tuned on, from its file's ``extra``:
-    ``extra["finetune"]["score_from"]`` when that record names this log's file, else 0
-    (a model never trained on the log)."""
-    record = extra.get("finetune") or {}
-    return int(record.get("score_from", 0)) if record.get("log") == log.path.name else 0
 
 
 def write_card(path: str | Path, record: dict[str, Any]) -> Path:

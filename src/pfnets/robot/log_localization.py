@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -115,6 +116,8 @@ class LogModel:
         narrowed: the model a global run switches to once its belief has gathered
             (position spread under
             :data:`~pfnets.robot.relocalization.NARROW_SPREAD`), or None to keep ``model``.
+        trained_scans: the log's first scans the model was fine-tuned on
+            (:func:`finetuned_scans`; 0 for every other model).
     """
 
     model: LocalizationModel
@@ -122,6 +125,7 @@ class LogModel:
     grid: OccupancyMap
     transition_noise: tuple[float, float] | None = None
     narrowed: LocalizationModel | None = None
+    trained_scans: int = 0
 
 
 def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -> LogModel:
@@ -158,7 +162,16 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
         model_scans(ranges, log, model, offsets),
         grid.resampled(MapConfig.resolution),
         transition_noise=LEARNED_NOISE,
+        trained_scans=finetuned_scans(extra, log),
     )
+
+
+def finetuned_scans(extra: Mapping[str, Any], log: CarmenLog) -> int:
+    """The scans of ``log`` a model was fine-tuned on, from its file's ``extra``:
+    ``extra["finetune"]["score_from"]`` when that record names this log's file, else 0
+    (a model never trained on the log)."""
+    record = extra.get("finetune") or {}
+    return int(record.get("score_from", 0)) if record.get("log") == log.path.name else 0
 
 
 def learned_views(
@@ -211,11 +224,13 @@ def localize_log(
     """Filter ``log`` on ``grid`` with ``config``; returns the estimates and metrics."""
     if len(log.scans) < 2:
         raise LogFileError(f"{log.path}: needs at least 2 scans, got {len(log.scans)}")
-    if config.score_from >= len(log.scans):
+    if config.score_from is not None and config.score_from >= len(log.scans):
         raise ConfigError(
             f"score_from: {config.score_from} is past the log's last scan ({len(log.scans) - 1})"
         )
     setup = localize_model(config, log, grid)
+    if config.score_from is None:  # a model fine-tuned on this log is scored on the rest
+        config = replace(config, score_from=setup.trained_scans)
     sensor = setup.model.sensors[0]
     motions = log.motions()
     loc = _localizer(setup, config, log.scans[0].pose)

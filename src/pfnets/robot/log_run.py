@@ -55,8 +55,9 @@ class LocalizeConfig:
             fine-tuned model was trained with, else the fewest of its field of view that
             tile the scan's (60-degree views of a 180-degree scan: 60, 0, -60); (0,): the
             view ahead only.
-        score_from: scans before this one are not scored (a model fine-tuned on the
-            log's first scans, :mod:`~pfnets.robot.log_finetune`, is scored on the rest).
+        score_from: scans before this one are not scored. None: 0, or, for a model
+            fine-tuned on this log's first scans (:mod:`~pfnets.robot.log_finetune`; its
+            file names the log), the first scan it never trained on.
         seed: seeds every draw.
         keep_on_map: metres: particles farther than this from the map's known-free
             space get zero weight (None: off; :class:`~pfnets.robot.localizer.Localizer`).
@@ -98,7 +99,7 @@ class LocalizeConfig:
     resample_ess: float = 0.5
     converge_radius: float = 0.5
     score: str = "odd"
-    score_from: int = 0
+    score_from: int | None = None
     sectors: tuple[float, ...] | None = None
     seed: int = 0
     keep_on_map: float | None = 0.3
@@ -123,7 +124,7 @@ class LocalizeConfig:
             raise ConfigError(f"score: expected odd, even or all, got {self.score!r}")
         if self.sectors is not None and not len(self.sectors):
             raise ConfigError("sectors: expected at least one view offset (degrees), or None")
-        if not (int(self.score_from) == self.score_from >= 0):
+        if self.score_from is not None and not (int(self.score_from) == self.score_from >= 0):
             raise ConfigError(f"score_from: expected a scan index >= 0, got {self.score_from}")
         for name in ("particles", "shrink_to"):
             if getattr(self, name) is not None:

@@ -1,6 +1,5 @@
 """What a run over a log reports: a localization's summary for machines
-(:func:`localize_summary`) and its lines for people (:func:`localize_lines`), where its
-scoring starts for a model fine-tuned on the log (:func:`trained_scans`), and a
+(:func:`localize_summary`) and its lines for people (:func:`localize_lines`), and a
 fine-tuning run's lines (:func:`finetune_lines`); ``pfnets localize`` and ``pfnets
 finetune`` print them.
 
@@ -15,10 +14,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from pfnets.io.carmen import CarmenLog
     from pfnets.robot.log_localization import LocalizeConfig
 
-__all__ = ["SUMMARY_KEYS", "localize_summary", "localize_lines", "trained_scans", "finetune_lines"]
+__all__ = ["SUMMARY_KEYS", "localize_summary", "localize_lines", "finetune_lines"]
 
 #: The metrics a run's one-line JSON summary holds (the full set is in its JSON file).
 SUMMARY_KEYS = (
@@ -31,17 +29,6 @@ SUMMARY_KEYS = (
     "particles",
     "skipped_lines",
 )
-
-
-def trained_scans(model: str, log: CarmenLog) -> int:
-    """The leading scans of ``log`` that ``model`` (a kind, a shipped name or a file) was
-    fine-tuned on, which a fair score leaves out (0: none, as for every kind used as built)."""
-    from pfnets.localization import built_kinds, open_model
-    from pfnets.robot.log_finetune import finetuned_scans
-
-    if model in built_kinds():
-        return 0
-    return finetuned_scans(open_model(model).file_extra, log)
 
 
 def localize_summary(metrics: Mapping[str, Any], paths: Mapping[str, Path]) -> dict[str, Any]:
