@@ -14,6 +14,7 @@ from pfnets.data.generate import generate_dataset
 from pfnets.data.layout import house_path
 from pfnets.data.stats import (
     COVER_CELL,
+    UNMAPPED_M,
     dataset_stats,
     house_motion_stats,
     motion_stats,
@@ -62,12 +63,22 @@ def test_one_pose_sees_the_cells_along_its_beam():
         motion_stats(poses, odo, lidar)
 
 
+def test_beams_short_of_lidar_w_count_as_unmapped():
+    poses, odo = np.zeros((1, 2, 3)), np.zeros((1, 2, 3))
+    walls = np.full((1, 2, 4), 3.0)
+    # A chair 0.5 m closer in two beams, a wall detail 0.1 m closer in one, one beam free.
+    lidar = walls - np.array([[[0.5, 0.1, 0.0, 0.5], [0.0, 0.0, 0.21, 0.0]]])
+    s = motion_stats(poses, odo, walls, np.zeros(4), lidar=lidar)
+    assert (s["beams"], s["unmapped"]) == (8, 3)
+    assert "beams" not in motion_stats(poses, odo, walls, np.zeros(4))
+
+
 @pytest.fixture(scope="module")
 def lidar_w_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("lidar-w")
     cfg = replace(
         preset("tiny"),
-        sensors=("lidar_w",),
+        sensors=("lidar", "lidar_w"),
         train=SplitConfig(1, 3, 40),
         valid=SplitConfig(0, 0, 1),
         test=SplitConfig(1, 2, 30),
@@ -97,6 +108,14 @@ def test_dataset_stats_pool_the_motion_figures_of_every_house(lidar_w_dataset):
     assert 0.1 <= stats["turn_share"] <= 0.35
     table = stats_markdown(stats)
     assert "turns" in table and str(stats["turn_share"]) in table
+    # The LIDAR beams that read short of LIDAR-W, and the plans' furniture per room.
+    short = unmapped = beams = 0
+    for split in ("train", "test"):
+        with open_house_file(house_path(lidar_w_dataset, split, 0)) as f:
+            short = f["lidar_w"][()] - f["lidar"][()]
+        unmapped, beams = unmapped + int((short > UNMAPPED_M).sum()), beams + short.size
+    assert stats["unmapped_beam_share"] == pytest.approx(unmapped / beams, abs=1e-4)
+    assert 0 < stats["unmapped_beam_share"] < 0.5 and stats["furniture_per_room"] > 0
 
 
 def test_without_lidar_w_the_near_wall_figures_are_absent(tmp_path):
@@ -110,5 +129,6 @@ def test_without_lidar_w_the_near_wall_figures_are_absent(tmp_path):
     generate_dataset(tmp_path, cfg, seed=4, progress=False)
     stats = dataset_stats(tmp_path)
     assert stats["near_wall_share_0.5m"] is None and stats["mean_seen_area_m2"] is None
+    assert stats["unmapped_beam_share"] is None  # it needs LIDAR-W beside the LIDAR
     assert stats["mean_path_area_m2"] > 0 and not math.isnan(stats["turn_share"])
     assert "| - |" in stats_markdown(stats)

@@ -18,6 +18,13 @@ each house file's ``poses``, ``odometry_true`` and, where the dataset has it,
   trajectories of the area of the union of the same cells that a LIDAR-W beam
   crosses on its way to its hit (sampled every half cell; None without
   ``lidar_w``). A robot that faces walls from close up sees little of the house.
+
+And what the map does not show:
+
+- ``furniture_per_room``: the plans' furniture pieces per room;
+- ``unmapped_beam_share``: the share of ``lidar`` beams that read more than
+  :data:`UNMAPPED_M` (0.2 m) short of LIDAR-W at the same pose, i.e. that hit an
+  object the map does not show (None without both scans).
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ from pfnets.world.plan import FloorPlan
 __all__ = [
     "COVER_CELL",
     "NEAR_WALL_M",
+    "UNMAPPED_M",
     "dataset_stats",
     "house_motion_stats",
     "motion_stats",
@@ -49,6 +57,8 @@ __all__ = [
 COVER_CELL = 0.25
 #: Median LIDAR-W ranges under which a frame counts as facing a wall, metres.
 NEAR_WALL_M: tuple[float, ...] = (0.5, 1.0)
+#: How much shorter than LIDAR-W a LIDAR beam reads when it hits an unmapped object, metres.
+UNMAPPED_M = 0.2
 #: Spacing of the samples along a move (path area), metres.
 _PATH_STEP = 0.05
 
@@ -92,6 +102,7 @@ def motion_stats(
     lidar_w: np.ndarray | None = None,
     lidar_angles: np.ndarray | None = None,
     near: tuple[float, ...] = NEAR_WALL_M,
+    lidar: np.ndarray | None = None,
 ) -> dict:
     """Sums over trajectories of the motion figures (module docstring), to be pooled.
 
@@ -100,11 +111,13 @@ def motion_stats(
         lidar_w: (N, T, n) ranges in metres, or None; lidar_angles: (n,) beam directions
             relative to the heading, radians (needed with ``lidar_w``).
         near: the near-wall thresholds, metres.
+        lidar: (N, T, n) the LIDAR's ranges in metres at the same poses, or None.
 
     Returns:
         ``trajectories``, ``steps``, ``turns``, ``path_area_m2`` (summed over
         trajectories) and, with ``lidar_w``, ``frames``, ``near`` (one count per
-        threshold) and ``seen_area_m2``.
+        threshold) and ``seen_area_m2``; with both scans ``beams`` and ``unmapped``
+        (the beams :data:`UNMAPPED_M` short of LIDAR-W).
     """
     poses = np.asarray(poses, np.float64)
     odo = np.asarray(odometry_true, np.float64)
@@ -128,6 +141,9 @@ def motion_stats(
             _cells_area(_beam_points(p, r, lidar_angles))
             for p, r in zip(poses, ranges, strict=True)
         )
+        if lidar is not None:
+            short = ranges - np.asarray(lidar, np.float64)
+            out["beams"], out["unmapped"] = int(short.size), int((short > UNMAPPED_M).sum())
     return out
 
 
@@ -151,17 +167,25 @@ def _pooled(parts: list[dict], near: tuple[float, ...]) -> dict[str, float | Non
     out["mean_seen_area_m2"] = (
         round(sum(p["seen_area_m2"] for p in parts) / n, 2) if lidar else None
     )
+    both = all("beams" in p for p in parts)
+    out["unmapped_beam_share"] = (
+        round(sum(p["unmapped"] for p in parts) / sum(p["beams"] for p in parts), 4)
+        if both
+        else None
+    )
     return out
 
 
 def house_motion_stats(f, near: tuple[float, ...] = NEAR_WALL_M) -> dict:
-    """:func:`motion_stats` of one open house file ``f`` (h5py.File), lidar_w where it has one."""
+    """:func:`motion_stats` of one open house file ``f`` (h5py.File), lidar_w and lidar
+    where it has them."""
     lidar_w = f["lidar_w"][()] if "lidar_w" in f else None
+    lidar = f["lidar"][()] if "lidar" in f and lidar_w is not None else None
     angles = None
     if lidar_w is not None:
         sensor = json.loads(f.attrs["config"])["sensor"]
         angles = scan_angles(int(sensor["lidar_beams"]), float(sensor["lidar_fov_deg"]))
-    return motion_stats(f["poses"][()], f["odometry_true"][()], lidar_w, angles, near)
+    return motion_stats(f["poses"][()], f["odometry_true"][()], lidar_w, angles, near, lidar)
 
 
 def split_motion_stats(
@@ -190,6 +214,7 @@ def dataset_stats(root: str | Path) -> dict:
     totals: dict[str, int | float] = {
         "houses": 0,
         "rooms": 0,
+        "furniture": 0,
         "trajectories": 0,
         "steps": 0,
         "bytes": 0,
@@ -202,6 +227,7 @@ def dataset_stats(root: str | Path) -> dict:
         s: dict[str, int | float] = {
             "houses": 0,
             "rooms": 0,
+            "furniture": 0,
             "trajectories": 0,
             "steps": 0,
             "bytes": 0,
@@ -214,6 +240,7 @@ def dataset_stats(root: str | Path) -> dict:
                 s_motion.append(house_motion_stats(f))
             s["houses"] += 1
             s["rooms"] += len(plan.rooms)
+            s["furniture"] += len(plan.furniture)
             s["trajectories"] += n
             s["steps"] += n * t
             s["bytes"] += path.stat().st_size
@@ -221,6 +248,7 @@ def dataset_stats(root: str | Path) -> dict:
             r_areas += [r.rect.area for r in plan.rooms]
         s["mean_building_area_m2"] = round(sum(b_areas) / len(b_areas), 2)
         s["mean_room_area_m2"] = round(sum(r_areas) / len(r_areas), 2)
+        s["furniture_per_room"] = round(s["furniture"] / s["rooms"], 2)
         s["bytes_per_step"] = round(s["bytes"] / s["steps"], 1) if s["steps"] else 0.0
         out["splits"][split] = {**s, **_pooled(s_motion, NEAR_WALL_M)}
         for k in totals:
@@ -232,6 +260,7 @@ def dataset_stats(root: str | Path) -> dict:
         raise DatasetError(f"{root}: no house files under train/, valid/ or test/")
     totals["mean_building_area_m2"] = round(sum(building) / len(building), 2)
     totals["mean_room_area_m2"] = round(sum(room) / len(room), 2)
+    totals["furniture_per_room"] = round(totals["furniture"] / totals["rooms"], 2)
     totals["bytes_per_step"] = round(totals["bytes"] / totals["steps"], 1)
     out.update(totals)
     out.update(_pooled(motion, NEAR_WALL_M))
@@ -253,6 +282,8 @@ def stats_markdown(stats: dict) -> str:
         near_key(1.0),
         "mean_path_area_m2",
         "mean_seen_area_m2",
+        "furniture_per_room",
+        "unmapped_beam_share",
     ]
     heads = [
         "houses",
@@ -267,6 +298,8 @@ def stats_markdown(stats: dict) -> str:
         "< 1.0 m",
         "path m^2",
         "seen m^2",
+        "furniture / room",
+        "LIDAR beams on unmapped objects",
     ]
     lines = ["| split | " + " | ".join(heads) + " |", "|---" * (len(cols) + 1) + "|"]
     rows = [(name, s) for name, s in stats["splits"].items()] + [("all", stats)]
