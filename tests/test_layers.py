@@ -26,6 +26,7 @@ LAYERS: list[set[str]] = [
         "sampling",
         "raycast",
         "shipped",
+        "lazy",
         "timing",
     },
     {"filtering", "world", "io"},
