@@ -136,3 +136,51 @@ def test_a_forgotten_scene_still_releases_its_pybullet_client(room_plan):
         client = scene.client
     scene.close()  # a second close does nothing
     assert scene.client == -1 and not pybullet.getConnectionInfo(client)["isConnected"]
+
+
+# --------------------------------------------------------------------- sizes that read
+
+#: The longest a function's body may be (its docstring not counted), lines.
+MAX_FUNCTION_LINES = 60
+#: The longest the command line and the log localization may be, lines (issue 30).
+MAX_MODULE_LINES = {"cli.py": 600, "robot/log_localization.py": 400}
+
+
+def _body_lines(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    """Lines of a function's body from its first statement after the docstring to its end."""
+    body = node.body
+    first = body[0]
+    if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant):
+        if isinstance(first.value.value, str):
+            body = body[1:]
+    if not body:
+        return 0
+    return (body[-1].end_lineno or body[-1].lineno) - body[0].lineno + 1
+
+
+def _long_functions(tree: ast.AST, limit: int) -> list[tuple[int, str, int]]:
+    return [
+        (node.lineno, node.name, _body_lines(node))
+        for node in ast.walk(tree)
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and _body_lines(node) > limit
+    ]
+
+
+def test_no_function_body_is_over_60_lines():
+    long = [
+        f"{path.relative_to(SRC)}:{line} {name} ({n} lines)"
+        for path in sorted(SRC.rglob("*.py"))
+        for line, name, n in _long_functions(ast.parse(path.read_text()), MAX_FUNCTION_LINES)
+    ]
+    assert not long, f"function bodies over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(long)
+
+
+def test_the_size_checks_see_a_long_function():
+    code = 'def f():\n    """Doc."""\n' + "    x = 1\n" * 61 + "\ndef g():\n    return 1\n"
+    assert _long_functions(ast.parse(code), MAX_FUNCTION_LINES) == [(1, "f", 61)]
+
+
+def test_the_command_line_and_the_log_localization_stay_short():
+    for name, limit in MAX_MODULE_LINES.items():
+        lines = len((SRC / name).read_text().splitlines())
+        assert lines <= limit, f"{name}: {lines} lines, over {limit}"
