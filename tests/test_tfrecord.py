@@ -311,6 +311,11 @@ def test_room_id_of_the_start_pose(dataset):
     assert particles.shape == (200, 3) and np.all(np.abs(particles[:, 2]) <= math.pi)
     tracking = dataset.initial_particles("tracking", 0, item["poses"][0].numpy(), 50, rng)
     assert tracking.shape == (50, 3)
+    # That sampler is the support "rooms" (None names it); the files hold no free space.
+    again = dataset.initial_particles("one-room", 1, start, 200, np.random.default_rng(0), "rooms")
+    np.testing.assert_array_equal(again, particles)
+    with pytest.raises(ConfigError, match="room-id mask only"):
+        dataset.initial_particles("one-room", 1, start, 5, rng, "free")
 
 
 def test_segments_and_steps(files, dataset):

@@ -32,7 +32,7 @@ from torch import Tensor
 from pfnets.atomic import atomic_write_text
 from pfnets.config import apply_overrides, to_dict
 from pfnets.data import Dataset, collate_trajectories, open_dataset, spread_indices
-from pfnets.data.beliefs import TASKS
+from pfnets.data.beliefs import BELIEF_SUPPORTS, TASKS
 from pfnets.errors import ConfigError, check_count
 from pfnets.filtering import Belief
 from pfnets.localization import (
@@ -82,10 +82,19 @@ class EvalConfig:
     max_trajectories: int | None = None
     split: str = "test"
     device: str = "auto"
+    #: Where a room task's initial positions may lie: ``free`` (the robot's free space),
+    #: ``rooms`` (the rooms' room-id mask, furniture included: the authors' sampler), or
+    #: None, the dataset's own (pfnets' files: free; the authors' TFRecords: rooms).
+    belief_support: str | None = None
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ConfigError(f"task: expected one of {list(TASKS)}, got {self.task!r}")
+        if self.belief_support not in (None, *BELIEF_SUPPORTS):
+            raise ConfigError(
+                f"belief_support: expected one of {list(BELIEF_SUPPORTS)} (or none: the "
+                f"dataset's own), got {self.belief_support!r}"
+            )
         check_count("particles", self.particles)
         check_count("batch_size", self.batch_size)
         if self.steps is not None:
@@ -220,7 +229,7 @@ def _initial_beliefs(
         house = int(batch["house"][row])
         pose = batch["poses"][row, 0].double().cpu().numpy()
         rng = np.random.default_rng([c.seed, i])
-        init.append(ds.initial_particles(c.task, house, pose, c.particles, rng))
+        init.append(ds.initial_particles(c.task, house, pose, c.particles, rng, c.belief_support))
     return torch.as_tensor(np.stack(init), dtype=torch.float32, device=batch["poses"].device)
 
 

@@ -3,10 +3,16 @@
 - ``tracking``: a Gaussian around the truth. Its centre is drawn from
   N(true pose, S), the particles from N(centre, S), with
   S = diag(30 cm, 30 cm, 30 deg)^2 (the paper's setting).
-- ``one-room``, ``two-rooms``, ``all-rooms``: positions uniform over the robot's
-  free space in the true pose's room, in that room and one room next to it
+- ``one-room``, ``two-rooms``, ``all-rooms``: positions uniform over the
+  belief's support in the true pose's room, in that room and one room next to it
   through a door (any other room when it has no neighbour), or in every room;
   headings uniform in [-pi, pi).
+
+The support (:data:`BELIEF_SUPPORTS`) is where a room's positions may lie:
+``free``, the robot's free space (off walls and furniture by its radius: pfnets'
+gen4 protocol), or ``rooms``, every pixel of the room's room-id mask, furniture
+included (the authors' ``random_particles``: a particle may start inside a sofa,
+so fewer of K lie where the robot can be).
 
 Convention: poses (x, y, theta) in metres and radians; particle states
 (K, 3) per trajectory; every draw comes from the given numpy Generator.
@@ -26,9 +32,12 @@ from pfnets.geometry import wrap_angle
 from pfnets.world.house_maps import FreeSpace, room_at
 from pfnets.world.plan import FloorPlan
 
-__all__ = ["TASKS", "room_of", "tracking_states", "initial_particles"]
+__all__ = ["TASKS", "BELIEF_SUPPORTS", "room_of", "tracking_states", "initial_particles"]
 
 TASKS: tuple[str, ...] = ("tracking", "one-room", "two-rooms", "all-rooms")
+
+#: Where a room task's initial positions may lie (module docstring).
+BELIEF_SUPPORTS: tuple[str, ...] = ("free", "rooms")
 
 Poses = TypeVar("Poses", np.ndarray, torch.Tensor)
 

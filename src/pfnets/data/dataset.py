@@ -17,7 +17,7 @@ import h5py
 import numpy as np
 import torch
 
-from pfnets.data.beliefs import TASKS, initial_particles
+from pfnets.data.beliefs import BELIEF_SUPPORTS, TASKS, initial_particles
 from pfnets.data.cache import ProcessCache
 from pfnets.data.config import SPLITS
 from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
@@ -129,7 +129,9 @@ class TrajectoryDataset(torch.utils.data.Dataset):
         # Handles are never evicted (close() closes them); a forked worker opens its own.
         self._handles: ProcessCache[int, h5py.File] = ProcessCache()
         self._maps: ProcessCache[int, dict[str, Any]] = ProcessCache(map_cache)
-        self._beliefs: ProcessCache[int, tuple[FloorPlan, FreeSpace]] = ProcessCache(map_cache)
+        self._beliefs: ProcessCache[tuple[int, str], tuple[FloorPlan, FreeSpace]] = ProcessCache(
+            map_cache
+        )
 
     def __len__(self) -> int:
         return len(self._index)
@@ -179,19 +181,39 @@ class TrajectoryDataset(torch.utils.data.Dataset):
         return [h for h, _, _ in self._index]
 
     def initial_particles(
-        self, task: str, house: int, pose: np.ndarray, k: int, rng: np.random.Generator
+        self,
+        task: str,
+        house: int,
+        pose: np.ndarray,
+        k: int,
+        rng: np.random.Generator,
+        support: str | None = None,
     ) -> np.ndarray:
         """K particles (K, 3) of ``task``'s initial belief for a robot at ``pose`` (3,)
         (m, m, rad) in house ``house``: :func:`~pfnets.data.beliefs.initial_particles` with
-        the house's plan and the free space of a robot of :data:`BELIEF_ROBOT_RADIUS` on a
-        :data:`BELIEF_RESOLUTION` grid (built once per house, for the room tasks only)."""
+        the house's plan and, for the room tasks, the belief's ``support``
+        (:data:`~pfnets.data.beliefs.BELIEF_SUPPORTS`; None: ``free``) on a
+        :data:`BELIEF_RESOLUTION` grid, built once per house: ``free``, the free space of
+        a robot of :data:`BELIEF_ROBOT_RADIUS`; ``rooms``, every cell of the rooms off the
+        walls, furniture included."""
         if task == "tracking" or task not in TASKS:  # no plan needed (or the task's error)
             return initial_particles(task, pose, k, rng)
-        plan, free = self._beliefs.get(house, lambda: self._free_space(house))
+        support = support or "free"
+        if support not in BELIEF_SUPPORTS:
+            raise ConfigError(
+                f"belief_support: expected one of {list(BELIEF_SUPPORTS)}, got {support!r}"
+            )
+        plan, free = self._beliefs.get((house, support), lambda: self._support(house, support))
         return initial_particles(task, pose, k, rng, plan, free)
 
-    def _free_space(self, h: int) -> tuple[FloorPlan, FreeSpace]:
+    def _support(self, h: int, support: str) -> tuple[FloorPlan, FreeSpace]:
         plan = self.plan(h)
+        if support == "rooms":  # the room-id mask: no robot radius, furniture included
+            cells = FreeSpace.from_plan(
+                plan, robot_radius=0.0, resolution=BELIEF_RESOLUTION,
+                include_furniture=False, connected=False,
+            )  # fmt: skip
+            return plan, cells
         free = FreeSpace.from_plan(
             plan, robot_radius=BELIEF_ROBOT_RADIUS, resolution=BELIEF_RESOLUTION
         )

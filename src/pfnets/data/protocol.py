@@ -73,11 +73,18 @@ class Dataset(Protocol):
         ...
 
     def initial_particles(
-        self, task: str, house: int, pose: np.ndarray, k: int, rng: np.random.Generator
+        self,
+        task: str,
+        house: int,
+        pose: np.ndarray,
+        k: int,
+        rng: np.random.Generator,
+        support: str | None = None,
     ) -> np.ndarray:
         """K particles (K, 3) float64 (m, m, rad) of ``task``'s initial belief for a robot
-        at ``pose`` (3,) in house ``house``, every draw from ``rng``. ConfigError for a
-        task the files cannot support."""
+        at ``pose`` (3,) in house ``house``, every draw from ``rng``; a room task's
+        positions over ``support`` (:data:`~pfnets.data.beliefs.BELIEF_SUPPORTS`; None:
+        the dataset's own). ConfigError for a task or support the files cannot give."""
         ...
 
     def close(self) -> None:

@@ -310,12 +310,25 @@ class TFRecordTrajectoryDataset(torch.utils.data.Dataset):
         return self._room_ids(h, ex, shape)
 
     def initial_particles(
-        self, task: str, house: int, pose: np.ndarray, k: int, rng: np.random.Generator
+        self,
+        task: str,
+        house: int,
+        pose: np.ndarray,
+        k: int,
+        rng: np.random.Generator,
+        support: str | None = None,
     ) -> np.ndarray:
         """K initial particles (K, 3) for a robot at ``pose`` (3,) (m, m, rad) in record
         ``house``, for ``tracking`` (as :func:`~pfnets.data.beliefs.initial_particles`) or
         ``one-room``: uniform over the pixels whose room id is the id at the pose (the
-        authors' sampler), headings uniform in [-pi, pi)."""
+        authors' sampler, support ``rooms``; None means it), headings uniform in
+        [-pi, pi). The files hold no plan, so no robot's free space: support ``free`` is
+        a ConfigError."""
+        if support not in (None, "rooms"):
+            raise ConfigError(
+                f"belief_support: the authors' files give the room-id mask only (rooms), got "
+                f"{support!r}"
+            )
         if task == "tracking":
             return initial_particles(task, pose, k, rng)
         if task != "one-room":
