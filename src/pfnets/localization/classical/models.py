@@ -41,7 +41,13 @@ from pfnets.filtering import Injection, KLDSampling, LikelihoodMonitor, Particle
 from pfnets.geometry import scan_angles
 from pfnets.localization.classical import kernels
 from pfnets.localization.maps import MapBatch
-from pfnets.localization.model import FilterSettings, LocalizationModel, register_model
+from pfnets.localization.model import (
+    FilterSettings,
+    LocalizationModel,
+    built_kinds,
+    model_class,
+    register_model,
+)
 from pfnets.localization.motion import AMCLOdometryMotion
 from pfnets.localization.observations import SCAN_SENSORS
 from pfnets.world.sensor_config import SensorConfig
@@ -404,8 +410,6 @@ def scan_filter_kinds() -> tuple[str, ...]:
     """The registered kinds that filter a laser scan as built, with a
     :class:`ClassicalConfig` (``beam``, ``likelihood-field``): what a log or a LIDAR
     task can run without a model file, set by ``ClassicalConfig`` fields."""
-    from pfnets.localization.model import built_kinds, model_class
-
     return tuple(
         k for k in built_kinds() if issubclass(model_class(k).config_class, ClassicalConfig)
     )
