@@ -70,32 +70,35 @@ def test_the_rooms_support_is_uniform_over_the_room_furniture_included(tiny_data
     # The house's most furnished room, and a pose in it.
     house = 0
     plan = ds.plan(house)
-    counts = {r.id: sum(f.room == r.id for f in plan.furniture) for r in plan.rooms}
+    objects = [(f.room, f.footprint) for f in plan.furniture]
+    objects += [(w.room, w.rect) for w in plan.walls if not w.on_map]  # the fixtures
+    counts = {r.id: sum(room == r.id for room, _ in objects) for r in plan.rooms}
     room = max(plan.rooms, key=lambda r: counts[r.id])
     assert counts[room.id] >= 1
     pose = np.array([(room.rect.x0 + room.rect.x1) / 2, (room.rect.y0 + room.rect.y1) / 2, 0.0])
-    pieces = [f.footprint for f in plan.furniture if f.room == room.id]
+    pieces = [rect for rid, rect in objects if rid == room.id]
     k = 20000
 
-    def on_furniture(states: np.ndarray) -> np.ndarray:
-        x, y = states[:, 0], states[:, 1]
-        return np.any([(p.x0 <= x) & (x < p.x1) & (p.y0 <= y) & (y < p.y1) for p in pieces], 0)
+    def inside(rects, xy: np.ndarray) -> np.ndarray:
+        x, y = xy[:, 0], xy[:, 1]
+        return np.any([(p.x0 <= x) & (x < p.x1) & (p.y0 <= y) & (y < p.y1) for p in rects], 0)
 
-    # pfnets' gen4 support: off the furniture (by the robot's radius).
-    free = ds.initial_particles("one-room", house, pose, k, np.random.default_rng(1))
-    assert not on_furniture(free).any()
-    # The authors' support: every cell of the room, furniture included, uniformly: the
-    # share on the furniture is its share of the room's cells, within 4 sigma.
-    cells = ds.initial_particles("one-room", house, pose, k, np.random.default_rng(1), "rooms")
-    # The room's cells off the walls, on the same grid (an independent count).
-    support = FreeSpace.from_plan(
-        plan, robot_radius=0.0, resolution=BELIEF_RESOLUTION, include_furniture=False,
-        connected=False,
-    )  # fmt: skip
-    ij = np.argwhere(support.grid & (support.room_ids == room.id))[:, ::-1]
-    centres = support.origin + (ij + 0.5) * support.resolution
-    share = on_furniture(centres).mean()
-    got = on_furniture(cells).mean()
+    # pfnets' gen4 support: off the furniture and fixtures (by the robot's radius).
+    free = ds.initial_particles("one-room", house, pose, k, np.random.default_rng(1), "free")
+    assert not inside(pieces, free).any()
+    # The authors' support, the default: every cell of the room, fixtures and furniture
+    # included, uniformly: the share on them is their share of the room's cells, within
+    # 4 sigma.
+    cells = ds.initial_particles("one-room", house, pose, k, np.random.default_rng(1))
+    # The room's cells off the map's walls, on the same grid, counted here from the plan.
+    b = plan.bounds
+    xs = np.arange(b.x0 - 1.0, b.x1 + 1.0, BELIEF_RESOLUTION) + BELIEF_RESOLUTION / 2
+    ys = np.arange(b.y0 - 1.0, b.y1 + 1.0, BELIEF_RESOLUTION) + BELIEF_RESOLUTION / 2
+    centres = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+    centres = centres[inside([room.rect], centres) & ~inside([w.rect for w in plan.map_walls()],
+                                                              centres)]  # fmt: skip
+    share = inside(pieces, centres).mean()
+    got = inside(pieces, cells).mean()
     assert share > 0.02
     assert abs(got - share) < 4 * math.sqrt(share * (1 - share) / k), (got, share)
     assert (np.abs(cells[:, 2]) <= math.pi).all() and np.std(cells[:, 2]) > 1.7  # uniform

@@ -70,7 +70,7 @@ def test_items_have_the_documented_shapes(tiny_dataset):
     assert item["depth"].shape == (6, 1, 56, 56) and item["depth"].dtype == torch.float32
     assert 0.05 < item["depth"].min() and item["depth"].max() <= 10.0
     assert item["lidar"].shape == (6, 54) and item["lidar_w"].shape == (6, 54)
-    assert torch.all(item["lidar"] <= item["lidar_w"] + 1e-3)  # furniture only shortens
+    assert torch.all(item["lidar"] <= item["lidar_w"] + 1e-3)  # objects only shorten
     assert set(torch.unique(item["map"]).tolist()) <= {0.0, 1.0}
     assert item["room_ids"].shape == (h, w)
 
@@ -227,13 +227,18 @@ def test_the_reader_is_a_dataset_and_draws_the_evaluation_beliefs(tiny_dataset):
     assert ds.houses_of_items() == [0, 0]
     pose = ds[1]["poses"][0].double().numpy()
     plan = ds.plan(0)
-    # what evaluation computed before the reader drew them: the plan's free space of a
-    # 20 cm robot on a 5 cm grid
-    free = FreeSpace.from_plan(plan, robot_radius=0.2, resolution=0.05)
-    for task in ("tracking", "one-room", "two-rooms", "all-rooms"):
-        got = ds.initial_particles(task, 0, pose, 40, np.random.default_rng([3, 1]))
-        want = initial_particles(task, pose, 40, np.random.default_rng([3, 1]), plan, free)
-        assert got.shape == (40, 3) and np.array_equal(got, want), task
+    # The supports on a 5 cm grid: the default, the rooms' cells off the map's walls (the
+    # authors'); free, the plan's free space of a 20 cm robot (what evaluation drew before).
+    supports = {
+        None: FreeSpace.from_plan(plan, robot_radius=0.0, resolution=0.05,
+                                  include_furniture=False, connected=False),
+        "free": FreeSpace.from_plan(plan, robot_radius=0.2, resolution=0.05),
+    }  # fmt: skip
+    for support, cells in supports.items():
+        for task in ("tracking", "one-room", "two-rooms", "all-rooms"):
+            got = ds.initial_particles(task, 0, pose, 40, np.random.default_rng([3, 1]), support)
+            want = initial_particles(task, pose, 40, np.random.default_rng([3, 1]), plan, cells)
+            assert got.shape == (40, 3) and np.array_equal(got, want), (task, support)
     with pytest.raises(ConfigError, match="kidnapped"):
         ds.initial_particles("kidnapped", 0, pose, 40, np.random.default_rng(0))
     ds.close()

@@ -81,7 +81,7 @@ def test_evaluate_reports_both_methods(tiny_dataset, depth_model, tmp_path):
 
 def test_initial_beliefs_of_both_readers(tiny_dataset, tmp_path):
     # Evaluation asks the dataset for every trajectory's initial particles, seeded by
-    # (seed, index): the same numbers for HDF5 houses as the plan's free space gave before.
+    # (seed, index): for HDF5 houses, drawn over the rooms' cells off the map's walls.
     write_tfrecord(tmp_path / "test.tfrecords", [record(0), record(1)])
     config = task_config("one-room", particles=30, seed=4)
     for root in (tiny_dataset, tmp_path):
@@ -96,8 +96,9 @@ def test_initial_beliefs_of_both_readers(tiny_dataset, tmp_path):
             rng = np.random.default_rng([4, i])
             if root == tiny_dataset:
                 plan = ds.plan(0)
-                free = FreeSpace.from_plan(plan, robot_radius=0.2, resolution=0.05)
-                want = initial_particles("one-room", pose, 30, rng, plan, free)
+                cells = FreeSpace.from_plan(plan, robot_radius=0.0, resolution=0.05,
+                                            include_furniture=False, connected=False)  # fmt: skip
+                want = initial_particles("one-room", pose, 30, rng, plan, cells)
             else:
                 want = ds.initial_particles("one-room", i, pose, 30, rng)
             assert torch.equal(states[row], torch.as_tensor(want, dtype=torch.float32))

@@ -17,11 +17,12 @@ from scipy import ndimage
 
 from pfnets.data.dataset import TrajectoryDataset
 from pfnets.data.files import GENERATION, DatasetError
+from pfnets.world.bullet import pybullet
 from pfnets.world.fitout import STRUCTURE, FitOutConfig
 from pfnets.world.floorplan import FloorPlanConfig, generate_floorplan, generate_house
 from pfnets.world.furniture import FurnitureConfig, door_zones
 from pfnets.world.house_maps import FreeSpace, rasterize, room_at
-from pfnets.world.plan import FloorPlan, Light
+from pfnets.world.plan import FIXTURE_KINDS, STRUCTURE_KINDS, FloorPlan, Light
 from pfnets.world.scene import HouseScene
 from pfnets.world.sensors import Sensors
 
@@ -121,16 +122,60 @@ def test_every_room_is_reachable_and_nothing_blocks_a_door(houses: list[FloorPla
                 assert not f.footprint.intersects(z), (h.seed, f.kind)
 
 
-def test_the_map_shows_built_ins_but_not_furniture_or_details(houses: list[FloorPlan]) -> None:
-    h = houses[0]
-    m = rasterize(h)
-    bare = rasterize(replace(h, furniture=(), details=()))
-    assert np.array_equal(m.walls, bare.walls)
-    for w in h.built_ins():
-        u, v = np.floor(m.world_to_pixel(np.array(w.rect.center))).astype(int)
-        assert m.walls[v, u] == 1
-    plain = rasterize(replace(h, walls=tuple(w for w in h.walls if w.kind == "wall")))
-    assert m.walls.sum() > plain.walls.sum()
+def test_the_map_shows_structure_but_no_fixture_furniture_or_detail(
+    houses: list[FloorPlan],
+) -> None:
+    # House3D's maps show SUNCG's walls, not its objects: the fixtures (closets, counters,
+    # islands, baths, showers, cupboards, stairs) stand in the scene, off the map.
+    fixtures = structure = 0
+    for h in houses:
+        m = rasterize(h)
+        assert np.array_equal(m.walls, rasterize(h.as_mapped()).walls)
+        for w in h.built_ins():
+            u, v = np.floor(m.world_to_pixel(np.array(w.rect.center))).astype(int)
+            assert m.walls[v, u] == (w.kind in STRUCTURE_KINDS), w.kind
+            fixtures += w.kind in FIXTURE_KINDS
+            structure += w.kind in STRUCTURE_KINDS
+        plain = rasterize(replace(h, walls=tuple(w for w in h.walls if w.kind == "wall")))
+        assert m.walls.sum() >= plain.walls.sum()
+    assert fixtures > 0 and structure > 0
+
+
+def _depth_ahead(client: int, eye: np.ndarray, target: np.ndarray) -> float:
+    """Planar depth (m) at the centre of a 32-pixel frame from ``eye`` towards ``target``."""
+    far, near = 100.0, 0.05
+    view = pybullet.computeViewMatrix(eye.tolist(), target.tolist(), [0, 0, 1])
+    proj = pybullet.computeProjectionMatrixFOV(20.0, 1.0, near, far)
+    _, _, _, zbuf, _ = pybullet.getCameraImage(
+        32, 32, view, proj, renderer=pybullet.ER_TINY_RENDERER, physicsClientId=client
+    )
+    z = float(np.asarray(zbuf).reshape(32, 32)[15:17, 15:17].mean())
+    return far * near / (far - (far - near) * z)
+
+
+def test_every_fixture_stands_in_the_scene(houses: list[FloorPlan]) -> None:
+    # Off the map, in the world: from 0.3 m in front of the face of a fixture that looks
+    # towards its room's centre, at half its height, the camera sees the fixture there.
+    seen = 0
+    for h in houses[:8]:
+        with HouseScene(h, furniture=False) as scene:
+            for w in (w for w in h.walls if not w.on_map):
+                r, centre = w.rect, np.array(h.room(w.room).rect.center)
+                c = np.array(r.center)
+                dx, dy = centre - c
+                if abs(dx) * r.height >= abs(dy) * r.width:  # the face towards the centre
+                    face = np.array([r.x1 if dx > 0 else r.x0, c[1]])
+                    out = np.array([np.sign(dx), 0.0])
+                else:
+                    face = np.array([c[0], r.y1 if dy > 0 else r.y0])
+                    out = np.array([0.0, np.sign(dy)])
+                z = min(0.5 * w.height, 1.0)
+                eye = np.append(face + 0.3 * out, z)
+                assert _depth_ahead(scene.client, eye, np.append(c, z)) == pytest.approx(
+                    0.3, abs=0.02
+                ), (h.seed, w.kind)
+                seen += 1
+    assert seen >= 20
 
 
 def test_fit_out_density_zero_gives_plain_rooms_and_the_layout_is_unchanged() -> None:

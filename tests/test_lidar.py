@@ -1,6 +1,5 @@
-"""The grid LIDAR (``pfnets.world.lidar``) against pybullet's ray tests, the way the
-scans were cast before: the same ranges to the grid's resolution, over hundreds of
-poses in several generated houses.
+"""The planar grid LIDAR (``pfnets.world.lidar``) against pybullet's ray tests: the same
+ranges to the grid's resolution, over hundreds of poses in several generated houses.
 
 The reference world holds every wall and part as a box body of its own: the scene's
 merged bodies (``HouseScene``) keep only the first 16 boxes of each compound shape
@@ -21,8 +20,7 @@ from pfnets.world.bullet import pybullet
 from pfnets.world.floorplan import FloorPlanConfig, generate_house
 from pfnets.world.house_maps import FreeSpace
 from pfnets.world.lidar import LIDAR_RESOLUTION, GridLidar
-from pfnets.world.scene import HouseScene
-from pfnets.world.sensors import SensorConfig, Sensors, lidar_angles
+from pfnets.world.sensors import SensorConfig, lidar_angles
 
 #: Small houses (60-100 m^2) keep the test fast; the rooms, walls and furniture are the
 #: generator's own.
@@ -38,11 +36,12 @@ CONFIG = SensorConfig()
 
 
 def box_world(plan):
-    """A pybullet client holding the plan's collision boxes, one body each: walls from the
-    floor to their height in group ``WALLS``, furniture and detail parts in ``FURNITURE``."""
+    """A pybullet client holding the plan's collision boxes, one body each: the map's walls
+    from the floor to their height in group ``WALLS``; fixtures (the same), furniture and
+    detail parts in ``FURNITURE``."""
     client = pybullet.connect(pybullet.DIRECT)
-    boxes = [((w.rect.x0, w.rect.y0, 0.0), (w.rect.x1, w.rect.y1, w.height), WALLS)
-             for w in plan.walls]  # fmt: skip
+    boxes = [((w.rect.x0, w.rect.y0, 0.0), (w.rect.x1, w.rect.y1, w.height),
+              WALLS if w.on_map else FURNITURE) for w in plan.walls]  # fmt: skip
     boxes += [((p.x0, p.y0, p.z0), (p.x1, p.y1, p.z1), FURNITURE)
               for item in plan.furniture + plan.details for p in item.parts]  # fmt: skip
     for lo, hi, group in boxes:
@@ -61,7 +60,7 @@ def box_world(plan):
 
 
 def bullet_ranges(client, pose, walls_only, side=0.0, up=0.0):
-    """pybullet's ranges (n,) at ``pose``, as ``Sensors.lidar`` cast them before the grids,
+    """pybullet's ranges (n,) at ``pose`` of a planar scanner at ``lidar_height``,
     for rays moved ``side`` metres to the left of each beam and ``up`` metres up."""
     angles = pose[2] + lidar_angles(CONFIG)
     direction = np.stack([np.cos(angles), np.sin(angles)], 1)
@@ -145,14 +144,12 @@ def test_every_other_beam_is_a_graze(scans, walls_only):
     assert graze[off].all()
 
 
-def test_sensors_and_read_cast_the_grid_scans(room_plan):
+def test_read_casts_the_grid_scans(room_plan):
     lidar = GridLidar(room_plan)
     pose = np.array([1.75, 1.0, np.pi / 2])  # facing the cabinet (y 3.2) before the wall (y 4)
     frame = lidar.read(pose)
-    with HouseScene(room_plan) as scene:
-        sensors = Sensors(scene)
-        np.testing.assert_array_equal(sensors.lidar(pose), frame.lidar)
-        np.testing.assert_array_equal(sensors.lidar(pose, walls_only=True), frame.lidar_w)
+    np.testing.assert_array_equal(lidar.scan(pose), frame.lidar)
+    np.testing.assert_array_equal(lidar.scan(pose, walls_only=True), frame.lidar_w)
     assert frame.lidar.dtype == np.float32 and frame.lidar.shape == (CONFIG.lidar_beams,)
     assert frame.lidar[27] == pytest.approx(2.2, abs=CELL)
     assert frame.lidar_w[27] == pytest.approx(3.0, abs=CELL)
@@ -178,7 +175,9 @@ def test_the_grids_hold_what_reaches_the_scanners_height(room_plan):
     assert high.occupancy()[0][cell(3.5, 2.0)]
 
 
-def test_a_lidar_only_dataset_builds_no_scene_and_holds_the_same_scans(tmp_path, monkeypatch):
+def test_a_lidar_only_dataset_holds_the_camera_datasets_scans(tmp_path):
+    # The LIDAR is made from the depth frame: a dataset without a camera renders it all the
+    # same, and reads what a dataset with the camera reads.
     def config(sensors):
         none = SplitConfig(0, 0, 1)
         return replace(preset("tiny"), train=SplitConfig(1, 2, 5), valid=none, test=none,
@@ -186,11 +185,6 @@ def test_a_lidar_only_dataset_builds_no_scene_and_holds_the_same_scans(tmp_path,
 
     generate.generate_dataset(tmp_path / "cam", config(("depth", "lidar", "lidar_w")), seed=3,
                               progress=False)  # fmt: skip
-
-    def no_scene(*args, **kwargs):
-        raise AssertionError("a LIDAR-only dataset built a pybullet scene")
-
-    monkeypatch.setattr(generate, "HouseScene", no_scene)
     generate.generate_dataset(tmp_path / "lidar", config(("lidar", "lidar_w")), seed=3,
                               progress=False)  # fmt: skip
     with (open_house_file(house_path(tmp_path / "cam", "train", 0)) as cam,
@@ -198,6 +192,7 @@ def test_a_lidar_only_dataset_builds_no_scene_and_holds_the_same_scans(tmp_path,
         for name in ("poses", "lidar", "lidar_w"):
             np.testing.assert_array_equal(cam[name][()], lidar[name][()])
         assert (lidar["lidar"][()] < CONFIG.lidar_max).any()
+        assert (lidar["lidar"][()] <= lidar["lidar_w"][()] + 0.05).mean() > 0.99
 
 
 def test_a_30_m_hall_reads_the_range_limit_along_it(make_room):

@@ -133,13 +133,13 @@ def test_room_layers_are_consistent_with_the_rooms(house: FloorPlan) -> None:
     rooms = m.room_ids >= 0
     house_walls = rasterize(replace(house, walls=tuple(w for w in house.walls if w.kind == "wall")))
     assert not (house_walls.walls.astype(bool) & rooms).any()
-    for w in house.built_ins():
+    for w in house.built_ins():  # structure on the map, fixtures not (House3D's maps)
         u, v = np.floor(m.world_to_pixel(np.array(w.rect.center))).astype(int)
-        assert m.walls[v, u] == 1 and m.room_ids[v, u] == w.room
+        assert m.walls[v, u] == int(w.on_map) and m.room_ids[v, u] == w.room
     assert not (m.walls.astype(bool) & m.doors.astype(bool)).any()
     assert not (m.doors.astype(bool) & rooms).any()
     assert ((m.room_types > 0) == (rooms | m.doors.astype(bool))).all()
-    wall_area = sum(w.rect.area for w in house.walls)
+    wall_area = sum(w.rect.area for w in house.map_walls())
     assert abs(m.walls.sum() * res**2 - wall_area) < 0.02 * wall_area
 
 

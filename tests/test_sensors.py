@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from pfnets.world.plan import TEXTURES, Surface
+from pfnets.world.bullet import pybullet
+from pfnets.world.plan import TEXTURES, Light, Surface
 from pfnets.world.scene import HouseScene, texture_image
 from pfnets.world.sensors import SensorConfig, Sensors, lidar_angles
 
@@ -128,8 +129,8 @@ def test_walls_beyond_the_depth_range_still_render(make_room):
 
 def test_a_frame_the_renderer_leaves_a_hole_in_is_rendered_again_whole():
     # Train house 135 of the small preset, a pose its gen4 generation met: the tiny
-    # renderer left the floor's far triangle unrasterized there (301 black pixels of NaN
-    # depth); 0.1 mm further along the heading the frame is whole.
+    # renderer leaves the floor's far triangle unrasterized there (278 black pixels of NaN
+    # depth on gen5's house); 0.1 mm further along the heading the frame is whole.
     from pfnets.data.config import preset
     from pfnets.data.generate import make_house
 
@@ -137,10 +138,71 @@ def test_a_frame_the_renderer_leaves_a_hole_in_is_rendered_again_whole():
     pose = np.array([13.107214094586928, 4.706391112302535, 3.0774264846252537])
     with HouseScene(make_house(config, 0, "train", 135), eye_height=1.2) as scene:
         sensors = Sensors(scene, config.sensor)
+        # The frame as the renderer gives it has the hole (the rule is exercised) ...
+        x, y, theta = pose
+        scene.show_in_view(x, y, theta, math.tan(math.radians(config.sensor.fov_deg) / 2))
+        eye = [x, y, config.sensor.camera_height]
+        ahead_of_eye = [x + math.cos(theta), y + math.sin(theta), eye[2]]
+        view = pybullet.computeViewMatrix(eye, ahead_of_eye, [0, 0, 1])
+        assert not np.isfinite(sensors._render(scene, view, Light())[1]).all()
+        # ... and the camera's frame is whole.
         rgb, depth = sensors.camera(pose)
-        assert np.isfinite(depth).all() and depth.min() > 1.0
+        assert np.isfinite(depth).all() and depth.min() > 0.3
         # The frame 0.1 mm on, rendered directly, is the same frame.
         ahead = pose + [1e-4 * np.cos(pose[2]), 1e-4 * np.sin(pose[2]), 0.0]
         rgb2, depth2 = sensors.camera(ahead)
         np.testing.assert_array_equal(rgb, rgb2)
         np.testing.assert_array_equal(depth, depth2)
+
+
+def test_pixels_sample_their_centres(make_room):
+    # A level camera over an empty floor: row v sees the floor at planar depth
+    # h f / (v + 1/2 - S/2) below the horizon, column u a side wall 1 m away at
+    # f / (u + 1/2 - S/2) (pybullet's tiny renderer samples pixel corners unless the
+    # principal point is shifted half a pixel, as Sensors does).
+    f = 28 / math.tan(math.radians(30))
+    with HouseScene(make_room(20.0, 20.0, furniture=False)) as scene:
+        s = Sensors(scene)
+        _, floor = s.camera(np.array([1.0, 10.0, 0.0]))
+        _, wall = s.camera(np.array([10.0, 1.0, 0.0]))  # the y = 0 wall 1 m to the right
+    rows = np.arange(40, 56)
+    np.testing.assert_allclose(floor[rows, 28], 1.2 * f / (rows + 0.5 - 28), rtol=1e-3)
+    cols = np.arange(44, 56)
+    np.testing.assert_allclose(wall[28, cols], f / (cols + 0.5 - 28), rtol=1e-3)
+
+
+def test_the_lidar_is_made_from_the_depth_frame(sensors, room_plan):
+    # The table's top (0.7-0.75 m, x 3-4, y 1.5-2.5) stands 2.4 m ahead: in the camera's
+    # view and the LIDAR's band, it shortens the beam, where a plane cast at 0.3 m would
+    # pass under it (between its legs) to the wall 5.4 m away.
+    pose = np.array([0.6, 2.0, 0.0])
+    frame = sensors.read(pose, ("depth", "lidar", "lidar_w"))
+    assert frame.lidar[27] == pytest.approx(2.4, abs=0.02)
+    assert frame.lidar_w[27] == pytest.approx(5.4, abs=0.01)
+    from pfnets.world.depth_scan import depth_to_scan
+
+    c = sensors.config
+    scan = depth_to_scan(frame.depth, c.fov_deg, c.camera_height, c.depth_max, c.depth_scan)
+    np.testing.assert_array_equal(frame.lidar, scan)  # render_size = image_size here
+
+
+def test_a_fixture_is_in_the_scene_not_on_the_map(room_plan):
+    # A kitchen counter 0.9 m high along the east wall (x 5.4-6): the camera and the LIDAR
+    # see it, the map and LIDAR-W do not (House3D's maps leave SUNCG's fixtures out).
+    from dataclasses import replace
+
+    from pfnets.world.house_maps import rasterize
+    from pfnets.world.plan import Rect, Wall
+
+    counter = Wall(Rect(5.4, 0.5, 6.0, 3.5), 0.9, Surface((0.9, 0.9, 0.9)), False, "counter", 0)
+    plan = replace(room_plan.without_furniture(), walls=room_plan.walls + (counter,))
+    assert not counter.on_map and plan.map_walls() == room_plan.walls
+    m = rasterize(plan)
+    u, v = np.floor(m.world_to_pixel(np.array(counter.rect.center))).astype(int)
+    assert m.walls[v, u] == 0
+    assert np.array_equal(m.walls, rasterize(room_plan).walls)
+    with HouseScene(plan) as scene, Sensors(scene) as s:
+        frame = s.read(np.array([1.0, 2.0, 0.0]), ("depth", "lidar", "lidar_w"))
+    assert frame.depth[40, 28] == pytest.approx(4.4, abs=0.03)  # its front, below the horizon
+    assert frame.lidar[27] == pytest.approx(4.4, abs=0.02)
+    assert frame.lidar_w[27] == pytest.approx(5.0, abs=0.02)  # the wall behind it

@@ -115,7 +115,11 @@ def test_dataset_stats_pool_the_motion_figures_of_every_house(lidar_w_dataset):
             short = f["lidar_w"][()] - f["lidar"][()]
         unmapped, beams = unmapped + int((short > UNMAPPED_M).sum()), beams + short.size
     assert stats["unmapped_beam_share"] == pytest.approx(unmapped / beams, abs=1e-4)
-    assert 0 < stats["unmapped_beam_share"] < 0.5 and stats["furniture_per_room"] > 0
+    # The LIDAR made from the depth frame sees the fixtures, furniture and details in the
+    # camera's view: most beams (gen4's plane at 0.3 m: under a quarter).
+    assert 0 < stats["unmapped_beam_share"] < 0.9 and stats["furniture_per_room"] > 0
+    assert stats["objects_per_room"] > stats["furniture_per_room"]
+    assert 0 < stats["open_share_1.2m"] < 1 and 0 < stats["open_share_0.3m"] < 1
 
 
 def test_without_lidar_w_the_near_wall_figures_are_absent(tmp_path):
@@ -132,3 +136,19 @@ def test_without_lidar_w_the_near_wall_figures_are_absent(tmp_path):
     assert stats["unmapped_beam_share"] is None  # it needs LIDAR-W beside the LIDAR
     assert stats["mean_path_area_m2"] > 0 and not math.isnan(stats["turn_share"])
     assert "| - |" in stats_markdown(stats)
+
+
+def test_cross_sections_count_the_parts_clear_of_the_map_walls(room_plan):
+    # The box room's table leg (5 x 5 cm, at 0.3 m only) stands in the open; its cabinet
+    # (1.5 x 0.8 m, up to 1.6 m) against the y = 4 wall; an island fixture (0.9 m high,
+    # off the map) in the open; a column (structure, on the map) is not an object.
+    from pfnets.data.stats import cross_section_area
+    from pfnets.world.plan import Rect, Surface, Wall
+
+    grey = Surface((0.5, 0.5, 0.5))
+    island = Wall(Rect(4.5, 1.0, 5.5, 2.0), 0.9, grey, False, "island", 0)
+    column = Wall(Rect(0.5, 0.5, 0.8, 0.8), 2.5, grey, False, "column", 0)
+    plan = replace(room_plan, walls=room_plan.walls + (island, column))
+    assert cross_section_area(plan, 0.3) == pytest.approx((0.0025 + 1.0, 0.0025 + 1.2 + 1.0))
+    assert cross_section_area(plan, 1.2) == pytest.approx((0.0, 1.2))
+    assert cross_section_area(room_plan.without_furniture(), 0.3) == (0.0, 0.0)

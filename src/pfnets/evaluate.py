@@ -82,9 +82,10 @@ class EvalConfig:
     max_trajectories: int | None = None
     split: str = "test"
     device: str = "auto"
-    #: Where a room task's initial positions may lie: ``free`` (the robot's free space),
-    #: ``rooms`` (the rooms' room-id mask, furniture included: the authors' sampler), or
-    #: None, the dataset's own (pfnets' files: free; the authors' TFRecords: rooms).
+    #: Where a room task's initial positions may lie: ``rooms`` (the rooms' room-id mask,
+    #: fixtures and furniture included: the authors' sampler), ``free`` (the robot's free
+    #: space), or None, the dataset's own (pfnets' files since gen5 and the authors'
+    #: TFRecords: rooms).
     belief_support: str | None = None
 
     def __post_init__(self) -> None:

@@ -9,10 +9,11 @@
   headings uniform in [-pi, pi).
 
 The support (:data:`BELIEF_SUPPORTS`) is where a room's positions may lie:
-``free``, the robot's free space (off walls and furniture by its radius: pfnets'
-gen4 protocol), or ``rooms``, every pixel of the room's room-id mask, furniture
-included (the authors' ``random_particles``: a particle may start inside a sofa,
-so fewer of K lie where the robot can be).
+``rooms`` (the default since gen5), every pixel of the room's room-id mask off the
+map's walls, fixtures and furniture included (the authors' ``random_particles``: a
+particle may start inside a sofa, so fewer of K lie where the robot can be), or
+``free``, the robot's free space (off walls, fixtures and furniture by its radius:
+pfnets' gen4 protocol).
 
 Convention: poses (x, y, theta) in metres and radians; particle states
 (K, 3) per trajectory; every draw comes from the given numpy Generator.
@@ -32,12 +33,21 @@ from pfnets.geometry import wrap_angle
 from pfnets.world.house_maps import FreeSpace, room_at
 from pfnets.world.plan import FloorPlan
 
-__all__ = ["TASKS", "BELIEF_SUPPORTS", "room_of", "tracking_states", "initial_particles"]
+__all__ = [
+    "TASKS",
+    "BELIEF_SUPPORTS",
+    "DEFAULT_SUPPORT",
+    "room_of",
+    "tracking_states",
+    "initial_particles",
+]
 
 TASKS: tuple[str, ...] = ("tracking", "one-room", "two-rooms", "all-rooms")
 
 #: Where a room task's initial positions may lie (module docstring).
-BELIEF_SUPPORTS: tuple[str, ...] = ("free", "rooms")
+BELIEF_SUPPORTS: tuple[str, ...] = ("rooms", "free")
+#: The support a room task takes when none is named: the authors'.
+DEFAULT_SUPPORT = "rooms"
 
 Poses = TypeVar("Poses", np.ndarray, torch.Tensor)
 

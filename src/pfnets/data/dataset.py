@@ -17,7 +17,7 @@ import h5py
 import numpy as np
 import torch
 
-from pfnets.data.beliefs import BELIEF_SUPPORTS, TASKS, initial_particles
+from pfnets.data.beliefs import BELIEF_SUPPORTS, DEFAULT_SUPPORT, TASKS, initial_particles
 from pfnets.data.cache import ProcessCache
 from pfnets.data.config import SPLITS
 from pfnets.data.files import GENERATION, DatasetError, generation_of, open_house_file
@@ -192,13 +192,13 @@ class TrajectoryDataset(torch.utils.data.Dataset):
         """K particles (K, 3) of ``task``'s initial belief for a robot at ``pose`` (3,)
         (m, m, rad) in house ``house``: :func:`~pfnets.data.beliefs.initial_particles` with
         the house's plan and, for the room tasks, the belief's ``support``
-        (:data:`~pfnets.data.beliefs.BELIEF_SUPPORTS`; None: ``free``) on a
+        (:data:`~pfnets.data.beliefs.BELIEF_SUPPORTS`; None: ``rooms``) on a
         :data:`BELIEF_RESOLUTION` grid, built once per house: ``free``, the free space of
         a robot of :data:`BELIEF_ROBOT_RADIUS`; ``rooms``, every cell of the rooms off the
-        walls, furniture included."""
+        map's walls, fixtures and furniture included."""
         if task == "tracking" or task not in TASKS:  # no plan needed (or the task's error)
             return initial_particles(task, pose, k, rng)
-        support = support or "free"
+        support = support or DEFAULT_SUPPORT
         if support not in BELIEF_SUPPORTS:
             raise ConfigError(
                 f"belief_support: expected one of {list(BELIEF_SUPPORTS)}, got {support!r}"

@@ -56,7 +56,7 @@ FORMAT = "pfnets.trajectories"
 FORMAT_VERSION = 1
 #: The house generator's generation: bumped whenever the houses change (what they hold,
 #: how they look). Training and evaluation read only datasets of this generation.
-GENERATION = "gen4"
+GENERATION = "gen5"
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 _MAP_KEYS = ("walls", "doors", "room_types", "room_ids")

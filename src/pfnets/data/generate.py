@@ -17,7 +17,6 @@ import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from contextlib import nullcontext
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -40,7 +39,6 @@ from pfnets.errors import ConfigError, check_count
 from pfnets.timing import StageTimes, timed
 from pfnets.world.floorplan import generate_house
 from pfnets.world.house_maps import FreeSpace, HouseMap, rasterize
-from pfnets.world.lidar import GridLidar
 from pfnets.world.motion import Trajectory, random_trajectory
 from pfnets.world.plan import FloorPlan
 from pfnets.world.scene import HouseScene
@@ -121,8 +119,9 @@ def generate_unit(
 
     ``times``, when given, collects the seconds of each stage: ``house`` (plan and
     furniture), ``maps`` (rasterized maps and free space), ``scene`` (the pybullet
-    world), ``trajectories``, ``render`` and ``room lookup`` (the camera), ``lidar``
-    (both LIDARs) and ``writing`` (the HDF5 file).
+    world), ``trajectories``, ``render`` (the house's and LIDAR-W's scenes) and ``room
+    lookup`` (the camera), ``lidar`` (the scans made from the depth frames) and
+    ``writing`` (the HDF5 file).
     """
     split = config.split(unit.split)
     hseed = house_seed(seed, unit.split, unit.index)
@@ -138,16 +137,9 @@ def generate_unit(
     rng = np.random.default_rng(np.random.SeedSequence([hseed, 1]))
     n, steps = split.trajectories_in(unit.index), split.steps
     arrays = _zero_arrays(config, n, steps)
-    # The LIDARs cast on grids of the plan (GridLidar): a dataset without a camera needs
-    # no pybullet scene.
-    camera = "rgb" in config.sensors or "depth" in config.sensors
     with timed(times, "scene"):
-        scene = HouseScene(plan, eye_height=config.sensor.camera_height) if camera else None
-    with scene if scene is not None else nullcontext():
-        sensors = (
-            GridLidar(plan, config.sensor) if scene is None
-            else Sensors(scene, config.sensor, times=times)
-        )  # fmt: skip
+        scene = HouseScene(plan, eye_height=config.sensor.camera_height)
+    with scene, Sensors(scene, config.sensor, times=times) as sensors:
         for k in range(n):
             with timed(times, "trajectories"):
                 traj = random_trajectory(free, steps, rng, config.motion)
@@ -181,7 +173,7 @@ def _store_trajectory(
     arrays: dict[str, np.ndarray],
     k: int,
     traj: Trajectory,
-    sensors: GridLidar | Sensors,
+    sensors: Sensors,
     names: tuple[str, ...],
     unit: Unit,
 ) -> None:

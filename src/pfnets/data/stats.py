@@ -21,7 +21,14 @@ each house file's ``poses``, ``odometry_true`` and, where the dataset has it,
 
 And what the map does not show:
 
-- ``furniture_per_room``: the plans' furniture pieces per room;
+- ``furniture_per_room``: the plans' furniture pieces per room; ``objects_per_room``:
+  the furniture and the fixtures (closets, counters, islands, baths, ...), every
+  object the map does not show but the scene holds;
+- ``open_share_0.3m`` and ``open_share_1.2m`` (the camera's height): of those objects'
+  cross-section at that height, the share (by area) of the parts that stand more than
+  :data:`OPEN_M` (0.15 m) clear of every wall the map shows: how much of the clutter
+  stands in the open, not against a wall (a piece against a wall only shortens the
+  beams that hit that wall);
 - ``unmapped_beam_share``: the share of ``lidar`` beams that read more than
   :data:`UNMAPPED_M` (0.2 m) short of LIDAR-W at the same pose, i.e. that hit an
   object the map does not show (None without both scans).
@@ -32,6 +39,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -39,11 +47,15 @@ from pfnets.data.config import SPLITS
 from pfnets.data.files import DatasetError, open_house_file
 from pfnets.data.layout import house_files
 from pfnets.geometry import compose, scan_angles
-from pfnets.world.plan import FloorPlan
+from pfnets.world.plan import FloorPlan, Rect
 
 __all__ = [
     "COVER_CELL",
     "NEAR_WALL_M",
+    "OPEN_M",
+    "SECTION_HEIGHTS",
+    "cross_section_area",
+    "section_key",
     "UNMAPPED_M",
     "dataset_stats",
     "house_motion_stats",
@@ -61,6 +73,38 @@ NEAR_WALL_M: tuple[float, ...] = (0.5, 1.0)
 UNMAPPED_M = 0.2
 #: Spacing of the samples along a move (path area), metres.
 _PATH_STEP = 0.05
+#: Cross-sections: their heights (the planar scanner's, the camera's), and how far clear
+#: of the map's walls a part stands "in the open", metres.
+SECTION_HEIGHTS: tuple[float, ...] = (0.3, 1.2)
+OPEN_M = 0.15
+
+
+def cross_section_area(plan: FloorPlan, height: float) -> tuple[float, float]:
+    """Of the objects the map does not show (furniture and fixtures), the area of their
+    cross-section at ``height`` metres, m^2: (that of the parts that stand clear, more
+    than :data:`OPEN_M`, of every map wall; all of it). A part against a wall counts
+    whole as against it (a sofa's base, its back), a leg or a table's top in the open
+    as in the open."""
+    rects = [w.rect for w in plan.walls if not w.on_map and w.height >= height]
+    rects += [Rect(p.x0, p.y0, p.x1, p.y1) for f in plan.furniture for p in f.parts
+              if p.z0 <= height <= p.z1]  # fmt: skip
+    if not rects:
+        return 0.0, 0.0
+    parts = np.array([(r.x0, r.y0, r.x1, r.y1) for r in rects])  # (P, 4)
+    walls = np.array([(w.rect.x0, w.rect.y0, w.rect.x1, w.rect.y1) for w in plan.map_walls()])
+    # The gap between two axis-aligned rectangles along x and y (0 where they overlap).
+    gx = np.maximum(0.0, np.maximum(walls[None, :, 0] - parts[:, None, 2],
+                                    parts[:, None, 0] - walls[None, :, 2]))  # fmt: skip
+    gy = np.maximum(0.0, np.maximum(walls[None, :, 1] - parts[:, None, 3],
+                                    parts[:, None, 1] - walls[None, :, 3]))  # fmt: skip
+    clear = np.hypot(gx, gy).min(axis=1) > OPEN_M
+    area = (parts[:, 2] - parts[:, 0]) * (parts[:, 3] - parts[:, 1])
+    return float(area[clear].sum()), float(area.sum())
+
+
+def section_key(height: float) -> str:
+    """The stats key of the open share of the cross-section at ``height`` metres."""
+    return f"open_share_{height:g}m"
 
 
 def _cells_area(xy: np.ndarray) -> float:
@@ -211,27 +255,22 @@ def dataset_stats(root: str | Path) -> dict:
         raise DatasetError(f"{root}: no such dataset directory")
     out: dict = {"root": str(root), "splits": {}}
     # Counts (int) and, once filled in, means and ratios (float).
-    totals: dict[str, int | float] = {
+    totals: dict[str, Any] = {
         "houses": 0,
         "rooms": 0,
         "furniture": 0,
+        "objects": 0,
         "trajectories": 0,
         "steps": 0,
         "bytes": 0,
+        **{f"{kind}_{h:g}": 0 for h in SECTION_HEIGHTS for kind in ("open", "section")},
     }
     building, room, motion = [], [], []
     for split in SPLITS:
         files = house_files(root / split)
         if not files:
             continue
-        s: dict[str, int | float] = {
-            "houses": 0,
-            "rooms": 0,
-            "furniture": 0,
-            "trajectories": 0,
-            "steps": 0,
-            "bytes": 0,
-        }
+        s: dict[str, Any] = dict.fromkeys(totals, 0)
         b_areas, r_areas, s_motion = [], [], []
         for path in files:
             with open_house_file(path) as f:
@@ -241,6 +280,11 @@ def dataset_stats(root: str | Path) -> dict:
             s["houses"] += 1
             s["rooms"] += len(plan.rooms)
             s["furniture"] += len(plan.furniture)
+            s["objects"] += len(plan.furniture) + len(plan.walls) - len(plan.map_walls())
+            for h in SECTION_HEIGHTS:
+                open_m2, all_m2 = cross_section_area(plan, h)
+                s[f"open_{h:g}"] += open_m2
+                s[f"section_{h:g}"] += all_m2
             s["trajectories"] += n
             s["steps"] += n * t
             s["bytes"] += path.stat().st_size
@@ -248,7 +292,7 @@ def dataset_stats(root: str | Path) -> dict:
             r_areas += [r.rect.area for r in plan.rooms]
         s["mean_building_area_m2"] = round(sum(b_areas) / len(b_areas), 2)
         s["mean_room_area_m2"] = round(sum(r_areas) / len(r_areas), 2)
-        s["furniture_per_room"] = round(s["furniture"] / s["rooms"], 2)
+        _object_shares(s)
         s["bytes_per_step"] = round(s["bytes"] / s["steps"], 1) if s["steps"] else 0.0
         out["splits"][split] = {**s, **_pooled(s_motion, NEAR_WALL_M)}
         for k in totals:
@@ -260,11 +304,20 @@ def dataset_stats(root: str | Path) -> dict:
         raise DatasetError(f"{root}: no house files under train/, valid/ or test/")
     totals["mean_building_area_m2"] = round(sum(building) / len(building), 2)
     totals["mean_room_area_m2"] = round(sum(room) / len(room), 2)
-    totals["furniture_per_room"] = round(totals["furniture"] / totals["rooms"], 2)
+    _object_shares(totals)
     totals["bytes_per_step"] = round(totals["bytes"] / totals["steps"], 1)
     out.update(totals)
     out.update(_pooled(motion, NEAR_WALL_M))
     return out
+
+
+def _object_shares(s: dict[str, Any]) -> None:
+    """Fill in the per-room counts and the open shares of the cross-sections of ``s``."""
+    s["furniture_per_room"] = round(s["furniture"] / s["rooms"], 2)
+    s["objects_per_room"] = round(s["objects"] / s["rooms"], 2)
+    for h in SECTION_HEIGHTS:
+        area = s[f"section_{h:g}"]
+        s[section_key(h)] = round(s[f"open_{h:g}"] / area, 4) if area else None
 
 
 def stats_markdown(stats: dict) -> str:
@@ -283,6 +336,8 @@ def stats_markdown(stats: dict) -> str:
         "mean_path_area_m2",
         "mean_seen_area_m2",
         "furniture_per_room",
+        "objects_per_room",
+        *(section_key(h) for h in SECTION_HEIGHTS),
         "unmapped_beam_share",
     ]
     heads = [
@@ -299,6 +354,8 @@ def stats_markdown(stats: dict) -> str:
         "path m^2",
         "seen m^2",
         "furniture / room",
+        "objects / room",
+        *(f"open at {h:g} m" for h in SECTION_HEIGHTS),
         "LIDAR beams on unmapped objects",
     ]
     lines = ["| split | " + " | ".join(heads) + " |", "|---" * (len(cols) + 1) + "|"]

@@ -18,11 +18,16 @@ with a height band do it:
 3. per image column, the nearest kept point: its planar depth ``d_u`` (no point:
    no return);
 4. beam i, at ``a_i = fov_scan / 2 - (i + 1/2) fov_scan / n`` from the heading (left
-   positive, :func:`pfnets.geometry.scan_angles`), reads the column its direction
-   crosses the image in, ``u = floor(W / 2 - f tan(a_i))``, as the range
-   ``d_u / cos(a_i)`` (exact for a surface facing the camera; within a column's
-   width otherwise), ``max_range`` when that column has no point or the range is
-   beyond it.
+   positive, :func:`pfnets.geometry.scan_angles`), crosses the image at
+   ``u* = W / 2 - f tan(a_i)``, between the centres of columns ``u0`` and ``u0 + 1``
+   (``u0 + 1/2 <= u* < u0 + 3/2``). Where both columns see the same surface (their
+   depths within :data:`SAME_SURFACE` of each other) the beam's planar depth is
+   interpolated between them linearly in inverse depth, which is exact for a plane
+   (the inverse planar depth of a plane is affine in the image coordinates); across
+   an edge, or where one column has no point, it is the nearer of the two (the first
+   return of a beam as wide as a column). The beam reads ``d / cos(a_i)``,
+   ``max_range`` when it has no point or the range is beyond. Adding an object to a
+   scene therefore never lengthens a beam: LIDAR <= LIDAR-W, beam by beam.
 
 Shapes: depth (H, W) float metres, planar (along the optical axis, as a depth camera
 reports it), row 0 the top, column 0 the left; the scan (n,) float32 metres, beam 0
@@ -39,7 +44,12 @@ import numpy as np
 from pfnets.errors import ConfigError, ShapeError, check_count
 from pfnets.geometry import scan_angles
 
-__all__ = ["DepthScanConfig", "depth_to_scan"]
+__all__ = ["DepthScanConfig", "depth_to_scan", "SAME_SURFACE"]
+
+#: Two neighbouring columns see the same surface when their depths differ by at most this
+#: share of the nearer one (a wall seen at 80 degrees incidence changes by ~10 % per
+#: column at 56 columns over 60 degrees; a chair's edge in front of a wall by far more).
+SAME_SURFACE = 0.15
 
 
 @dataclass(frozen=True)
@@ -98,6 +108,15 @@ def depth_to_scan(
     kept = np.isfinite(d) & (d < depth_max) & (z >= config.min_height) & (z <= config.max_height)
     nearest = np.where(kept, d, np.inf).min(axis=0)  # (W,) planar depth per column
     angles = scan_angles(config.beams, config.fov_deg)
-    column = np.clip(np.floor(w / 2 - f * np.tan(angles)).astype(np.int64), 0, w - 1)
-    ranges = nearest[column] / np.cos(angles)
+    at = w / 2 - f * np.tan(angles) - 0.5  # (n,) the beam's place in column-centre units
+    u0 = np.clip(np.floor(at).astype(np.int64), 0, w - 1)
+    u1 = np.minimum(u0 + 1, w - 1)
+    t = np.clip(at - u0, 0.0, 1.0)
+    d0, d1 = nearest[u0], nearest[u1]
+    nearer = np.minimum(d0, d1)
+    with np.errstate(invalid="ignore", divide="ignore"):  # inf - inf where both miss
+        same = np.abs(d0 - d1) <= SAME_SURFACE * np.minimum(d0, d1)
+        blended = 1.0 / ((1.0 - t) / d0 + t / d1)
+    planar = np.where(same & np.isfinite(d0) & np.isfinite(d1), blended, nearer)
+    ranges = planar / np.cos(angles)
     return np.minimum(ranges, config.max_range).astype(np.float32)

@@ -1,14 +1,18 @@
-"""Fit out a floor plan with what floor plans draw inside rooms; it goes on the map.
+"""Fit out a floor plan with what floor plans draw inside rooms: structure (on the map) and
+fixtures (objects in the scene, not on the map).
 
 Real rooms are rarely empty rectangles: a corner is taken by a duct or a
 neighbour's closet (an L-shaped room), a bedroom has a built-in closet, a living
 room a chimney breast, a large room a column or a partial wall that splits it
 into a living and a dining area, a kitchen runs of counters (and maybe an
-island), a bathroom a bathtub or a shower. Architects draw all of these, so the
-map shows them: each is a :class:`~pfnets.world.plan.Wall` of its own ``kind``
-standing in its room. Structure (notch, closet, chimney breast, pilaster,
-column, partial wall) is full height in the room's wall finish (a closet in a
-wood or painted door finish); fixtures have their own height and material.
+island), a bathroom a bathtub or a shower. Each is a
+:class:`~pfnets.world.plan.Wall` of its own ``kind`` standing in its room.
+Structure (notch, chimney breast, pilaster, column, partial wall,
+:data:`~pfnets.world.plan.STRUCTURE_KINDS`) is full height in the room's wall
+finish and on the map. Fixtures (closet, counter, island, bathtub, shower,
+built-in cupboard, stairs, :data:`~pfnets.world.plan.FIXTURE_KINDS`) have their own
+height and material and, as in House3D's maps of SUNCG houses (where they are
+objects), are left off the map: the camera and the LIDAR see them, LIDAR-W does not.
 
 :data:`FIT_OUT` gives, per room category, the parts with a probability, a count,
 a least room area and a placement rule (against a wall, in a corner, or free in
@@ -35,7 +39,7 @@ from pfnets.world.furniture import (
     place_piece,
     stage_rng,
 )
-from pfnets.world.plan import FloorPlan, Rect, Surface, Wall
+from pfnets.world.plan import STRUCTURE_KINDS, FloorPlan, Rect, Surface, Wall
 
 __all__ = ["FitOutConfig", "FIT_OUT", "PARTS", "STRUCTURE", "fit_out"]
 
@@ -43,7 +47,7 @@ __all__ = ["FitOutConfig", "FIT_OUT", "PARTS", "STRUCTURE", "fit_out"]
 _FIT_OUT_STREAM = 0x66697474  # "fitt"
 
 #: Kinds that are part of the building's structure: full height, in the room's wall finish.
-STRUCTURE: tuple[str, ...] = ("notch", "chimney_breast", "pilaster", "column", "partial_wall")
+STRUCTURE: tuple[str, ...] = STRUCTURE_KINDS
 
 
 @dataclass(frozen=True)

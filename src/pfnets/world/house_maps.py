@@ -249,11 +249,12 @@ class HouseMap:
 
 
 def rasterize(plan: FloorPlan, config: MapConfig = MapConfig()) -> HouseMap:
-    """The map of ``plan``: walls, doors, room categories and ids; furniture is left out."""
+    """The map of ``plan``: walls (the house's and its structure), doors, room categories
+    and ids; fixtures and furniture are left out (:meth:`FloorPlan.as_mapped`)."""
     res = config.resolution
     origin, shape = _grid_frame(plan, res, config.margin)
     walls = np.zeros(shape, np.uint8)
-    _paint(walls, [w.rect for w in plan.walls], 1, origin, res)
+    _paint(walls, [w.rect for w in plan.map_walls()], 1, origin, res)
     doors = np.zeros(shape, np.uint8)
     _paint(doors, [d.rect for d in plan.doors], 1, origin, res)
     room_ids = _room_id_grid(plan, origin, res, shape)
@@ -272,12 +273,13 @@ def obstacle_grid(
     include_furniture: bool = True,
     margin: float = MapConfig.margin,
 ) -> tuple[np.ndarray, tuple[float, float]]:
-    """(H, W) bool grid, True where a wall or (optionally) a furniture footprint stands.
+    """(H, W) bool grid, True where a wall or (optionally) a fixture or furniture footprint
+    stands (without them: the map's walls).
 
     Same frame as :func:`rasterize` with the same resolution and margin; returns the
     grid and its origin (x, y) metres.
     """
-    rects = [w.rect for w in plan.walls]
+    rects = [w.rect for w in (plan.walls if include_furniture else plan.map_walls())]
     if include_furniture:
         rects += [f.footprint for f in plan.furniture]
     return rect_grid(plan, rects, resolution, margin)
@@ -438,10 +440,13 @@ class FreeSpace:
         """The free space of ``plan`` for a robot of ``robot_radius`` metres.
 
         Args:
-            include_furniture: False for the walls-only house (LIDAR-W).
+            include_furniture: False for the house as the map shows it (fixtures,
+                furniture and details left out: the house LIDAR-W sees).
             connected: keep only the largest 4-connected component, so that every
                 free cell is reachable from every other (drops unreachable pockets).
         """
+        if not include_furniture:
+            plan = plan.as_mapped()
         clear = ClearanceGrid(plan, robot_radius, resolution, margin)
         if include_furniture:
             for f in plan.furniture:

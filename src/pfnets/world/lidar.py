@@ -1,13 +1,15 @@
-"""The simulated LIDAR without pybullet: rays cast on grids of the house at the scanner's height.
+"""A planar LIDAR without pybullet: rays cast on grids of the house at the scanner's height.
 
-A LIDAR beam is horizontal, at ``SensorConfig.lidar_height`` above the floor, so
-what it can hit is the plan's 2-D cut at that height: a grid per house of the
-pixels whose centres lie in
+Not the datasets' LIDAR (that is made from the depth frame, as the paper's:
+:mod:`pfnets.world.sensors`): this is a laser cast in one horizontal plane, as a
+robot's scanner, for the real-robot bridge and for comparisons. A beam is horizontal,
+at ``SensorConfig.lidar_height`` above the floor, so what it can hit is the plan's 2-D
+cut at that height: a grid per house of the pixels whose centres lie in
 
-- every wall (built-ins included) that reaches the scanner's height: LIDAR-W, the
-  house as the map shows it;
-- those, plus every furniture and wall-detail part (a :class:`~pfnets.world.plan.Box3`)
-  whose ``[z0, z1]`` holds the scanner's height: LIDAR. Closed: a bed's frame whose
+- every wall the map shows (the house's walls and structure) that reaches the
+  scanner's height: the walls-only scan, the house as the map shows it;
+- every wall, fixture, furniture and wall-detail part (a :class:`~pfnets.world.plan.Box3`)
+  whose ``[z0, z1]`` holds the scanner's height. Closed: a bed's frame whose
   top is at the scanner's height stops the beam (pybullet lets a ray lying in a
   box's face through: through the bed, between its frame and its mattress).
 
@@ -85,7 +87,8 @@ class GridLidar:
         """The (H, W) bool grid a scan casts on (True: a body at the scanner's height) and
         its origin (x, y) metres; the pixel convention of :mod:`pfnets.world.house_maps`."""
         h = self.config.lidar_height
-        rects = [w.rect for w in self.plan.walls if w.height >= h]
+        walls = self.plan.map_walls() if walls_only else self.plan.walls
+        rects = [w.rect for w in walls if w.height >= h]
         if not walls_only:
             parts = (p for item in self.plan.furniture + self.plan.details for p in item.parts)
             rects += [Rect(p.x0, p.y0, p.x1, p.y1) for p in parts if p.z0 <= h <= p.z1]

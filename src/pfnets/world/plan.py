@@ -8,12 +8,15 @@ is a solid box standing on the floor, already cut where a door opens; a door is
 the opening's footprint through the wall's thickness. Walls also stand inside
 rooms: what a floor plan draws (a notch that makes a room L-shaped, a closet, a
 chimney breast, a column, a partial wall, a staircase, kitchen counters, a
-bathtub, a shower) is a :class:`Wall` of its own ``kind`` (:data:`WALL_KINDS`), so it is
-on the map and the walls-only LIDAR (LIDAR-W) sees it. Furniture is not part of
-the map: the robot's sensors see it, the 2-D map does not; nor are the
-``details`` (windows, door frames and lintels, baseboards, radiators, pictures,
-switches), which the camera sees; of them only radiators, door trims and
-fireboxes reach the LIDAR's height.
+bathtub, a shower) is a :class:`Wall` of its own ``kind`` (:data:`WALL_KINDS`). What
+is on the map is what House3D's wall maps show: the house's walls and its structure
+(:data:`STRUCTURE_KINDS`: notches, chimney breasts, pilasters, columns, partial walls,
+full height in the room's wall finish). The fixtures (:data:`FIXTURE_KINDS`: closets,
+counters, islands, bathtubs, showers, built-in cupboards, stairs) are objects, as in
+SUNCG: they stand in the scene, the camera and the LIDAR see them, the map and the
+walls-only LIDAR (LIDAR-W) do not (:meth:`FloorPlan.as_mapped`). Furniture is not part
+of the map either; nor are the ``details`` (windows, door frames and lintels,
+baseboards, radiators, pictures, switches), which the camera sees.
 
 This module only describes a house; ``floorplan`` and ``furniture`` generate
 one, ``maps`` rasterizes it and ``scene`` builds it in pybullet. A plan
@@ -33,6 +36,9 @@ __all__ = [
     "ROOM_CATEGORIES",
     "TEXTURES",
     "WALL_KINDS",
+    "STRUCTURE_KINDS",
+    "FIXTURE_KINDS",
+    "MAP_KINDS",
     "Light",
     "Rect",
     "Surface",
@@ -73,6 +79,16 @@ WALL_KINDS: tuple[str, ...] = (
     "built_in",
     "stairs",
 )
+#: Built-in parts that are the building's structure: full height, in the room's wall
+#: finish, on the map.
+STRUCTURE_KINDS: tuple[str, ...] = ("notch", "chimney_breast", "pilaster", "column", "partial_wall")
+#: Built-in parts that are fixtures: objects in the scene, not on the map (House3D's maps
+#: show SUNCG's walls, not its objects).
+FIXTURE_KINDS: tuple[str, ...] = tuple(
+    k for k in WALL_KINDS if k != "wall" and k not in STRUCTURE_KINDS
+)
+#: The kinds of wall a map shows.
+MAP_KINDS: tuple[str, ...] = ("wall", *STRUCTURE_KINDS)
 
 #: Procedural texture patterns that ``scene`` knows how to draw.
 TEXTURES: tuple[str, ...] = ("plain", "noise", "stripes", "checker", "planks", "tiles")
@@ -196,6 +212,12 @@ class Wall:
     def __post_init__(self) -> None:
         if self.kind not in WALL_KINDS:
             raise ConfigError(f"Wall.kind must be one of {WALL_KINDS}, got {self.kind!r}")
+
+    @property
+    def on_map(self) -> bool:
+        """Whether the map shows this wall: the house's walls and its structure, not a
+        fixture (:data:`MAP_KINDS`)."""
+        return self.kind in MAP_KINDS
 
 
 @dataclass(frozen=True)
@@ -330,8 +352,17 @@ class FloorPlan:
         raise ConfigError(f"room_id: expected one of {[r.id for r in self.rooms]}, got {room_id}")
 
     def without_furniture(self) -> FloorPlan:
-        """The house as the map shows it: no furniture and no details (for LIDAR-W)."""
+        """The house without its furniture and details (its fixtures kept)."""
         return replace(self, furniture=(), details=())
+
+    def as_mapped(self) -> FloorPlan:
+        """The house as the map shows it: its walls and structure only, no fixture, no
+        furniture, no detail (the house LIDAR-W sees)."""
+        return replace(self, walls=self.map_walls(), furniture=(), details=())
+
+    def map_walls(self) -> tuple[Wall, ...]:
+        """The walls the map shows (:attr:`Wall.on_map`)."""
+        return tuple(w for w in self.walls if w.on_map)
 
     def built_ins(self, kinds: tuple[str, ...] | None = None) -> tuple[Wall, ...]:
         """The walls that stand inside rooms (kind other than ``wall``), of ``kinds`` if given."""

@@ -258,8 +258,9 @@ class HouseScene:
 
     Args:
         plan: the house.
-        furniture: whether to build the furniture and the wall details (False gives
-            the house as the map shows it: walls, built-ins, floors, ceiling).
+        furniture: whether to build the furniture and the wall details (False keeps
+            walls, fixtures, floors and ceiling; the house as the map shows it is the
+            scene of ``plan.as_mapped()``).
         eye_height: the height (metres) of every camera that will render the scene,
             or None for any height. Given, the horizontal faces that face away from
             every eye at that height are left out (tops at or above it, bottoms at or

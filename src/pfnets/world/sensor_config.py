@@ -13,6 +13,7 @@ import numpy as np
 
 from pfnets.errors import ConfigError, check_count
 from pfnets.geometry import scan_angles
+from pfnets.world.depth_scan import DepthScanConfig
 
 __all__ = ["SensorConfig", "SensorFrame", "SENSOR_NAMES", "lidar_angles"]
 
@@ -31,10 +32,17 @@ class SensorConfig:
     camera_height: float = 1.2
     near: float = 0.05
     depth_max: float = 10.0
+    #: The LIDAR (:mod:`pfnets.world.depth_scan`, made from the depth frame): beams over
+    #: ``lidar_fov_deg`` (at most the camera's), the height band above the floor whose
+    #: points make the scan, and the range read where a beam has none.
     lidar_beams: int = 54
     lidar_fov_deg: float = 60.0
-    lidar_height: float = 0.3
+    lidar_min_height: float = 0.1
+    lidar_max_height: float = 2.0
     lidar_max: float = 10.0
+    #: The height of the planar scanner (:class:`~pfnets.world.lidar.GridLidar`, a laser
+    #: cast in one horizontal plane, as a robot's): not the datasets' LIDAR.
+    lidar_height: float = 0.3
     #: Light: ambient and diffuse coefficients of pybullet's tiny renderer for a room with
     #: the default :class:`~pfnets.world.plan.Light` (a room's own light scales them).
     light_ambient: float = 0.55
@@ -48,6 +56,20 @@ class SensorConfig:
                 f"SensorConfig.render_size must be a multiple of image_size={self.image_size}, "
                 f"got {self.render_size}"
             )
+        if self.lidar_fov_deg > self.fov_deg:
+            raise ConfigError(
+                f"SensorConfig.lidar_fov_deg: the LIDAR is made from the camera's depth frame, "
+                f"so it sees at most the camera's {self.fov_deg} degrees, got {self.lidar_fov_deg}"
+            )
+        self.depth_scan  # noqa: B018 (validates the band and the range)
+
+    @property
+    def depth_scan(self) -> DepthScanConfig:
+        """The LIDAR's layout as :func:`~pfnets.world.depth_scan.depth_to_scan` takes it."""
+        return DepthScanConfig(
+            self.lidar_beams, self.lidar_fov_deg, self.lidar_min_height, self.lidar_max_height,
+            self.lidar_max,
+        )  # fmt: skip
 
 
 @dataclass

@@ -4,13 +4,18 @@ Convention: a pose is (x, y, theta) in metres and radians (``pfnets.geometry``).
 The camera sits at the robot's centre, ``camera_height`` above the floor,
 looking along theta with a level optical axis; image row 0 is the top, column 0
 the left. Depth is planar depth (distance along the optical axis, as a depth
-camera reports it), in metres, clipped to ``depth_max``. LIDAR beams are cast
-horizontally from the robot's centre at ``lidar_height``; beam 0 is the
-leftmost (+fov/2 from the heading), beam n-1 the rightmost, matching image
-columns; a beam that hits nothing within ``lidar_max`` reads ``lidar_max``.
-LIDAR sees walls and furniture; LIDAR-W sees walls only, i.e. the house as the
-map shows it. The LIDARs do not use pybullet: they cast on grids of the plan at
-the scanner's height (:class:`~pfnets.world.lidar.GridLidar`).
+camera reports it), in metres, clipped to ``depth_max``.
+
+The LIDAR is the paper's: a laser scan made from the depth frame
+(:mod:`pfnets.world.depth_scan`), ``lidar_beams`` beams over ``lidar_fov_deg``, each
+the nearest point of its image column in the height band ``lidar_min_height`` to
+``lidar_max_height`` above the floor; beam 0 is the leftmost (+fov/2 from the
+heading), matching image columns; a beam with no point within ``lidar_max`` reads
+``lidar_max``. LIDAR sees what the camera sees: walls, fixtures, furniture and
+details. LIDAR-W is the same sensor in the house as the map shows it
+(:meth:`~pfnets.world.plan.FloorPlan.as_mapped`: walls and structure only), rendered
+in a second scene. A laser cast in one horizontal plane, as a robot's, is
+:class:`~pfnets.world.lidar.GridLidar` (not a dataset sensor).
 """
 
 from __future__ import annotations
@@ -22,8 +27,8 @@ import numpy as np
 from pfnets.errors import ConfigError
 from pfnets.timing import StageTimes, timed
 from pfnets.world.bullet import pybullet
+from pfnets.world.depth_scan import depth_to_scan
 from pfnets.world.house_maps import room_at
-from pfnets.world.lidar import GridLidar
 from pfnets.world.plan import Light
 from pfnets.world.scene import HouseScene
 from pfnets.world.sensor_config import SENSOR_NAMES, SensorConfig, SensorFrame, lidar_angles
@@ -42,19 +47,22 @@ _DEFAULT_LIGHT = Light()
 
 
 class Sensors:
-    """Renders camera frames and casts LIDAR beams in one scene.
+    """Renders camera frames and makes the LIDAR scans from them, in one house.
 
     The camera is lit as the plan says: the plan's ``light_direction`` and the
     ``light`` of the room the robot is in (colour, ambient and diffuse levels;
-    a pose in a door takes the nearest room's).
+    a pose in a door takes the nearest room's). LIDAR-W renders a second scene, the
+    house as the map shows it, built the first time it is asked for; use the sensors
+    as a context manager (or call :meth:`close`) to free it.
 
     Args:
         scene: the house world.
         config: sensor parameters.
         light_direction: direction towards the light (3,), for pybullet's shading;
             None takes the plan's.
-        times: when given, collects the seconds of the stages ``render``, ``room lookup``
-            (the camera's light) and ``lidar`` (see :mod:`pfnets.timing`).
+        times: when given, collects the seconds of the stages ``render`` (both scenes),
+            ``room lookup`` (the camera's light) and ``lidar`` (the scans made from the
+            depth frames; see :mod:`pfnets.timing`).
     """
 
     def __init__(
@@ -80,34 +88,66 @@ class Sensors:
         # The far plane lies well beyond the depth range: a far plane at depth_max would
         # also cut the RGB image, showing the background through distant walls.
         self._far = max(_RENDER_FAR, 2.0 * config.depth_max)
-        self._projection = pybullet.computeProjectionMatrixFOV(
+        projection = list(pybullet.computeProjectionMatrixFOV(
             fov=config.fov_deg, aspect=1.0, nearVal=config.near, farVal=self._far
-        )
-        self._lidar = GridLidar(plan, config)
+        ))  # fmt: skip
+        # The tiny renderer samples pixel (v, u) at its corner (u, v + 1) from the image's
+        # top left, not at its centre (measured on a floor and a wall of known place):
+        # shifting the principal point by half a pixel (1 / R in clip space) puts every
+        # sample at its pixel's centre, as the camera model above (and the LIDAR's
+        # back-projection, :mod:`pfnets.world.depth_scan`) takes it.
+        projection[8] += 1.0 / config.render_size
+        projection[9] += 1.0 / config.render_size
+        self._projection = projection
+        self._mapped: HouseScene | None = None
         # Square images: the horizontal field of view is the vertical one.
         self._tan_half_fov = math.tan(math.radians(config.fov_deg) / 2)
 
+    def close(self) -> None:
+        """Free LIDAR-W's scene (the main scene is the caller's)."""
+        if self._mapped is not None:
+            self._mapped.close()
+            self._mapped = None
+
+    def __enter__(self) -> Sensors:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def camera(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Render RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres at ``pose`` (3,)."""
+        rgb, depth, _ = self._frame(self.scene, pose)
+        return rgb, depth
+
+    def _frame(
+        self, scene: HouseScene, pose: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """RGB (S, S, 3) uint8 and planar depth (S, S) metres at ``pose`` (3,) in ``scene``,
+        and the depth as rendered (R, R) float32 metres (R = ``render_size``)."""
         c = self.config
         x, y, theta = (float(v) for v in pose)
         with timed(self.times, "room lookup"):
             room = self._room_of(x, y)
         light = self._lights.get(room, Light())
         with timed(self.times, "render"):
-            self.scene.show_in_view(x, y, theta, self._tan_half_fov)
+            scene.show_in_view(x, y, theta, self._tan_half_fov)
             for nudge in (0.0, _NUDGE):
                 ex, ey = x + nudge * math.cos(theta), y + nudge * math.sin(theta)
                 eye = [ex, ey, c.camera_height]
                 target = [ex + math.cos(theta), ey + math.sin(theta), c.camera_height]
                 view = pybullet.computeViewMatrix(eye, target, [0, 0, 1])
-                rgb, depth = self._render(view, light)
+                rgb, depth = self._render(scene, view, light)
                 # At isolated poses (1 frame in 187,600 of the small preset) the tiny
                 # renderer leaves a large triangle crossing the near plane unrasterized:
                 # black pixels of NaN depth. The same frame from 0.1 mm further on is whole.
                 if np.isfinite(depth).all():
                     break
-            return rgb, depth
+            if c.render_size == c.image_size:
+                return rgb, depth, depth
+            f = c.render_size // c.image_size
+            pooled = _pool(rgb.astype(np.float32), f).round().astype(np.uint8)
+            return pooled, _pool(depth, f).astype(np.float32), depth
 
     def _room_of(self, x: float, y: float) -> int:
         """``room_at(plan, (x, y), nearest=True)`` (-1 in a plan without rooms), answered
@@ -120,8 +160,11 @@ class Sensors:
             return room
         return int(room_at(self.scene.plan, np.array([x, y]), nearest=True))
 
-    def _render(self, view: list[float], light: Light) -> tuple[np.ndarray, np.ndarray]:
-        """RGB (S, S, 3) uint8 and planar depth (S, S) float32 metres with ``view``, ``light``."""
+    def _render(
+        self, scene: HouseScene, view: list[float], light: Light
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """RGB (R, R, 3) uint8 and planar depth (R, R) float32 metres of ``scene`` with
+        ``view``, ``light`` (R = ``render_size``)."""
         c = self.config
         n = c.render_size
         _, _, rgba, zbuf, _ = pybullet.getCameraImage(
@@ -137,39 +180,49 @@ class Sensors:
             lightDiffuseCoeff=light.diffuse * c.light_diffuse / _DEFAULT_LIGHT.diffuse,
             lightSpecularCoeff=0.0,
             shadow=0,
-            physicsClientId=self.scene.client,
+            physicsClientId=scene.client,
         )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[:, :, :3]
         zbuf = np.asarray(zbuf, dtype=np.float64).reshape(n, n)
         # OpenGL depth buffer -> distance along the optical axis.
         far, near = self._far, c.near
         depth = far * near / (far - (far - near) * zbuf)
-        depth = np.minimum(depth, c.depth_max).astype(np.float32)
-        if n != c.image_size:
-            f = n // c.image_size
-            rgb = _pool(rgb.astype(np.float32), f).round().astype(np.uint8)
-            depth = _pool(depth, f).astype(np.float32)
-        return rgb, depth
+        return rgb, np.minimum(depth, c.depth_max).astype(np.float32)
+
+    def _scan(self, depth: np.ndarray) -> np.ndarray:
+        """The LIDAR scan (n,) float32 metres of a rendered depth frame (R, R) metres."""
+        c = self.config
+        with timed(self.times, "lidar"):
+            return depth_to_scan(depth, c.fov_deg, c.camera_height, c.depth_max, c.depth_scan)
 
     def lidar(self, pose: np.ndarray, walls_only: bool = False) -> np.ndarray:
-        """Ranges (n,) float32 metres at ``pose`` (3,); ``walls_only`` gives LIDAR-W
-        (:meth:`GridLidar.scan <pfnets.world.lidar.GridLidar.scan>`)."""
-        return self._lidar.scan(pose, walls_only)
+        """The scan (n,) float32 metres at ``pose`` (3,): LIDAR, or with ``walls_only``
+        LIDAR-W (the same sensor in the house as the map shows it)."""
+        if not walls_only:
+            return self._scan(self._frame(self.scene, pose)[2])
+        if self._mapped is None:
+            plan = self.scene.plan.as_mapped()
+            self._mapped = HouseScene(plan, eye_height=self.scene.eye_height)
+        return self._scan(self._frame(self._mapped, pose)[2])
 
     def read(self, pose: np.ndarray, sensors: tuple[str, ...] = SENSOR_NAMES) -> SensorFrame:
-        """Every sensor named in ``sensors`` (from :data:`SENSOR_NAMES`) at ``pose`` (3,)."""
+        """Every sensor named in ``sensors`` (from :data:`SENSOR_NAMES`) at ``pose`` (3,):
+        one render of the house serves the camera and the LIDAR."""
         unknown = set(sensors) - set(SENSOR_NAMES)
         if unknown:
             raise ConfigError(
                 f"unknown sensor(s) {sorted(unknown)}; expected some of {SENSOR_NAMES}"
             )
         frame = SensorFrame()
-        if "rgb" in sensors or "depth" in sensors:
-            rgb, depth = self.camera(pose)
+        if {"rgb", "depth", "lidar"} & set(sensors):
+            rgb, depth, rendered = self._frame(self.scene, pose)
             frame.rgb = rgb if "rgb" in sensors else None
             frame.depth = depth if "depth" in sensors else None
-        with timed(self.times, "lidar"):
-            return self._lidar.fill(frame, pose, sensors)
+            if "lidar" in sensors:
+                frame.lidar = self._scan(rendered)
+        if "lidar_w" in sensors:
+            frame.lidar_w = self.lidar(pose, walls_only=True)
+        return frame
 
 
 def _pool(image: np.ndarray, f: int) -> np.ndarray:
