@@ -2,13 +2,16 @@
 
 Each room category has a recipe (:data:`RECIPES`): pieces with a probability, a
 count and a placement rule: against a wall, in a corner, free in the room, or
-relative to a piece already placed (nightstands beside the bed, a coffee table
-in front of the sofa, chairs around a table). Large rooms also get filler pieces
-(:data:`FILLERS`), one per ``filler_area`` of floor beyond ``recipe_area``. A
-piece is a few axis-aligned boxes (:class:`~pfnets.world.plan.Box3`) built in a
-local frame (u along the wall it backs onto, v away from it, z up) and turned to
-face into the room, so tables and chairs stand on legs that a LIDAR at 0.35 m
-sees as legs only.
+relative to a piece already placed (nightstands beside the bed, a sofa facing the
+TV stand across the room, a coffee table in front of the sofa, armchairs at the
+coffee table's ends, chairs around a table). Rooms also get filler pieces
+(:data:`FILLERS`), on average one per ``filler_area`` of floor beyond
+``recipe_area``. Many pieces have a place in the open as well as one at a wall
+(:attr:`PlacementRule.open_place`): ``openness`` is how often they take it, and
+``density`` scales the optional pieces and the fillers. A piece is a few
+axis-aligned boxes (:class:`~pfnets.world.plan.Box3`) built in a local frame (u
+along the wall it backs onto, v away from it, z up) and turned to face into the
+room, so tables and chairs stand on legs that a LIDAR at 0.35 m sees as legs only.
 
 A candidate pose is kept only if the piece lies inside its room, keeps
 ``spacing`` from the other pieces, stays out of every door's clearance zone
@@ -16,8 +19,8 @@ A candidate pose is kept only if the piece lies inside its room, keeps
 space of a robot of ``robot_radius`` (on a conservative ``check_resolution``
 grid, :class:`~pfnets.world.house_maps.ClearanceGrid`) as connected as it was, with
 every door passable and every room keeping ``min_free_fraction`` of its empty
-free area. Otherwise another pose is tried, and after ``attempts`` the piece is
-dropped: furniture can never cut a room off.
+free area. Otherwise another pose is tried, and after ``attempts`` the piece goes
+to its rule's next placement or is dropped: furniture can never cut a room off.
 """
 
 from __future__ import annotations
@@ -73,14 +76,20 @@ class FurnitureConfig:
     wall_gap_range: tuple[float, float] = (0.01, 0.05)
     #: Least gap between two pieces.
     spacing: float = 0.03
-    #: Least distance from the walls of a piece placed freely in a room.
-    free_margin: float = 0.5
+    #: Least distance from the walls of a piece placed freely in a room (unless its
+    #: rule sets a ``distance``).
+    free_margin: float = 0.3
     #: Scales the probability of every optional piece and the number of fillers
-    #: (0: only the certain ones).
+    #: (0: only the certain ones); the expected number of pieces grows with it.
     density: float = 1.0
-    #: Large rooms get one filler piece per ``filler_area`` m^2 beyond ``recipe_area``.
-    recipe_area: float = 20.0
-    filler_area: float = 10.0
+    #: Probability that a piece with a place in the open (``PlacementRule.open_place``)
+    #: tries it before its place at the wall: 0 keeps those at the walls, 1 puts all of
+    #: them in the open where they fit.
+    openness: float = 0.8
+    #: Rooms get on average ``density`` filler pieces per ``filler_area`` m^2 beyond
+    #: ``recipe_area`` (the fraction by chance).
+    recipe_area: float = 12.0
+    filler_area: float = 4.5
     #: Poses tried per piece before it is dropped.
     attempts: int = 10
 
@@ -98,6 +107,13 @@ class FurnitureConfig:
             raise ConfigError(
                 f"FurnitureConfig needs density >= 0 and attempts >= 1, got {self.density}, "
                 f"{self.attempts}"
+            )
+        if not 0.0 <= self.openness <= 1.0:
+            raise ConfigError(f"FurnitureConfig.openness must be in [0, 1], got {self.openness}")
+        if self.free_margin < 0 or self.filler_area <= 0:
+            raise ConfigError(
+                "FurnitureConfig needs free_margin >= 0 and filler_area > 0, got "
+                f"{self.free_margin} and {self.filler_area}"
             )
 
 
@@ -222,6 +238,17 @@ def _coat_rack(rng: Rng, w: float, d: float, h: float, palette: Palette) -> list
     ]
 
 
+def _floor_lamp(rng: Rng, w: float, d: float, h: float, palette: Palette) -> list[_Part]:
+    # A base plate, a thin pole and a shade at the top: the LIDAR sees only the pole.
+    c, r = _color(rng, palette), 0.015
+    shade = float(rng.uniform(0.25, 0.35))
+    return [
+        (0.15 * w, 0.15 * d, 0.0, 0.85 * w, 0.85 * d, 0.03, c),
+        (0.5 * w - r, 0.5 * d - r, 0.03, 0.5 * w + r, 0.5 * d + r, h - shade, c),
+        (0.0, 0.0, h - shade, w, d, h, _color(rng, _CERAMIC + _FABRICS[3:4])),
+    ]
+
+
 @dataclass(frozen=True)
 class _Kind:
     """A kind of furniture: builder and size ranges (width along the wall, depth, height)."""
@@ -262,6 +289,9 @@ KINDS: dict[str, _Kind] = {
     "boxes": _Kind(_boxes, (0.4, 0.8), (0.3, 0.6), (0.3, 1.0), _CARDBOARD),
     "console": _Kind(_table, (0.8, 1.2), (0.3, 0.4), (0.75, 0.9), _WOODS + _PAINTS),
     "coat_rack": _Kind(_coat_rack, (0.35, 0.5), (0.35, 0.5), (1.7, 1.9), _WOODS + _METAL),
+    "ottoman": _Kind(_solid, (0.5, 0.9), (0.5, 0.9), (0.4, 0.45), _FABRICS),
+    "floor_lamp": _Kind(_floor_lamp, (0.3, 0.45), (0.3, 0.45), (1.4, 1.8), _METAL + _WOODS),
+    "bench": _Kind(_table, (0.9, 1.5), (0.35, 0.45), (0.42, 0.5), _WOODS + _PAINTS),
 }
 
 
@@ -269,8 +299,21 @@ KINDS: dict[str, _Kind] = {
 class PlacementRule:
     """One line of a recipe: ``count`` pieces of ``kind``, each with ``probability``.
 
-    ``place``: 'wall', 'corner', 'free', or 'beside' / 'front' / 'around' relative to
-    the last placed piece of kind ``anchor`` in the room.
+    ``place``: 'wall', 'corner', 'free', or, relative to the last placed piece of kind
+    ``anchor`` in the room, 'beside' (next to it, backs aligned), 'front' (in front of
+    it, facing it: a chair at a desk), 'facing' (across the floor, facing it: a sofa
+    facing the TV stand), 'ends' (at one of its two ends, turned to face it: an
+    armchair at a coffee table) or 'around' (on any side, facing it: chairs round a
+    table).
+
+    ``distance`` (metres, a range drawn from; (0, 0): the defaults) is the gap
+    between the anchor's front and the piece's front for 'front' and 'facing', the
+    gap to the anchor for 'ends', and the least distance from the walls for 'free'.
+    ``open_place``, if set, is tried first with probability
+    :attr:`FurnitureConfig.openness` (a place in the open), then ``place``, then
+    ``fallback`` (a sofa that cannot face the TV goes against a wall). The rule
+    applies only in rooms of at least ``min_area`` m^2, and each piece it places
+    brings the rules of its ``group`` with it (chairs round a filler table).
     """
 
     kind: str
@@ -278,86 +321,133 @@ class PlacementRule:
     count: tuple[int, int] = (1, 1)
     place: str = "wall"
     anchor: str = ""
+    distance: tuple[float, float] = (0.0, 0.0)
+    open_place: str = ""
+    fallback: str = ""
+    min_area: float = 0.0
+    group: tuple[PlacementRule, ...] = ()
 
 
 # A short name for the recipe tables below.
 _Item = PlacementRule
 
-#: What goes into a room of each category, in placement order.
+#: Chairs round a filler table (a meeting table in a large office).
+_CHAIRS_2_4 = (_Item("chair", 1.0, (2, 4), "around", "table"),)
+
+#: What goes into a room of each category, in placement order: anchors before the
+#: pieces placed relative to them.
 RECIPES: dict[str, tuple[PlacementRule, ...]] = {
     "bedroom": (
-        _Item("bed"),
-        _Item("nightstand", 0.8, (1, 2), "beside", "bed"),
-        _Item("wardrobe", 0.5),
-        _Item("dresser", 0.4),
-        _Item("desk", 0.3),
+        _Item("bed"),  # its back is the headboard: against a wall, the rest in the room
+        _Item("nightstand", 0.9, (1, 2), "beside", "bed"),
+        _Item("bench", 0.5, (1, 1), "front", "bed", distance=(0.05, 0.25)),
+        _Item("wardrobe", 0.65),
+        _Item("dresser", 0.55),
+        _Item("desk", 0.4, open_place="free", distance=(0.7, 1.1)),
         _Item("chair", 1.0, (1, 1), "front", "desk"),
-        _Item("bookshelf", 0.3),
-        _Item("plant", 0.3, (1, 1), "corner"),
+        _Item("armchair", 0.4, (1, 1), "corner", open_place="free"),
+        _Item("floor_lamp", 0.4, (1, 1), "corner", "armchair", open_place="beside"),
+        _Item("bookshelf", 0.35),
+        _Item("plant", 0.45, (1, 1), "corner", open_place="free"),
+        _Item("ottoman", 0.3, (1, 1), "wall", open_place="free"),
+        _Item("boxes", 0.15, (1, 1), "corner", open_place="free"),
     ),
     "kitchen": (
         _Item("fridge"),
         _Item("tall_cabinet", 0.5),
-        _Item("table", 0.6, (1, 1), "free"),
+        _Item("table", 0.75, (1, 1), "free", distance=(0.7, 1.0)),
         _Item("chair", 1.0, (2, 4), "around", "table"),
+        _Item("plant", 0.3, (1, 1), "corner", open_place="free"),
+        _Item("boxes", 0.3, (1, 1), "corner"),
     ),
     "living_room": (
-        _Item("sofa"),
-        _Item("coffee_table", 0.9, (1, 1), "front", "sofa"),
-        _Item("side_table", 0.4, (1, 1), "beside", "sofa"),
         _Item("tv_stand", 0.9),
-        _Item("armchair", 0.6, (1, 2), "free"),
+        _Item("sofa", 1.0, (1, 1), "facing", "tv_stand", (1.8, 3.0), fallback="wall"),
+        _Item("coffee_table", 0.9, (1, 1), "front", "sofa", (0.35, 0.5)),
+        _Item("armchair", 0.8, (1, 2), "corner", "coffee_table", (0.25, 0.5), "ends"),
+        _Item("side_table", 0.5, (1, 2), "beside", "sofa"),
+        _Item("floor_lamp", 0.5, (1, 1), "corner", "sofa", open_place="beside"),
+        _Item("ottoman", 0.35, (1, 1), "wall", open_place="free"),
         _Item("bookshelf", 0.7, (1, 2)),
-        _Item("plant", 0.5, (1, 2), "corner"),
+        _Item("plant", 0.6, (1, 2), "corner", open_place="free"),
+        # A large living room has a dining corner, in the open.
+        _Item("dining_table", 0.5, (1, 1), "free", distance=(0.8, 1.2), min_area=40.0),
+        _Item("chair", 1.0, (4, 6), "around", "dining_table"),
     ),
     "dining_room": (
-        _Item("dining_table", 1.0, (1, 1), "free"),
+        _Item("dining_table", 1.0, (1, 1), "free", distance=(0.8, 1.3)),
         _Item("chair", 1.0, (4, 6), "around", "dining_table"),
-        _Item("sideboard", 0.6),
-        _Item("plant", 0.3, (1, 1), "corner"),
+        _Item("sideboard", 0.7),
+        _Item("cabinet", 0.3),
+        _Item("floor_lamp", 0.3, (1, 1), "corner"),
+        _Item("bookshelf", 0.3),
+        _Item("plant", 0.5, (1, 2), "corner", open_place="free"),
     ),
     "office": (
-        _Item("desk"),
+        # The desk's free margin leaves room for the chair in front of it.
+        _Item("desk", 1.0, open_place="free", distance=(0.7, 1.1)),
         _Item("chair", 1.0, (1, 1), "front", "desk"),
         _Item("bookshelf", 0.9, (1, 2)),
         _Item("cabinet", 0.5),
-        _Item("armchair", 0.3, (1, 1), "corner"),
+        _Item("armchair", 0.35, (1, 1), "corner", open_place="free"),
+        _Item("floor_lamp", 0.3, (1, 1), "corner", "armchair", open_place="beside"),
+        _Item("plant", 0.4, (1, 1), "corner", open_place="free"),
+        _Item("boxes", 0.25, (1, 2), "corner"),
     ),
     "bathroom": (
         _Item("toilet"),
         _Item("sink_cabinet"),
         _Item("cabinet", 0.3),
+        _Item("boxes", 0.3, (1, 1), "corner"),  # a laundry basket
+        _Item("plant", 0.2, (1, 1), "corner"),
     ),
     "storage": (
         _Item("rack", 1.0, (1, 3)),
-        _Item("boxes", 0.8, (1, 4), "corner"),
+        _Item("boxes", 0.8, (1, 4), "corner", open_place="free"),
         _Item("cabinet", 0.3),
     ),
     "hallway": (
-        _Item("console", 0.4),
-        _Item("coat_rack", 0.3, (1, 1), "corner"),
+        _Item("console", 0.5),
+        _Item("coat_rack", 0.4, (1, 1), "corner"),
+        _Item("bench", 0.3),
         _Item("plant", 0.3, (1, 1), "corner"),
+        _Item("cabinet", 0.2),
     ),
 }
 
 
-#: Extra pieces for large rooms, drawn at random: one per ``filler_area`` m^2 of floor
-#: beyond the first ``recipe_area`` m^2.
+#: Extra pieces, drawn at random: on average ``density`` per ``filler_area`` m^2 of floor
+#: beyond the first ``recipe_area`` m^2. Hallways keep theirs at the walls (they are
+#: passages); elsewhere many stand in the open.
 FILLERS: dict[str, tuple[PlacementRule, ...]] = {
-    "bedroom": (_Item("dresser"), _Item("bookshelf"), _Item("plant", place="corner"),
-                _Item("armchair", place="free"), _Item("cabinet")),
+    "bedroom": (_Item("dresser"), _Item("bookshelf"), _Item("cabinet"),
+                _Item("plant", place="corner", open_place="free"),
+                _Item("armchair", place="corner", open_place="free"),
+                _Item("ottoman", open_place="free"),
+                _Item("floor_lamp", place="corner", anchor="armchair", open_place="beside"),
+                _Item("boxes", place="corner", open_place="free")),
     "kitchen": (_Item("tall_cabinet"), _Item("cabinet"),
-                _Item("plant", place="corner")),
-    "living_room": (_Item("armchair", place="free"), _Item("bookshelf"), _Item("sideboard"),
-                    _Item("plant", place="corner"), _Item("side_table", place="free"),
-                    _Item("cabinet"), _Item("table", place="free")),
-    "dining_room": (_Item("sideboard"), _Item("cabinet"), _Item("plant", place="corner"),
-                    _Item("bookshelf")),
-    "office": (_Item("bookshelf"), _Item("cabinet"), _Item("plant", place="corner"),
-               _Item("table", place="free")),
+                _Item("plant", place="corner", open_place="free"),
+                _Item("boxes", place="corner", open_place="free")),
+    "living_room": (_Item("armchair", place="corner", open_place="free"), _Item("bookshelf"),
+                    _Item("sideboard"), _Item("plant", place="corner", open_place="free"),
+                    _Item("side_table", open_place="free"), _Item("cabinet"),
+                    _Item("ottoman", open_place="free"),
+                    _Item("floor_lamp", place="corner", anchor="armchair", open_place="beside")),
+    "dining_room": (_Item("sideboard"), _Item("cabinet"), _Item("bookshelf"),
+                    _Item("plant", place="corner", open_place="free"),
+                    _Item("floor_lamp", place="corner", anchor="armchair", open_place="beside"),
+                    _Item("armchair", place="corner", open_place="free")),
+    "office": (_Item("bookshelf"), _Item("cabinet"),
+               _Item("plant", place="corner", open_place="free"),
+               _Item("armchair", place="corner", open_place="free"),
+               _Item("boxes", place="corner", open_place="free"),
+               _Item("table", place="free", distance=(0.7, 1.0), min_area=25.0,
+                     group=_CHAIRS_2_4)),
     "bathroom": (_Item("cabinet"), _Item("plant", place="corner")),
     "storage": (_Item("rack"), _Item("boxes", place="corner"), _Item("boxes", place="free")),
-    "hallway": (_Item("console"), _Item("plant", place="corner"), _Item("cabinet")),
+    "hallway": (_Item("console"), _Item("plant", place="corner"), _Item("cabinet"),
+                _Item("bench")),
 }  # fmt: skip
 
 
@@ -410,34 +500,49 @@ def _against_wall(
     return Rect(room.x1 - gap - fw, s, room.x1 - gap, s + fd)
 
 
-def _relative(
-    rng: np.random.Generator, place: str, w: float, d: float, anchor: tuple[Rect, int], gap: float
-) -> tuple[Rect, int] | None:
-    """Footprint and facing of a piece beside, in front of or around the ``anchor`` piece."""
-    a, af = anchor
-    # Work in the anchor's frame: "along" its back wall, "out" away from it.
-    if place == "beside":
-        facing = af
-        side = 1 if rng.random() < 0.5 else -1
-        if af % 2 == 0:
-            x = a.x1 + gap if side > 0 else a.x0 - gap - w
-            y = a.y0 if af == 0 else a.y1 - d
-            return _footprint(x, y, w, d, facing), facing
-        y = a.y1 + gap if side > 0 else a.y0 - gap - w
-        x = a.x1 - d if af == 1 else a.x0
-        return _footprint(x, y, w, d, facing), facing
-    if place == "front":
-        # Facing the anchor (a chair at a desk), centred on it, ``gap`` in front.
-        facing = (af + 2) % _FACINGS
-        cx, cy = a.center
-        if af == 0:
-            return Rect(cx - w / 2, a.y1 + gap, cx + w / 2, a.y1 + gap + d), facing
-        if af == 2:
-            return Rect(cx - w / 2, a.y0 - gap - d, cx + w / 2, a.y0 - gap), facing
-        if af == 3:
-            return Rect(a.x1 + gap, cy - w / 2, a.x1 + gap + d, cy + w / 2), facing
-        return Rect(a.x0 - gap - d, cy - w / 2, a.x0 - gap, cy + w / 2), facing
-    # around: a chair on a random side of the table, facing it, anywhere along that side
+def _beside(rng: Rng, w: float, d: float, a: Rect, af: int, gap: float) -> tuple[Rect, int]:
+    """Next to the anchor ``a`` on a random side, facing as it does, backs aligned."""
+    side = 1 if rng.random() < 0.5 else -1
+    if af % 2 == 0:
+        x = a.x1 + gap if side > 0 else a.x0 - gap - w
+        y = a.y0 if af == 0 else a.y1 - d
+        return _footprint(x, y, w, d, af), af
+    y = a.y1 + gap if side > 0 else a.y0 - gap - w
+    x = a.x1 - d if af == 1 else a.x0
+    return _footprint(x, y, w, d, af), af
+
+
+def _in_front(w: float, d: float, a: Rect, af: int, gap: float, offset: float) -> tuple[Rect, int]:
+    """Facing the anchor ``a``, its front ``gap`` from the anchor's front, centred on the
+    anchor but for ``offset`` along it (metres)."""
+    facing = (af + 2) % _FACINGS
+    cx, cy = a.center[0] + offset, a.center[1] + offset  # only the one along counts
+    if af == 0:
+        return Rect(cx - w / 2, a.y1 + gap, cx + w / 2, a.y1 + gap + d), facing
+    if af == 2:
+        return Rect(cx - w / 2, a.y0 - gap - d, cx + w / 2, a.y0 - gap), facing
+    if af == 3:
+        return Rect(a.x1 + gap, cy - w / 2, a.x1 + gap + d, cy + w / 2), facing
+    return Rect(a.x0 - gap - d, cy - w / 2, a.x0 - gap, cy + w / 2), facing
+
+
+def _at_end(
+    rng: Rng, w: float, d: float, a: Rect, af: int, gap: float, offset: float
+) -> tuple[Rect, int]:
+    """At one end of the anchor ``a`` (along its back), ``gap`` from it, turned to face
+    it, centred on it across but for ``offset`` (metres)."""
+    side = 1 if rng.random() < 0.5 else -1
+    if af % 2 == 0:  # the anchor's ends are its x0 and x1 sides; the piece faces along x
+        y = a.center[1] + offset - w / 2
+        x = a.x1 + gap if side > 0 else a.x0 - gap - d
+        return Rect(x, y, x + d, y + w), 1 if side > 0 else 3
+    x = a.center[0] + offset - w / 2
+    y = a.y1 + gap if side > 0 else a.y0 - gap - d
+    return Rect(x, y, x + w, y + d), 2 if side > 0 else 0
+
+
+def _around(rng: Rng, w: float, d: float, a: Rect, gap: float) -> tuple[Rect, int]:
+    """On a random side of the anchor ``a`` (a table), facing it, anywhere along that side."""
     side = int(rng.integers(_FACINGS))
     facing = side  # the chair on the table's y0 side faces +y (facing 0), and so on
     if side in (0, 2):
@@ -447,6 +552,54 @@ def _relative(
     y = float(rng.uniform(a.y0, max(a.y0, a.y1 - w)))
     x = a.x1 + gap if side == 1 else a.x0 - gap - d
     return Rect(x, y, x + d, y + w), facing
+
+
+#: Largest random shift along the anchor of a piece placed 'facing' it, metres.
+_FACING_OFFSET = 0.15
+
+
+def _relative(
+    rng: Rng, item: PlacementRule, w: float, d: float, anchor: tuple[Rect, int], gap: float
+) -> tuple[Rect, int]:
+    """Footprint and facing of a piece placed relative to the ``anchor`` piece
+    (``item.place`` one of 'beside', 'front', 'facing', 'ends', 'around'); ``gap``
+    (metres) unless ``item.distance`` sets it ('around' and 'beside' always use it)."""
+    a, af = anchor
+    if item.place == "beside":
+        return _beside(rng, w, d, a, af, gap)
+    if item.place == "around":
+        return _around(rng, w, d, a, gap)
+    if item.distance != (0.0, 0.0):
+        gap = float(rng.uniform(*item.distance))
+    if item.place == "front":
+        return _in_front(w, d, a, af, gap, 0.0)
+    offset = float(rng.uniform(-_FACING_OFFSET, _FACING_OFFSET))
+    if item.place == "facing":
+        return _in_front(w, d, a, af, gap, offset)
+    if item.place == "ends":
+        return _at_end(rng, w, d, a, af, gap, offset)
+    raise ConfigError(f"PlacementRule.place {item.place!r} is not a known placement")
+
+
+def _free(
+    rng: Rng, item: PlacementRule, r: Rect, w: float, d: float, cfg: FurnitureConfig
+) -> tuple[Rect, int] | None:
+    """A footprint anywhere in room ``r`` at least the margin from its walls:
+    ``item.distance`` drawn from, or ``cfg.free_margin``."""
+    facing = int(rng.integers(_FACINGS))
+    fw, fd = (w, d) if facing % 2 == 0 else (d, w)
+    margin = cfg.free_margin
+    if item.distance != (0.0, 0.0):
+        margin = float(rng.uniform(*item.distance))
+    m = min(margin, 0.5 * (r.width - fw), 0.5 * (r.height - fd))
+    if m < 0:
+        return None
+    # When the piece fills the room exactly, rounding can put the upper bound a
+    # hair below the lower one: the piece then goes at the lower bound.
+    x0, y0 = r.x0 + m, r.y0 + m
+    x = float(rng.uniform(x0, max(r.x1 - m - fw, x0)))
+    y = float(rng.uniform(y0, max(r.y1 - m - fd, y0)))
+    return Rect(x, y, x + fw, y + fd), facing
 
 
 def _propose(
@@ -463,20 +616,10 @@ def _propose(
         fp = _against_wall(rng, r, w, d, facing, gap, item.place == "corner")
         return None if fp is None else (fp, facing)
     if item.place == "free":
-        facing = int(rng.integers(_FACINGS))
-        fw, fd = (w, d) if facing % 2 == 0 else (d, w)
-        m = min(cfg.free_margin, 0.5 * (r.width - fw), 0.5 * (r.height - fd))
-        if m < 0:
-            return None
-        # When the piece fills the room exactly, rounding can put the upper bound a
-        # hair below the lower one: the piece then goes at the lower bound.
-        x0, y0 = r.x0 + m, r.y0 + m
-        x = float(rng.uniform(x0, max(r.x1 - m - fw, x0)))
-        y = float(rng.uniform(y0, max(r.y1 - m - fd, y0)))
-        return Rect(x, y, x + fw, y + fd), facing
+        return _free(rng, item, r, w, d, cfg)
     if item.anchor not in anchors:
         return None
-    return _relative(rng, item.place, w, d, anchors[item.anchor], gap + 0.02)
+    return _relative(rng, item, w, d, anchors[item.anchor], gap + 0.02)
 
 
 # -- the free-space check -------------------------------------------------------------------
@@ -564,6 +707,22 @@ def door_zones(plan: FloorPlan, cfg: FurnitureConfig) -> list[Rect]:
     return zones
 
 
+@dataclass
+class _RoomFit:
+    """What placing the pieces of one room needs and updates."""
+
+    room: Room
+    #: The last placed piece of each kind in the room: (footprint, facing).
+    anchors: dict[str, tuple[Rect, int]]
+    #: Footprints taken in the room (built-ins and pieces placed so far).
+    in_room: list[Rect]
+    zones: list[Rect]
+    check: FreeSpaceCheck
+    cfg: FurnitureConfig
+    #: Every piece of the house placed so far (appended to).
+    placed: list[Furniture]
+
+
 def furnish(plan: FloorPlan, seed: int, config: FurnitureConfig = FurnitureConfig()) -> FloorPlan:
     """``plan`` with furniture chosen and placed by room category (replacing any it had).
 
@@ -584,30 +743,67 @@ def furnish(plan: FloorPlan, seed: int, config: FurnitureConfig = FurnitureConfi
     zones = door_zones(empty, cfg)
     placed: list[Furniture] = []
     for room in empty.rooms:
-        anchors: dict[str, tuple[Rect, int]] = {}
         # What the fit-out built in this room (closets, counters...) is taken already.
         in_room = [w.rect for w in empty.built_ins() if w.room == room.id]
-        fillers = FILLERS[room.category]
-        n_fill = int(cfg.density * max(0.0, room.rect.area - cfg.recipe_area) / cfg.filler_area)
-        extra = [fillers[int(k)] for k in rng.integers(len(fillers), size=n_fill)]
-        for item in RECIPES[room.category] + tuple(extra):
-            p = 1.0 if item.probability >= 1.0 else item.probability * cfg.density
-            if rng.random() >= p:
-                continue
-            for _ in range(int(rng.integers(item.count[0], item.count[1] + 1))):
-                kind = KINDS[item.kind]
-                w, d, h = (float(rng.uniform(*s)) for s in (kind.width, kind.depth, kind.height))
-                w, d, h = round(w, 2), round(d, 2), round(h, 2)
-                pose = place_piece(rng, item, room, w, d, anchors, in_room, zones, check, cfg)
-                if pose is not None:
-                    fp, facing = pose
-                    parts = _to_world(kind.build(rng, w, d, h, kind.palette), fp, facing)
-                    piece = Furniture(item.kind, room.id, parts)
-                    check.add(piece.footprint)
-                    in_room.append(piece.footprint)
-                    anchors[item.kind] = (piece.footprint, facing)
-                    placed.append(piece)
+        fit = _RoomFit(room, {}, in_room, zones, check, cfg, placed)
+        for item in _room_rules(rng, room, cfg):
+            _furnish_rule(rng, item, fit)
     return replace(empty, furniture=tuple(placed))
+
+
+def _room_rules(rng: Rng, room: Room, cfg: FurnitureConfig) -> tuple[PlacementRule, ...]:
+    """The room's recipe and its fillers: ``density`` per ``filler_area`` m^2 beyond
+    ``recipe_area`` on average, the fractional part by chance (so that the count
+    grows smoothly with the room and with the density)."""
+    fillers = FILLERS[room.category]
+    expected = cfg.density * max(0.0, room.rect.area - cfg.recipe_area) / cfg.filler_area
+    n_fill = int(expected) + int(rng.random() < expected - int(expected))
+    extra = [fillers[int(k)] for k in rng.integers(len(fillers), size=n_fill)]
+    return RECIPES[room.category] + tuple(extra)
+
+
+def _furnish_rule(rng: Rng, item: PlacementRule, fit: _RoomFit) -> None:
+    """Place the pieces of one rule (and of each placed piece's group) in ``fit.room``."""
+    cfg = fit.cfg
+    if fit.room.rect.area < item.min_area:
+        return
+    p = 1.0 if item.probability >= 1.0 else item.probability * cfg.density
+    if rng.random() >= p:
+        return
+    kind = KINDS[item.kind]
+    for _ in range(int(rng.integers(item.count[0], item.count[1] + 1))):
+        w, d, h = (float(rng.uniform(*s)) for s in (kind.width, kind.depth, kind.height))
+        w, d, h = round(w, 2), round(d, 2), round(h, 2)
+        pose = None
+        for place in _places(rng, item, cfg):
+            rule = item if place == item.place else replace(item, place=place)
+            pose = place_piece(rng, rule, fit.room, w, d, fit.anchors, fit.in_room, fit.zones,
+                               fit.check, cfg)  # fmt: skip
+            if pose is not None:
+                break
+        if pose is None:
+            continue
+        fp, facing = pose
+        parts = _to_world(kind.build(rng, w, d, h, kind.palette), fp, facing)
+        piece = Furniture(item.kind, fit.room.id, parts)
+        fit.check.add(piece.footprint)
+        fit.in_room.append(piece.footprint)
+        fit.anchors[item.kind] = (piece.footprint, facing)
+        fit.placed.append(piece)
+        for sub in item.group:
+            _furnish_rule(rng, sub, fit)
+
+
+def _places(rng: Rng, item: PlacementRule, cfg: FurnitureConfig) -> list[str]:
+    """The placements a piece tries in turn: its place in the open with probability
+    ``cfg.openness`` (if it has one), then ``place``, then ``fallback``."""
+    places = []
+    if item.open_place and rng.random() < cfg.openness:
+        places.append(item.open_place)
+    places.append(item.place)
+    if item.fallback:
+        places.append(item.fallback)
+    return places
 
 
 def stage_rng(seed: int, key: int) -> np.random.Generator:
