@@ -51,6 +51,7 @@ def round_config(a: argparse.Namespace) -> Any:
         test=SplitConfig(0, 0, 1),
         furniture=replace(base.furniture, density=a.furniture_density),
         fit_out=replace(base.fit_out, density=a.fit_out_density),
+        floorplan=replace(base.floorplan, max_room_area=a.max_room_area),
     )
 
 
@@ -86,17 +87,19 @@ def markdown(rounds: list[dict[str, Any]]) -> str:
         "defaults. Paper (House3D): LIDAR-W 86.2 % / 31.3 cm, LIDAR 25.1 % / 81.3 cm, "
         "Odometry-NF 1.1 %.",
         "",
-        "| round | furniture density | fit-out density | houses / trajectories | objects per "
+        "| round | furniture density | fit-out density | max room (m^2) | mean room (m^2) | "
+        "houses / trajectories | objects per "
         "room | open at 1.2 m | LIDAR beams on unmapped objects | LIDAR-W one-room (%) "
         "[sigma_hit] | LIDAR one-room (%) [sigma_hit] | tracking RMSE LIDAR-W / LIDAR (cm) "
         "| Odometry-NF one-room (%) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rounds:
         w, lidar = r["lidar_w"], r["lidar"]
         s = r["stats"]
         lines.append(
             f"| {r['round']} | {r['furniture_density']} | {r['fit_out_density']} | "
+            f"{r.get('max_room_area', 90.0)} | {r.get('mean_room_area_m2', '-')} | "
             f"{r['houses']} / {w['trajectories']} | {s['objects_per_room']} | "
             f"{s['open_share_1.2m']} | {s['unmapped_beam_share']} | "
             f"{100 * w['best']['success']:.1f} [{w['best']['sigma_hit']}] | "
@@ -115,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trajectories", type=int, default=100)
     p.add_argument("--furniture-density", type=float, default=1.0)
     p.add_argument("--fit-out-density", type=float, default=1.0)
+    p.add_argument("--max-room-area", type=float, default=90.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--data", type=Path, default=Path("runs/calibration"))
@@ -125,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     stats = dataset_stats(data)
     row = {"round": a.round, "preset": a.preset, "houses": a.houses,
            "furniture_density": a.furniture_density, "fit_out_density": a.fit_out_density,
+           "max_room_area": a.max_room_area, "mean_room_area_m2": stats["mean_room_area_m2"],
            "stats": {k: stats[k] for k in ("objects_per_room", "furniture_per_room",
                                            "open_share_0.3m", "open_share_1.2m",
                                            "unmapped_beam_share")}}  # fmt: skip

@@ -181,15 +181,17 @@ def test_beds_back_onto_a_wall_with_a_bench_at_the_foot(houses: list[FloorPlan])
 
 
 def test_pieces_per_room_in_the_target_band(houses: list[FloorPlan]) -> None:
-    """About 8-14 pieces in a room of average size, fewer in bathrooms and hallways."""
+    """About 14 pieces a room over all rooms (SUNCG's rooms hold on the order of 14
+    objects; gen5's density 1.6 was calibrated on validation houses), more in the main
+    rooms, fewer in bathrooms and hallways."""
     counts: dict[str, list[int]] = {}
     for h in houses:
         for room in h.rooms:
             n = sum(f.room == room.id for f in h.furniture)
             counts.setdefault("small" if room.category in SMALL_ROOMS else "main", []).append(n)
     everything = counts["main"] + counts["small"]
-    assert 8.0 <= np.mean(counts["main"]) <= 14.0, np.mean(counts["main"])
-    assert 7.0 <= np.mean(everything) <= 14.0, np.mean(everything)
+    assert 10.0 <= np.mean(counts["main"]) <= 20.0, np.mean(counts["main"])
+    assert 10.0 <= np.mean(everything) <= 16.0, np.mean(everything)
     assert np.mean(counts["small"]) < 0.5 * np.mean(counts["main"])
 
 

@@ -44,7 +44,9 @@ def test_shifted_controls_line_up_with_steps():
 
 
 def test_training_lowers_the_loss_and_beats_odometry(train_data, tmp_path):
-    config = tiny_config(train_data, epochs=12, lr=2e-3)
+    # lr 1e-3: at 2e-3 the tiny run (2 batches an epoch) overshoots on gen5's houses
+    # (its loss climbs back to the first epoch's by epoch 10 and it loses to odometry).
+    config = tiny_config(train_data, epochs=12, lr=1e-3)
     summary = train(config, tmp_path / "run", progress=False)
     assert summary["finished"] and summary["epoch"] == 12
     losses = [e["train_loss"] for e in summary["epochs"]]

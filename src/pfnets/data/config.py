@@ -93,7 +93,7 @@ PRESETS: dict[str, DatasetConfig] = {
     # The CPU default for training here.
     "small": DatasetConfig(
         train=SplitConfig(200, 4000, 24),
-        valid=SplitConfig(20, 400, 24),
+        valid=SplitConfig(20, 400, 100),
         test=SplitConfig(47, 820, 100),
     ),
     # The paper's sizes: 45,000 training trajectories from 200 houses, 820 test

@@ -39,8 +39,8 @@ in metres. For one seed it runs these steps, each drawing from one
    breasts, columns, partial walls, counters, bathtubs, showers) is added as
    walls of their own kind (:mod:`~pfnets.world.fitout`), from their own stream.
 
-No room cell stays larger than ``max_room_area``: real homes have large living
-areas, but no 150 m^2 empty hall.
+No room cell stays larger than ``max_room_area`` (120 m^2): real homes have large
+living areas, but no 150 m^2 empty hall.
 """
 
 from __future__ import annotations
@@ -117,8 +117,9 @@ class FloorPlanConfig:
     max_room_aspect: float = 2.0
     target_room_area: float = 160.0
     #: No room cell (wall centre-lines) stays larger than this, m^2: real homes have no
-    #: 150 m^2 hall, and a 10 m sensor cannot localize in one.
-    max_room_area: float = 90.0
+    #: 150 m^2 hall, and a 10 m sensor cannot localize in one. gen5's 120 (gen4: 90)
+    #: brings the mean room to ~36 m^2, House3D's 37, now that large rooms are furnished.
+    max_room_area: float = 120.0
     #: A cell stops splitting below target * U(low, high).
     split_threshold_range: tuple[float, float] = (0.7, 1.3)
     #: A cut falls at this fraction of the side being cut.

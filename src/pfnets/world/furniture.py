@@ -80,8 +80,11 @@ class FurnitureConfig:
     #: rule sets a ``distance``).
     free_margin: float = 0.3
     #: Scales the probability of every optional piece and the number of fillers
-    #: (0: only the certain ones); the expected number of pieces grows with it.
-    density: float = 1.0
+    #: (0: only the certain ones); the expected number of pieces grows with it. 1.6 is
+    #: gen5's, calibrated on validation houses (``results/classical/gen5-calibration``):
+    #: about 15 objects a room, as SUNCG's ~14, and the tuned beam PF one-room on the
+    #: LIDAR at the paper's 25 % (30 % of 100 valid trajectories).
+    density: float = 1.6
     #: Probability that a piece with a place in the open (``PlacementRule.open_place``)
     #: tries it before its place at the wall: 0 keeps those at the walls, 1 puts all of
     #: them in the open where they fit.
