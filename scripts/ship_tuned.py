@@ -217,7 +217,8 @@ def model_card(name: str, target: Path, out: Path) -> str:
 
 {table}
 
-- **Limits**: the map must show what the LIDAR-W target saw (walls and built-ins); the
+- **Limits**: the map must show what the LIDAR-W target saw (walls and structure;
+  on {GENERATION} houses no fixture); the
   network was trained on simulated frames only.
 """
 
@@ -308,7 +309,8 @@ def pfnet_card(
 
 {table}
 
-- **Limits**: the map must show what the LIDAR-W targets saw (walls and built-ins);
+- **Limits**: the map must show what the LIDAR-W targets saw (walls and structure;
+  on {GENERATION} houses no fixture);
   trained on simulated frames only.
 """
 

@@ -20,14 +20,15 @@ with a height band do it:
 4. beam i, at ``a_i = fov_scan / 2 - (i + 1/2) fov_scan / n`` from the heading (left
    positive, :func:`pfnets.geometry.scan_angles`), crosses the image at
    ``u* = W / 2 - f tan(a_i)``, between the centres of columns ``u0`` and ``u0 + 1``
-   (``u0 + 1/2 <= u* < u0 + 3/2``). Where both columns see the same surface (their
-   depths within :data:`SAME_SURFACE` of each other) the beam's planar depth is
-   interpolated between them linearly in inverse depth, which is exact for a plane
-   (the inverse planar depth of a plane is affine in the image coordinates); across
-   an edge, or where one column has no point, it is the nearer of the two (the first
-   return of a beam as wide as a column). The beam reads ``d / cos(a_i)``,
-   ``max_range`` when it has no point or the range is beyond. Adding an object to a
-   scene therefore never lengthens a beam: LIDAR <= LIDAR-W, beam by beam.
+   (``u0 + 1/2 <= u* < u0 + 3/2``). The beam's planar depth is interpolated between
+   the two linearly in inverse depth, which is exact for a plane seen in both (the
+   inverse planar depth of a plane is affine in the image coordinates), capped at
+   ``1 + SAME_SURFACE`` times the nearer column's depth (:data:`SAME_SURFACE`): within
+   a surface the cap never binds; across an edge (a chair before a wall, or a column
+   with no point) the beam reads at most 15 % beyond the nearer column. The beam reads
+   ``d / cos(a_i)``, ``max_range`` when it has no point or the range is beyond. The
+   rule grows with each column's depth, so adding an object to a scene never
+   lengthens a beam: LIDAR <= LIDAR-W, beam by beam.
 
 Shapes: depth (H, W) float metres, planar (along the optical axis, as a depth camera
 reports it), row 0 the top, column 0 the left; the scan (n,) float32 metres, beam 0
@@ -46,9 +47,10 @@ from pfnets.geometry import scan_angles
 
 __all__ = ["DepthScanConfig", "depth_to_scan", "SAME_SURFACE"]
 
-#: Two neighbouring columns see the same surface when their depths differ by at most this
-#: share of the nearer one (a wall seen at 80 degrees incidence changes by ~10 % per
-#: column at 56 columns over 60 degrees; a chair's edge in front of a wall by far more).
+#: How far beyond the nearer of its two columns a beam may read, as a share of that
+#: column's depth: above the change of depth between neighbouring columns on one surface
+#: (a wall seen at 80 degrees incidence changes by ~10 % per column at 56 columns over
+#: 60 degrees), below that across an object's edge.
 SAME_SURFACE = 0.15
 
 
@@ -113,10 +115,11 @@ def depth_to_scan(
     u1 = np.minimum(u0 + 1, w - 1)
     t = np.clip(at - u0, 0.0, 1.0)
     d0, d1 = nearest[u0], nearest[u1]
-    nearer = np.minimum(d0, d1)
-    with np.errstate(invalid="ignore", divide="ignore"):  # inf - inf where both miss
-        same = np.abs(d0 - d1) <= SAME_SURFACE * np.minimum(d0, d1)
+    with np.errstate(divide="ignore"):  # 1 / 0 where both columns miss: no return
         blended = 1.0 / ((1.0 - t) / d0 + t / d1)
-    planar = np.where(same & np.isfinite(d0) & np.isfinite(d1), blended, nearer)
+    # Both terms grow with each column's depth, so their minimum does too: an object
+    # added to the scene never lengthens a beam. Within a surface the interpolation is
+    # below the cap; across an edge the cap keeps the beam near the nearer column.
+    planar = np.minimum(blended, (1.0 + SAME_SURFACE) * np.minimum(d0, d1))
     ranges = planar / np.cos(angles)
     return np.minimum(ranges, config.max_range).astype(np.float32)
