@@ -170,7 +170,9 @@ def test_a_tight_pocket_drops_the_clearance_after_a_full_circle():
 def test_the_walk_in_dataset_houses_turns_about_a_fifth_of_its_steps():
     # Two houses of the small preset's test split, seeded as the generator seeds them.
     # The old walk (a blocked move replaced by a random-side turn) turned in 60-65 % of
-    # steps there; the paper's sampling alone turns in 20 %.
+    # steps there; the paper's sampling alone turns in 20 %. gen4's houses: 24 %; gen5's
+    # (1.6x the furniture, much of it in the open) block more moves: 30 % here, 30.9 %
+    # over the small preset (results/gen5/stats).
     config = preset("small")
     shares = []
     for index in (0, 1):
@@ -181,7 +183,7 @@ def test_the_walk_in_dataset_houses_turns_about_a_fifth_of_its_steps():
             traj = random_trajectory(house, 100, rng, config.motion)
             assert house.is_free(traj.poses[:, :2]).all()
             shares.append(is_turn(traj.odometry_true).mean())
-    assert 0.18 <= np.mean(shares) <= 0.27, np.mean(shares)
+    assert 0.18 <= np.mean(shares) <= 0.33, np.mean(shares)
 
 
 def test_deterministic_for_a_seed(free):
