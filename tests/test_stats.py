@@ -105,7 +105,8 @@ def test_dataset_stats_pool_the_motion_figures_of_every_house(lidar_w_dataset):
     assert 0 <= stats["near_wall_share_0.5m"] <= stats["near_wall_share_1m"]
     # The walk moves in 70-85 % of steps, so a trajectory crosses some cells and sees more.
     assert 0.5 < stats["mean_path_area_m2"] < stats["mean_seen_area_m2"]
-    assert 0.1 <= stats["turn_share"] <= 0.35
+    # gen5's furnished rooms block more moves (the tiny preset here: 36 %; gen4: under 35 %).
+    assert 0.1 <= stats["turn_share"] <= 0.4
     table = stats_markdown(stats)
     assert "turns" in table and str(stats["turn_share"]) in table
     # The LIDAR beams that read short of LIDAR-W, and the plans' furniture per room.
