@@ -3,6 +3,10 @@ Odometry-NF on the same trajectories, one-room and tracking, beside the paper's 
 
     python scripts/beam_reference.py data/small --split valid --out results/classical/gen5
     python scripts/beam_reference.py data/small --split test --out results/classical/gen5
+    python scripts/beam_reference.py data/small --split test --sensors lidar --out ...
+
+``--sensors`` runs only the named LIDARs and keeps the other sensors' rows already in
+``OUT/SPLIT.json`` (so each LIDAR's test split is read once even when the runs are apart).
 
 ``sigma_hit`` per LIDAR is the value tuned on validation houses
 (``results/classical/gen5-calibration``: 0.8 m on LIDAR-W, 0.2 m on LIDAR). Every
@@ -35,11 +39,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--split", default="valid")
     p.add_argument("--sigma-lidar-w", type=float, default=0.8)
     p.add_argument("--sigma-lidar", type=float, default=0.2)
+    p.add_argument("--sensors", default="lidar_w,lidar",
+                   help="comma-separated: which of lidar_w, lidar to run")  # fmt: skip
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
     sigmas = {"lidar_w": a.sigma_lidar_w, "lidar": a.sigma_lidar}
-    rows = []
-    for sensor, sigma in sigmas.items():
+    wanted = [s.strip() for s in a.sensors.split(",") if s.strip()]
+    bad = [s for s in wanted if s not in sigmas]
+    if bad or not wanted:
+        p.error(f"--sensors: expected a comma-separated subset of lidar_w,lidar, got {a.sensors!r}")
+    # Rows of sensors not run now stay as an earlier run left them.
+    old = a.out / f"{a.split}.json"
+    rows = [r for r in (json.loads(old.read_text()) if old.exists() else [])
+            if r["sensor"] not in wanted]  # fmt: skip
+    for sensor in wanted:
+        sigma = sigmas[sensor]
         for task in ("one-room", "tracking"):
             tick = time.perf_counter()
             model = open_model("beam", sensor=sensor, sigma_hit=sigma)
