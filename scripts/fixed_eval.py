@@ -31,11 +31,6 @@ from pfnets.data.generate import generate_dataset
 #: The shipped models, and the classical filters at explicit (not default) settings
 #: so that a change of defaults does not show up as a change of behaviour.
 RUNS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "rgb": ("rgb", ()),
-    "depth": ("depth", ()),
-    "fast-depth": ("fast-depth", ()),
-    "fast-lidar-w": ("fast-lidar-w", ()),
-    "fast-rgb": ("fast-rgb", ()),
     "floorplan-depth-depth": ("floorplan-depth-depth", ()),
     "floorplan-depth-rgb": ("floorplan-depth-rgb", ()),
     "staged-depth": ("staged-depth", ()),

@@ -228,7 +228,7 @@ def test_evaluate_runs_a_classical_filter_from_the_command_line(tiny_dataset, tm
     assert metrics["model_kind"] == "likelihood-field"
     assert metrics["model_config"]["sigma_hit"] == 0.3
     assert metrics["trajectories"] == 2 and "odometry_nf" in metrics
-    code = main(["evaluate", "--model", "rgb", "--data", str(tiny_dataset), "--task",
+    code = main(["evaluate", "--model", "staged-rgb", "--data", str(tiny_dataset), "--task",
                  "tracking", "--sensor", "lidar"])  # fmt: skip
     assert code == 2 and "--sensor and key=value settings are for" in capsys.readouterr().err
 

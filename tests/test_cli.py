@@ -113,11 +113,11 @@ OUT_COMMANDS = [
     (["data", "generate", "--preset", "tiny"], False),
     (["data", "show", "DIR"], True),
     (["train"], False),
-    (["evaluate", "--model", "rgb", "--data", "DIR", "--task", "tracking"], False),
+    (["evaluate", "--model", "staged-rgb", "--data", "DIR", "--task", "tracking"], False),
     (["localize", "--map", "m.yaml", "--log", "run.log"], False),
     (["map", "build", "--log", "run.log"], True),
     (["demo"], False),
-    (["export", "--model", "rgb"], True),
+    (["export", "--model", "model.pt"], True),
 ]
 
 
@@ -149,16 +149,19 @@ def test_an_output_directory_that_is_a_file_is_refused(tmp_path, capsys):
     assert code == 2 and "is not a directory" in one_line(err)
 
 
+#: ``pfnets evaluate`` with a shipped model, as the count flags below take it.
+EVALUATE = ["evaluate", "--model", "staged-rgb", "--data", "DIR"]
+
 #: Every count flag, the arguments its command requires, and its least value.
 COUNT_FLAGS = [
     (["data", "generate", "--preset", "tiny", "--out", "OUT"], "--workers", 1),
     (["data", "generate", "--preset", "tiny", "--out", "OUT"], "--seed", 0),
     (["data", "show", "DIR", "--out", "OUT.png"], "--index", 0),
-    (["evaluate", "--model", "rgb", "--data", "DIR", "--task", "tracking"], "--particles", 1),
-    (["evaluate", "--model", "rgb", "--data", "DIR", "--task", "tracking"], "--steps", 1),
-    (["evaluate", "--model", "rgb", "--data", "DIR"], "--max-trajectories", 1),
-    (["evaluate", "--model", "rgb", "--data", "DIR"], "--batch-size", 1),
-    (["evaluate", "--model", "rgb", "--data", "DIR"], "--seed", 0),
+    ([*EVALUATE, "--task", "tracking"], "--particles", 1),
+    ([*EVALUATE, "--task", "tracking"], "--steps", 1),
+    (EVALUATE, "--max-trajectories", 1),
+    (EVALUATE, "--batch-size", 1),
+    (EVALUATE, "--seed", 0),
     (["demo", "--out", "OUT"], "--particles", 1),
     (["demo", "--out", "OUT"], "--seed", 0),
     (["localize", "--map", "m.yaml", "--log", "run.log"], "--particles", 1),
@@ -197,7 +200,7 @@ def test_a_length_must_be_positive(tmp_path, capsys, argv, flag):
 
 @pytest.mark.parametrize("flag", ["--sigma-t", "--sigma-r-deg"])
 def test_a_noise_must_not_be_negative(tmp_path, capsys, flag):
-    argv = ["evaluate", "--model", "rgb", "--data", str(tmp_path), "--task", "one-room"]
+    argv = ["evaluate", "--model", "staged-rgb", "--data", str(tmp_path), "--task", "one-room"]
     code, _, err = run(capsys, *argv, flag, "-0.5")
     line = one_line(err)
     assert code == 2 and line.count(flag) == 1 and ">= 0, got -0.5" in line
@@ -247,16 +250,19 @@ def test_choices_come_from_the_modules_that_own_them(capsys, monkeypatch):
     assert tuple(_option(["data", "generate"], "--preset").choices) == tuple(PRESETS)
     monkeypatch.setenv("COLUMNS", "1000")  # help on one line per flag: no wrapped names
     laser = [n for n, m in shipped_models().items() if m.sensors in (("lidar",), ("lidar_w",))]
-    exportable = ["depth", "fast-depth", "fast-rgb", "rgb"]  # docs/export.md says why only these
+    exportable: list[str] = []  # none shipped: docs/export.md says why
     accepted = {"evaluate": shipped_names(), "demo": shipped_names(), "localize": laser,
                 "finetune": laser, "export": exportable}  # fmt: skip
+    assert laser  # the listing is checked on some names, not only on none
     for path, names in accepted.items():
         model_help = next(line for line in _subparser([path]).format_help().splitlines()
                           if "--model" in line and "shipped" in line)  # fmt: skip
-        assert model_help.endswith("shipped: " + ", ".join(names)), model_help
+        assert model_help.endswith("shipped: " + (", ".join(names) or "none")), model_help
     assert "(beam, likelihood-field)" in _subparser(["localize"]).format_help()
     assert ", ".join(built_kinds()) in _subparser(["evaluate"]).format_help()
-    code, _, err = run(capsys, "evaluate", "--model", "rgb", "--data", "d", "--task", "global")
+    code, _, err = run(
+        capsys, "evaluate", "--model", "staged-rgb", "--data", "d", "--task", "global"
+    )
     assert code == 2 and all(repr(t) in err for t in TASKS)
 
 
@@ -293,9 +299,9 @@ def test_evaluate_takes_key_value_of_evalconfig(tiny_dataset, tmp_path, capsys):
     assert keys["model_config"]["sigma_hit"] == 1.2 and keys["model_config"]["sensor"] == "lidar"
     assert keys["rmse_cm"] == flags["rmse_cm"]
     # key=value applies after the flags; a trained model takes EvalConfig keys too.
-    later = _metrics(capsys, "--model", "rgb", "--data", str(tiny_dataset), "--task", "tracking",
-                     "--particles", "50", "particles=5", "steps=2", "batch_size=1",
-                     "--out", str(tmp_path / "c"))  # fmt: skip
+    later = _metrics(capsys, "--model", "staged-rgb", "--data", str(tiny_dataset),
+                     "--task", "tracking", "--particles", "50", "particles=5", "steps=2",
+                     "batch_size=1", "--out", str(tmp_path / "c"))  # fmt: skip
     assert (later["config"]["particles"], later["config"]["batch_size"]) == (5, 1)
 
 

@@ -19,6 +19,8 @@ import pfnets
 from pfnets.cli import build_parser
 from pfnets.data.config import PRESETS
 from pfnets.export import export_main
+from pfnets.localization import build_pfnet, save_model
+from pfnets.localization.model import write_model_index
 from pfnets.shipped import card_generation, card_metrics, shipped_models, shipped_summary
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -121,21 +123,42 @@ def test_a_file_that_is_no_model_is_one_clear_line(tmp_path, capsys, make, what,
 
 
 def test_export_out_is_checked_before_the_work(tmp_path, capsys):
-    code, _, err = run(capsys, "export", "--model", "rgb", "--out", str(tmp_path))
+    model = str(save_model(tmp_path / "model.pt", build_pfnet(sensor="rgb")))  # exportable
+    code, _, err = run(capsys, "export", "--model", model, "--out", str(tmp_path))
     assert code == 2 and "argument --out:" in one_line(err) and "is a directory" in err
     blocker = tmp_path / "a-file"
     blocker.write_text("")
-    code, _, err = run(capsys, "export", "--model", "rgb", "--out", str(blocker / "rgb.pt"))
+    code, _, err = run(capsys, "export", "--model", model, "--out", str(blocker / "rgb.pt"))
     assert code == 2 and "argument --out:" in one_line(err) and "not a directory" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "model.pt"]
 
 
-def test_export_help_lists_the_models_export_takes_and_refuses_the_others(tmp_path):
+def test_export_help_lists_the_models_export_takes_and_refuses_the_others(tmp_path, monkeypatch):
     listed = {a.dest: a for a in _subparser(["export"])._actions}["model"].shipped
-    assert list(listed) == ["depth", "fast-depth", "fast-rgb", "rgb"]
-    for name in set(shipped_models()) - set(listed):
+    assert list(listed) == []  # no shipped model is exportable (docs/export.md says why)
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in shipped_models():
         with pytest.raises(ValueError, match="^model: "):
-            export_main(name, str(tmp_path / f"{name}.pt"))
-    assert list(tmp_path.iterdir()) == []
+            export_main(name, str(out / f"{name}.pt"))
+    assert list(out.iterdir()) == []
+    # A package folder that ships an exportable PF-net beside ones export refuses (a LIDAR
+    # scan; an observation_scale other than 1): the help lists that one, export takes it.
+    folder = tmp_path / "models"
+    folder.mkdir()
+    fast = {"map_features": "global", "observation_width": 0.25}
+    save_model(folder / "camera.pt", build_pfnet(sensor="rgb", **fast))
+    save_model(folder / "scan.pt", build_pfnet(sensor="lidar_w", **fast))
+    save_model(folder / "scaled.pt", build_pfnet(sensor="depth", observation_scale=0.5, **fast))
+    write_model_index(folder)
+    monkeypatch.setattr("pfnets.shipped.shipped_dir", lambda: folder)
+    assert list(type(listed)(listed.load)) == ["camera"]  # a fresh listing: read now
+    for name in ("scan", "scaled"):
+        with pytest.raises(ValueError, match="^model: "):
+            export_main(name, str(out / f"{name}.pt"))
+    summary = export_main("camera", str(out / "camera.pt"))
+    assert summary["variant"] == "fast" and summary["sensor"] == "rgb"
+    assert sorted(p.name for p in out.iterdir()) == ["camera.pt", "camera.pt.json"]
 
 
 # -------------------------------------------------------------- map, finetune
@@ -233,7 +256,8 @@ def test_version_and_models(capsys):
 
 
 def test_model_cards_give_generation_and_figures():
-    text = shipped_models()["depth"].card.read_text()
+    # The card of `depth`, shipped until the gen5 models replaced it (results/: history).
+    text = (ROOT / "results" / "depth" / "model-card.md").read_text()
     assert card_generation(text) == "gen1"  # the training data's, not the test data's gen2
     figures = card_metrics(text)
     assert figures["tracking"]["rmse_cm"] == 53.4 and figures["one-room"]["success_percent"] == 50.0

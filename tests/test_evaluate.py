@@ -149,13 +149,14 @@ def test_cli_errors_name_the_flag(tiny_dataset, tmp_path, capsys):
         run("evaluate", "--model", "nope", "--data", str(tiny_dataset), "--task", "tracking") == 2
     )
     assert "--model" in capsys.readouterr().err
-    assert run("evaluate", "--model", "rgb", "--data", str(tiny_dataset), "--task", "global") == 2
+    model = ["--model", "staged-rgb"]
+    assert run("evaluate", *model, "--data", str(tiny_dataset), "--task", "global") == 2
     assert "--task" in capsys.readouterr().err
     assert (
         run(
             "evaluate",
             "--model",
-            "rgb",
+            "staged-rgb",
             "--data",
             str(tiny_dataset),
             "--task",

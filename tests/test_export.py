@@ -1,9 +1,11 @@
 """The TorchScript and ONNX exports of PF-net's observation model (``pfnets.export``).
 
-The shipped faithful (``rgb``) and fast (``fast-depth``) models are exported once
-per module, loaded back with plain ``torch.jit.load`` (or onnxruntime) and compared
-with the eager model's own interface (``observation_model(maps)``) on maps, particle
-counts and batch sizes other than the ones the branches were traced with.
+A faithful (``rgb``) and a fast (``fast-depth``) PF-net, of the configs the gen2 and gen3
+models of those names were trained with (no shipped model is exportable: docs/export.md),
+seeded and saved as model files, are exported once per module from their files, loaded
+back with plain ``torch.jit.load`` (or onnxruntime) and compared with the eager model's
+own interface (``observation_model(maps)``) on maps, particle counts and batch sizes
+other than the ones the branches were traced with.
 """
 
 from __future__ import annotations
@@ -26,17 +28,35 @@ from pfnets.export import (
     load_metadata,
     map_features,
 )
-from pfnets.localization import MapBatch, build_pfnet, load_model
-from pfnets.shipped import shipped_models
+from pfnets.localization import MapBatch, PFNetConfig, build_pfnet, load_model, save_model
 
 # torch >= 2.13 deprecates torch.jit (in favour of torch.export); TorchScript is the
 # format exported here, so the deprecation notes of the loads below are expected.
 pytestmark = pytest.mark.filterwarnings(r"ignore:.*torch\.jit:DeprecationWarning")
 
 ATOL = 1e-4
-#: The ONNX graph runs other kernels (onnxruntime's); measured ~5e-6 (rgb), ~1e-6 (fast-depth).
+#: The ONNX graph runs other kernels (onnxruntime's); measured ~5e-6 (rgb), ~1e-6 (fast-depth)
+#: on the trained models of these configs.
 ONNX_ATOL = 1e-4
-MODELS = {"rgb": "faithful", "fast-depth": "fast"}
+#: The models exported: name, config (as the old shipped models of these names), variant.
+MODELS = {
+    "rgb": (PFNetConfig(sensor="rgb"), "faithful"),
+    "fast-depth": (
+        PFNetConfig(sensor="depth", map_features="global", observation_width=0.25),
+        "fast",
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def model_files(tmp_path_factory):
+    """The model files of :data:`MODELS` by name (seeded weights), as a run writes them."""
+    folder = tmp_path_factory.mktemp("models")
+    files = {}
+    for seed, (name, (config, _)) in enumerate(MODELS.items()):
+        torch.manual_seed(seed)
+        files[name] = save_model(folder / f"{name}.pt", build_pfnet(config))
+    return files
 
 
 @pytest.fixture(scope="module")
@@ -46,12 +66,12 @@ def maps() -> MapBatch:
 
 
 @pytest.fixture(scope="module", params=list(MODELS))
-def exported(request, maps, tmp_path_factory):
+def exported(request, maps, model_files, tmp_path_factory):
     """(name, eager model, path of its export)."""
     name = request.param
-    model, _ = load_model(shipped_models()[name].path)
+    model, _ = load_model(model_files[name])
     path = tmp_path_factory.mktemp("export") / f"{name}.pt"
-    assert export_observation_model(model, maps, path, source=name) == path
+    assert export_observation_model(model, maps, path, source=str(model_files[name])) == path
     return name, model, path
 
 
@@ -110,7 +130,7 @@ def test_export_metadata(exported, maps):
     meta = load_metadata(path)
     sidecar = json.loads(path.with_name(path.name + ".json").read_text())
     assert meta == sidecar == json.loads(torch.jit.load(str(path)).metadata())
-    assert meta["model"]["variant"] == MODELS[name]
+    assert meta["model"]["variant"] == MODELS[name][1]
     assert meta["model"]["sensor"] == model.config.sensor
     assert meta["image_size"] == 56 and meta["map_resolution_m"]["example"] == [0.02]
     assert meta["inputs"]["observation"].startswith(f"(B, {model.config.observation_channels}, ")
@@ -151,10 +171,11 @@ def test_unsupported_exports_are_refused(tmp_path, maps):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_export_main_writes_and_checks(tmp_path):
+def test_export_main_writes_and_checks(tmp_path, model_files):
     out = tmp_path / "rgb.pt"
-    summary = export_main("rgb", str(out), check=True, particles=20)
+    summary = export_main(str(model_files["rgb"]), str(out), check=True, particles=20)
     assert summary["path"] == str(out) and summary["variant"] == "faithful"
+    assert summary["sensor"] == "rgb" and load_metadata(out)["source"] == str(model_files["rgb"])
     assert summary["format"] == "torchscript"
     assert set(summary["max_abs_diff"]) == {20, 7}
     assert max(summary["max_abs_diff"].values()) < ATOL
@@ -170,9 +191,10 @@ def test_format_follows_the_suffix_unless_given():
         export_format("rgb.pt", "tflite")
 
 
-def test_cli_refuses_a_contradicting_suffix(tmp_path, capsys):
+def test_cli_refuses_a_contradicting_suffix(tmp_path, capsys, model_files):
     out = tmp_path / "rgb.onnx"
-    code = cli_main(["export", "--model", "rgb", "--out", str(out), "--format", "torchscript"])
+    model = str(model_files["rgb"])
+    code = cli_main(["export", "--model", model, "--out", str(out), "--format", "torchscript"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "is named as onnx" in err
     assert list(tmp_path.iterdir()) == []  # never a file of one format under the other's name
@@ -180,13 +202,13 @@ def test_cli_refuses_a_contradicting_suffix(tmp_path, capsys):
 
 # ------------------------------------------------------------------------------- ONNX
 @pytest.fixture(scope="module", params=list(MODELS))
-def onnx_exported(request, maps, tmp_path_factory):
+def onnx_exported(request, maps, model_files, tmp_path_factory):
     """(name, eager model, path of its ONNX export)."""
     pytest.importorskip("onnxruntime")
     name = request.param
-    model, _ = load_model(shipped_models()[name].path)
+    model, _ = load_model(model_files[name])
     path = tmp_path_factory.mktemp("onnx") / f"{name}.onnx"
-    assert export_observation_model(model, maps, path, source=name) == path
+    assert export_observation_model(model, maps, path, source=str(model_files[name])) == path
     return name, model, path
 
 
@@ -215,6 +237,6 @@ def test_onnx_metadata(onnx_exported):
     name, model, path = onnx_exported
     meta = load_metadata(path)
     assert meta == json.loads(path.with_name(path.name + ".json").read_text())
-    assert meta["file_format"] == "onnx" and meta["model"]["variant"] == MODELS[name]
+    assert meta["file_format"] == "onnx" and meta["model"]["variant"] == MODELS[name][1]
     assert meta["graph"].startswith("(features, frame, states, observation)")
     assert sorted(p.name for p in path.parent.iterdir()) == [path.name, path.name + ".json"]

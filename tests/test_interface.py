@@ -115,23 +115,27 @@ def test_version_1_files_without_a_kind_still_load(tmp_path):
     assert torch.equal(loaded.observation.dense.weight, net.observation.dense.weight)
 
 
-def test_shipped_pfnets_load_as_pfnets():
+def test_shipped_models_load_as_their_kind():
+    """Every shipped file is of the current layout and loads as the kind and sensor its
+    index and name say, trained. (The older generations' PF-nets shipped before, files
+    of the old layout, are history in results/; tests/test_pfnet_model.py converts such
+    a file.)"""
     from pfnets.shipped import shipped_models
 
-    # The floor-plan-depth models are checked in tests/test_floorplan_depth.py, the staged
-    # PF-nets in tests/test_staged.py.
-    pfnets = [name for name in shipped_models() if not name.startswith(("floorplan-", "staged-"))]
-    assert len(pfnets) == 5
-    for name in pfnets:
-        blob = torch.load(shipped_models()[name].path, weights_only=True)
-        assert blob["kind"] == "pfnet" and blob["version"] == 2
-        model, extra = load_model(shipped_models()[name].path)
-        # "fast-depth", "fast-lidar-w": the fast variant (global map features)
-        fast = name.startswith("fast-")
-        sensor = name.removeprefix("fast-").replace("-", "_")
-        assert isinstance(model, FastPFNet if fast else PFNet) and model.sensors == (sensor,)
-        assert model.config.map_features == ("global" if fast else "local")
-        assert extra["optimizer_steps"] > 0
+    shipped = shipped_models()
+    assert shipped
+    for name, entry in shipped.items():
+        blob = torch.load(entry.path, weights_only=True)
+        assert blob["kind"] == entry.kind and blob["version"] == 2, name
+        model, extra = load_model(entry.path)
+        assert type(model) is model_class(entry.kind) and model.kind == entry.kind, name
+        # "staged-lidar-w", "floorplan-depth-rgb": the sensor ends the name
+        sensor = name.removeprefix("staged-").removeprefix("floorplan-depth-").replace("-", "_")
+        assert model.sensors == entry.sensors == (sensor,), name
+        if isinstance(model, PFNet | FastPFNet):
+            fast = isinstance(model, FastPFNet)
+            assert model.config.map_features == ("global" if fast else "local"), name
+        assert extra["optimizer_steps"] > 0, name
 
 
 # ------------------------------------------------------------------- map batches
@@ -394,7 +398,7 @@ def test_open_model_opens_kinds_shipped_names_and_files(tmp_path):
     # A learned kind's name alone is no trained model: commands that need one refuse it.
     with pytest.raises(ModelFileError, match="'pfnet' is a kind whose weights are learned"):
         open_model("pfnet")
-    shipped = open_model("fast-depth")
+    shipped = open_model("staged-lidar-w")
     assert shipped.kind == "pfnet-fast" and not shipped.training
     assert shipped.file_extra["optimizer_steps"] > 0
     # A file by path, its config changed: the weights load into the changed config.

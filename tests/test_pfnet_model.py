@@ -460,10 +460,19 @@ def test_bf16_training_step_runs_on_cpu():
     assert set(cpu_bf16_features()) <= {"avx512_bf16", "amx_bf16", "amx_tile"}
 
 
+#: The config fields of the files pfnets 0.1.0 wrote (the gen3 fast PF-nets were shipped
+#: so, as kind pfnet): no backend, front_end, lidar_beams nor observation_scale yet.
+OLD_CONFIG_FIELDS = (
+    "bf16", "channels_last", "chunk_size", "depth_max", "learn_sigmas", "lidar_fov_deg",
+    "lidar_max", "map_features", "map_mode", "merge_convs", "observation_width",
+    "orientation_bins", "sensor", "sigma_r", "sigma_t",
+)  # fmt: skip
+
+
 def test_fast_pfnet_is_its_own_kind_and_old_files_convert(tmp_path):
-    """The fast PF-net is the kind pfnet-fast; a shipped file of kind pfnet with
-    map_features=global loads as it, and a converted (re-saved) file gives bitwise-equal
-    weights and log-likelihoods."""
+    """The fast PF-net is the kind pfnet-fast; a file of the old layout (kind pfnet with
+    map_features=global, the old config fields) loads as it, and a converted (re-saved)
+    file gives bitwise-equal weights and log-likelihoods."""
     from pfnets.export import example_maps
     from pfnets.localization import (
         FastPFNet,
@@ -473,12 +482,21 @@ def test_fast_pfnet_is_its_own_kind_and_old_files_convert(tmp_path):
         load_model,
         save_model,
     )
-    from pfnets.shipped import shipped_models
 
-    path = shipped_models()["fast-depth"].path
+    torch.manual_seed(5)
+    made = build_pfnet(PFNetConfig(sensor="depth", map_features="global", observation_width=0.25))
+    blob = torch.load(save_model(tmp_path / "made.pt", made), weights_only=False)
+    old_config = {k: v for k, v in blob["config"].items() if k in OLD_CONFIG_FIELDS}
+    assert len(old_config) == len(OLD_CONFIG_FIELDS) < len(blob["config"])
+    blob.update(kind="pfnet", kind_version=1, pfnets="0.1.0", config=old_config)
+    path = tmp_path / "fast-depth-old.pt"
+    torch.save(blob, path)
     assert torch.load(path, weights_only=False)["kind"] == "pfnet"  # the old layout
     old, _ = load_model(path)
     assert isinstance(old, FastPFNet) and old.kind == "pfnet-fast"
+    assert old.config == made.config  # the fields it lacks take their defaults
+    for key, value in made.state_dict().items():
+        assert torch.equal(old.state_dict()[key], value), key
     converted = save_model(tmp_path / "fast-depth.pt", old)
     assert torch.load(converted, weights_only=False)["kind"] == "pfnet-fast"
     new, _ = load_model(converted)

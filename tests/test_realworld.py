@@ -611,7 +611,7 @@ def test_a_lidar_pfnet_runs_on_a_log_and_other_models_are_refused(tmp_path):
     ).metrics
     assert np.isfinite(m["mean_error_m"]) and m["scans"] == 8
     with pytest.raises(ConfigError, match="reads \\['rgb'\\]; a laser log needs a LIDAR model"):
-        localize_log(log, grid, LocalizeConfig(model="rgb"), progress=False)
+        localize_log(log, grid, LocalizeConfig(model="staged-rgb"), progress=False)
 
 
 def test_occupancy_map_resampling_and_set_model():

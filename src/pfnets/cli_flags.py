@@ -33,7 +33,7 @@ def attribute(module: str, name: str) -> Any:
 
 class Owned(Sequence[str]):
     """Names another module defines, computed when first read: argparse reads them as
-    ``choices``, ``str()`` lists them in help text."""
+    ``choices``, ``str()`` lists them in help text (``none`` when there are none)."""
 
     def __init__(self, load: Callable[[], Iterable[str]]) -> None:
         self.load = load
@@ -50,7 +50,7 @@ class Owned(Sequence[str]):
         return len(self.names)
 
     def __str__(self) -> str:
-        return ", ".join(self.names)
+        return ", ".join(self.names) or "none"
 
 
 def names_of(module: str, name: str) -> Owned:
