@@ -250,7 +250,7 @@ def test_version_and_models(capsys):
     assert code == 0 and lines[0].split()[:4] == ["name", "kind", "sensor", "generation"]
     rows = {line.split()[0]: line.split() for line in lines[1:]}
     assert set(rows) == set(shipped_models())
-    assert rows["staged-lidar-w"][1:6] == ["pfnet-fast", "lidar_w", "gen4", "32.8", "98.8"]
+    assert rows["staged-lidar-w"][1:6] == ["pfnet-fast", "lidar_w", "gen5", "28.8", "89.8"]
     code, out, _ = run(capsys, "models", "--json")
     assert code == 0 and json.loads(out) == shipped_summary()
 
