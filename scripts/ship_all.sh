@@ -77,7 +77,7 @@ fi
 if wants staged-lidar; then
     step lidar-frames train "$RUNS/lidar-frames" --config configs/pfnet-fast-lidar-frames.yaml \
         "init_from=[$L-frames/model.pt]"
-    step ship-staged-lidar ship staged-lidar "$RUNS/lidar-frames" 0.02,0.05,0.1 820
+    step ship-staged-lidar ship staged-lidar "$RUNS/lidar-frames" 0.1,0.2,0.5 820
 fi
 for cam in depth rgb; do
     if wants "staged-$cam" || wants "floorplan-depth-$cam"; then
@@ -92,7 +92,7 @@ for cam in depth rgb; do
     if wants "staged-$cam"; then
         step "$cam-frames" train "$RUNS/$cam-frames" --config "configs/pfnet-fast-$cam-frames.yaml" \
             "init_from=[$L-frames/model.pt,$RUNS/fpd-$cam/model.pt]"
-        step "ship-staged-$cam" ship "staged-$cam" "$RUNS/$cam-frames" 0.02,0.05,0.1,0.2 200
+        step "ship-staged-$cam" ship "staged-$cam" "$RUNS/$cam-frames" 0.05,0.1,0.2,0.5 200
     fi
 done
 # The shipped models' index (names, kinds, sensors), read without torch.
