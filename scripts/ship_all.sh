@@ -16,6 +16,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
+# One numba thread too: two ONLY runs side by side with numba's default (a thread per
+# core) oversubscribe the cores, and a training beside an evaluation ran 6x slower.
+export NUMBA_NUM_THREADS=1
 PF=${PFNETS:-.venv/bin/pfnets}
 PY=${PYTHON:-.venv/bin/python}
 DATA=${DATA:-data/small}
