@@ -269,7 +269,7 @@ def test_shipped_staged_models_say_how_they_were_made(name):
     model, extra = load_model(shipped_models()[name].path)
     sensor = name.removeprefix("staged-").replace("-", "_")
     assert model.kind == "pfnet-fast" and model.sensors == (sensor,)
-    camera = sensor != "lidar_w"
+    camera = sensor in ("rgb", "depth", "rgbd")  # LIDAR models read their scan, no front end
     assert model.config.front_end == camera
     assert 0 < model.config.observation_scale < 1  # tuned on validation trajectories
     stages = extra["stages"]
