@@ -251,6 +251,7 @@ def test_version_and_models(capsys):
     rows = {line.split()[0]: line.split() for line in lines[1:]}
     assert set(rows) == set(shipped_models())
     assert rows["staged-lidar-w"][1:6] == ["pfnet-fast", "lidar_w", "gen5", "28.8", "89.8"]
+    assert rows["staged-rgb"][1:6] == ["pfnet-fast", "rgb", "gen5", "37.9", "89.4"]
     code, out, _ = run(capsys, "models", "--json")
     assert code == 0 and json.loads(out) == shipped_summary()
 
