@@ -22,6 +22,7 @@ Never reads the test split. Writes ``OUT/ROUND.json`` and rewrites ``OUT/rounds.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -35,6 +36,8 @@ from pfnets.data.generate import generate_dataset
 from pfnets.data.stats import dataset_stats
 from pfnets.evaluate import evaluate, task_config
 from pfnets.localization import open_model
+from pfnets.world.floorplan import FloorPlanConfig
+from pfnets.world.motion import MotionConfig
 
 SIGMAS = (0.2, 0.4, 0.8, 1.2, 2.0)
 PAPER = {"lidar_w": (86.2, 31.3), "lidar": (25.1, 81.3)}
@@ -51,8 +54,39 @@ def round_config(a: argparse.Namespace) -> Any:
         test=SplitConfig(0, 0, 1),
         furniture=replace(base.furniture, density=a.furniture_density),
         fit_out=replace(base.fit_out, density=a.fit_out_density),
-        floorplan=replace(base.floorplan, max_room_area=a.max_room_area),
+        floorplan=replace(
+            base.floorplan,
+            max_room_area=a.max_room_area,
+            **overrides(FloorPlanConfig, a.floorplan, "--floorplan"),
+        ),
+        motion=replace(base.motion, **overrides(MotionConfig, a.motion, "--motion")),
     )
+
+
+def overrides(cls: type, items: list[str], flag: str) -> dict[str, Any]:
+    """``["aim=false", "clearance=0.25"]`` as fields of the dataclass ``cls``, each of its
+    default's type (bool, int or float)."""
+    defaults = cls()
+    names = [f.name for f in dataclasses.fields(cls)]
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in names:
+            raise SystemExit(f"{flag} {item!r}: expected KEY=VALUE with KEY one of "
+                             f"{', '.join(names)}")  # fmt: skip
+        kind = type(getattr(defaults, key))
+        if kind is bool:
+            if value.lower() not in ("true", "false"):
+                raise SystemExit(f"{flag} {item!r}: expected true or false")
+            out[key] = value.lower() == "true"
+            continue
+        if kind not in (int, float):
+            raise SystemExit(f"{flag} {item!r}: {key} is not a number or a flag")
+        try:
+            out[key] = kind(value)
+        except ValueError:
+            raise SystemExit(f"{flag} {item!r}: expected a {kind.__name__}") from None
+    return out
 
 
 def measure(data: Path, sensor: str) -> dict[str, Any]:
@@ -76,6 +110,12 @@ def measure(data: Path, sensor: str) -> dict[str, Any]:
             "trajectories": track["trajectories"]}  # fmt: skip
 
 
+def settings(r: dict[str, Any]) -> str:
+    """A round's walk and floor-plan overrides as ``key=value`` (``-``: gen5's)."""
+    items = {**r.get("motion", {}), **r.get("floorplan", {})}
+    return ", ".join(f"{k}={v}" for k, v in items.items()) or "-"
+
+
 def markdown(rounds: list[dict[str, Any]]) -> str:
     """The table of every round."""
     lines = [
@@ -87,19 +127,21 @@ def markdown(rounds: list[dict[str, Any]]) -> str:
         "defaults. Paper (House3D): LIDAR-W 86.2 % / 31.3 cm, LIDAR 25.1 % / 81.3 cm, "
         "Odometry-NF 1.1 %.",
         "",
-        "| round | furniture density | fit-out density | max room (m^2) | mean room (m^2) | "
+        "| round | furniture density | fit-out density | max room (m^2) | walk, floor plan | "
+        "mean room (m^2) | "
         "houses / trajectories | objects per "
         "room | open at 1.2 m | LIDAR beams on unmapped objects | LIDAR-W one-room (%) "
         "[sigma_hit] | LIDAR one-room (%) [sigma_hit] | tracking RMSE LIDAR-W / LIDAR (cm) "
         "| Odometry-NF one-room (%) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rounds:
         w, lidar = r["lidar_w"], r["lidar"]
         s = r["stats"]
         lines.append(
             f"| {r['round']} | {r['furniture_density']} | {r['fit_out_density']} | "
-            f"{r.get('max_room_area', 90.0)} | {r.get('mean_room_area_m2', '-')} | "
+            f"{r.get('max_room_area', 90.0)} | {settings(r)} | "
+            f"{r.get('mean_room_area_m2', '-')} | "
             f"{r['houses']} / {w['trajectories']} | {s['objects_per_room']} | "
             f"{s['open_share_1.2m']} | {s['unmapped_beam_share']} | "
             f"{100 * w['best']['success']:.1f} [{w['best']['sigma_hit']}] | "
@@ -119,6 +161,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--furniture-density", type=float, default=1.0)
     p.add_argument("--fit-out-density", type=float, default=1.0)
     p.add_argument("--max-room-area", type=float, default=90.0)
+    p.add_argument(
+        "--motion",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a MotionConfig field for the round's walk (repeatable)",
+    )
+    p.add_argument(
+        "--floorplan",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a FloorPlanConfig field for the round's houses (repeatable)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--data", type=Path, default=Path("runs/calibration"))
@@ -129,7 +185,10 @@ def main(argv: list[str] | None = None) -> int:
     stats = dataset_stats(data)
     row = {"round": a.round, "preset": a.preset, "houses": a.houses,
            "furniture_density": a.furniture_density, "fit_out_density": a.fit_out_density,
-           "max_room_area": a.max_room_area, "mean_room_area_m2": stats["mean_room_area_m2"],
+           "max_room_area": a.max_room_area,
+           "motion": overrides(MotionConfig, a.motion, "--motion"),
+           "floorplan": overrides(FloorPlanConfig, a.floorplan, "--floorplan"),
+           "mean_room_area_m2": stats["mean_room_area_m2"],
            "stats": {k: stats[k] for k in ("objects_per_room", "furniture_per_room",
                                            "open_share_0.3m", "open_share_1.2m",
                                            "unmapped_beam_share")}}  # fmt: skip
