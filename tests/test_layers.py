@@ -195,6 +195,7 @@ KIND_MODULES = {
     "pfnets.localization.pfnet_fast",
     "pfnets.localization.floorplan_depth",
     "pfnets.localization.odometry",
+    "pfnets.localization.lstm_net",
     "pfnets.localization.classical",
     "pfnets.localization.classical.models",
 }

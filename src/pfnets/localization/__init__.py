@@ -25,10 +25,11 @@ themselves: ``pfnet`` (:mod:`~pfnets.localization.pfnet`, the paper's network),
 ``pfnet-fast`` (:mod:`~pfnets.localization.pfnet_fast`), ``floorplan-depth``
 (:mod:`~pfnets.localization.floorplan_depth`, F3Loc / UnLoc style), ``beam`` and
 ``likelihood-field`` (:mod:`~pfnets.localization.classical`, ROS AMCL's models),
-``odometry-nf`` (:mod:`~pfnets.localization.odometry`). ``docs/design.md`` adds a
-kind in 20 lines. Above the kinds, using them: :mod:`~pfnets.localization.sectors` (a
-wide scan read as narrow views) and :mod:`~pfnets.localization.pfnet_export` (the
-PF-nets' scriptable export modules).
+``odometry-nf`` (:mod:`~pfnets.localization.odometry`), ``lstm-net``
+(:mod:`~pfnets.localization.lstm_net`, the paper's LSTM network baseline).
+``docs/design.md`` adds a kind in 20 lines. Above the kinds, using them:
+:mod:`~pfnets.localization.sectors` (a wide scan read as narrow views) and
+:mod:`~pfnets.localization.pfnet_export` (the PF-nets' scriptable export modules).
 
 Typical use, one batch of houses::
 
@@ -56,6 +57,7 @@ from pfnets.localization.local_maps import (
     local_maps,
     prepare_map,
 )
+from pfnets.localization.lstm_net import LSTMBelief, LSTMNet, LSTMNetConfig, LSTMNetFilter
 from pfnets.localization.maps import MapBatch
 from pfnets.localization.model import (
     FilterSettings,
@@ -155,4 +157,8 @@ __all__ = [
     "FloorplanDepthPF",
     "RayNet",
     "ray_nll",
+    "LSTMBelief",
+    "LSTMNet",
+    "LSTMNetConfig",
+    "LSTMNetFilter",
 ]
