@@ -5,13 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pfnets.errors import ConfigError, check_count
-from pfnets.localization import PFNetConfig
+from pfnets.localization import LSTMNetConfig, PFNetConfig
 from pfnets.runtime import DEVICES
 from pfnets.training.distributed import MODES
 from pfnets.training.objectives import parse_objectives
 from pfnets.training.transfer import check_front_end, check_layers
 
-__all__ = ["TrainConfig", "RESUMABLE_KEYS"]
+__all__ = ["TrainConfig", "LSTMTrainConfig", "LSTM_KIND", "RESUMABLE_KEYS"]
 
 #: Settings that may change when a run is resumed: they decide how long it runs and
 #: how it is logged, not what one batch computes, so the run stays the same run.
@@ -157,3 +157,23 @@ class TrainConfig:
                 f"lr must be > 0, l2 >= 0 and workers >= 0, got lr={self.lr}, l2={self.l2}, "
                 f"workers={self.workers}"
             )
+
+
+#: The ``kind`` of the LSTM network's end-to-end config (the model kind it trains).
+LSTM_KIND = "lstm-net"
+
+
+@dataclass(frozen=True)
+class LSTMTrainConfig(TrainConfig):
+    """End to end training of the LSTM network (``kind: lstm-net``): the paper's recipe of
+    :class:`TrainConfig` (its loss, eq. 9, and truncated BPTT) with an
+    :class:`~pfnets.localization.LSTMNetConfig` as ``model``."""
+
+    #: Always ``lstm-net`` (how ``pfnets train`` tells this config from the others).
+    kind: str = LSTM_KIND
+    model: LSTMNetConfig = field(default_factory=LSTMNetConfig)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.kind != LSTM_KIND:
+            raise ConfigError(f"kind: expected {LSTM_KIND!r}, got {self.kind!r}")
+        super().__post_init__()
