@@ -117,7 +117,8 @@ def table(rows: list[dict], threads: str) -> str:
         "on scans 0 to S - 1 only (`pfnets finetune`; its card: `NAME/README.md`), one",
         "'fine-tuned on P %' on the log's first P % only (`NAME/README-P.md`); the 'two",
         "views' rows read views at 45 and -45 degrees (`NAME/README-two-views.md`). The scale:",
-        "the model's `observation_scale` (the shipped model's 0.05, or the one chosen on",
+        "the model's `observation_scale` (the shipped model's "
+        f"{open_model('staged-lidar-w').config.observation_scale:g}, or the one chosen on",
         "the trained scans).",
         "",
         "| log | run | views (deg) | scale | scored from scan | mean error (m) | p95 (m) | "
