@@ -195,6 +195,7 @@ KIND_MODULES = {
     "pfnets.localization.pfnet_fast",
     "pfnets.localization.floorplan_depth",
     "pfnets.localization.odometry",
+    "pfnets.localization.hf_net",
     "pfnets.localization.classical",
     "pfnets.localization.classical.models",
 }
@@ -221,5 +222,6 @@ def test_every_registered_kind_lives_in_a_kind_module():
     homes = {loc.model_class(kind).__module__ for kind in loc.model_kinds()}
     ours = {home for home in homes if home.startswith("pfnets.")}
     assert ours <= KIND_MODULES, ours - KIND_MODULES
-    expected = {"pfnet", "pfnet-fast", "floorplan-depth", "beam", "likelihood-field", "odometry-nf"}
+    expected = {"pfnet", "pfnet-fast", "floorplan-depth", "beam", "likelihood-field", "odometry-nf",
+                "hf-net"}  # fmt: skip
     assert expected <= set(loc.model_kinds())

@@ -25,10 +25,11 @@ themselves: ``pfnet`` (:mod:`~pfnets.localization.pfnet`, the paper's network),
 ``pfnet-fast`` (:mod:`~pfnets.localization.pfnet_fast`), ``floorplan-depth``
 (:mod:`~pfnets.localization.floorplan_depth`, F3Loc / UnLoc style), ``beam`` and
 ``likelihood-field`` (:mod:`~pfnets.localization.classical`, ROS AMCL's models),
-``odometry-nf`` (:mod:`~pfnets.localization.odometry`). ``docs/design.md`` adds a
-kind in 20 lines. Above the kinds, using them: :mod:`~pfnets.localization.sectors` (a
-wide scan read as narrow views) and :mod:`~pfnets.localization.pfnet_export` (the
-PF-nets' scriptable export modules).
+``odometry-nf`` (:mod:`~pfnets.localization.odometry`), ``hf-net``
+(:mod:`~pfnets.localization.hf_net`, the paper's histogram-filter baseline).
+``docs/design.md`` adds a kind in 20 lines. Above the kinds, using them:
+:mod:`~pfnets.localization.sectors` (a wide scan read as narrow views) and
+:mod:`~pfnets.localization.pfnet_export` (the PF-nets' scriptable export modules).
 
 Typical use, one batch of houses::
 
@@ -46,6 +47,7 @@ from pfnets.localization.classical import (
     scan_filter_kinds,
 )
 from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF
+from pfnets.localization.hf_net import BoundHFObservation, HFNet, HFNetConfig, HFObservation
 from pfnets.localization.local_maps import (
     LOCAL_MAP_CELL,
     LOCAL_MAP_SIZE,
@@ -153,6 +155,10 @@ __all__ = [
     "scan_filter_kinds",
     "FloorplanDepthConfig",
     "FloorplanDepthPF",
+    "HFNet",
+    "HFNetConfig",
+    "HFObservation",
+    "BoundHFObservation",
     "RayNet",
     "ray_nll",
 ]

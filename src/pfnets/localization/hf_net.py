@@ -1,0 +1,413 @@
+"""The histogram-filter network (kind ``hf-net``): the paper's HF baseline.
+
+Karkus, Hsu and Lee (CoRL 2018) compare PF-net with a histogram-filter network
+after Jonschkowski and Brock (2016): "HF network represents the belief as a
+histogram over discretized states, in this case, a grid with 40 cm x 40 cm cells and
+16 orientations. Finer discretization did not produce better results." It is trained
+end to end with PF-net's loss (eq. 9, the squared error of the belief's mean pose)
+over 4-step truncated-BPTT segments.
+
+Here: the generic histogram filter of :mod:`pfnets.filtering.histogram` on a grid of
+``cell`` m cells covering each map, ``orientation_bins`` headings, with
+
+- **motion**: each heading bin's slice shifted by the odometry rotated by the bin's
+  heading (linear interpolation), the heading shifted circularly, then a Gaussian
+  blur of std ``sigma_t`` m and ``sigma_r`` rad (:func:`~pfnets.filtering.histogram.
+  motion_update`); ``learn_sigmas`` learns both (softplus, the PF-net's
+  :class:`~pfnets.localization.motion.PFNetTransition` holds them, state-dict key
+  ``transition.raw_sigmas``);
+- **observation**: a learned log-likelihood of every cell (its centre pose: the
+  cell's centre at the bin's heading) from the cell's local map and the reading:
+  the fast PF-net's network (:mod:`~pfnets.localization.map_features`), whose
+  feature volume is computed once per map at the same ``orientation_bins``
+  headings, so a cell's 14 x 14 window is read from its own bin's slice exactly
+  (only the positions are interpolated). Same layers and parameter names as the
+  kind ``pfnet-fast`` (``observation.map_branch``, ``observation.observation_branch``,
+  ``observation.joint1``, ``observation.dense``, ``observation.front_end``): a fast
+  PF-net's weights load into it (``init_from``, :mod:`pfnets.training.transfer`) and
+  score poses exactly as they did there;
+- the **initial belief**: the particles every method starts from, histogrammed into
+  the grid; the **estimate**: the belief's mean.
+
+Only the cells that hold mass are scored (the others stay empty whatever their
+likelihood); ``prune`` > 0 empties the cells below that share of the mass, an
+approximation that keeps them few. Cost: the fast PF-net's per-particle work times
+the cells scored, ~N = 16 x 50 x 38 = 30,400 for a 20 m x 15 m map once the belief
+has spread: the fused kernel (``backend="auto"`` without gradients) at evaluation,
+torch in training, where a step that scores more than ``chunk_size`` cells does so in
+blocks recomputed in the backward pass (gradient checkpointing), so that memory does not
+grow with the cells.
+
+The model's ``particle_filter`` is a :class:`~pfnets.filtering.histogram.HistogramFilter`
+with the particle filter's interface: ``run`` and ``run_truncated`` from particles,
+beliefs on the cell centres (states (B, N, 3), log-weights the histogram), the same
+outputs. Of a task's :class:`~pfnets.localization.model.FilterSettings` it honours
+``on_degenerate``, and ``transition_noise`` only with ``force_noise`` (the blur is the
+model's own motion noise, as learned sigmas are a PF-net's); a histogram is never
+resampled.
+
+Shapes: B batch, K poses, N cells; poses (x m, y m, theta rad) in the world frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.utils.checkpoint import checkpoint
+
+from pfnets.config import from_dict
+from pfnets.errors import ConfigError
+from pfnets.filtering.histogram import HistogramFilter, HistogramGrid
+from pfnets.localization import pfnet_core as core
+from pfnets.localization.layers import LocallyConnected2d
+from pfnets.localization.local_maps import PreparedMap
+from pfnets.localization.map_features import (
+    FeatureVolume,
+    GlobalMapBranch,
+    feature_volume,
+    sample_windows,
+)
+from pfnets.localization.maps import MapBatch
+from pfnets.localization.model import FilterSettings, LocalizationModel, register_model
+from pfnets.localization.motion import PFNetTransition
+from pfnets.localization.pfnet_base import (
+    OBSERVATION_FEATURES,
+    PFNetConfig,
+    PFNetObservationBase,
+)
+from pfnets.localization.pfnet_core import (
+    FAST_POOLED_SIDE,
+    FEATURE_SIDE,
+    JOINT_CHANNELS,
+    MAP_FEATURE_CHANNELS,
+    OBS_FEATURE_CHANNELS,
+    RING,
+)
+
+__all__ = ["HFNetConfig", "HFObservation", "BoundHFObservation", "HFNet"]
+
+
+@dataclass(frozen=True)
+class HFNetConfig(PFNetConfig):
+    """The HF network's settings: the fast PF-net's (:class:`PFNetConfig`, same meaning:
+    ``sensor``, ``map_mode``, ``observation_width``, ``front_end``, ``observation_scale``,
+    ``backend``, ...) with the histogram's own.
+
+    Attributes:
+        cell: the grid's cell side, metres (the paper: 0.4).
+        orientation_bins: heading bins of the histogram, and of the feature volume
+            (the paper: 16).
+        sigma_t, sigma_r: the motion update's Gaussian blur, std on x and y (metres)
+            and on the heading (radians); ``learn_sigmas`` learns them (both > 0).
+        chunk_size: cells scored per block of the torch backend (memory; in training
+            each block is recomputed in the backward pass). Results do not depend on it.
+        prune: after every update, empty the cells holding less than this share of the
+            mass (0: never, the exact filter).
+        map_features: always ``"global"`` (the cells are scored from the feature volume).
+    """
+
+    sigma_t: float = 0.1
+    sigma_r: float = math.radians(5.0)
+    map_features: str = "global"
+    chunk_size: int | None = 4096
+    cell: float = 0.4
+    prune: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.map_features != "global":
+            raise ConfigError(
+                f"map_features: the HF network scores its cells from the fast PF-net's "
+                f"feature volume ('global'), got {self.map_features!r}"
+            )
+        if self.bf16:
+            raise ConfigError("bf16: not supported by the HF network (float32 only)")
+        if not self.cell > 0:
+            raise ConfigError(f"cell: expected a side > 0 metres, got {self.cell}")
+        if not 0 <= self.prune < 1:
+            raise ConfigError(f"prune: expected a share in [0, 1), got {self.prune}")
+
+    @property
+    def kind(self) -> str:
+        """``hf-net``."""
+        return "hf-net"
+
+
+class HFObservation(PFNetObservationBase):
+    """The HF network's observation model: the fast PF-net's layers (same classes, same
+    names: ``map_branch`` a :class:`~pfnets.localization.map_features.GlobalMapBranch`,
+    ``observation_branch``, ``joint1`` the pointwise joint layer, ``dense``).
+
+    Call as ``model(states (B, K, 3), observation, volume) -> (B, K)`` with a volume from
+    :meth:`feature_volume`, or bind the maps once: ``model.bind(maps)(states, obs)``.
+    A kind imports no other kind, so the few lines that call the shared pieces
+    (:mod:`~pfnets.localization.pfnet_core`, the fused kernel) are the fast PF-net's
+    own, repeated; ``tests/test_hf_net.py`` checks that both score alike.
+    """
+
+    map_branch: GlobalMapBranch
+    joint1: LocallyConnected2d
+    config: HFNetConfig
+
+    def __init__(self, config: HFNetConfig) -> None:
+        joint = LocallyConnected2d(
+            MAP_FEATURE_CHANNELS + OBS_FEATURE_CHANNELS,
+            JOINT_CHANNELS,
+            (FEATURE_SIDE, FEATURE_SIDE),
+            1,
+        )
+        branch = GlobalMapBranch(config.map_channel_count, config.merge_convs)
+        pooled = FAST_POOLED_SIDE * FAST_POOLED_SIDE * JOINT_CHANNELS
+        super().__init__(config, branch, {"joint1": joint}, pooled)
+
+    def bind(self, maps: MapBatch) -> BoundHFObservation:
+        """This model with a map batch attached (prepared here, once)."""
+        return BoundHFObservation(self, self.prepare_map(maps), maps.size)
+
+    def feature_volume(self, prepared: PreparedMap, map_size: Tensor) -> FeatureVolume:
+        """The map features at every heading bin (once per map; differentiable)."""
+        return feature_volume(self.map_branch, prepared, map_size, self.config.orientation_bins)
+
+    def needs_grad(self, states: Tensor, volume: FeatureVolume) -> bool:
+        """Whether this call must be differentiable (grad mode on and the states, the
+        volume or a parameter requiring a gradient)."""
+        return torch.is_grad_enabled() and (
+            states.requires_grad
+            or volume.volume.requires_grad
+            or any(p.requires_grad for p in self.parameters())
+        )
+
+    def backend_for(self, states: Tensor, volume: FeatureVolume) -> str:
+        """``"torch"`` or ``"numba"`` as ``config.backend`` selects (the fast PF-net's rule:
+        ``auto`` takes the kernel on the CPU without gradients; ``numba`` refuses a call
+        that needs a gradient or is not on the CPU)."""
+        grad, cpu = self.needs_grad(states, volume), states.device.type == "cpu"
+        backend = self.config.backend
+        if backend == "auto":
+            return "numba" if cpu and not grad else "torch"
+        if backend == "numba" and (grad or not cpu):
+            raise ConfigError(
+                "backend: 'numba' computes no gradient and runs on the CPU; this call "
+                f"{'requires a gradient' if grad else f'is on {states.device}'}; use "
+                "'torch' or 'auto'"
+            )
+        return backend
+
+    def forward(
+        self, states: Tensor, observation: Tensor | Mapping[str, Tensor], volume: FeatureVolume
+    ) -> Tensor:
+        """Log-likelihoods (B, K) of ``observation`` at the poses ``states`` (B, K, 3)."""
+        batch = len(volume.index) if volume.index is not None else volume.volume.shape[0]
+        obs = self.checked_features(states, observation, batch)
+        if self.backend_for(states, volume) == "numba":
+            return self.scaled(self.fused(volume, states, obs))
+        return self.scaled(self.blocks(volume, states, obs))
+
+    def blocks(self, volume: FeatureVolume, states: Tensor, obs: Tensor) -> Tensor:
+        """The torch backend on blocks of ``chunk_size`` poses per element (checkpointed
+        when a gradient is needed and the call has more than ``chunk_size`` poses in
+        all): window sampling, the pointwise joint layer, the head."""
+        batch, count = states.shape[:2]
+        map_weight, obs_half = core.pointwise_halves(self.joint1.weight, self.joint1.bias, obs)
+        dense = self.dense
+
+        def score(block: Tensor) -> Tensor:
+            windows = sample_windows(volume, block)
+            out = core.pointwise_head(windows, obs_half, map_weight, dense.weight, dense.bias)
+            return out.view(batch, -1)
+
+        size = self.config.chunk_size or count
+        # A call of more poses than a block keeps no block's intermediates for the
+        # backward pass (~48 KB a pose): each is recomputed there (checkpointing).
+        recompute = self.needs_grad(states, volume) and batch * count > size
+        parts = []
+        for start in range(0, count, size):
+            block = states[:, start : start + size]
+            parts.append(
+                checkpoint(score, block, use_reentrant=False) if recompute else score(block)
+            )
+        return torch.cat(parts, 1)
+
+    def fused(self, volume: FeatureVolume, states: Tensor, obs: Tensor) -> Tensor:
+        """The fused CPU kernel (:func:`~pfnets.localization.fast_kernels.fast_log_likelihood`,
+        no gradient), the fast PF-net's arguments: (B, K)."""
+        from pfnets.localization.fast_kernels import fast_log_likelihood
+
+        map_weight, obs_half = core.pointwise_halves(self.joint1.weight, self.joint1.bias, obs)
+        rows = volume.index if volume.index is not None else torch.arange(states.shape[0])
+        dense = self.dense.weight.reshape(FAST_POOLED_SIDE, FAST_POOLED_SIDE, JOINT_CHANNELS)
+        out = fast_log_likelihood(
+            volume.channels_last(),
+            volume.centre.float().numpy(),
+            rows.numpy().astype(np.int64),
+            states.float().contiguous().numpy(),
+            obs_half.transpose(0, 1).float().contiguous().numpy(),
+            map_weight.float().contiguous().numpy(),
+            dense.float().contiguous().numpy(),
+            float(self.dense.bias),
+            float(volume.cell),
+            RING,
+        )
+        return torch.from_numpy(out).to(states.dtype)
+
+
+class BoundHFObservation(nn.Module):
+    """An :class:`HFObservation` with a prepared map batch: ``(states (B, K, 3),
+    observation) -> (B, K)``, the observation model the histogram filter asks about its
+    cells (and the objectives about poses of their own).
+
+    The feature volume is computed once per distinct map of the batch (runs of one
+    house share it) at the first call, and reused until a backward pass goes through it
+    (its graph is then freed) or the map branch's parameters change (an optimizer step):
+    each truncated-BPTT segment differentiates through a volume of the current weights.
+    """
+
+    def __init__(self, model: HFObservation, prepared: PreparedMap, map_size: Tensor) -> None:
+        super().__init__()
+        self.model = model
+        self.prepared = prepared
+        self.map_size = map_size
+        self._volume: FeatureVolume | None = None
+        self._key: tuple[Any, ...] | None = None
+        self._first, self._index = _distinct_maps(prepared, map_size)
+
+    def volume(self) -> FeatureVolume:
+        """The feature volume of the current weights (cached, see the class)."""
+        params = list(self.model.map_branch.parameters())
+        key = (torch.is_grad_enabled(), *((id(p), p._version) for p in params))
+        if self._volume is None or key != self._key:
+            volume = self.compute_volume()
+            if volume.volume.requires_grad:
+                volume.volume.register_hook(self._forget)
+            self._volume, self._key = volume, key
+        return self._volume
+
+    def _forget(self, grad: Tensor) -> None:
+        self._volume = None
+
+    def compute_volume(self) -> FeatureVolume:
+        """A new volume (not cached), one row per distinct map."""
+        prep, size, first = self.prepared, self.map_size, self._first
+        if len(first) == prep.batch_size:
+            return self.model.feature_volume(prep, size)
+        pick = torch.tensor(first, device=size.device)
+        sub = PreparedMap(prep.maps[pick], prep.resolution[pick], prep.origin[pick], prep.cell)
+        volume = self.model.feature_volume(sub, size[pick])
+        return volume.reindexed(torch.tensor(self._index, device=size.device))
+
+    def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""
+        return self.model(states, observation, self.volume())
+
+
+def _distinct_maps(prep: PreparedMap, size: Tensor) -> tuple[list[int], list[int]]:
+    """The first element of each distinct map of the batch, and each element's map number."""
+    first: list[int] = []
+    index: list[int] = []
+    for b in range(prep.batch_size):
+        same = (
+            u
+            for u, f in enumerate(first)
+            if torch.equal(size[b], size[f])
+            and torch.equal(prep.origin[b], prep.origin[f])
+            and torch.equal(prep.resolution[b], prep.resolution[f])
+            and torch.equal(prep.maps[b], prep.maps[f])
+        )
+        u = next(same, None)
+        if u is None:
+            u = len(first)
+            first.append(b)
+        index.append(u)
+    return first, index
+
+
+@register_model
+class HFNet(LocalizationModel):
+    """The HF network, kind ``hf-net`` (see the module): a histogram filter whose
+    observation model is the fast PF-net's network, trained end to end.
+
+    ``state_dict()``: ``transition.*`` (the blur's stds, when learned) and
+    ``observation.*`` (the fast PF-net's names).
+    """
+
+    kind = "hf-net"
+    kind_version = 1
+    title = "HF network"
+    config_class = HFNetConfig
+    config: HFNetConfig
+
+    def __init__(self, config: HFNetConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = config or HFNetConfig()
+        if not isinstance(config, HFNetConfig):
+            raise ConfigError(
+                f"model: the HF network takes an HFNetConfig, got {type(config).__name__}"
+            )
+        # The blur's stds: the PF-net's transition holds them (learned or fixed).
+        self.transition = PFNetTransition(config.sigma_t, config.sigma_r, config.learn_sigmas)
+        self.observation = HFObservation(config)
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> LocalizationModel:
+        """A fresh model from a config dict (as a model file stores it)."""
+        return cls(from_dict(HFNetConfig, dict(config)))
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """The dataset sensors of ``config.sensor`` (``rgbd``: rgb and depth)."""
+        return self.config.dataset_sensors
+
+    @property
+    def map_channels(self) -> tuple[str, ...]:
+        """The dataset map channels of ``config.map_mode``."""
+        return self.config.dataset_map_channels
+
+    def grid(self, maps: MapBatch) -> HistogramGrid:
+        """The histogram's grid on ``maps``: ``cell`` m cells from each map's origin over
+        its extent, ``orientation_bins`` headings."""
+        extent = maps.size.flip(-1).to(maps.resolution.dtype) * maps.resolution[:, None]
+        c = self.config
+        return HistogramGrid.covering(maps.origin, extent, c.cell, c.orientation_bins)
+
+    def noise(self, settings: FilterSettings) -> Any:
+        """The blur's (sigma_t m, sigma_r rad): the model's own (a function: learned
+        sigmas are read at every step), or the task's with ``force_noise``."""
+        if settings.force_noise and settings.transition_noise is not None:
+            return torch.tensor(settings.transition_noise, dtype=torch.float32)
+        transition = self.transition
+        return lambda: transition.sigmas
+
+    def observation_model(self, maps: MapBatch) -> BoundHFObservation:
+        """The observation model bound to ``maps`` (any poses (B, K, 3) -> (B, K))."""
+        return self.observation.bind(maps)
+
+    def particle_filter(
+        self,
+        maps: MapBatch,
+        settings: FilterSettings = FilterSettings(),  # noqa: B008 (immutable)
+        generator: torch.Generator | None = None,
+    ) -> HistogramFilter:
+        """The histogram filter on ``maps`` (``generator`` unused: it draws nothing)."""
+        return HistogramFilter(
+            self.grid(maps),
+            self.observation_model(maps),
+            noise=self.noise(settings),
+            prune=self.config.prune,
+            on_degenerate=settings.on_degenerate,
+        )
+
+    def segment_observations(self, observations: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The readings (B, S, ...) with their observation features added (the branch once
+        on the segment's B * S frames, as the PF-nets do)."""
+        features = self.observation.sequence_features(observations)
+        return {**observations, OBSERVATION_FEATURES: features}
+
+    def regularized_parameters(self) -> list[Tensor]:
+        """Every convolution, locally-connected and dense kernel (the paper's L2)."""
+        return list(self.observation.kernels())
