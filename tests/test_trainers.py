@@ -14,6 +14,7 @@ from pfnets.errors import ConfigError
 from pfnets.training import (
     EpochPlan,
     FrameTrainConfig,
+    HFTrainConfig,
     PFNetFrameConfig,
     RunState,
     TrainConfig,
@@ -30,8 +31,9 @@ from pfnets.training.engine import limits_reached
 
 
 def test_the_registry_maps_each_trainer_kind_to_its_trainer():
-    assert trainer_kinds() == ("floorplan-depth", "pfnet-frames")
+    assert trainer_kinds() == ("floorplan-depth", "hf-net", "pfnet-frames")
     assert trainer_for(None) == (TrainConfig, train)  # no kind: end to end
+    assert trainer_for("hf-net") == (HFTrainConfig, train)  # the HF network, end to end
     assert trainer_for("floorplan-depth") == (FrameTrainConfig, train_frames)
     assert trainer_for("pfnet-frames") == (PFNetFrameConfig, train_frames)
     for kind in trainer_kinds():
@@ -42,8 +44,8 @@ def test_the_registry_maps_each_trainer_kind_to_its_trainer():
 def test_an_unknown_kind_lists_the_known_ones():
     with pytest.raises(
         ConfigError,
-        match=r"^kind: expected one of \['floorplan-depth', 'pfnet-frames'\] \(or none: end "
-        r"to end\), got 'nonsense'$",
+        match=r"^kind: expected one of \['floorplan-depth', 'hf-net', 'pfnet-frames'\] \(or none: "
+        r"end to end\), got 'nonsense'$",
     ):
         trainer_for("nonsense")
 

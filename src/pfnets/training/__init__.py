@@ -5,7 +5,8 @@
 - :mod:`~pfnets.training.engine`: the epoch engine of the trainers that take one
   optimizer step per batch (:func:`run_epochs`, the cosine learning rate).
 - :mod:`~pfnets.training.config`: :class:`TrainConfig`, end to end through the
-  filter, the paper's recipe by default (``docs/training.md``).
+  filter, the paper's recipe by default (``docs/training.md``); :class:`HFTrainConfig`
+  (``kind: hf-net``), the same for the HF network.
 - :mod:`~pfnets.training.objectives`: the objectives, registered by name with one
   signature (``pose_mse``, the paper's eq. 9; ``mixture_nll``).
 - :mod:`~pfnets.training.step`: one batch in truncated-BPTT segments
@@ -21,7 +22,7 @@
 """
 
 from pfnets.training.checkpoints import RunFiles, RunState, resumed_config
-from pfnets.training.config import RESUMABLE_KEYS, TrainConfig
+from pfnets.training.config import RESUMABLE_KEYS, HFTrainConfig, TrainConfig
 from pfnets.training.engine import EpochPlan, cosine_lr, run_epochs
 from pfnets.training.frames import FrameTrainConfig, PFNetFrameConfig, train_frames
 from pfnets.training.loop import build_model, evaluate_loss, model_kind, train
@@ -39,6 +40,7 @@ from pfnets.training.trainers import config_kind, register_trainer, trainer_for,
 __all__ = [
     "EpochPlan",
     "FrameTrainConfig",
+    "HFTrainConfig",
     "PFNetFrameConfig",
     "RESUMABLE_KEYS",
     "RunFiles",

@@ -5,13 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pfnets.errors import ConfigError, check_count
-from pfnets.localization import PFNetConfig
+from pfnets.localization import HFNetConfig, PFNetConfig
 from pfnets.runtime import DEVICES
 from pfnets.training.distributed import MODES
 from pfnets.training.objectives import parse_objectives
 from pfnets.training.transfer import check_front_end, check_layers
 
-__all__ = ["TrainConfig", "RESUMABLE_KEYS"]
+__all__ = ["TrainConfig", "HFTrainConfig", "HF_KIND", "RESUMABLE_KEYS"]
 
 #: Settings that may change when a run is resumed: they decide how long it runs and
 #: how it is logged, not what one batch computes, so the run stays the same run.
@@ -157,3 +157,23 @@ class TrainConfig:
                 f"lr must be > 0, l2 >= 0 and workers >= 0, got lr={self.lr}, l2={self.l2}, "
                 f"workers={self.workers}"
             )
+
+
+#: The ``kind`` of the HF network's end-to-end config.
+HF_KIND = "hf-net"
+
+
+@dataclass(frozen=True)
+class HFTrainConfig(TrainConfig):
+    """End-to-end training of the HF network (``docs/models.md``): :class:`TrainConfig`'s
+    recipe (eq. 9, truncated BPTT) with an :class:`~pfnets.localization.HFNetConfig` model.
+    ``particles`` is the tracking belief's count, histogrammed into the grid."""
+
+    #: Always ``hf-net`` (how ``pfnets train`` tells this config from the others).
+    kind: str = HF_KIND
+    model: HFNetConfig = field(default_factory=HFNetConfig)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.kind != HF_KIND:
+            raise ConfigError(f"kind: expected {HF_KIND!r}, got {self.kind!r}")

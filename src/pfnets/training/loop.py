@@ -32,7 +32,7 @@ from pfnets.localization import LocalizationModel, model_class, model_kinds
 from pfnets.runtime import EPOCH_ORDER_STREAM, VALIDATION_EPOCH, seeded_generator
 from pfnets.training import distributed
 from pfnets.training.checkpoints import RunFiles, RunState, restore, resumed_config
-from pfnets.training.config import TrainConfig
+from pfnets.training.config import HFTrainConfig, TrainConfig
 from pfnets.training.distributed import Ranks
 from pfnets.training.engine import limits_reached
 from pfnets.training.step import TRAJECTORY_STREAM, optimizer_step, run_batch, trajectory_states
@@ -409,7 +409,7 @@ def _batches_per_epoch(config: TrainConfig, train_set: Dataset, world_size: int 
     return n
 
 
-@register_trainer(TrainConfig)
+@register_trainer(TrainConfig, HFTrainConfig)
 def train(
     config: TrainConfig,
     out: str | Path,
@@ -423,7 +423,8 @@ def train(
 
     The model is ``config.model``'s kind (:func:`build_model`): PF-net's with a
     :class:`TrainConfig`; a subclass whose ``model`` field is another kind's config
-    trains that kind.
+    trains that kind (:class:`~pfnets.training.config.HFTrainConfig`, ``kind: hf-net``:
+    the HF network).
 
     With ``resume`` the run continues from ``out/checkpoint.pt``: its config wins
     except for the stopping limits ``stop_after_batches`` / ``max_minutes`` of
