@@ -314,26 +314,38 @@ def small_config(**changes) -> HFNetConfig:
     return replace(base, **changes)
 
 
-def test_gradients_reach_every_parameter_through_the_histogram():
-    torch.manual_seed(0)
-    net = HFNet(small_config())
+def gradients(net: HFNet) -> dict[str, torch.Tensor | None]:
+    """The gradients of eq. 9 over a 3-step segment on the room map, from a fixed belief."""
     maps = room_maps()
     pf = net.particle_filter(maps, FilterSettings())
     assert isinstance(pf, HistogramFilter) and pf.grid.shape == (4, 9, 11)
     truth = torch.tensor([[[1.0, 1.0, 0.2], [1.3, 1.1, 0.3], [1.6, 1.2, 0.4]]])
     odometry = torch.tensor([[[0.3, 0.0, 0.1]] * 3])
-    initial = truth[:, :1] + 0.3 * torch.randn(1, 30, 3)
+    initial = truth[:, :1] + 0.3 * torch.randn(1, 30, 3, generator=torch.Generator().manual_seed(2))
     weighted: list[Belief] = []
     (segment,) = pf.run_truncated(Belief(initial), shifted_controls(odometry),
                                   {"lidar_w": scans(1, 3)}, segment_length=3,
                                   callbacks=[lambda r: weighted.append(r.weighted)])  # fmt: skip
+    assert segment.final.states is pf.centres
     loss = sum(losses.pose_mse(b.states, b.log_weights, truth[:, i]).mean()
                for i, b in enumerate(weighted))  # fmt: skip
     assert isinstance(loss, torch.Tensor)
+    net.zero_grad(set_to_none=True)
     loss.backward()
-    missing = [n for n, p in net.named_parameters() if p.grad is None or not p.grad.abs().sum()]
-    assert not missing and "transition.raw_sigmas" in dict(net.named_parameters())
-    assert segment.final.states is pf.centres
+    return {n: p.grad for n, p in net.named_parameters()}
+
+
+def test_gradients_reach_every_parameter_through_the_histogram():
+    torch.manual_seed(0)
+    net = HFNet(small_config())
+    whole = gradients(net)
+    missing = [n for n, g in whole.items() if g is None or not g.abs().sum()]
+    assert not missing and "transition.raw_sigmas" in whole
+    # Scored in blocks of 64 cells, each recomputed in the backward pass: the same gradients.
+    blocked = HFNet(small_config(chunk_size=64))
+    blocked.load_state_dict(net.state_dict())
+    for name, grad in gradients(blocked).items():
+        assert grad is not None and torch.allclose(grad, whole[name], rtol=1e-4, atol=1e-6), name
 
 
 def test_save_and_load_reproduce_the_outputs(tmp_path):
