@@ -66,7 +66,7 @@ def grid_of(bins: int = 16, height: int = 20, width: int = 24, cell: float = 0.4
         (4, (0.8, 0.4, 0.0), {(4, 12, 11): 1.0}),
         # heading 180 (bin 8): forward is -x; a turn of -1 bin.
         (8, (1.2, 0.0, -TAU / 16), {(7, 10, 9): 1.0}),
-        # heading 270 (bin 12), across the seam: +3 bins is bin 15... and +5 wraps to 1.
+        # heading 270 (bin 12): forward is -y; a turn of +5 bins wraps past the seam to 1.
         (12, (0.4, 0.0, 5 * TAU / 16), {(1, 9, 12): 1.0}),
         # a fractional heading shift: 0.25 bin splits 3:1 between the two bins.
         (3, (0.0, 0.0, 0.25 * TAU / 16), {(3, 10, 12): 0.75, (4, 10, 12): 0.25}),
@@ -128,15 +128,21 @@ def test_the_blur_spreads_a_one_hot_belief_by_the_stated_std(sigma):
     assert float(cov[2, 2]) == pytest.approx(math.radians(20) ** 2, rel=2e-2)  # on the ring
 
 
-def test_a_learned_blur_gets_a_gradient():
+def test_a_learned_blur_gets_its_gradient():
+    """At the grid's edge the blur pushes mass off the grid, so the mean moves away from
+    the edge as sigma grows: autograd's d(mean y)/d(sigma) matches a finite difference."""
     grid = grid_of()
-    sigma = torch.tensor(0.2, requires_grad=True)
-    log = motion_update(one_hot(grid, 0, 10, 12), grid, torch.zeros(1, 3), sigma, 0.1)
-    belief = grid.belief(log)
-    target = torch.tensor([[grid.origin[0, 0] + 12.5 * 0.4, grid.origin[0, 1] + 10.5 * 0.4 + 0.3,
-                            0.0]])  # fmt: skip
-    losses.pose_mse(belief.states, belief.log_weights, target).sum().backward()
-    assert sigma.grad is not None and torch.isfinite(sigma.grad) and float(sigma.grad) != 0
+
+    def mean_y(sigma: torch.Tensor) -> torch.Tensor:
+        log = motion_update(one_hot(grid, 0, 0, 12), grid, torch.zeros(1, 3), sigma, 0.1)
+        return estimate(log, grid)[0, 1]
+
+    sigma = torch.tensor(0.3, requires_grad=True)
+    mean_y(sigma).backward()
+    h = 1e-2
+    numeric = float(mean_y(torch.tensor(0.3 + h)) - mean_y(torch.tensor(0.3 - h))) / (2 * h)
+    assert sigma.grad is not None and float(sigma.grad) > 0.05
+    assert float(sigma.grad) == pytest.approx(numeric, rel=2e-2)
 
 
 # ---------------------------------------------------------------- sums, edges, degenerate
@@ -251,6 +257,16 @@ def test_the_filter_tracks_and_scores_only_the_cells_that_hold_mass():
                        full.isfinite())  # fmt: skip
     got = pf.update(belief, truth[:, 0]).log_weights.view_as(full)
     assert torch.allclose(got[full.isfinite()], full[full.isfinite()], atol=1e-5)
+    asked: list[int] = []
+
+    class Spy(GaussianAround):
+        def forward(self, states, reading):
+            asked.append(states.shape[1])
+            return super().forward(states, reading)
+
+    HistogramFilter(grid, Spy()).update(belief, truth[:, 0])
+    most = int(belief.log_weights.isfinite().sum(-1).max())
+    assert asked == [most] and most <= 300 < grid.size
     # Truncated BPTT: the same estimates, one segment at a time, continued from the last.
     segments = list(pf.run_truncated(Belief(initial), controls, truth, segment_length=4))
     assert [type(s) for s in segments] == [Segment, Segment]
