@@ -26,7 +26,8 @@ themselves: ``pfnet`` (:mod:`~pfnets.localization.pfnet`, the paper's network),
 (:mod:`~pfnets.localization.floorplan_depth`, F3Loc / UnLoc style), ``beam`` and
 ``likelihood-field`` (:mod:`~pfnets.localization.classical`, ROS AMCL's models),
 ``odometry-nf`` (:mod:`~pfnets.localization.odometry`), ``lstm-net``
-(:mod:`~pfnets.localization.lstm_net`, the paper's LSTM network baseline).
+(:mod:`~pfnets.localization.lstm_net`, the paper's LSTM network baseline), ``hf-net``
+(:mod:`~pfnets.localization.hf_net`, the paper's histogram-filter baseline).
 ``docs/design.md`` adds a kind in 20 lines. Above the kinds, using them:
 :mod:`~pfnets.localization.sectors` (a wide scan read as narrow views) and
 :mod:`~pfnets.localization.pfnet_export` (the PF-nets' scriptable export modules).
@@ -47,6 +48,7 @@ from pfnets.localization.classical import (
     scan_filter_kinds,
 )
 from pfnets.localization.floorplan_depth import FloorplanDepthConfig, FloorplanDepthPF
+from pfnets.localization.hf_net import BoundHFObservation, HFNet, HFNetConfig, HFObservation
 from pfnets.localization.local_maps import (
     LOCAL_MAP_CELL,
     LOCAL_MAP_SIZE,
@@ -155,6 +157,10 @@ __all__ = [
     "scan_filter_kinds",
     "FloorplanDepthConfig",
     "FloorplanDepthPF",
+    "HFNet",
+    "HFNetConfig",
+    "HFObservation",
+    "BoundHFObservation",
     "RayNet",
     "ray_nll",
     "LSTMBelief",
