@@ -171,3 +171,36 @@ def test_cli_errors_name_the_flag(tiny_dataset, tmp_path, capsys):
     assert "epochs" in capsys.readouterr().err
     with pytest.raises(ValueError, match="neither a model kind"):
         open_model(tmp_path / "missing.pt")
+
+
+def test_the_plots_draw_a_point_by_its_weight():
+    # A histogram filter's cells carry unequal mass: the drawing keeps the cells with at
+    # least 1 % of the largest weight, each as opaque as the square root of its share.
+    from matplotlib.figure import Figure
+
+    from pfnets.viz import _localization_axes
+
+    states = torch.tensor([[1.0, 1.0, 0.0], [2.0, 2.0, 0.0], [3.0, 3.0, 0.0]])
+    example = {
+        "batch": {
+            "map": torch.zeros(1, 1, 50, 50),
+            "map_resolution": torch.tensor([0.1]),
+            "map_origin": torch.zeros(1, 2),
+            "poses": torch.zeros(1, 1, 3),
+        },
+        "estimates": torch.zeros(1, 3),
+        "particles": [states],
+        "weights": [torch.tensor([0.75, 0.2475, 0.0025])],
+    }
+    ax = Figure().subplots()
+    _localization_axes(ax, example, 0)
+    points = ax.collections[0]
+    assert points.get_offsets().tolist() == [[1.0, 1.0], [2.0, 2.0]]
+    alphas = points.get_facecolors()[:, 3]
+    np.testing.assert_allclose(alphas, [0.6, 0.6 * np.sqrt(0.2475 / 0.75)], rtol=1e-6)
+    # Equal weights (a particle filter's after resampling) draw every particle alike.
+    example["weights"] = [torch.full((3,), 1 / 3)]
+    ax = Figure().subplots()
+    _localization_axes(ax, example, 0)
+    assert len(ax.collections[0].get_offsets()) == 3
+    np.testing.assert_allclose(ax.collections[0].get_facecolors()[:, 3], 0.6)

@@ -276,6 +276,9 @@ class _Batches:
                     "batch": {k: v[:1].cpu() for k, v in batch.items()},
                     # A list: the count may change between steps (KLD-sampling).
                     "particles": [b.states[0].cpu() for b in beliefs],
+                    # A histogram's cells carry unequal mass (a particle filter's weights
+                    # after resampling are equal): the plots draw a point by its weight.
+                    "weights": [torch.softmax(b.log_weights[0], -1).cpu() for b in beliefs],
                     "estimates": estimates[0].cpu(),
                     "odometry_nf": odo[0].cpu(),
                     "plan": self.ds.plan(int(batch["house"][0])),

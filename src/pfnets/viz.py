@@ -209,7 +209,19 @@ def _localization_axes(ax: Axes, example: dict, t: int, zoom: bool = False) -> N
     poses = batch["poses"][0].numpy()
     est = example["estimates"].numpy()
     particles = example["particles"][t].numpy()
-    ax.scatter(particles[:, 0], particles[:, 1], s=1.5, c="k", lw=0, alpha=0.6)
+    weights = example.get("weights")
+    if weights is None:
+        ax.scatter(particles[:, 0], particles[:, 1], s=1.5, c="k", lw=0, alpha=0.6)
+    else:
+        w = weights[t].numpy()
+        # Each point's opacity by its weight relative to the largest (equal weights: all
+        # alike, as without weights); points under 1 % of it are not drawn, so a
+        # histogram's near-empty cells do not hide where its mass is.
+        share = w / max(float(w.max()), 1e-300)
+        keep = share >= 0.01
+        colors = np.zeros((int(keep.sum()), 4))
+        colors[:, 3] = 0.6 * np.sqrt(share[keep])
+        ax.scatter(particles[keep, 0], particles[keep, 1], s=1.5, c=colors, lw=0)
     ax.plot(poses[: t + 1, 0], poses[: t + 1, 1], "r-", lw=1.5)
     ax.plot(est[: t + 1, 0], est[: t + 1, 1], "g-", lw=1.2)
     ax.plot(*poses[t, :2], "ro", ms=4)
@@ -224,7 +236,8 @@ def _localization_axes(ax: Axes, example: dict, t: int, zoom: bool = False) -> N
 
 
 def plot_localization(example: dict, path: str | Path, title: str = "") -> Path:
-    """The paper's Figure 5: true path (red), particles (black), estimate (green) over time."""
+    """The paper's Figure 5: true path (red), particles (black, opacity by weight when the
+    example has ``weights``), estimate (green) over time."""
     steps = len(example["estimates"])
     shown = sorted({0, min(steps - 1, 2), steps // 4, steps // 2, steps - 1})
     fig = new_figure(figsize=(3.2 * len(shown), 3.4))
