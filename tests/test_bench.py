@@ -30,6 +30,7 @@ def stubbed(monkeypatch) -> list[tuple[str, dict]]:
     names = ("localizer_ms_per_update", "localize_ms_per_scan", "learned_ms_per_update")
     stub("realworld", "bench_realworld", dict.fromkeys(names, 9.0))
     stub("filtering", "run_benchmarks", {"machine": "dropped"})
+    stub("baselines", "bench_baselines", {"one_room": {"hf-net": {"s_per_trajectory": 10.0}}})
     monkeypatch.setattr(pfnets.bench, "machine_info", lambda: {"cpu": "stub"})
     return calls
 
@@ -56,6 +57,8 @@ def test_every_benchmark_in_its_order(stubbed):
         "bf16",
         "fast_train_iteration_s",
         "fast_train",
+        "one_room_s_per_trajectory",
+        "baselines",
         "filtering",
     ]
     assert list(out["pfnet"]) == [
@@ -77,8 +80,11 @@ def test_every_benchmark_in_its_order(stubbed):
         "bench_realworld",
         "bench_bf16",
         "bench_fast_train",
+        "bench_baselines",
         "run_benchmarks",
     ]
+    assert out["one_room_s_per_trajectory"] == {"hf-net": 10.0}
+    assert out["baselines"]["called_with"] == {"steps": 3}
 
 
 def test_only_the_named_benchmarks(stubbed):

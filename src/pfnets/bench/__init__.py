@@ -12,7 +12,9 @@ particles x beams per second of the classical observation models),
 the learned filter at K = 1,000 reading the view ahead or three views),
 ``bf16`` (``bf16_train_speedup``: the fast recipe's training step in float32 over
 bfloat16 autocast, with the CPU's bf16 instruction sets), ``fast-train``
-(``fast_train_iteration_s``: the training step of ``configs/pfnet-fast-rgb.yaml``), and
+(``fast_train_iteration_s``: the training step of ``configs/pfnet-fast-rgb.yaml``),
+:mod:`~pfnets.bench.baselines` (``one_room_s_per_trajectory``: a 100-step one-room
+trajectory of the fast PF-net, the HF network and the LSTM network, K = 1,000), and
 :mod:`~pfnets.bench.pfnet`, PF-net's speed: ``ms_per_particle_step`` keyed by K
 (RGB, one observation update plus transition), ``fast_kernel_ms_per_step`` keyed by K
 (the fast PF-net's fused numba kernel alone, B = 1) and ``train_iteration_s`` (the
@@ -36,6 +38,7 @@ BENCHMARKS: tuple[str, ...] = (
     "realworld",
     "bf16",
     "fast-train",
+    "baselines",
 )
 
 
@@ -121,6 +124,14 @@ def _fast_train(quick: bool, profile: bool) -> dict:
     return {"fast_train_iteration_s": result["train_iteration_s"], "fast_train": result}
 
 
+def _baselines(quick: bool, profile: bool) -> dict:
+    from pfnets.bench.baselines import bench_baselines
+
+    result = bench_baselines(steps=3 if quick else 10)
+    per_trajectory = {name: row["s_per_trajectory"] for name, row in result["one_room"].items()}
+    return {"one_room_s_per_trajectory": per_trajectory, "baselines": result}
+
+
 def _filtering(quick: bool, profile: bool) -> dict:
     from pfnets.bench.filtering import run_benchmarks
 
@@ -137,5 +148,6 @@ _RUNS: dict[str, Callable[[bool, bool], dict]] = {
     "realworld": _realworld,
     "bf16": _bf16,
     "fast-train": _fast_train,
+    "baselines": _baselines,
     "filtering": _filtering,
 }
