@@ -82,11 +82,12 @@ if wants staged-lidar; then
         "init_from=[$L-frames/model.pt]"
     step ship-staged-lidar ship staged-lidar "$RUNS/lidar-frames" 0.1,0.2,0.5 820
 fi
-for cam in depth rgb; do
+for cam in depth rgb rgbd; do
     if wants "staged-$cam" || wants "floorplan-depth-$cam"; then
         step "fpd-$cam" train "$RUNS/fpd-$cam" --config "configs/floorplan-depth-$cam.yaml"
     fi
-    if wants "floorplan-depth-$cam"; then
+    # RGB-D's front end is staged-rgbd's part only: no floor-plan-depth RGB-D model ships.
+    if [ "$cam" != rgbd ] && wants "floorplan-depth-$cam"; then
         step "ship-floorplan-depth-$cam" "$PY" scripts/ship_tuned.py "floorplan-depth-$cam" \
             "$RUNS/fpd-$cam" --valid "$DATA" --test "$DATA" --tune-trajectories 100 \
             --grid scale_floor=0,0.3,0.6 ray_weight=0.005,0.01,0.02 z_rand=0.05 \
