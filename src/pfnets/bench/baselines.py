@@ -15,7 +15,7 @@ tables: all 820 one-room test trajectories in 5 minutes, 0.37 s a trajectory.
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, cast
 
 import torch
 
@@ -74,10 +74,10 @@ def bench_baselines(
                 return_beliefs=True,
             )
             setup = time.perf_counter() - tick
-            assert out.beliefs is not None
+            beliefs = cast(list[Belief], out.beliefs)  # return_beliefs: a list
             tick = time.perf_counter()
             pf.run(
-                out.beliefs[-1],
+                beliefs[-1],
                 controls[:, 1:],
                 model.observations({k: v[:, 1:] for k, v in readings.items()}),
                 t0=1,
