@@ -48,10 +48,9 @@ Shapes: B batch, K particles, H hidden size; poses (x m, y m, theta rad), world 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -60,19 +59,22 @@ from torch import Tensor, nn
 from pfnets.errors import ConfigError, ShapeError, check_count, check_shape
 from pfnets.filtering import Belief, ParticleFilter, StepRecord
 from pfnets.geometry import compose
-from pfnets.localization.layers import LocallyConnected2d, as_channels_last
-from pfnets.localization.local_maps import PreparedMap, prepare_map
+from pfnets.localization.layers import LocallyConnected2d
+from pfnets.localization.local_maps import PreparedMap
 from pfnets.localization.map_features import GlobalMapBranch, reference_windows
 from pfnets.localization.maps import MapBatch
 from pfnets.localization.model import FilterSettings, LocalizationModel, register_model
 from pfnets.localization.motion import PFNetTransition, SeededTransition
-from pfnets.localization.observations import encode_observation, lidar_image
-from pfnets.localization.pfnet_base import OBSERVATION_FEATURES, ObservationBranch, PFNetConfig
+from pfnets.localization.pfnet_base import (
+    OBSERVATION_FEATURES,
+    ObservationBranch,
+    ObservationEncoder,
+    PFNetConfig,
+)
 from pfnets.localization.pfnet_core import (
     FAST_POOLED_SIDE,
     FEATURE_SIDE,
     JOINT_CHANNELS,
-    LOCAL_MAP_CELL,
     MAP_FEATURE_CHANNELS,
     OBS_FEATURE_CHANNELS,
 )
@@ -141,12 +143,13 @@ class LSTMNetConfig:
         )
 
 
-class LSTMNetEncoder(nn.Module):
+class LSTMNetEncoder(ObservationEncoder):
     """One step's input to the LSTM: the map at the estimate and the reading, joined.
 
     ``encoder(prepared, estimate (B, 3), observation) -> (B, 576)``. Its layers are the
     fast PF-net observation model's of the same names (see the module): ``map_branch``,
-    ``observation_branch``, ``joint1`` and, with a camera front end, ``front_end``.
+    ``observation_branch``, ``joint1`` and, with a camera front end, ``front_end``; the
+    reading's encoding and branch are :class:`~.pfnet_base.ObservationEncoder`'s.
     """
 
     def __init__(self, config: LSTMNetConfig) -> None:
@@ -169,55 +172,6 @@ class LSTMNetEncoder(nn.Module):
 
     def extra_repr(self) -> str:
         return f"sensor={self.config.sensor!r}, map_mode={self.config.map_mode!r}"
-
-    def prepare_map(self, maps: MapBatch) -> PreparedMap:
-        """Check, scale and filter a map batch once (:func:`~.local_maps.prepare_map`)."""
-        if maps.channels != self.config.map_channel_count:
-            raise ShapeError(
-                f"expected map (B, {self.config.map_channel_count}, H, W) for map mode "
-                f"{self.config.map_mode}, got {tuple(maps.map.shape)}"
-            )
-        return prepare_map(maps.map, maps.size, maps.resolution, maps.origin, LOCAL_MAP_CELL)
-
-    def encode(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
-        """The reading as the (B, C, 56, 56) observation image (PF-net's encoding); with a
-        front end, the top-down image (B, 1, 56, 56) of the scan it predicts."""
-        c = self.config
-        lidar_fov, lidar_max = math.radians(c.lidar_fov_deg), c.lidar_max
-        image = encode_observation(
-            c.sensor, observation, depth_max=c.depth_max, lidar_fov=lidar_fov, lidar_max=lidar_max
-        )
-        if self.front_end is None:
-            return image
-        ranges, _ = self.front_end(image.to(self.joint1.weight.dtype))
-        return lidar_image(ranges.clamp(max=lidar_max), lidar_fov, lidar_max)
-
-    def observation_features(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
-        """(B, 16, 14, 14): the observation branch on one step's readings."""
-        image = self.encode(observation).to(self.joint1.weight.dtype)
-        if self.config.channels_last:
-            image = as_channels_last(image)
-        return cast(Tensor, self.observation_branch(image))
-
-    def sequence_features(self, observations: Mapping[str, Tensor]) -> Tensor:
-        """(B, S, 16, 14, 14): :meth:`observation_features` of S steps {sensor: (B, S, ...)}
-        in one call on their B * S frames (the branch treats every frame alone)."""
-        frames = {k: v.flatten(0, 1) for k, v in observations.items()}
-        lead = next(iter(observations.values())).shape[:2]
-        return self.observation_features(frames).unflatten(0, lead)
-
-    def step_features(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
-        """(B, 16, 14, 14) of one step: the segment's precomputed features when there
-        (:meth:`LSTMNet.segment_observations`), else the branch on the reading."""
-        if isinstance(observation, Mapping) and OBSERVATION_FEATURES in observation:
-            features = observation[OBSERVATION_FEATURES]
-            side, channels = FEATURE_SIDE, OBS_FEATURE_CHANNELS
-            check_shape(
-                OBSERVATION_FEATURES, features, (None, channels, side, side),
-                f"(B, {channels}, {side}, {side})",
-            )  # fmt: skip
-            return features
-        return self.observation_features(observation)
 
     def map_features(self, prepared: PreparedMap, estimate: Tensor) -> Tensor:
         """(B, 8, 14, 14): the map branch on each estimate's local map (widened by the

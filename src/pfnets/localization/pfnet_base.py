@@ -55,6 +55,7 @@ __all__ = [
     "OBSERVATION_FEATURES",
     "PFNetConfig",
     "ObservationBranch",
+    "ObservationEncoder",
     "PFNetObservationBase",
     "PFNetBase",
     "build_pfnet",
@@ -255,7 +256,78 @@ class ObservationBranch(nn.Module):
         return self.norm2(max_pool_same(self.conv2(x)))
 
 
-class PFNetObservationBase(nn.Module):
+class ObservationEncoder(nn.Module):
+    """The reading's side of a PF-net observation model, shared by every model built on
+    its branches: the map check, the sensor's encoding (through a camera's front end when
+    there is one) and the observation branch on one step, S steps or a training segment's
+    precomputed features. Subclasses set ``config`` (a :class:`PFNetConfig`),
+    ``observation_branch`` and ``front_end``."""
+
+    config: PFNetConfig
+    observation_branch: ObservationBranch
+    front_end: nn.Module | None
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """The branches' floating-point type (the images are cast to it)."""
+        return next(self.observation_branch.parameters()).dtype
+
+    def prepare_map(self, maps: MapBatch) -> PreparedMap:
+        """Check, scale and filter a map batch once (:func:`~.local_maps.prepare_map`)."""
+        if maps.channels != self.config.map_channel_count:
+            raise ShapeError(
+                f"expected map (B, {self.config.map_channel_count}, H, W) for map mode "
+                f"{self.config.map_mode}, got {tuple(maps.map.shape)}"
+            )
+        return prepare_map(maps.map, maps.size, maps.resolution, maps.origin, LOCAL_MAP_CELL)
+
+    def encode(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """The sensor reading as the (B, C, 56, 56) image in [-1, 1] (checked); with a
+        front end, the top-down image (B, 1, 56, 56) of the scan it predicts."""
+        c = self.config
+        lidar_fov, lidar_max = math.radians(c.lidar_fov_deg), c.lidar_max
+        image = encode_observation(
+            c.sensor, observation, depth_max=c.depth_max, lidar_fov=lidar_fov, lidar_max=lidar_max
+        )
+        if self.front_end is None:
+            return image
+        ranges, _ = self.front_end(image.to(self.dtype))
+        return lidar_image(ranges.clamp(max=lidar_max), lidar_fov, lidar_max)
+
+    def observation_features(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """(B, 16, 14, 14): the observation branch, once per batch element."""
+        image = self.encode(observation).to(self.dtype)
+        if self.config.channels_last:
+            image = as_channels_last(image)
+        return self.observation_branch(image)
+
+    def sequence_features(self, observations: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """(B, S, 16, 14, 14): :meth:`observation_features` of S steps of readings
+        (B, S, ...) (a tensor or the dataset's dict), in one call on their B * S frames."""
+        frames: Tensor | dict[str, Tensor]
+        if isinstance(observations, Mapping):
+            frames = {k: v.flatten(0, 1) for k, v in observations.items()}
+            lead = next(iter(observations.values())).shape[:2]
+        else:
+            frames, lead = observations.flatten(0, 1), observations.shape[:2]
+        return self.observation_features(frames).unflatten(0, lead)
+
+    def step_features(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """(B, 16, 14, 14) of one step: the precomputed ``observation[OBSERVATION_FEATURES]``
+        of a training segment (:meth:`PFNet.segment_observations`) when there, else
+        :meth:`observation_features` of the reading."""
+        if isinstance(observation, Mapping) and OBSERVATION_FEATURES in observation:
+            features = observation[OBSERVATION_FEATURES]
+            side, channels = FEATURE_SIDE, OBS_FEATURE_CHANNELS
+            check_shape(
+                OBSERVATION_FEATURES, features, (None, channels, side, side),
+                f"(B, {channels}, {side}, {side})",
+            )  # fmt: skip
+            return features
+        return self.observation_features(observation)
+
+
+class PFNetObservationBase(ObservationEncoder):
     """What both PF-net observation models share: config, observation branch, dense output.
 
     Subclasses (:class:`PFNetObservation`, the faithful variant, and
@@ -313,60 +385,6 @@ class PFNetObservationBase(nn.Module):
         """The log-likelihoods times ``config.observation_scale`` (unchanged at 1)."""
         scale = self.config.observation_scale
         return log_likelihood if scale == 1 else log_likelihood * scale
-
-    def prepare_map(self, maps: MapBatch) -> PreparedMap:
-        """Check, scale and filter a map batch once (:func:`~.local_maps.prepare_map`)."""
-        if maps.channels != self.config.map_channel_count:
-            raise ShapeError(
-                f"expected map (B, {self.config.map_channel_count}, H, W) for map mode "
-                f"{self.config.map_mode}, got {tuple(maps.map.shape)}"
-            )
-        return prepare_map(maps.map, maps.size, maps.resolution, maps.origin, LOCAL_MAP_CELL)
-
-    def encode(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
-        """The sensor reading as the (B, C, 56, 56) image in [-1, 1] (checked); with a
-        front end, the top-down image (B, 1, 56, 56) of the scan it predicts."""
-        c = self.config
-        lidar_fov, lidar_max = math.radians(c.lidar_fov_deg), c.lidar_max
-        image = encode_observation(
-            c.sensor, observation, depth_max=c.depth_max, lidar_fov=lidar_fov, lidar_max=lidar_max
-        )
-        if self.front_end is None:
-            return image
-        ranges, _ = self.front_end(image.to(self.dense.weight.dtype))
-        return lidar_image(ranges.clamp(max=lidar_max), lidar_fov, lidar_max)
-
-    def observation_features(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
-        """(B, 16, 14, 14): the observation branch, once per batch element."""
-        image = self.encode(observation).to(self.dense.weight.dtype)
-        if self.config.channels_last:
-            image = as_channels_last(image)
-        return self.observation_branch(image)
-
-    def sequence_features(self, observations: Tensor | Mapping[str, Tensor]) -> Tensor:
-        """(B, S, 16, 14, 14): :meth:`observation_features` of S steps of readings
-        (B, S, ...) (a tensor or the dataset's dict), in one call on their B * S frames."""
-        frames: Tensor | dict[str, Tensor]
-        if isinstance(observations, Mapping):
-            frames = {k: v.flatten(0, 1) for k, v in observations.items()}
-            lead = next(iter(observations.values())).shape[:2]
-        else:
-            frames, lead = observations.flatten(0, 1), observations.shape[:2]
-        return self.observation_features(frames).unflatten(0, lead)
-
-    def step_features(self, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
-        """(B, 16, 14, 14) of one step: the precomputed ``observation[OBSERVATION_FEATURES]``
-        of a training segment (:meth:`PFNet.segment_observations`) when there, else
-        :meth:`observation_features` of the reading."""
-        if isinstance(observation, Mapping) and OBSERVATION_FEATURES in observation:
-            features = observation[OBSERVATION_FEATURES]
-            side, channels = FEATURE_SIDE, OBS_FEATURE_CHANNELS
-            check_shape(
-                OBSERVATION_FEATURES, features, (None, channels, side, side),
-                f"(B, {channels}, {side}, {side})",
-            )  # fmt: skip
-            return features
-        return self.observation_features(observation)
 
     def checked_features(
         self,
