@@ -58,7 +58,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
 from pfnets.config import from_dict
@@ -68,6 +68,7 @@ from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import LocallyConnected2d
 from pfnets.localization.local_maps import PreparedMap
 from pfnets.localization.map_features import (
+    BoundVolumeObservation,
     FeatureVolume,
     GlobalMapBranch,
     feature_volume,
@@ -257,74 +258,13 @@ class HFObservation(PFNetObservationBase):
         return torch.from_numpy(out).to(states.dtype)
 
 
-class BoundHFObservation(nn.Module):
+class BoundHFObservation(BoundVolumeObservation):
     """An :class:`HFObservation` with a prepared map batch: ``(states (B, K, 3),
     observation) -> (B, K)``, the observation model the histogram filter asks about its
-    cells (and the objectives about poses of their own).
+    cells (and the objectives about poses of their own); the feature volume's cache is
+    :class:`~.map_features.BoundVolumeObservation`'s."""
 
-    The feature volume is computed once per distinct map of the batch (runs of one
-    house share it) at the first call, and reused until a backward pass goes through it
-    (its graph is then freed) or the map branch's parameters change (an optimizer step):
-    each truncated-BPTT segment differentiates through a volume of the current weights.
-    """
-
-    def __init__(self, model: HFObservation, prepared: PreparedMap, map_size: Tensor) -> None:
-        super().__init__()
-        self.model = model
-        self.prepared = prepared
-        self.map_size = map_size
-        self._volume: FeatureVolume | None = None
-        self._key: tuple[Any, ...] | None = None
-        self._first, self._index = _distinct_maps(prepared, map_size)
-
-    def volume(self) -> FeatureVolume:
-        """The feature volume of the current weights (cached, see the class)."""
-        params = list(self.model.map_branch.parameters())
-        key = (torch.is_grad_enabled(), *((id(p), p._version) for p in params))
-        if self._volume is None or key != self._key:
-            volume = self.compute_volume()
-            if volume.volume.requires_grad:
-                volume.volume.register_hook(self._forget)
-            self._volume, self._key = volume, key
-        return self._volume
-
-    def _forget(self, grad: Tensor) -> None:
-        self._volume = None
-
-    def compute_volume(self) -> FeatureVolume:
-        """A new volume (not cached), one row per distinct map."""
-        prep, size, first = self.prepared, self.map_size, self._first
-        if len(first) == prep.batch_size:
-            return self.model.feature_volume(prep, size)
-        pick = torch.tensor(first, device=size.device)
-        sub = PreparedMap(prep.maps[pick], prep.resolution[pick], prep.origin[pick], prep.cell)
-        volume = self.model.feature_volume(sub, size[pick])
-        return volume.reindexed(torch.tensor(self._index, device=size.device))
-
-    def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
-        """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""
-        return self.model(states, observation, self.volume())
-
-
-def _distinct_maps(prep: PreparedMap, size: Tensor) -> tuple[list[int], list[int]]:
-    """The first element of each distinct map of the batch, and each element's map number."""
-    first: list[int] = []
-    index: list[int] = []
-    for b in range(prep.batch_size):
-        same = (
-            u
-            for u, f in enumerate(first)
-            if torch.equal(size[b], size[f])
-            and torch.equal(prep.origin[b], prep.origin[f])
-            and torch.equal(prep.resolution[b], prep.resolution[f])
-            and torch.equal(prep.maps[b], prep.maps[f])
-        )
-        u = next(same, None)
-        if u is None:
-            u = len(first)
-            first.append(b)
-        index.append(u)
-    return first, index
+    model: HFObservation
 
 
 @register_model

@@ -44,7 +44,9 @@ metres, radians.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -63,10 +65,12 @@ from pfnets.localization.pfnet_core import (
 )
 
 __all__ = [
+    "BoundVolumeObservation",
     "ChannelNorm",
     "GlobalMapBranch",
     "FeatureVolume",
     "RECEPTIVE_MARGIN",
+    "distinct_maps",
     "feature_volume",
     "sample_windows",
     "window_points",
@@ -244,3 +248,83 @@ def reference_windows(
     shifted = torch.stack([x - back * theta.cos(), y - back * theta.sin(), theta], -1)
     maps = local_maps(prepared, shifted, size)  # (B, K, C, size, size)
     return maps.reshape(-1, *maps.shape[2:])
+
+
+def distinct_maps(prep: PreparedMap, size: Tensor) -> tuple[list[int], list[int]]:
+    """The first element of each distinct map of the batch, and each element's map
+    number among them (runs of one house share a map)."""
+    first: list[int] = []
+    index: list[int] = []
+    for b in range(prep.batch_size):
+        for u, f in enumerate(first):
+            if (
+                torch.equal(size[b], size[f])
+                and torch.equal(prep.origin[b], prep.origin[f])
+                and torch.equal(prep.resolution[b], prep.resolution[f])
+                and torch.equal(prep.maps[b], prep.maps[f])
+            ):
+                index.append(u)
+                break
+        else:
+            index.append(len(first))
+            first.append(b)
+    return first, index
+
+
+class BoundVolumeObservation(nn.Module):
+    """An observation model that reads a map feature volume (the fast PF-net's, the HF
+    network's), with a prepared map batch: ``(states, observation) -> (B, K)``, the
+    :class:`~pfnets.filtering.ObservationModel` to give a filter. ``model`` has a
+    ``map_branch``, ``feature_volume(prepared, map_size)`` and is called as
+    ``model(states, observation, volume)``.
+
+    The feature volume is computed at the first call and reused until a backward
+    pass goes through it (its graph is then freed) or the map branch's parameters
+    change (an optimizer step updates them in place): each truncated-BPTT segment
+    of training differentiates through a volume of the current weights. Without
+    gradients (evaluation) one volume serves every step.
+    """
+
+    model: Any
+
+    def __init__(self, model: Any, prepared: PreparedMap, map_size: Tensor) -> None:
+        super().__init__()
+        self.model = model
+        self.prepared = prepared
+        self.map_size = map_size
+        self._volume: FeatureVolume | None = None
+        self._key: tuple[Any, ...] | None = None
+        # The bound maps never change: which elements share a map is found once here,
+        # not at every recomputation of the volume (after each backward pass in training).
+        self._first, self._index = distinct_maps(prepared, map_size)
+
+    def volume(self) -> FeatureVolume:
+        """The feature volume of the current weights (cached, see the class)."""
+        params = list(self.model.map_branch.parameters())
+        key = (torch.is_grad_enabled(), *((id(p), p._version) for p in params))
+        if self._volume is None or key != self._key:
+            volume = self.compute_volume()
+            if volume.volume.requires_grad:
+                # A backward pass through it frees its graph: the next call computes a
+                # new one (each truncated-BPTT segment gets its own).
+                volume.volume.register_hook(self._forget)
+            self._volume, self._key = volume, key
+        return self._volume
+
+    def _forget(self, grad: Tensor) -> None:
+        self._volume = None
+
+    def compute_volume(self) -> FeatureVolume:
+        """A new volume (not cached), computed once per distinct map of the batch (runs
+        of one house share it: :attr:`FeatureVolume.index`)."""
+        prep, size, first, index = self.prepared, self.map_size, self._first, self._index
+        if len(first) == prep.batch_size:
+            return self.model.feature_volume(prep, size)
+        pick = torch.tensor(first, device=size.device)
+        sub = PreparedMap(prep.maps[pick], prep.resolution[pick], prep.origin[pick], prep.cell)
+        vol = self.model.feature_volume(sub, size[pick])
+        return vol.reindexed(torch.tensor(index, device=size.device))
+
+    def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
+        """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""
+        return self.model(states, observation, self.volume())
