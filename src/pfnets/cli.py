@@ -221,6 +221,28 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_experiments(args: argparse.Namespace) -> int:
+    from pfnets.experiments import builtin_table, run_table, table_names
+
+    names = table_names() if args.table == "all" else (args.table,)
+    summary = {}
+    for name in names:
+        table = builtin_table(name, models=args.models, configs=args.configs,
+                              minutes=args.minutes)  # fmt: skip
+        result = run_table(
+            table, args.data, args.out, runs=args.runs, split=args.split, train=args.train,
+            max_trajectories=args.max_trajectories, rows=args.row, columns=args.column,
+            progress=not args.quiet, log=lambda line: print(line, file=sys.stderr),
+        )  # fmt: skip
+        summary[name] = result["run"]
+        if not args.json:
+            print(f"table ({name}): {args.out}/{name}.md; this run: " + ", ".join(
+                f"{len(v)} {k}" for k, v in result["run"].items()))  # fmt: skip
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
 def _cmd_models(args: argparse.Namespace) -> int:
     from pfnets.shipped import shipped_summary, shipped_table
 
@@ -429,6 +451,35 @@ def _add_demo_bench_models(sub: Any) -> None:
     _option(bench, "--only", "run only these benchmarks (repeatable)", "all", action="append",
             choices=BENCHMARKS)  # fmt: skip
     bench.set_defaults(func=_cmd_bench)
+
+    exp = sub.add_parser("experiments", help="the paper's tables (a) tracking, (b) one room, "
+                         "(c) success against K: train what is missing, evaluate, write "
+                         "results/experiments/TABLE.{json,md}; resumable")  # fmt: skip
+    exp.add_argument("table", choices=["a", "b", "c", "all"], help="the table, or all")
+    _option(exp, "--data", "dataset directory", "%(default)s", default="data/small")
+    _option(exp, "--out", "results directory", "%(default)s", default="results/experiments",
+            type=flags.output(directory=True))  # fmt: skip
+    _option(exp, "--runs", "training runs (checkpoints) of the baselines", "%(default)s",
+            default="runs/experiments", type=flags.output(directory=True))  # fmt: skip
+    _option(exp, "--models", "the baselines' model files", "%(default)s",
+            default="results/experiments/models")  # fmt: skip
+    _option(exp, "--configs", "the folder of experiments/*.yaml training recipes", "%(default)s",
+            default="configs")  # fmt: skip
+    _option(exp, "--minutes", "training budget per baseline model", "%(default)s",
+            default=45.0, type=flags.number("> 0"))  # fmt: skip
+    _option(exp, "--split", "the split evaluated", "%(default)s", default="test",
+            choices=["train", "valid", "test"])  # fmt: skip
+    _option(exp, "--max-trajectories", "per cell, evenly spread", "all",
+            type=flags.integer(1))  # fmt: skip
+    _option(exp, "--row", "only these rows (repeatable; e.g. hf-staged)", "all",
+            action="append")  # fmt: skip
+    _option(exp, "--column", "only these columns (repeatable; e.g. lidar_w, one-room)",
+            "all", action="append")  # fmt: skip
+    exp.add_argument(
+        "--no-train", dest="train", action="store_false", help="evaluate only the models that exist"
+    )
+    _common(exp, json="a JSON summary of what was run", quiet=True)
+    exp.set_defaults(func=_cmd_experiments)
 
     models = sub.add_parser("models", help="the shipped models: kind, sensor, generation, "
                             "figures from their model cards")  # fmt: skip

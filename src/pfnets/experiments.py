@@ -1,0 +1,549 @@
+"""The paper's experiments as tables of cells, resumable: ``pfnets experiments TABLE|all``.
+
+Karkus, Hsu and Lee (CoRL 2018) compare PF-net with a histogram-filter (HF) network, an
+LSTM network, a particle filter with AMCL's beam model and odometry alone (Odometry-NF)
+for five sensors (their Table 1). Here each of those tables is a :class:`Table` of
+:class:`Cell` s, and each cell is one ``pfnets evaluate`` of one model on one task:
+
+- (a) ``tracking``: tracking RMSE (cm, and as a multiple of Odometry-NF's on the same
+  trajectories), methods x RGB, depth, RGB-D, LIDAR, LIDAR-W;
+- (b) ``one-room``: one-room success (%), the same rows and columns;
+- (c) ``particles``: PF-net RGB-D success (%) for K = 500 ... 3,000 x one room, two
+  rooms, all rooms (RGB beside it at K = 1,000, and K = 5,000 past the paper).
+
+A cell's model is a :class:`Method`: a shipped model or model file (the PF-nets, the
+floor-plan-depth localizers), a classical filter with its settings (the beam PF, its
+``sigma_hit`` tuned on the validation split), or a learned baseline with a
+:class:`Recipe` that trains it when its file is missing (the HF and LSTM networks, each
+two ways: as the paper trained them, end to end from scratch, and on the staged
+recipe's shared per-frame encoders, training only what is their own).
+
+:func:`run_table` evaluates every cell that has no up-to-date result and keeps the rest:
+a cell's record (``<out>/<table>/<row>/<column>/cell.json``, beside ``pfnets evaluate``'s
+report) names what it measured (the model file's SHA-256, the evaluation settings, the
+data), so a stopped run goes on where it stopped, a retrained model is evaluated again,
+and nothing is retrained once its model file exists (a training stopped part-way
+resumes from its checkpoint). It writes ``<out>/<table>.json`` and ``<out>/<table>.md``,
+the paper's figure beside ours in every cell.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pfnets.atomic import atomic_write_text
+from pfnets.errors import ConfigError
+
+__all__ = [
+    "SENSORS",
+    "SENSOR_TITLES",
+    "Recipe",
+    "Method",
+    "Cell",
+    "Table",
+    "TABLES",
+    "table_names",
+    "builtin_table",
+    "run_table",
+    "table_markdown",
+    "model_digest",
+]
+
+#: The paper's five sensors, in its column order, and their titles.
+SENSORS = ("rgb", "depth", "rgbd", "lidar", "lidar_w")
+SENSOR_TITLES = {"rgb": "RGB", "depth": "Depth", "rgbd": "RGB-D", "lidar": "LIDAR",
+                 "lidar_w": "LIDAR-W"}  # fmt: skip
+
+#: The beam PF's ``sigma_hit`` (m) per scan, tuned on the validation split
+#: (``scripts/calibrate_gen5.py``; results/classical/gen5-calibration).
+BEAM_SIGMA_HIT = {"lidar": 0.2, "lidar_w": 0.8}
+
+#: The paper's figures (House3D), by table, row key and column key.
+PAPER: dict[str, dict[str, dict[str, float]]] = {
+    "a": {
+        "pfnet": dict(zip(SENSORS, (40.5, 35.9, 33.3, 48.3, 31.5), strict=True)),
+        "hf-e2e": dict(zip(SENSORS, (92.0, 91.6, 89.8, 95.6, 92.4), strict=True)),
+        "lstm-e2e": dict(zip(SENSORS, (66.9, 58.8, 60.3, 74.2, 64.4), strict=True)),
+        "beam": {"lidar": 81.3, "lidar_w": 31.3},
+        "odometry-nf": dict.fromkeys(SENSORS, 109.4),
+    },
+    "b": {
+        "pfnet": dict(zip(SENSORS, (82.6, 84.0, 84.3, 69.4, 86.6), strict=True)),
+        "hf-e2e": dict(zip(SENSORS, (2.7, 2.9, 4.5, 1.6, 2.2), strict=True)),
+        "lstm-e2e": dict(zip(SENSORS, (21.1, 24.4, 23.4, 17.2, 22.2), strict=True)),
+        "beam": {"lidar": 25.1, "lidar_w": 86.2},
+        "odometry-nf": dict.fromkeys(SENSORS, 1.1),
+    },
+    "c": {
+        "k500": {"one-room": 80.0, "two-rooms": 70.5, "all-rooms": 46.1},
+        "k1000": {"one-room": 84.3, "two-rooms": 80.1, "all-rooms": 57.9},
+        "k2000": {"one-room": 87.3, "two-rooms": 84.8, "all-rooms": 68.5},
+        "k3000": {"one-room": 89.0, "two-rooms": 85.9, "all-rooms": 76.3},
+        "rgb-k1000": {"one-room": 82.6},
+    },
+}
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How a learned baseline's model is made when its file is missing.
+
+    Attributes:
+        config: the training config (YAML) the run starts from, a path.
+        overrides: ``key=value`` items applied to it (the sensor's settings).
+        minutes: the training budget (``max_minutes``); None: the config's.
+    """
+
+    config: str
+    overrides: tuple[str, ...] = ()
+    minutes: float | None = None
+
+
+@dataclass(frozen=True)
+class Method:
+    """What one cell evaluates.
+
+    Attributes:
+        model: a shipped model name, a model file's path, or a kind used as built
+            (``beam``, ``likelihood-field``, ``odometry-nf``).
+        items: ``key=value`` settings of a classical filter (ClassicalConfig keys).
+        sensor: a classical filter's scan (``lidar`` or ``lidar_w``).
+        recipe: how to train ``model`` (a file path) when it does not exist yet.
+    """
+
+    model: str
+    items: tuple[str, ...] = ()
+    sensor: str | None = None
+    recipe: Recipe | None = None
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One table cell: ``method`` evaluated on ``task`` (``overrides``: EvalConfig fields
+    beyond the task's defaults, e.g. ``particles``), its figure ``metric`` of the metrics
+    (``rmse_cm`` or ``success_rate``), the paper's figure beside it (None: the paper has
+    none). ``adopt``: a ``pfnets evaluate`` report folder that may already hold this
+    cell's evaluation (its ``metrics.json`` is taken when it is of the same model config,
+    data, split and settings: see :func:`run_table`)."""
+
+    row: str
+    column: str
+    method: Method
+    task: str
+    metric: str
+    paper: float | None = None
+    overrides: tuple[tuple[str, Any], ...] = ()
+    adopt: str | None = None
+
+
+@dataclass(frozen=True)
+class Table:
+    """A table: its cells, row and column titles (in order), a caption."""
+
+    name: str
+    title: str
+    rows: dict[str, str]
+    columns: dict[str, str]
+    cells: tuple[Cell, ...]
+    caption: str = ""
+
+    def cell(self, row: str, column: str) -> Cell | None:
+        """The cell at (row, column), None when the table has none there."""
+        for c in self.cells:
+            if (c.row, c.column) == (row, column):
+                return c
+        return None
+
+
+# --------------------------------------------------------------------- the paper's tables
+def _staged(sensor: str) -> str:
+    return "staged-" + sensor.replace("_", "-")
+
+
+def _baseline(kind: str, recipe: str, sensor: str, models: Path, configs: Path,
+              minutes: float) -> Method:  # fmt: skip
+    """The HF or LSTM network (``kind``) for ``sensor``, made by ``recipe`` (``e2e``: end to
+    end from scratch, the paper's; ``staged``: on the staged PF-net's per-frame encoders,
+    kept fixed, training only the baseline's own parts)."""
+    from pfnets.shipped import shipped_models
+
+    camera = sensor in ("rgb", "depth", "rgbd")
+    items = [f"model.sensor={sensor}", "model.map_mode=walls"]
+    staged = shipped_models().get(_staged(sensor))
+    if recipe == "staged" and kind == "hf-net" and staged is not None:
+        # The staged model's tuned likelihood scale: the HF net scores cells with its network.
+        items.append(f"model.observation_scale={staged.config['observation_scale']}")
+    if recipe == "staged":
+        # The staged model's encoders, fixed: the front end (cameras), the map branch and
+        # the observation branch; what is left is the baseline's own.
+        frozen = ["map_branch", "observation_branch", *(["front_end"] if camera else [])]
+        items += [f"model.front_end={str(camera).lower()}", f"init_from=[{_staged(sensor)}]",
+                  f"freeze=[{', '.join(frozen)}]"]  # fmt: skip
+    else:
+        items += ["model.front_end=false", "init_from=[]", "freeze=[]"]
+    name = f"{kind}-{recipe}-{sensor.replace('_', '-')}"
+    return Method(
+        str(models / f"{name}.pt"),
+        recipe=Recipe(str(configs / f"experiments/{kind}-{recipe}.yaml"), tuple(items), minutes),
+    )
+
+
+def _report_of(method: Method, sensor: str, task: str) -> str | None:
+    """Where ``scripts/ship_all.sh`` and ``scripts/beam_reference.py`` wrote this cell's
+    evaluation before the experiments existed (None: nowhere)."""
+    if method.model.startswith(("staged-", "floorplan-depth-")):
+        return f"results/{method.model}/{task}"
+    if method.model == "beam":
+        return f"results/classical/gen5/test-{sensor}-{task}"
+    return None
+
+
+def builtin_table(
+    name: str,
+    models: str | Path = "results/experiments/models",
+    configs: str | Path = "configs",
+    minutes: float = 45.0,
+) -> Table:
+    """The paper's table ``name`` (``a``, ``b`` or ``c``; see the module), its baselines'
+    model files under ``models`` (trained there by the recipes of ``configs/experiments``,
+    each within ``minutes``)."""
+    models, configs = Path(models), Path(configs)
+    if name in ("a", "b"):
+        task, metric = ("tracking", "rmse_cm") if name == "a" else ("one-room", "success_rate")
+        rows = {
+            "pfnet": "PF-net (staged)",
+            "hf-e2e": "HF network (end to end)",
+            "hf-staged": "HF network (staged encoders)",
+            "lstm-e2e": "LSTM network (end to end)",
+            "lstm-staged": "LSTM network (staged encoders)",
+            "beam": "PF (beam model)",
+            "floorplan-depth": "floor-plan depth (ours, not in the paper)",
+            "odometry-nf": "Odometry-NF",
+        }
+        cells = []
+        for s in SENSORS:
+            methods = {
+                "pfnet": Method(_staged(s)),
+                "hf-e2e": _baseline("hf-net", "e2e", s, models, configs, minutes),
+                "hf-staged": _baseline("hf-net", "staged", s, models, configs, minutes),
+                "lstm-e2e": _baseline("lstm-net", "e2e", s, models, configs, minutes),
+                "lstm-staged": _baseline("lstm-net", "staged", s, models, configs, minutes),
+                "odometry-nf": Method("odometry-nf"),
+            }
+            if s in BEAM_SIGMA_HIT:
+                methods["beam"] = Method("beam", (f"sigma_hit={BEAM_SIGMA_HIT[s]}",), sensor=s)
+            if s in ("rgb", "depth"):
+                methods["floorplan-depth"] = Method(f"floorplan-depth-{s}")
+            for row in rows:
+                if row in methods:
+                    # The paper trained its baselines one way: its figure stands beside both.
+                    paper = PAPER[name].get(row.replace("-staged", "-e2e"), {}).get(s)
+                    cells.append(Cell(row, s, methods[row], task, metric, paper,
+                                      adopt=_report_of(methods[row], s, task)))  # fmt: skip
+        title = "tracking RMSE (cm)" if name == "a" else "one-room success (%)"
+        caption = (
+            "Tracking: 24 steps from the true pose's neighbourhood, K = 300, no resampling; "
+            "RMSE over all trajectories and steps, and its ratio to Odometry-NF's."
+            if name == "a"
+            else "One room: K = 1,000 particles uniform over the true pose's room, 100 steps, "
+            "success when the error stays below 1 m over the last 25 steps."
+        )
+        return Table(name, title, rows, dict(SENSOR_TITLES), tuple(cells), caption)
+    if name == "c":
+        tasks = {"one-room": "one room", "two-rooms": "two rooms", "all-rooms": "all rooms"}
+        rows = {f"k{k}": f"K = {k:,}" for k in (500, 1000, 2000, 3000)}
+        rows["k5000"] = "K = 5,000 (past the paper)"
+        rows["rgb-k1000"] = "RGB, K = 1,000"
+        cells = []
+        for row in rows:
+            model = _staged("rgb") if row.startswith("rgb") else _staged("rgbd")
+            k = int(row.rsplit("k", 1)[1])
+            for task in tasks if not row.startswith("rgb") else ("one-room",):
+                paper = PAPER["c"].get(row, {}).get(task)
+                cells.append(Cell(row, task, Method(model), task, "success_rate", paper,
+                                  (("particles", k),)))  # fmt: skip
+        caption = ("PF-net RGB-D success for K particles uniform over one room, two rooms or "
+                   "every room; 100 steps.")  # fmt: skip
+        return Table("c", "PF-net success (%) against K", rows, tasks, tuple(cells), caption)
+    raise ConfigError(f"table: expected one of {list(table_names())} or all, got {name!r}")
+
+
+def table_names() -> tuple[str, ...]:
+    """The built-in tables."""
+    return ("a", "b", "c")
+
+
+TABLES = table_names()
+
+
+# --------------------------------------------------------------------- running
+def model_digest(path: str | Path) -> str:
+    """The SHA-256 of a model file (what a cell's record names, so that a retrained model
+    is evaluated again)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _model_file(method: Method) -> Path | None:
+    """The file a method's model lives in: a path, a shipped model's file, or None (a
+    kind used as built)."""
+    from pfnets.shipped import shipped_models
+
+    shipped = shipped_models()
+    if method.model in shipped:
+        return shipped[method.model].path
+    if method.model in ("beam", "likelihood-field", "odometry-nf"):
+        return None
+    return Path(method.model)
+
+
+def _train(method: Method, data: str, runs: Path, progress: bool) -> dict[str, Any]:
+    """Train ``method``'s model by its recipe into ``runs/<name>/`` (resuming a stopped
+    run), then copy the model to ``method.model`` with a card beside it."""
+    from pfnets.atomic import atomic_path
+    from pfnets.config import apply_overrides, load_yaml
+    from pfnets.training import config_kind, trainer_for
+
+    recipe = method.recipe
+    assert recipe is not None  # the caller checked
+    target = Path(method.model)
+    out = runs / target.stem
+    kind = config_kind(recipe.config, None)
+    config_class, run = trainer_for(kind)
+    config = load_yaml(config_class, recipe.config)
+    budget = [f"max_minutes={recipe.minutes}"] if recipe.minutes is not None else []
+    config = apply_overrides(config, [*recipe.overrides, f"data={data}", *budget])
+    resume = (out / "checkpoint.pt").exists()
+    summary = run(config, out, resume=resume, progress=progress)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(target) as tmp:
+        shutil.copyfile(out / "model.pt", tmp)
+    card = [
+        f"# {target.stem}",
+        "",
+        f"Made by `pfnets experiments` from `{recipe.config}` with "
+        f"`{' '.join(recipe.overrides)}` on `{data}` (training split; validation for the "
+        f"selection), within {recipe.minutes} minutes of training.",
+        "",
+        f"- kind: {kind}; trained to epoch {summary.get('epoch')}, "
+        f"{summary.get('global_step')} steps, {summary.get('elapsed_s', 0):.0f} s",
+        f"- run directory (checkpoints, logs): `{out}`",
+    ]
+    atomic_write_text(target.with_suffix(".md"), "\n".join(card) + "\n")
+    return summary
+
+
+def _eval_config(cell: Cell, split: str, max_trajectories: int | None) -> Any:
+    from pfnets.evaluate import task_config
+
+    overrides = dict(cell.overrides)
+    if max_trajectories is not None:
+        overrides["max_trajectories"] = max_trajectories
+    return task_config(cell.task, split=split, **overrides)
+
+
+def _open(method: Method) -> Any:
+    from pfnets.localization import open_model
+
+    if method.sensor:
+        return open_model(method.model, items=method.items, sensor=method.sensor)
+    return open_model(method.model, items=method.items)
+
+
+@dataclass
+class _Outcome:
+    """What :func:`run_table` did: cells evaluated, adopted (an earlier report of the same
+    evaluation), reused (their own record), missing; models trained."""
+
+    evaluated: list[str] = field(default_factory=list)
+    adopted: list[str] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+    trained: list[str] = field(default_factory=list)
+
+
+def run_table(
+    table: Table,
+    data: str | Path,
+    out: str | Path = "results/experiments",
+    *,
+    runs: str | Path = "runs/experiments",
+    split: str = "test",
+    train: bool = True,
+    max_trajectories: int | None = None,
+    rows: Sequence[str] | None = None,
+    columns: Sequence[str] | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Evaluate (and, with ``train``, make) every cell of ``table`` that has no up-to-date
+    record under ``out/<table>/``; write ``out/<table>.json`` and ``out/<table>.md``.
+
+    ``rows`` / ``columns`` limit the work to those cells (the files still show every
+    cell that has a record). ``max_trajectories`` evaluates that many trajectories per
+    cell, evenly spread (None: all). Returns the table's JSON: every cell's figure,
+    the paper's, the evaluation's metrics, and what this call evaluated, reused,
+    trained, or could not make.
+    """
+    data, out, runs = str(data), Path(out), Path(runs)
+    for given, known, what in ((rows, table.rows, "rows"), (columns, table.columns, "columns")):
+        unknown = sorted(set(given or ()) - set(known))
+        if unknown:
+            raise ConfigError(f"{what}: {unknown} not in table {table.name} (has {list(known)})")
+    outcome = _Outcome()
+    for cell in table.cells:
+        if (rows and cell.row not in rows) or (columns and cell.column not in columns):
+            continue
+        name = f"{cell.row}/{cell.column}"
+        where = out / table.name / cell.row / cell.column
+        method = cell.method
+        file = _model_file(method)
+        if file is not None and not file.exists():
+            if method.recipe is None or not train:
+                why = "no recipe" if method.recipe is None else "not trained (train=False)"
+                log(f"{table.name} {name}: {file} missing ({why})")
+                outcome.missing.append(name)
+                continue
+            log(f"{table.name} {name}: training {file} ({method.recipe.config})")
+            _train(method, data, runs, progress)
+            outcome.trained.append(str(file))
+        config = _eval_config(cell, split, max_trajectories)
+        spec = {
+            "table": table.name, "row": cell.row, "column": cell.column,
+            "model": method.model, "items": list(method.items), "sensor": method.sensor,
+            "model_sha256": model_digest(file) if file is not None else None,
+            "data": data, "eval": asdict(config), "metric": cell.metric,
+        }  # fmt: skip
+        record_path = where / "cell.json"
+        if record_path.exists():
+            record = json.loads(record_path.read_text())
+            if record.get("spec") == spec:
+                outcome.reused.append(name)
+                continue
+        model = _open(method)
+        metrics = _adoptable(cell, model, data, config)
+        if metrics is not None:
+            log(f"{table.name} {name}: taking {cell.adopt}/metrics.json (same model and settings)")
+        else:
+            log(f"{table.name} {name}: evaluating {method.model} on {cell.task} ({split})")
+            from pfnets.evaluate import evaluate
+
+            metrics = evaluate(model, data, config, out=where, progress=progress)
+        record = {"spec": spec, "value": _figure(metrics, cell.metric), "metrics": metrics,
+                  "report": cell.adopt if metrics.get("adopted") else str(where)}  # fmt: skip
+        where.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(record_path, json.dumps(record, indent=1) + "\n")
+        (outcome.adopted if metrics.get("adopted") else outcome.evaluated).append(name)
+    result = {**_collect(table, out), "data": data, "split": split, "run": asdict(outcome)}
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / f"{table.name}.json", json.dumps(result, indent=1) + "\n")
+    atomic_write_text(out / f"{table.name}.md", table_markdown(table, result))
+    return result
+
+
+def _adoptable(cell: Cell, model: Any, data: str, config: Any) -> dict[str, Any] | None:
+    """The metrics of ``cell.adopt``'s report when it evaluated this cell: the same model
+    kind and config (weights are not recorded there; the shipped models' reports were
+    written after their files, by the same script), data, and evaluation settings (a
+    ``max_trajectories`` of at least the split's size reads as all). None otherwise."""
+    from pfnets.config import to_dict
+    from pfnets.data.protocol import spread_indices
+
+    if cell.adopt is None or not (Path(cell.adopt) / "metrics.json").exists():
+        return None
+    metrics = json.loads((Path(cell.adopt) / "metrics.json").read_text())
+
+    def settings(values: dict[str, Any], total: int) -> dict[str, Any]:
+        out = dict(values)
+        if out.get("max_trajectories") is not None and out["max_trajectories"] >= total:
+            out["max_trajectories"] = None
+        return out
+
+    from pfnets.data import open_dataset
+
+    # The split's size: a report of some trajectories is not a cell of all of them.
+    total = len(open_dataset(data, config.split, sensors=model.sensors,
+                             map_channels=model.map_channels))  # fmt: skip
+    same = (
+        int(metrics.get("trajectories", -1)) == len(spread_indices(total, config.max_trajectories))
+        and metrics.get("model_kind") == model.kind
+        and metrics.get("model_config") == to_dict(model.config)
+        and Path(metrics.get("data", "")) == Path(data)
+        and settings(metrics.get("config", {}), total) == settings(asdict(config), total)
+    )
+    return {**metrics, "adopted": True} if same else None
+
+
+def _figure(metrics: dict[str, Any], metric: str) -> float:
+    """The cell's figure: RMSE in cm, or success in percent."""
+    value = float(metrics[metric])
+    return 100 * value if metric == "success_rate" else value
+
+
+def _collect(table: Table, out: Path) -> dict[str, Any]:
+    """Every cell's record under ``out/<table>/`` (those that have one) as the table's JSON."""
+    cells: dict[str, Any] = {}
+    for cell in table.cells:
+        path = out / table.name / cell.row / cell.column / "cell.json"
+        entry: dict[str, Any] = {"row": cell.row, "column": cell.column, "paper": cell.paper,
+                                 "metric": cell.metric, "value": None}  # fmt: skip
+        if path.exists():
+            record = json.loads(path.read_text())
+            m = record["metrics"]
+            entry.update(
+                value=record["value"],
+                model=record["spec"]["model"],
+                trajectories=m["trajectories"],
+                seconds=m.get("seconds"),
+                odometry_nf=_figure(m["odometry_nf"], cell.metric),
+            )
+        cells[f"{cell.row}/{cell.column}"] = entry
+    return {"table": table.name, "title": table.title, "caption": table.caption,
+            "rows": table.rows, "columns": table.columns, "cells": cells}  # fmt: skip
+
+
+def table_markdown(table: Table, result: dict[str, Any]) -> str:
+    """The table as Markdown: ours, then the paper's figure in parentheses, in every cell
+    (tracking also as a multiple of Odometry-NF's RMSE on the same trajectories)."""
+    lines = [f"# Table ({table.name}): {table.title}", "", table.caption, "",
+             f"Ours on `{result.get('data')}`, {result.get('split')} split (the paper's House3D "
+             "figure in parentheses; - : no cell; n/a: not made yet).", ""]  # fmt: skip
+    lines.append("| | " + " | ".join(table.columns.values()) + " |")
+    lines.append("|---" * (len(table.columns) + 1) + "|")
+    for row, title in table.rows.items():
+        parts = []
+        for column in table.columns:
+            cell = table.cell(row, column)
+            if cell is None:
+                parts.append("-")
+                continue
+            entry = result["cells"][f"{row}/{column}"]
+            parts.append(_cell_text(entry, cell))
+        lines.append(f"| {title} | " + " | ".join(parts) + " |")
+    counts = {e["trajectories"] for e in result["cells"].values() if e["value"] is not None}
+    if counts:
+        lines += ["", f"Trajectories per cell: {', '.join(str(c) for c in sorted(counts))}."]
+    return "\n".join(lines) + "\n"
+
+
+def _cell_text(entry: dict[str, Any], cell: Cell) -> str:
+    paper = "" if cell.paper is None else f" ({cell.paper:.1f})"
+    if entry["value"] is None:
+        return "n/a" + paper
+    value = entry["value"]
+    if cell.metric == "rmse_cm":
+        ratio = value / entry["odometry_nf"] if entry["odometry_nf"] else float("nan")
+        paper_ratio = (
+            "" if cell.paper is None else f" ({cell.paper:.1f}, {cell.paper / 109.4:.2f}x)"
+        )
+        return f"{value:.1f}, {ratio:.2f}x{paper_ratio}"
+    return f"{value:.1f}{paper}"
