@@ -285,6 +285,34 @@ def test_the_filter_tracks_and_scores_only_the_cells_that_hold_mass():
     assert torch.allclose(out2.estimates, out.estimates, atol=2e-3)
 
 
+def test_only_the_full_cells_are_scored_each_at_its_own_centre():
+    """Two elements holding 3 and 7 cells (the first padded to 7 slots): the observation
+    model is asked about 7 poses per element, and each full cell gets its own centre's
+    log-likelihood, every empty cell 0 (a padded slot writes nowhere)."""
+    grid = HistogramGrid.covering(torch.zeros(2, 2), torch.full((2, 2), 2.0), 0.4, 4)
+    log = torch.full((2, grid.size), -math.inf)
+    picks = [torch.tensor([0, 37, 99]), torch.tensor([1, 2, 3, 40, 41, 60, grid.size - 1])]
+    for b, cells in enumerate(picks):
+        log[b, cells] = -math.log(len(cells))
+    asked: list[int] = []
+    reading = torch.tensor([[0.5, 0.7, 1.0], [1.5, 0.2, -2.0]])
+
+    class Spy(GaussianAround):
+        def forward(self, states, reading):
+            asked.append(states.shape[1])
+            return super().forward(states, reading)
+
+    pf = HistogramFilter(grid, Spy())
+    ll = pf.log_likelihood(pf.as_belief(log.view(2, *grid.shape)), reading).reshape(2, -1)
+    assert asked == [7]
+    expected = GaussianAround()(pf.centres, reading)
+    for b, cells in enumerate(picks):
+        full = torch.zeros(grid.size, dtype=torch.bool)
+        full[cells] = True
+        assert torch.allclose(ll[b, full], expected[b, full])
+        assert torch.all(ll[b, ~full] == 0)
+
+
 # ------------------------------------------------------------------------ the kind
 def room_maps() -> MapBatch:
     """A 5 m x 4 m room with an inner wall, 5 cm pixels, origin (-0.2, -0.2)."""

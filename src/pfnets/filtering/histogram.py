@@ -274,6 +274,19 @@ def normalize(
     """
     b = log_belief.shape[0]
     flat = log_belief.reshape(b, -1)
+    total = torch.logsumexp(flat, -1, keepdim=True)  # (B, 1)
+    # A finite total has no NaN, no +inf and some mass: the common case costs the
+    # logsumexp alone; the checks below run only when it is not.
+    if bool(torch.isfinite(total).all()):
+        return (flat - total).view_as(log_belief)
+    return _normalize_checked(flat, grid, on_degenerate).view_as(log_belief)
+
+
+def _normalize_checked(
+    flat: Tensor, grid: HistogramGrid | None, on_degenerate: OnDegenerate
+) -> Tensor:
+    """:func:`normalize` of flat (B, N) log-masses with a NaN, a +inf or no mass: raises,
+    or resets the dead elements to the uniform belief (``on_degenerate``)."""
     invalid = (torch.isnan(flat) | torch.isposinf(flat)).any(-1)
     if invalid.any():
         raise DegenerateBeliefError(
@@ -281,8 +294,7 @@ def normalize(
             f"{invalid.nonzero().flatten().tolist()}"
         )
     dead = torch.isneginf(flat).all(-1)
-    any_dead = bool(dead.any())
-    if any_dead and on_degenerate == "raise":
+    if on_degenerate == "raise":
         raise DegenerateBeliefError(
             f"histogram belief: no mass left on the grid in batch elements "
             f"{dead.nonzero().flatten().tolist()}; pass on_degenerate='uniform' to reset such "
@@ -290,12 +302,12 @@ def normalize(
         )
     out = normalize_log_weights(flat, "uniform")
     valid = grid.flat_valid() if grid is not None else None
-    if valid is not None and any_dead:
+    if valid is not None:
         # The reset made every cell equal; the uniform belief lies on the valid cells only.
         count = valid.sum(-1, keepdim=True).clamp_min(1).to(out.dtype)
         uniform = torch.where(valid, -torch.log(count), torch.full_like(out, -math.inf))
         out = torch.where(dead[:, None], uniform, out)
-    return out.view_as(log_belief)
+    return out
 
 
 def diffusion_kernel(sigma: Tensor | float, taps: int, periodic: bool = False) -> Tensor:
@@ -429,8 +441,11 @@ def observation_update(
     element). NaN or +inf log-likelihoods raise
     :class:`~pfnets.filtering.belief.DegenerateBeliefError`; -inf empties a cell."""
     check_shape("log_likelihood", log_likelihood, tuple(log_belief.shape), "(B, O, H, W)")
-    invalid = torch.isnan(log_likelihood) | torch.isposinf(log_likelihood)
-    if invalid.any():
+    # One pass: a sum is NaN or +inf exactly when some term is NaN or +inf (-inf, an
+    # empty cell, is allowed; -inf + inf is NaN).
+    total = log_likelihood.detach().sum()
+    if bool(torch.isnan(total) | torch.isposinf(total)):
+        invalid = torch.isnan(log_likelihood) | torch.isposinf(log_likelihood)
         bad = invalid.flatten(1).any(-1).nonzero().flatten().tolist()
         raise DegenerateBeliefError(
             f"observation model returned NaN or +inf log-likelihoods in batch elements {bad}"
@@ -583,19 +598,26 @@ class HistogramFilter(ParticleFilter):
         flat = belief.log_weights
         b, n = flat.shape
         full = torch.isfinite(flat)
-        most = int(full.sum(-1).max())
+        counts = full.sum(-1)
+        most = int(counts.max())
         if most == n:
             scored = self.observation(self.centres, observation)
-            index = None
-        else:
-            # The full cells first (a stable sort keeps the flat order), the K first taken.
-            index = torch.sort((~full).to(torch.uint8), dim=-1, stable=True).indices[:, :most]
-            states = self.centres.gather(1, index[..., None].expand(-1, -1, 3))
-            scored = self.observation(states, observation)
+            check_shape("observation model output (log-likelihood)", scored, (b, most), "(B, K)")
+            return scored.to(flat.dtype).view(-1, *self.grid.shape)
+        # Each element's full cells packed in flat order (a cumulative count gives each its
+        # slot, O(N), no sort); slots past an element's count score cell 0 and are dropped.
+        slot = torch.where(full, torch.cumsum(full, -1) - 1, torch.full_like(counts[:, None], most))
+        cells = torch.arange(n, device=flat.device).expand(b, n)
+        index = torch.zeros(b, most + 1, dtype=torch.long, device=flat.device)
+        index = index.scatter(1, slot, cells)[:, :most]
+        states = self.centres.gather(1, index[..., None].expand(-1, -1, 3))
+        scored = self.observation(states, observation)
         check_shape("observation model output (log-likelihood)", scored, (b, most), "(B, K)")
-        scored = scored.to(flat.dtype)
-        ll = scored if index is None else flat.new_zeros(b, n).scatter(1, index, scored)
-        return ll.view(-1, *self.grid.shape)
+        used = torch.arange(most, device=flat.device)[None, :] < counts[:, None]
+        # The unused slots go to a spare column n, cut off after the scatter.
+        target = torch.where(used, index, torch.full_like(index, n))
+        ll = flat.new_zeros(b, n + 1).scatter(1, target, scored.to(flat.dtype))[:, :n]
+        return ll.reshape(-1, *self.grid.shape)
 
     def update(self, belief: Belief, observation: Any) -> Belief:
         """The observation update (:func:`observation_update`), then pruning."""
