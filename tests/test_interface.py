@@ -131,7 +131,9 @@ def test_shipped_models_load_as_their_kind():
         assert type(model) is model_class(entry.kind) and model.kind == entry.kind, name
         # "staged-lidar-w", "floorplan-depth-rgb": the sensor ends the name
         sensor = name.removeprefix("staged-").removeprefix("floorplan-depth-").replace("-", "_")
-        assert model.sensors == entry.sensors == (sensor,), name
+        # RGB-D reads the dataset's two camera sensors.
+        sensors = ("rgb", "depth") if sensor == "rgbd" else (sensor,)
+        assert model.sensors == entry.sensors == sensors, name
         if isinstance(model, PFNet | FastPFNet):
             fast = isinstance(model, FastPFNet)
             assert model.config.map_features == ("global" if fast else "local"), name

@@ -268,7 +268,8 @@ def test_pfnets_train_runs_a_per_frame_pfnet_config(sources, tiny_dataset, tmp_p
 def test_shipped_staged_models_say_how_they_were_made(name):
     model, extra = load_model(shipped_models()[name].path)
     sensor = name.removeprefix("staged-").replace("-", "_")
-    assert model.kind == "pfnet-fast" and model.sensors == (sensor,)
+    assert model.config.sensor == sensor
+    assert model.kind == "pfnet-fast" and model.sensors == model.config.dataset_sensors
     camera = sensor in ("rgb", "depth", "rgbd")  # LIDAR models read their scan, no front end
     assert model.config.front_end == camera
     assert 0 < model.config.observation_scale < 1  # tuned on validation trajectories
