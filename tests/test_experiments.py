@@ -13,7 +13,16 @@ from pfnets.cli import main
 from pfnets.config import apply_overrides, load_yaml
 from pfnets.errors import ConfigError
 from pfnets.evaluate import evaluate, task_config
-from pfnets.experiments import Cell, Method, Recipe, Table, builtin_table, run_table
+from pfnets.experiments import (
+    Cell,
+    Method,
+    Recipe,
+    Table,
+    builtin_table,
+    orderings,
+    run_table,
+    write_report,
+)
 from pfnets.training import build_model, config_kind, trainer_for
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -207,3 +216,50 @@ def test_the_command_reports_missing_models_without_training(tiny_dataset, tmp_p
     assert "hf-net-staged-lidar-w.pt missing" in out.err
     assert "1 missing" in out.out and "0 trained" in out.out
     assert "n/a (2.2)" in (tmp_path / "out" / "b.md").read_text()
+
+
+def _result(cells: dict) -> dict:
+    return {"cells": {k: {"value": v, "odometry_nf": 150.0} for k, v in cells.items()}}
+
+
+def test_the_orderings_hold_fail_or_stay_open_by_the_cells_measured():
+    checks = {o["claim"]: o for o in orderings({
+        "a": _result({"pfnet/rgb": 40.0, "hf-e2e/rgb": 90.0, "pfnet/depth": 50.0,
+                      "hf-e2e/depth": 45.0}),
+        "b": _result({"pfnet/lidar": 80.0, "beam/lidar": 26.0, "pfnet/lidar_w": 89.8,
+                      "beam/lidar_w": 94.8}),
+        "c": _result({f"k{k}/one-room": v for k, v in
+                      ((500, 80.0), (1000, 84.0), (2000, 87.0), (3000, 89.5))}),
+    })}  # fmt: skip
+    hf = checks["PF-net below the HF net (e2e) in tracking RMSE, all sensors"]
+    assert hf["status"] == "fails" and "depth: 50.0 vs 45.0 cm" in hf["detail"]
+    assert "not measured yet: rgbd, lidar, lidar_w" in hf["detail"]
+    assert checks["PF-net above the beam PF on LIDAR (one-room success)"]["status"] == "holds"
+    lidar_w = checks["PF-net at least the beam PF on LIDAR-W (one-room success)"]
+    assert lidar_w["status"] == "fails" and "89.8 vs 94.8 %" in lidar_w["detail"]
+    assert checks["success grows with K (one-room)"]["status"] == "holds"
+    assert checks["success grows with K (two-rooms)"]["status"] == "open"
+    k3000 = checks["PF-net at least the paper's at K = 3,000"]
+    assert k3000["status"] == "open" and k3000["measured"] == 1
+
+
+def test_the_report_has_the_tables_the_orderings_and_the_plots(tiny_dataset, tmp_path):
+    one_room = (("steps", 4), ("batch_size", 2))
+    cells = tuple(
+        Cell(row, "lidar_w", method, "one-room", "success_rate", paper, one_room)
+        for row, method, paper in (
+            ("beam", Method("beam", sensor="lidar_w"), 86.2),
+            ("odometry-nf", Method("odometry-nf"), 1.1),
+        )
+    )
+    table = Table("b", "one-room success (%)", builtin_table("b").rows,
+                  builtin_table("b").columns, cells)  # fmt: skip
+    out = tmp_path / "experiments"
+    run_table(table, tiny_dataset, out, split="valid", progress=False, log=lambda _: None)
+    report = write_report(out)
+    assert report == tmp_path / "REPORT.md"
+    text = report.read_text()
+    assert "## Table (b): one-room success (%)" in text
+    assert "| PF-net at least the beam PF on LIDAR-W (one-room success) | open (0/1) |" in text
+    assert (out / "figures" / "b-lidar_w-error.png").exists()
+    assert "experiments/b/beam/lidar_w/examples.png" in text

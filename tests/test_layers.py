@@ -35,7 +35,7 @@ LAYERS: list[set[str]] = [
     {"evaluate"},
     {"training"},
     {"robot", "export"},
-    {"bench", "demo"},
+    {"bench", "demo", "experiments"},
     {"cli", "cli_flags"},
 ]
 LAYER_OF = {unit: i for i, units in enumerate(LAYERS) for unit in units}

@@ -222,9 +222,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_experiments(args: argparse.Namespace) -> int:
-    from pfnets.experiments import builtin_table, run_table, table_names
+    from pfnets.experiments import builtin_table, run_table, table_names, write_report
 
-    names = table_names() if args.table == "all" else (args.table,)
+    names = {"all": table_names(), "report": ()}.get(args.table, (args.table,))
     summary = {}
     for name in names:
         table = builtin_table(name, models=args.models, configs=args.configs,
@@ -238,8 +238,11 @@ def _cmd_experiments(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"table ({name}): {args.out}/{name}.md; this run: " + ", ".join(
                 f"{len(v)} {k}" for k, v in result["run"].items()))  # fmt: skip
+    report = write_report(args.out)
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps({**summary, "report": str(report)}))
+    else:
+        print(f"report: {report}")
     return 0
 
 
@@ -455,7 +458,11 @@ def _add_demo_bench_models(sub: Any) -> None:
     exp = sub.add_parser("experiments", help="the paper's tables (a) tracking, (b) one room, "
                          "(c) success against K: train what is missing, evaluate, write "
                          "results/experiments/TABLE.{json,md}; resumable")  # fmt: skip
-    exp.add_argument("table", choices=["a", "b", "c", "all"], help="the table, or all")
+    exp.add_argument(
+        "table",
+        choices=["a", "b", "c", "all", "report"],
+        help="the table, all three, or only the report (results/REPORT.md)",
+    )
     _option(exp, "--data", "dataset directory", "%(default)s", default="data/small")
     _option(exp, "--out", "results directory", "%(default)s", default="results/experiments",
             type=flags.output(directory=True))  # fmt: skip

@@ -53,6 +53,8 @@ __all__ = [
     "run_table",
     "table_markdown",
     "model_digest",
+    "orderings",
+    "write_report",
 ]
 
 #: The paper's five sensors, in its column order, and their titles.
@@ -314,7 +316,8 @@ def _train(method: Method, data: str, runs: Path, progress: bool) -> dict[str, A
     from pfnets.training import config_kind, trainer_for
 
     recipe = method.recipe
-    assert recipe is not None  # the caller checked
+    if recipe is None:
+        raise ConfigError(f"model: {method.model} is missing and has no recipe to make it")
     target = Path(method.model)
     out = runs / target.stem
     kind = config_kind(recipe.config, None)
@@ -526,7 +529,7 @@ def table_markdown(table: Table, result: dict[str, Any]) -> str:
             if cell is None:
                 parts.append("-")
                 continue
-            entry = result["cells"][f"{row}/{column}"]
+            entry = result["cells"].get(f"{row}/{column}", {"value": None})
             parts.append(_cell_text(entry, cell))
         lines.append(f"| {title} | " + " | ".join(parts) + " |")
     counts = {e["trajectories"] for e in result["cells"].values() if e["value"] is not None}
@@ -547,3 +550,249 @@ def _cell_text(entry: dict[str, Any], cell: Cell) -> str:
         )
         return f"{value:.1f}, {ratio:.2f}x{paper_ratio}"
     return f"{value:.1f}{paper}"
+
+
+# --------------------------------------------------------------------- the report
+def _value(result: dict[str, Any] | None, row: str, column: str) -> float | None:
+    if result is None:
+        return None
+    entry = result["cells"].get(f"{row}/{column}")
+    return None if entry is None else entry["value"]
+
+
+def _ratio(result: dict[str, Any] | None, row: str, column: str) -> float | None:
+    if result is None:
+        return None
+    entry = result["cells"].get(f"{row}/{column}")
+    if entry is None or entry["value"] is None or not entry.get("odometry_nf"):
+        return None
+    return float(entry["value"]) / float(entry["odometry_nf"])
+
+
+def _check(claim: str, pairs: Sequence[tuple[str, float | None, float | None]],
+           better: Callable[[float, float], bool], unit: str) -> dict[str, Any]:  # fmt: skip
+    """One ordering claim over (label, ours, other) pairs: ``holds`` when every measured
+    pair has ``better(ours, other)``, ``fails`` when one does not (with by how much),
+    ``open`` while a pair is not measured."""
+    measured = [(label, a, b) for label, a, b in pairs if a is not None and b is not None]
+    failed = [(label, a, b) for label, a, b in measured if not better(a, b)]
+    status = "fails" if failed else ("holds" if len(measured) == len(pairs) else "open")
+    detail = "; ".join(f"{label}: {a:.1f} vs {b:.1f} {unit}" for label, a, b in failed)
+    missing = [label for label, a, b in pairs if a is None or b is None]
+    if missing:
+        detail = (detail + "; " if detail else "") + f"not measured yet: {', '.join(missing)}"
+    return {"claim": claim, "status": status, "detail": detail,
+            "measured": len(measured), "pairs": len(pairs)}  # fmt: skip
+
+
+def orderings(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The paper's orderings checked on the tables' results (``a``, ``b``, ``c``; any may be
+    missing): each claim ``holds``, ``fails`` (the pairs that break it, by how much) or is
+    ``open`` (pairs not measured yet)."""
+    a, b, c = results.get("a"), results.get("b"), results.get("c")
+    lower = lambda x, y: x <= y  # noqa: E731 (a comparison, named)
+    higher = lambda x, y: x >= y  # noqa: E731
+    out = []
+    for base in ("hf", "lstm"):
+        for recipe in ("e2e", "staged"):
+            row = f"{base}-{recipe}"
+            out.append(
+                _check(
+                    f"PF-net below the {base.upper()} net ({recipe}) in tracking RMSE, all sensors",
+                    [(s, _value(a, "pfnet", s), _value(a, row, s)) for s in SENSORS],
+                    lower,
+                    "cm",
+                )
+            )
+            out.append(
+                _check(
+                    f"PF-net above the {base.upper()} net ({recipe}) one-room success, all sensors",
+                    [(s, _value(b, "pfnet", s), _value(b, row, s)) for s in SENSORS],
+                    higher,
+                    "%",
+                )
+            )
+    out.append(
+        _check(
+            "PF-net above the beam PF on LIDAR (one-room success)",
+            [("lidar", _value(b, "pfnet", "lidar"), _value(b, "beam", "lidar"))],
+            lambda x, y: x > y,
+            "%",
+        )
+    )
+    out.append(
+        _check(
+            "PF-net at least the beam PF on LIDAR-W (one-room success)",
+            [("lidar_w", _value(b, "pfnet", "lidar_w"), _value(b, "beam", "lidar_w"))],
+            higher,
+            "%",
+        )
+    )
+    out.append(
+        _check(
+            "RGB-D at least RGB and depth (one-room success)",
+            [(s, _value(b, "pfnet", "rgbd"), _value(b, "pfnet", s)) for s in ("rgb", "depth")],
+            higher,
+            "%",
+        )
+    )
+    out.append(
+        _check(
+            "RGB-D at least RGB and depth (tracking RMSE)",
+            [(s, _value(a, "pfnet", "rgbd"), _value(a, "pfnet", s)) for s in ("rgb", "depth")],
+            lower,
+            "cm",
+        )
+    )
+    ks = ("k500", "k1000", "k2000", "k3000")
+    for task in ("one-room", "two-rooms", "all-rooms"):
+        out.append(
+            _check(
+                f"success grows with K ({task})",
+                [
+                    (f"{ks[i + 1]} vs {ks[i]}", _value(c, ks[i + 1], task), _value(c, ks[i], task))
+                    for i in range(len(ks) - 1)
+                ],
+                higher,
+                "%",
+            )
+        )
+    odometry = PAPER["a"]["odometry-nf"]["rgb"]
+    out.append(
+        _check(
+            "PF-net at least the paper's, tracking (x Odometry-NF)",
+            [(s, _ratio(a, "pfnet", s), PAPER["a"]["pfnet"][s] / odometry) for s in SENSORS],
+            lower,
+            "x",
+        )
+    )
+    out.append(
+        _check(
+            "PF-net at least the paper's, one-room success",
+            [(s, _value(b, "pfnet", s), PAPER["b"]["pfnet"][s]) for s in SENSORS],
+            higher,
+            "%",
+        )
+    )
+    out.append(
+        _check(
+            "PF-net at least the paper's at K = 3,000",
+            [
+                (t, _value(c, "k3000", t), PAPER["c"]["k3000"][t])
+                for t in ("one-room", "two-rooms", "all-rooms")
+            ],
+            higher,
+            "%",
+        )
+    )
+    return out
+
+
+def _plot_errors(result: dict[str, Any], out: Path, column: str, path: Path) -> Path | None:
+    """Error against time step, one line per method of ``column`` (from each cell's report)."""
+    from pfnets.viz import new_figure, save_figure
+
+    fig = new_figure(figsize=(6.4, 3.6))
+    ax = fig.add_subplot(1, 1, 1)
+    drawn = 0
+    for row, title in result["rows"].items():
+        entry = result["cells"].get(f"{row}/{column}")
+        if entry is None or entry["value"] is None:
+            continue
+        report = _report_dir(out, result["table"], row, column)
+        metrics = json.loads((report / "metrics.json").read_text())
+        ax.plot(metrics["error_per_step_cm"], label=title)
+        drawn += 1
+    if not drawn:
+        return None
+    ax.set_xlabel("time step")
+    ax.set_ylabel("mean position error (cm)")
+    ax.set_title(f"table ({result['table']}), {result['columns'][column]}")
+    ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def _report_dir(out: Path, table: str, row: str, column: str) -> Path:
+    """The folder of a cell's evaluation report (its own, or the adopted one)."""
+    record = json.loads((out / table / row / column / "cell.json").read_text())
+    return Path(record.get("report") or out / table / row / column)
+
+
+def _plot_success_k(result: dict[str, Any], path: Path) -> Path | None:
+    """Table (c): success against K, one line per task, the paper's dashed beside."""
+    from pfnets.viz import new_figure, save_figure
+
+    fig = new_figure(figsize=(5.2, 3.6))
+    ax = fig.add_subplot(1, 1, 1)
+    rows = [r for r in result["rows"] if not r.startswith("rgb")]
+    k = [int(r[1:]) for r in rows]
+    drawn = 0
+    for i, (task, title) in enumerate(result["columns"].items()):
+        ours = [_value(result, r, task) for r in rows]
+        points = [(kk, v) for kk, v in zip(k, ours, strict=True) if v is not None]
+        colour = f"C{i}"
+        if points:
+            ax.plot(*zip(*points, strict=True), "o-", color=colour, label=f"ours, {title}")
+            drawn += 1
+        paper = [(kk, PAPER["c"][r][task]) for kk, r in zip(k, rows, strict=True)
+                 if r in PAPER["c"]]  # fmt: skip
+        ax.plot(*zip(*paper, strict=True), "x--", color=colour, alpha=0.6,
+                label=f"paper, {title}")  # fmt: skip
+    if not drawn:
+        return None
+    ax.set_xlabel("particles K")
+    ax.set_ylabel("success (%)")
+    ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def write_report(out: str | Path = "results/experiments", report: str | Path | None = None) -> Path:
+    """``results/REPORT.md`` (``report``; for an ``out`` not named ``experiments``,
+    ``out/REPORT.md``) from the tables' JSON under ``out``: every table,
+    the plots (error against time step per method, success against K, each cell's
+    example trajectory), and the paper's orderings checked (:func:`orderings`)."""
+    out = Path(out)
+    if report is None:
+        # results/experiments -> results/REPORT.md; any other folder keeps its own.
+        report = out.parent / "REPORT.md" if out.name == "experiments" else out / "REPORT.md"
+    path = Path(report)
+    results = {n: json.loads((out / f"{n}.json").read_text()) for n in table_names()
+               if (out / f"{n}.json").exists()}  # fmt: skip
+    figures = out / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    rel = lambda p: Path(p).resolve().relative_to(path.parent.resolve())  # noqa: E731
+    lines = ["# pfnets against the paper: tables (a)-(c) on gen5", "",
+             "Written by `pfnets experiments` (docs/experiments.md) from "
+             f"`{out}/*.json`; every figure here is a cell's `pfnets evaluate`.", ""]  # fmt: skip
+    lines += ["## The paper's orderings", "", "| claim | on our houses | detail |",
+              "|---|---|---|"]  # fmt: skip
+    for o in orderings(results):
+        lines.append(f"| {o['claim']} | {o['status']} ({o['measured']}/{o['pairs']}) | "
+                     f"{o['detail'] or '-'} |")  # fmt: skip
+    for name, result in results.items():
+        table = builtin_table(name)
+        body = table_markdown(table, result).splitlines()
+        lines += ["", "#" + body[0], *body[1:]]
+        if name in ("a", "b"):
+            for column in result["columns"]:
+                got = _plot_errors(result, out, column, figures / f"{name}-{column}-error.png")
+                if got is not None:
+                    lines += ["", f"![table ({name}) {column}: error per step]({rel(got)})"]
+        if name == "c":
+            got = _plot_success_k(result, figures / "c-success-k.png")
+            if got is not None:
+                lines += ["", f"![success against K]({rel(got)})"]
+    lines += ["", "## Example trajectories", "",
+              "Each cell's report draws its first trajectory (the same trajectory and "
+              "initial particles for every method of a column):", ""]  # fmt: skip
+    for name, result in results.items():
+        for key, entry in result["cells"].items():
+            if entry["value"] is None:
+                continue
+            row, column = key.split("/")
+            examples = _report_dir(out, name, row, column) / "examples.png"
+            if examples.exists():
+                lines.append(f"- ({name}) {result['rows'][row]}, {result['columns'][column]}: "
+                             f"[{rel(examples)}]({rel(examples)})")  # fmt: skip
+    atomic_write_text(path, "\n".join(lines) + "\n")
+    return path
