@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from pfnets.data.beliefs import initial_particles
 from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
 from pfnets.data.records import write_tfrecord
 from pfnets.demo import run_demo
+from pfnets.errors import ConfigError
 from pfnets.evaluate import (
     _initial_beliefs,
     eval_config_from,
@@ -204,3 +206,35 @@ def test_the_plots_draw_a_point_by_its_weight():
     _localization_axes(ax, example, 0)
     assert len(ax.collections[0].get_offsets()) == 3
     np.testing.assert_allclose(ax.collections[0].get_facecolors()[:, 3], 0.6)
+
+
+def test_adaptive_resampling_and_kld_sampling_are_evaluation_settings(tiny_dataset):
+    """Past the paper (table (c)'s extra rows): ``resample_ess`` resamples only where the
+    ESS / K falls below the share, ``kld_max`` lets the particle count follow the
+    belief's spread; both only on tasks that resample."""
+    from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
+    from pfnets.localization import MapBatch
+
+    ess = task_config("one-room", resample_ess=0.5).filter_settings
+    assert ess.resample_every is None and ess.resample_ess == 0.5
+    assert task_config("tracking", resample_ess=0.5).filter_settings.resample_ess is None
+    with pytest.raises(ConfigError, match="resample_ess: expected a share"):
+        task_config("one-room", resample_ess=1.5)
+    model = open_model("beam", sensor="lidar_w")
+    ds = TrajectoryDataset(tiny_dataset, "valid", sensors=("lidar_w",))
+    batch = collate_trajectories([ds[0]])
+    maps = MapBatch.from_batch(batch)
+    pf = model.particle_filter(maps, ess)
+    assert pf.schedule.ess_threshold == 0.5 and pf.schedule.every is None
+    # KLD-sampling from K = 1,000 in one room: the count adapts to the belief's spread
+    # (tests/test_filtering_recovery.py: how); a room-wide belief over 6 steps takes the most.
+    config = task_config("one-room", particles=1000, steps=6, kld_max=1500)
+    example: dict = {}
+    evaluate(model, tiny_dataset, replace(config, split="valid"), progress=False,
+             example=example)  # fmt: skip
+    counts = [len(p) for p in example["particles"]]
+    assert counts == [1500] * len(counts), counts
+    from pfnets.filtering import KLDSampling
+
+    assert isinstance(config.filter_settings.resampler_for(), KLDSampling)
+    assert task_config("one-room").filter_settings.resampler_for() is not None

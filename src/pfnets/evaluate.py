@@ -87,6 +87,12 @@ class EvalConfig:
     #: space), or None, the dataset's own (pfnets' files since gen5 and the authors'
     #: TFRecords: rooms).
     belief_support: str | None = None
+    #: Past the paper (tasks that resample): resample only where ESS / K falls below
+    #: this share (None: every step) ...
+    resample_ess: float | None = None
+    #: ... and KLD-sampling: each resampling draws 100 to ``kld_max`` particles, as many
+    #: as the belief's spread needs (None: always ``particles``).
+    kld_max: int | None = None
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -98,6 +104,10 @@ class EvalConfig:
             )
         check_count("particles", self.particles)
         check_count("batch_size", self.batch_size)
+        if self.resample_ess is not None and not 0 < self.resample_ess <= 1:
+            raise ConfigError(f"resample_ess: expected a share in (0, 1], got {self.resample_ess}")
+        if self.kld_max is not None:
+            check_count("kld_max", self.kld_max)
         if self.steps is not None:
             check_count("steps", self.steps)
         if not (self.sigma_t >= 0 and self.sigma_r_deg >= 0):
@@ -110,8 +120,9 @@ class EvalConfig:
     def filter_settings(self) -> FilterSettings:
         """What the task asks of a model's filter (resampling, transition noise)."""
         return FilterSettings.for_task(
-            self.resample, self.sigma_t, self.sigma_r_deg, self.force_noise
-        )
+            self.resample, self.sigma_t, self.sigma_r_deg, self.force_noise,
+            self.resample_ess, self.kld_max,
+        )  # fmt: skip
 
 
 TASK_DEFAULTS: dict[str, dict[str, Any]] = {

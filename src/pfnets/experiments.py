@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -260,16 +261,25 @@ def builtin_table(
     if name == "c":
         tasks = {"one-room": "one room", "two-rooms": "two rooms", "all-rooms": "all rooms"}
         rows = {f"k{k}": f"K = {k:,}" for k in (500, 1000, 2000, 3000)}
+        # Past the paper, each in its own row: more particles, resampling only where the
+        # ESS / K falls below a half, KLD-sampling (100 to 5,000 particles, from 1,000).
         rows["k5000"] = "K = 5,000 (past the paper)"
+        rows["k1000-ess"] = "K = 1,000, resampling at ESS < K/2 (past the paper)"
+        rows["k1000-kld"] = "K = 1,000, KLD-sampling up to 5,000 (past the paper)"
         rows["rgb-k1000"] = "RGB, K = 1,000"
+        extra = {"k1000-ess": (("resample_ess", 0.5),), "k1000-kld": (("kld_max", 5000),)}
         cells = []
         for row in rows:
             model = _staged("rgb") if row.startswith("rgb") else _staged("rgbd")
-            k = int(row.rsplit("k", 1)[1])
+            k = int(row.split("k", 1)[1].split("-")[0])
             for task in tasks if not row.startswith("rgb") else ("one-room",):
                 paper = PAPER["c"].get(row, {}).get(task)
+                overrides = (("particles", k), *extra.get(row, ()))
+                # K = 1,000 one room is the table (b) cell of the same model: its report.
+                plain = row in ("k1000", "rgb-k1000") and task == "one-room"
+                adopt = _report_of(Method(model), "", task) if plain else None
                 cells.append(Cell(row, task, Method(model), task, "success_rate", paper,
-                                  (("particles", k),)))  # fmt: skip
+                                  overrides, adopt=adopt))  # fmt: skip
         caption = ("PF-net RGB-D success for K particles uniform over one room, two rooms or "
                    "every room; 100 steps.")  # fmt: skip
         return Table("c", "PF-net success (%) against K", rows, tasks, tuple(cells), caption)
@@ -429,7 +439,8 @@ def run_table(
         record_path = where / "cell.json"
         if record_path.exists():
             record = json.loads(record_path.read_text())
-            if record.get("spec") == spec:
+            old = record.get("spec", {})
+            if {**old, "eval": _with_defaults(old.get("eval", {}))} == spec:
                 outcome.reused.append(name)
                 continue
         model = _open(method)
@@ -451,6 +462,16 @@ def run_table(
     atomic_write_text(out / f"{table.name}.json", json.dumps(result, indent=1) + "\n")
     atomic_write_text(out / f"{table.name}.md", table_markdown(table, result))
     return result
+
+
+def _with_defaults(settings: dict[str, Any]) -> dict[str, Any]:
+    """Evaluation settings as recorded, with the EvalConfig fields added since (absent
+    from older records) at their defaults: a setting that did not exist then was off."""
+    from dataclasses import fields
+
+    from pfnets.evaluate import EvalConfig
+
+    return {**{f.name: f.default for f in fields(EvalConfig)}, **settings}
 
 
 def _adoptable(cell: Cell, model: Any, data: str, config: Any) -> dict[str, Any] | None:
@@ -481,7 +502,8 @@ def _adoptable(cell: Cell, model: Any, data: str, config: Any) -> dict[str, Any]
         and metrics.get("model_kind") == model.kind
         and metrics.get("model_config") == to_dict(model.config)
         and Path(metrics.get("data", "")) == Path(data)
-        and settings(metrics.get("config", {}), total) == settings(asdict(config), total)
+        and settings(_with_defaults(metrics.get("config", {})), total)
+        == settings(asdict(config), total)
     )
     return {**metrics, "adopted": True} if same else None
 
@@ -724,7 +746,7 @@ def _plot_success_k(result: dict[str, Any], path: Path) -> Path | None:
 
     fig = new_figure(figsize=(5.2, 3.6))
     ax = fig.add_subplot(1, 1, 1)
-    rows = [r for r in result["rows"] if not r.startswith("rgb")]
+    rows = [r for r in result["rows"] if re.fullmatch(r"k\d+", r)]
     k = [int(r[1:]) for r in rows]
     drawn = 0
     for i, (task, title) in enumerate(result["columns"].items()):

@@ -46,7 +46,7 @@ import pfnets
 from pfnets.atomic import atomic_torch_save, atomic_write_text
 from pfnets.config import ConfigError, apply_overrides, from_dict, to_dict
 from pfnets.errors import InputTypeError, ModelFileError
-from pfnets.filtering import ParticleFilter, Resampler, Systematic
+from pfnets.filtering import KLDSampling, ParticleFilter, Resampler, Systematic
 from pfnets.localization.maps import MapBatch
 from pfnets.localization.motion import task_transition
 from pfnets.shipped import INDEX_FILE, shipped_dir, shipped_models
@@ -90,6 +90,11 @@ class FilterSettings:
         force_noise: apply ``transition_noise`` even to a model that learned its own.
         on_degenerate: ``"raise"`` or ``"uniform"`` when every particle of a batch
             element is ruled out (see :class:`~pfnets.filtering.ParticleFilter`).
+        resample_ess: instead of every ``resample_every`` steps, resample the batch
+            elements whose ESS / K falls below this share (adaptive resampling).
+        kld_max: KLD-sampling (:class:`~pfnets.filtering.KLDSampling`): each resampling
+            draws as many particles as the belief's spread needs, between 100 and
+            ``kld_max`` (bins 0.5 m x 0.5 m x 10 degrees, AMCL's bound); None: a fixed K.
     """
 
     resampler: Resampler | None = None
@@ -97,20 +102,39 @@ class FilterSettings:
     transition_noise: tuple[float, float] | None = None
     force_noise: bool = False
     on_degenerate: Literal["raise", "uniform"] = "raise"
+    resample_ess: float | None = None
+    kld_max: int | None = None
 
     @classmethod
     def for_task(
-        cls, resample: bool, sigma_t: float, sigma_r_deg: float, force_noise: bool = False
+        cls,
+        resample: bool,
+        sigma_t: float,
+        sigma_r_deg: float,
+        force_noise: bool = False,
+        resample_ess: float | None = None,
+        kld_max: int | None = None,
     ) -> FilterSettings:
-        """Evaluation settings: systematic resampling every step when ``resample``, the
-        given transition noise (metres, degrees), a lost track reset to uniform weights."""
+        """Evaluation settings: systematic resampling when ``resample`` (every step, or
+        where ESS / K < ``resample_ess``; to an adaptive count with ``kld_max``), the given
+        transition noise (metres, degrees), a lost track reset to uniform weights."""
         return cls(
             resampler=Systematic() if resample else None,
-            resample_every=1 if resample else None,
+            resample_every=1 if resample and resample_ess is None else None,
             transition_noise=(sigma_t, math.radians(sigma_r_deg)),
             force_noise=force_noise,
             on_degenerate="uniform",
+            resample_ess=resample_ess if resample else None,
+            kld_max=kld_max if resample else None,
         )
+
+    def resampler_for(self) -> Resampler | None:
+        """``resampler``, wrapped in KLD-sampling when ``kld_max`` asks for it."""
+        if self.resampler is None or self.kld_max is None:
+            return self.resampler
+        bins = (0.5, 0.5, math.radians(10.0))
+        return KLDSampling(self.resampler, bins, 0.01, 2.326, min(100, self.kld_max),
+                           self.kld_max, (2,))  # fmt: skip
 
 
 def shifted_controls(odometry: Tensor) -> Tensor:
@@ -206,7 +230,7 @@ class LocalizationModel(nn.Module):
         ``ParticleFilter.run`` for the resampling draws).
         """
         return self.assemble_filter(
-            settings, generator, self.observation_model(maps), settings.resampler
+            settings, generator, self.observation_model(maps), settings.resampler_for()
         )
 
     def assemble_filter(
@@ -223,6 +247,7 @@ class LocalizationModel(nn.Module):
             observation,
             resampler=resampler,
             resample_every=settings.resample_every,
+            resample_ess=settings.resample_ess,
             angular=self.angular,
             on_degenerate=settings.on_degenerate,
         )

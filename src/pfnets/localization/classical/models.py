@@ -376,8 +376,9 @@ class _ClassicalPF(LocalizationModel):
         and ``inject`` adds random particles over the map's interior when the
         likelihood drops."""
         observation: nn.Module = self.observation_model(maps)
-        resampler = settings.resampler
         c = self.config
+        # The model's own KLD-sampling, else the task's (FilterSettings.kld_max), not both.
+        resampler = settings.resampler if c.kld else settings.resampler_for()
         if c.kld and resampler is not None:
             bins = (0.5, 0.5, math.radians(10.0))
             resampler = KLDSampling(resampler, bins, 0.01, 2.326, c.kld_min, c.kld_max, (2,))
