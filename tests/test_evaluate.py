@@ -208,10 +208,10 @@ def test_the_plots_draw_a_point_by_its_weight():
     np.testing.assert_allclose(ax.collections[0].get_facecolors()[:, 3], 0.6)
 
 
-def test_adaptive_resampling_and_kld_sampling_are_evaluation_settings(tiny_dataset):
+def test_adaptive_resampling_kld_sampling_and_injection_are_evaluation_settings(tiny_dataset):
     """Past the paper (table (c)'s extra rows): ``resample_ess`` resamples only where the
     ESS / K falls below the share, ``kld_max`` lets the particle count follow the
-    belief's spread; both only on tasks that resample."""
+    belief's spread, ``inject`` adds random particles; only on tasks that resample."""
     from pfnets.data.dataset import TrajectoryDataset, collate_trajectories
     from pfnets.localization import MapBatch
 
@@ -238,3 +238,12 @@ def test_adaptive_resampling_and_kld_sampling_are_evaluation_settings(tiny_datas
 
     assert isinstance(config.filter_settings.resampler_for(), KLDSampling)
     assert task_config("one-room").filter_settings.resampler_for() is not None
+    # Injection: the learned kinds (the shared particle_filter) and the classical ones.
+    from pfnets.filtering import Injection
+
+    inject = task_config("one-room", inject=True).filter_settings
+    assert not task_config("tracking", inject=True).filter_settings.inject
+    fast = open_model("pfnet-fast", fresh=True, sensor="lidar_w")
+    for net in (fast, model):
+        resampler = net.particle_filter(maps, inject).resampler
+        assert isinstance(resampler, Injection), type(net).__name__

@@ -93,6 +93,8 @@ class EvalConfig:
     #: ... and KLD-sampling: each resampling draws 100 to ``kld_max`` particles, as many
     #: as the belief's spread needs (None: always ``particles``).
     kld_max: int | None = None
+    #: ... and random-particle injection when the likelihood drops (AMCL's recovery).
+    inject: bool = False
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -121,7 +123,7 @@ class EvalConfig:
         """What the task asks of a model's filter (resampling, transition noise)."""
         return FilterSettings.for_task(
             self.resample, self.sigma_t, self.sigma_r_deg, self.force_noise,
-            self.resample_ess, self.kld_max,
+            self.resample_ess, self.kld_max, self.inject,
         )  # fmt: skip
 
 

@@ -262,12 +262,15 @@ def builtin_table(
         tasks = {"one-room": "one room", "two-rooms": "two rooms", "all-rooms": "all rooms"}
         rows = {f"k{k}": f"K = {k:,}" for k in (500, 1000, 2000, 3000)}
         # Past the paper, each in its own row: more particles, resampling only where the
-        # ESS / K falls below a half, KLD-sampling (100 to 5,000 particles, from 1,000).
+        # ESS / K falls below a half, KLD-sampling (100 to 5,000 particles, from 1,000),
+        # random-particle injection.
         rows["k5000"] = "K = 5,000 (past the paper)"
         rows["k1000-ess"] = "K = 1,000, resampling at ESS < K/2 (past the paper)"
         rows["k1000-kld"] = "K = 1,000, KLD-sampling up to 5,000 (past the paper)"
+        rows["k1000-inject"] = "K = 1,000, random-particle injection (past the paper)"
         rows["rgb-k1000"] = "RGB, K = 1,000"
-        extra = {"k1000-ess": (("resample_ess", 0.5),), "k1000-kld": (("kld_max", 5000),)}
+        extra = {"k1000-ess": (("resample_ess", 0.5),), "k1000-kld": (("kld_max", 5000),),
+                 "k1000-inject": (("inject", True),)}  # fmt: skip
         cells = []
         for row in rows:
             model = _staged("rgb") if row.startswith("rgb") else _staged("rgbd")

@@ -10,17 +10,19 @@ Shapes: B batch, C channels, H x W pixels; metres.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy import ndimage
 from torch import Tensor
 
 from pfnets.config import ConfigError
 from pfnets.errors import ShapeError, check_shape
 
-__all__ = ["MapBatch"]
+__all__ = ["MapBatch", "InteriorSampler"]
 
 #: The dataset batch keys of the four map tensors, in :class:`MapBatch` field order.
 _MAP_KEYS = ("map", "map_size", "map_resolution", "map_origin")
@@ -116,3 +118,39 @@ class MapBatch:
     def channels(self) -> int:
         """C."""
         return self.map.shape[1]
+
+
+class InteriorSampler:
+    """Uniform poses over the free interior of each map of a batch: pixels that are not
+    walls and are enclosed by walls (not connected to the map's border), with a uniform
+    position inside the pixel and a uniform heading. ``sampler(B, n, generator)``."""
+
+    def __init__(self, maps: MapBatch) -> None:
+        cells = []
+        for grid in maps.wall_grids():
+            labels, _ = ndimage.label(~grid)
+            border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+            inside = (labels > 0) & ~np.isin(labels, border)
+            if not inside.any():  # no enclosed space: anywhere off the walls
+                inside = labels > 0
+            v, u = np.nonzero(inside)
+            cells.append(np.stack([u, v], 1))
+        n = max(len(c) for c in cells)
+        self.count = torch.tensor([len(c) for c in cells])
+        padded = np.zeros((maps.batch_size, n, 2), np.float32)
+        for b, c in enumerate(cells):
+            padded[b, : len(c)] = c
+        self.cells = torch.from_numpy(padded)
+        self.resolution = maps.resolution.detach().cpu().float()
+        self.origin = maps.origin.detach().cpu().float()
+
+    def __call__(self, batch: int, n: int, generator: torch.Generator | None = None) -> Tensor:
+        """(B, n, 3) poses; every draw from ``generator`` (on the CPU)."""
+        g = generator if generator is not None and generator.device.type == "cpu" else None
+        pick = (torch.rand(batch, n, generator=g) * self.count[:, None]).long()
+        pick = torch.minimum(pick, (self.count - 1)[:, None])
+        cell = torch.gather(self.cells, 1, pick[..., None].expand(batch, n, 2))
+        xy = (cell + torch.rand(batch, n, 2, generator=g)) * self.resolution[:, None, None]
+        xy = xy + self.origin[:, None, :]
+        theta = (torch.rand(batch, n, 1, generator=g) * 2 - 1) * math.pi
+        return torch.cat([xy, theta], -1)

@@ -46,8 +46,15 @@ import pfnets
 from pfnets.atomic import atomic_torch_save, atomic_write_text
 from pfnets.config import ConfigError, apply_overrides, from_dict, to_dict
 from pfnets.errors import InputTypeError, ModelFileError
-from pfnets.filtering import KLDSampling, ParticleFilter, Resampler, Systematic
-from pfnets.localization.maps import MapBatch
+from pfnets.filtering import (
+    Injection,
+    KLDSampling,
+    LikelihoodMonitor,
+    ParticleFilter,
+    Resampler,
+    Systematic,
+)
+from pfnets.localization.maps import InteriorSampler, MapBatch
 from pfnets.localization.motion import task_transition
 from pfnets.shipped import INDEX_FILE, shipped_dir, shipped_models
 
@@ -95,6 +102,9 @@ class FilterSettings:
         kld_max: KLD-sampling (:class:`~pfnets.filtering.KLDSampling`): each resampling
             draws as many particles as the belief's spread needs, between 100 and
             ``kld_max`` (bins 0.5 m x 0.5 m x 10 degrees, AMCL's bound); None: a fixed K.
+        inject: random-particle injection when the likelihood drops (AMCL's recovery,
+            :class:`~pfnets.filtering.Injection`; ``alpha_slow`` 0.001, ``alpha_fast``
+            0.1), the particles drawn uniform over each map's interior.
     """
 
     resampler: Resampler | None = None
@@ -104,6 +114,7 @@ class FilterSettings:
     on_degenerate: Literal["raise", "uniform"] = "raise"
     resample_ess: float | None = None
     kld_max: int | None = None
+    inject: bool = False
 
     @classmethod
     def for_task(
@@ -114,6 +125,7 @@ class FilterSettings:
         force_noise: bool = False,
         resample_ess: float | None = None,
         kld_max: int | None = None,
+        inject: bool = False,
     ) -> FilterSettings:
         """Evaluation settings: systematic resampling when ``resample`` (every step, or
         where ESS / K < ``resample_ess``; to an adaptive count with ``kld_max``), the given
@@ -126,6 +138,7 @@ class FilterSettings:
             on_degenerate="uniform",
             resample_ess=resample_ess if resample else None,
             kld_max=kld_max if resample else None,
+            inject=inject and resample,
         )
 
     def resampler_for(self) -> Resampler | None:
@@ -227,11 +240,15 @@ class LocalizationModel(nn.Module):
         """A ParticleFilter of this model on ``maps`` for ``settings``.
 
         ``generator`` feeds the transition noise (pass the same one to
-        ``ParticleFilter.run`` for the resampling draws).
+        ``ParticleFilter.run`` for the resampling draws). ``settings.kld_max`` and
+        ``settings.inject`` wrap the resampler (KLD-sampling, random-particle injection).
         """
-        return self.assemble_filter(
-            settings, generator, self.observation_model(maps), settings.resampler_for()
-        )
+        observation: Any = self.observation_model(maps)
+        resampler = settings.resampler_for()
+        if settings.inject and resampler is not None:
+            observation = LikelihoodMonitor(observation)
+            resampler = Injection(resampler, InteriorSampler(maps), observation, 0.001, 0.1)
+        return self.assemble_filter(settings, generator, observation, resampler)
 
     def assemble_filter(
         self,

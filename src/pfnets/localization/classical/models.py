@@ -40,7 +40,7 @@ from pfnets.errors import ConfigError, ShapeError, check_shape
 from pfnets.filtering import Injection, KLDSampling, LikelihoodMonitor, ParticleFilter
 from pfnets.geometry import scan_angles
 from pfnets.localization.classical import kernels
-from pfnets.localization.maps import MapBatch
+from pfnets.localization.maps import InteriorSampler, MapBatch
 from pfnets.localization.model import (
     FilterSettings,
     LocalizationModel,
@@ -206,42 +206,6 @@ class _MapGrids:
         return (np.log(p) if c.combine == "product" else p).astype(np.float32)
 
 
-class InteriorSampler:
-    """Uniform poses over the free interior of each map of a batch: pixels that are not
-    walls and are enclosed by walls (not connected to the map's border), with a uniform
-    position inside the pixel and a uniform heading. ``sampler(B, n, generator)``."""
-
-    def __init__(self, maps: MapBatch) -> None:
-        cells = []
-        for grid in maps.wall_grids():
-            labels, _ = ndimage.label(~grid)
-            border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
-            inside = (labels > 0) & ~np.isin(labels, border)
-            if not inside.any():  # no enclosed space: anywhere off the walls
-                inside = labels > 0
-            v, u = np.nonzero(inside)
-            cells.append(np.stack([u, v], 1))
-        n = max(len(c) for c in cells)
-        self.count = torch.tensor([len(c) for c in cells])
-        padded = np.zeros((maps.batch_size, n, 2), np.float32)
-        for b, c in enumerate(cells):
-            padded[b, : len(c)] = c
-        self.cells = torch.from_numpy(padded)
-        self.resolution = maps.resolution.detach().cpu().float()
-        self.origin = maps.origin.detach().cpu().float()
-
-    def __call__(self, batch: int, n: int, generator: torch.Generator | None = None) -> Tensor:
-        """(B, n, 3) poses; every draw from ``generator`` (on the CPU)."""
-        g = generator if generator is not None and generator.device.type == "cpu" else None
-        pick = (torch.rand(batch, n, generator=g) * self.count[:, None]).long()
-        pick = torch.minimum(pick, (self.count - 1)[:, None])
-        cell = torch.gather(self.cells, 1, pick[..., None].expand(batch, n, 2))
-        xy = (cell + torch.rand(batch, n, 2, generator=g)) * self.resolution[:, None, None]
-        xy = xy + self.origin[:, None, :]
-        theta = (torch.rand(batch, n, 1, generator=g) * 2 - 1) * math.pi
-        return torch.cat([xy, theta], -1)
-
-
 class ScanObservation(nn.Module):
     """A classical observation model bound to a map batch: ``(states, scans) -> (B, K)``.
 
@@ -382,7 +346,7 @@ class _ClassicalPF(LocalizationModel):
         if c.kld and resampler is not None:
             bins = (0.5, 0.5, math.radians(10.0))
             resampler = KLDSampling(resampler, bins, 0.01, 2.326, c.kld_min, c.kld_max, (2,))
-        if c.inject and resampler is not None:
+        if (c.inject or settings.inject) and resampler is not None:
             observation = LikelihoodMonitor(observation)
             resampler = Injection(
                 resampler,
