@@ -56,7 +56,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.checkpoint import checkpoint
@@ -71,7 +70,10 @@ from pfnets.localization.map_features import (
     BoundVolumeObservation,
     FeatureVolume,
     GlobalMapBranch,
+    choose_backend,
     feature_volume,
+    fused_log_likelihood,
+    needs_gradient,
     sample_windows,
 )
 from pfnets.localization.maps import MapBatch
@@ -88,7 +90,6 @@ from pfnets.localization.pfnet_core import (
     JOINT_CHANNELS,
     MAP_FEATURE_CHANNELS,
     OBS_FEATURE_CHANNELS,
-    RING,
 )
 
 __all__ = ["HFNetConfig", "HFObservation", "BoundHFObservation", "HFNet"]
@@ -147,9 +148,9 @@ class HFObservation(PFNetObservationBase):
 
     Call as ``model(states (B, K, 3), observation, volume) -> (B, K)`` with a volume from
     :meth:`feature_volume`, or bind the maps once: ``model.bind(maps)(states, obs)``.
-    A kind imports no other kind, so the few lines that call the shared pieces
-    (:mod:`~pfnets.localization.pfnet_core`, the fused kernel) are the fast PF-net's
-    own, repeated; ``tests/test_hf_net.py`` checks that both score alike.
+    Its backends are the fast PF-net's, from the shared floor (:mod:`~.map_features`:
+    the torch window sampling, the fused kernel, the backend rule); ``tests/test_hf_net.py``
+    checks that both kinds score alike.
     """
 
     map_branch: GlobalMapBranch
@@ -175,30 +176,10 @@ class HFObservation(PFNetObservationBase):
         """The map features at every heading bin (once per map; differentiable)."""
         return feature_volume(self.map_branch, prepared, map_size, self.config.orientation_bins)
 
-    def needs_grad(self, states: Tensor, volume: FeatureVolume) -> bool:
-        """Whether this call must be differentiable (grad mode on and the states, the
-        volume or a parameter requiring a gradient)."""
-        return torch.is_grad_enabled() and (
-            states.requires_grad
-            or volume.volume.requires_grad
-            or any(p.requires_grad for p in self.parameters())
-        )
-
     def backend_for(self, states: Tensor, volume: FeatureVolume) -> str:
-        """``"torch"`` or ``"numba"`` as ``config.backend`` selects (the fast PF-net's rule:
-        ``auto`` takes the kernel on the CPU without gradients; ``numba`` refuses a call
-        that needs a gradient or is not on the CPU)."""
-        grad, cpu = self.needs_grad(states, volume), states.device.type == "cpu"
-        backend = self.config.backend
-        if backend == "auto":
-            return "numba" if cpu and not grad else "torch"
-        if backend == "numba" and (grad or not cpu):
-            raise ConfigError(
-                "backend: 'numba' computes no gradient and runs on the CPU; this call "
-                f"{'requires a gradient' if grad else f'is on {states.device}'}; use "
-                "'torch' or 'auto'"
-            )
-        return backend
+        """``"torch"`` or ``"numba"`` as ``config.backend`` selects (the fast PF-net's rule,
+        :func:`~.map_features.choose_backend`)."""
+        return choose_backend(self.config.backend, states, volume, self.parameters())
 
     def forward(
         self, states: Tensor, observation: Tensor | Mapping[str, Tensor], volume: FeatureVolume
@@ -226,7 +207,7 @@ class HFObservation(PFNetObservationBase):
         size = self.config.chunk_size or count
         # A call of more poses than a block keeps no block's intermediates for the
         # backward pass (~48 KB a pose): each is recomputed there (checkpointing).
-        recompute = self.needs_grad(states, volume) and batch * count > size
+        recompute = needs_gradient(states, volume, self.parameters()) and batch * count > size
         parts = []
         for start in range(0, count, size):
             block = states[:, start : start + size]
@@ -236,26 +217,8 @@ class HFObservation(PFNetObservationBase):
         return torch.cat(parts, 1)
 
     def fused(self, volume: FeatureVolume, states: Tensor, obs: Tensor) -> Tensor:
-        """The fused CPU kernel (:func:`~pfnets.localization.fast_kernels.fast_log_likelihood`,
-        no gradient), the fast PF-net's arguments: (B, K)."""
-        from pfnets.localization.fast_kernels import fast_log_likelihood
-
-        map_weight, obs_half = core.pointwise_halves(self.joint1.weight, self.joint1.bias, obs)
-        rows = volume.index if volume.index is not None else torch.arange(states.shape[0])
-        dense = self.dense.weight.reshape(FAST_POOLED_SIDE, FAST_POOLED_SIDE, JOINT_CHANNELS)
-        out = fast_log_likelihood(
-            volume.channels_last(),
-            volume.centre.float().numpy(),
-            rows.numpy().astype(np.int64),
-            states.float().contiguous().numpy(),
-            obs_half.transpose(0, 1).float().contiguous().numpy(),
-            map_weight.float().contiguous().numpy(),
-            dense.float().contiguous().numpy(),
-            float(self.dense.bias),
-            float(volume.cell),
-            RING,
-        )
-        return torch.from_numpy(out).to(states.dtype)
+        """The fused CPU kernel, as the fast PF-net calls it (no gradient): (B, K)."""
+        return fused_log_likelihood(self.joint1, self.dense, volume, states, obs)
 
 
 class BoundHFObservation(BoundVolumeObservation):

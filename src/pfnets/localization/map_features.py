@@ -55,7 +55,12 @@ from torch import Tensor, nn
 
 from pfnets.errors import ConfigError, check_count, check_shape
 from pfnets.localization import pfnet_core as core
-from pfnets.localization.layers import ParallelConv, as_channels_last, max_pool_same
+from pfnets.localization.layers import (
+    LocallyConnected2d,
+    ParallelConv,
+    as_channels_last,
+    max_pool_same,
+)
 from pfnets.localization.local_maps import PreparedMap, local_maps
 from pfnets.localization.pfnet_core import (
     FEATURE_SIDE,
@@ -66,6 +71,10 @@ from pfnets.localization.pfnet_core import (
 
 __all__ = [
     "BoundVolumeObservation",
+    "needs_gradient",
+    "choose_backend",
+    "kernel_arguments",
+    "fused_log_likelihood",
     "ChannelNorm",
     "GlobalMapBranch",
     "FeatureVolume",
@@ -328,3 +337,82 @@ class BoundVolumeObservation(nn.Module):
     def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
         """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""
         return self.model(states, observation, self.volume())
+
+
+# --------------------------------------------------------------------- the fused kernel
+def needs_gradient(states: Tensor, volume: FeatureVolume, parameters: Any) -> bool:
+    """Whether a call must be differentiable: grad mode on and the states, the volume or
+    one of ``parameters`` requiring a gradient."""
+    return torch.is_grad_enabled() and (
+        states.requires_grad
+        or volume.volume.requires_grad
+        or any(p.requires_grad for p in parameters)
+    )
+
+
+def choose_backend(backend: str, states: Tensor, volume: FeatureVolume, parameters: Any) -> str:
+    """``"torch"`` or ``"numba"``: what a ``backend`` setting (``auto``, ``torch``,
+    ``numba``) selects for a call of a volume-reading observation model (the fast PF-net,
+    the HF network). ``auto`` takes the fused kernel on the CPU without a gradient;
+    ``numba`` where a gradient is needed, or off the CPU, is a ConfigError."""
+    grad, on_cpu = needs_gradient(states, volume, parameters), states.device.type == "cpu"
+    if backend == "auto":
+        return "numba" if on_cpu and not grad else "torch"
+    if backend == "numba":
+        if grad:
+            raise ConfigError(
+                "backend: 'numba' computes no gradient, but this call requires one (grad "
+                "mode on and states, volume or parameters requiring grad); use 'torch' or "
+                "'auto', or call under torch.no_grad()"
+            )
+        if not on_cpu:
+            raise ConfigError(
+                f"backend: 'numba' runs on the CPU, got states on {states.device}; use "
+                "'torch' or 'auto'"
+            )
+    return backend
+
+
+def kernel_arguments(
+    joint: LocallyConnected2d,
+    dense: nn.Linear,
+    volume: FeatureVolume,
+    states: Tensor,
+    features: Tensor,
+) -> tuple[Any, ...]:
+    """The arguments of :func:`~pfnets.localization.fast_kernels.fast_log_likelihood` for
+    particles ``states`` (B, K, 3), observation features (B, 16, 14, 14), the pointwise
+    joint layer ``joint`` and the head ``dense`` (contiguous float32 arrays; the joint
+    layer split into its map and observation halves)."""
+    batch = states.shape[0]
+    map_weight, obs_half = core.pointwise_halves(joint.weight, joint.bias, features)
+    rows = volume.index if volume.index is not None else torch.arange(batch)
+    head = dense.weight.reshape(core.FAST_POOLED_SIDE, core.FAST_POOLED_SIDE,
+                                core.JOINT_CHANNELS)  # fmt: skip
+    return (
+        volume.channels_last(),
+        volume.centre.float().numpy(),
+        rows.numpy().astype(np.int64),
+        states.float().contiguous().numpy(),
+        obs_half.transpose(0, 1).float().contiguous().numpy(),
+        map_weight.float().contiguous().numpy(),
+        head.float().contiguous().numpy(),
+        float(dense.bias),
+        float(volume.cell),
+        core.RING,
+    )
+
+
+def fused_log_likelihood(
+    joint: LocallyConnected2d,
+    dense: nn.Linear,
+    volume: FeatureVolume,
+    states: Tensor,
+    features: Tensor,
+) -> Tensor:
+    """Window sampling, the pointwise joint layer and the head in one compiled CPU kernel
+    (:mod:`~pfnets.localization.fast_kernels`, no gradient): (B, K) unscaled scores."""
+    from pfnets.localization.fast_kernels import fast_log_likelihood
+
+    out = fast_log_likelihood(*kernel_arguments(joint, dense, volume, states, features))
+    return torch.from_numpy(out).to(states.dtype)

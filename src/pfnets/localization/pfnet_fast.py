@@ -34,8 +34,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
-import torch
 from torch import Tensor
 
 from pfnets.errors import ConfigError
@@ -46,7 +44,10 @@ from pfnets.localization.map_features import (
     BoundVolumeObservation,
     FeatureVolume,
     GlobalMapBranch,
+    choose_backend,
     feature_volume,
+    fused_log_likelihood,
+    kernel_arguments,
     sample_windows,
 )
 from pfnets.localization.maps import MapBatch
@@ -58,7 +59,6 @@ from pfnets.localization.pfnet_core import (
     JOINT_CHANNELS,
     MAP_FEATURE_CHANNELS,
     OBS_FEATURE_CHANNELS,
-    RING,
 )
 
 __all__ = ["FastPFNet", "FastPFNetObservation", "BoundFastObservation"]
@@ -121,64 +121,21 @@ class FastPFNetObservation(PFNetObservationBase):
         self, volume: FeatureVolume, states: Tensor, observation_features: Tensor
     ) -> Tensor:
         """The numba backend: window sampling and :meth:`joint_features` in one kernel
-        (:mod:`~pfnets.localization.fast_kernels`; CPU, no gradient): (B, K)."""
-        from pfnets.localization.fast_kernels import fast_log_likelihood
-
-        out = fast_log_likelihood(*self.kernel_arguments(volume, states, observation_features))
-        return torch.from_numpy(out).to(states.dtype)
+        (:func:`~.map_features.fused_log_likelihood`; CPU, no gradient): (B, K)."""
+        return fused_log_likelihood(self.joint1, self.dense, volume, states, observation_features)
 
     def kernel_arguments(
         self, volume: FeatureVolume, states: Tensor, observation_features: Tensor
     ) -> tuple[Any, ...]:
         """The arguments of :func:`~pfnets.localization.fast_kernels.fast_log_likelihood`
-        for this call, as :meth:`fused_joint` passes them (contiguous float32 arrays;
-        the joint layer split into its map and observation halves)."""
-        batch = states.shape[0]
-        map_weight, obs_half = self.pointwise_halves(observation_features)
-        rows = volume.index if volume.index is not None else torch.arange(batch)
-        dense = self.dense.weight.reshape(FAST_POOLED_SIDE, FAST_POOLED_SIDE, JOINT_CHANNELS)
-        return (
-            volume.channels_last(),
-            volume.centre.float().numpy(),
-            rows.numpy().astype(np.int64),
-            states.float().contiguous().numpy(),
-            obs_half.transpose(0, 1).float().contiguous().numpy(),
-            map_weight.float().contiguous().numpy(),
-            dense.float().contiguous().numpy(),
-            float(self.dense.bias),
-            float(volume.cell),
-            RING,
-        )
+        for this call, as :meth:`fused_joint` passes them."""
+        return kernel_arguments(self.joint1, self.dense, volume, states, observation_features)
 
     def backend_for(self, states: Tensor, volume: FeatureVolume) -> str:
-        """``"torch"`` or ``"numba"``: what ``config.backend`` selects for this call.
-
-        A gradient is required when grad mode is on and the states, the volume or
-        any parameter requires one. ``"numba"`` then (or off the CPU) raises
-        :class:`~pfnets.errors.ConfigError`.
-        """
-        needs_grad = torch.is_grad_enabled() and (
-            states.requires_grad
-            or volume.volume.requires_grad
-            or any(p.requires_grad for p in self.parameters())
-        )
-        on_cpu = states.device.type == "cpu"
-        backend = self.config.backend
-        if backend == "auto":
-            return "numba" if on_cpu and not needs_grad else "torch"
-        if backend == "numba":
-            if needs_grad:
-                raise ConfigError(
-                    "backend: 'numba' computes no gradient, but this call requires one (grad "
-                    "mode on and states, volume or parameters requiring grad); use 'torch' or "
-                    "'auto', or call under torch.no_grad()"
-                )
-            if not on_cpu:
-                raise ConfigError(
-                    f"backend: 'numba' runs on the CPU, got states on {states.device}; use "
-                    "'torch' or 'auto'"
-                )
-        return backend
+        """``"torch"`` or ``"numba"``: what ``config.backend`` selects for this call
+        (:func:`~.map_features.choose_backend`; ``"numba"`` where a gradient is needed,
+        or off the CPU, raises :class:`~pfnets.errors.ConfigError`)."""
+        return choose_backend(self.config.backend, states, volume, self.parameters())
 
     def forward(
         self, states: Tensor, observation: Tensor | Mapping[str, Tensor], volume: FeatureVolume
