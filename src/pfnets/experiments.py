@@ -336,9 +336,14 @@ def _train(method: Method, data: str, runs: Path, progress: bool) -> dict[str, A
     kind = config_kind(recipe.config, None)
     config_class, run = trainer_for(kind)
     config = load_yaml(config_class, recipe.config)
-    budget = [f"max_minutes={recipe.minutes}"] if recipe.minutes is not None else []
-    config = apply_overrides(config, [*recipe.overrides, f"data={data}", *budget])
     resume = (out / "checkpoint.pt").exists()
+    budget = []
+    if recipe.minutes is not None:
+        # The budget is the model's, not this process's: a resumed run gets what is left
+        # (at least a few seconds, to finish and write the model).
+        spent = _elapsed_minutes(out / "checkpoint.pt") if resume else 0.0
+        budget = [f"max_minutes={max(recipe.minutes - spent, 0.1):.3f}"]
+    config = apply_overrides(config, [*recipe.overrides, f"data={data}", *budget])
     summary = run(config, out, resume=resume, progress=progress)
     target.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(target) as tmp:
@@ -356,6 +361,14 @@ def _train(method: Method, data: str, runs: Path, progress: bool) -> dict[str, A
     ]
     atomic_write_text(target.with_suffix(".md"), "\n".join(card) + "\n")
     return summary
+
+
+def _elapsed_minutes(checkpoint: Path) -> float:
+    """The training minutes a run's checkpoint has recorded."""
+    import torch
+
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    return float(state.get("elapsed_s", 0.0)) / 60
 
 
 def _eval_config(cell: Cell, split: str, max_trajectories: int | None) -> Any:
