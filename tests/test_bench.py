@@ -31,6 +31,7 @@ def stubbed(monkeypatch) -> list[tuple[str, dict]]:
     stub("realworld", "bench_realworld", dict.fromkeys(names, 9.0))
     stub("filtering", "run_benchmarks", {"machine": "dropped"})
     stub("baselines", "bench_baselines", {"one_room": {"hf-net": {"s_per_trajectory": 10.0}}})
+    stub("evaluation", "bench_evaluation", {"one_room": {}})
     monkeypatch.setattr(pfnets.bench, "machine_info", lambda: {"cpu": "stub"})
     return calls
 
@@ -59,6 +60,7 @@ def test_every_benchmark_in_its_order(stubbed):
         "fast_train",
         "one_room_s_per_trajectory",
         "baselines",
+        "evaluation",
         "filtering",
     ]
     assert list(out["pfnet"]) == [
@@ -81,10 +83,12 @@ def test_every_benchmark_in_its_order(stubbed):
         "bench_bf16",
         "bench_fast_train",
         "bench_baselines",
+        "bench_evaluation",
         "run_benchmarks",
     ]
     assert out["one_room_s_per_trajectory"] == {"hf-net": 10.0}
     assert out["baselines"]["called_with"] == {"steps": 3}
+    assert out["evaluation"]["called_with"] == {"trajectories": 8}
 
 
 def test_only_the_named_benchmarks(stubbed):
@@ -97,3 +101,10 @@ def test_only_the_named_benchmarks(stubbed):
 def test_every_listed_benchmark_runs(stubbed):
     for name in BENCHMARKS:
         assert len(run_bench(only=[name])) > 1, name
+
+
+def test_the_evaluation_benchmark_says_when_it_has_no_data(tmp_path):
+    from pfnets.bench.evaluation import bench_evaluation
+
+    out = bench_evaluation(tmp_path / "none")
+    assert "no " in out["skipped"] and "pfnets data generate" in out["skipped"]

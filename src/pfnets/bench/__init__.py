@@ -15,6 +15,8 @@ bfloat16 autocast, with the CPU's bf16 instruction sets), ``fast-train``
 (``fast_train_iteration_s``: the training step of ``configs/pfnet-fast-rgb.yaml``),
 :mod:`~pfnets.bench.baselines` (``one_room_s_per_trajectory``: a 100-step one-room
 trajectory of the fast PF-net, the HF network and the LSTM network, K = 1,000), and
+:mod:`~pfnets.bench.evaluation` (``evaluation``: one-room evaluation on a dataset's
+trajectories, projected to the 820 of the ``small`` test split), and
 :mod:`~pfnets.bench.pfnet`, PF-net's speed: ``ms_per_particle_step`` keyed by K
 (RGB, one observation update plus transition), ``fast_kernel_ms_per_step`` keyed by K
 (the fast PF-net's fused numba kernel alone, B = 1) and ``train_iteration_s`` (the
@@ -39,6 +41,7 @@ BENCHMARKS: tuple[str, ...] = (
     "bf16",
     "fast-train",
     "baselines",
+    "evaluation",
 )
 
 
@@ -117,6 +120,13 @@ def _bf16(quick: bool, profile: bool) -> dict:
     return {"bf16_train_speedup": result["bf16_train_speedup"], "bf16": result}
 
 
+def _evaluation(quick: bool, profile: bool) -> dict:
+    from pfnets.bench.evaluation import bench_evaluation
+
+    result = bench_evaluation(trajectories=8 if quick else 16)
+    return {"evaluation": result}
+
+
 def _fast_train(quick: bool, profile: bool) -> dict:
     from pfnets.bench.pfnet import bench_fast_train
 
@@ -149,5 +159,6 @@ _RUNS: dict[str, Callable[[bool, bool], dict]] = {
     "bf16": _bf16,
     "fast-train": _fast_train,
     "baselines": _baselines,
+    "evaluation": _evaluation,
     "filtering": _filtering,
 }
