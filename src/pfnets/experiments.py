@@ -807,6 +807,10 @@ def write_report(out: str | Path = "results/experiments", report: str | Path | N
     for o in orderings(results):
         lines.append(f"| {o['claim']} | {o['status']} ({o['measured']}/{o['pairs']}) | "
                      f"{o['detail'] or '-'} |")  # fmt: skip
+    notes = out / "notes.md"
+    if notes.exists():
+        # The why, where it is known: written by people, kept beside the tables.
+        lines += ["", f"Why, where known (`{rel(notes)}`):", "", notes.read_text().strip()]
     for name, result in results.items():
         table = builtin_table(name)
         body = table_markdown(table, result).splitlines()
