@@ -337,6 +337,9 @@ def _train(method: Method, data: str, runs: Path, progress: bool) -> dict[str, A
     config_class, run = trainer_for(kind)
     config = load_yaml(config_class, recipe.config)
     resume = (out / "checkpoint.pt").exists()
+    if out.exists() and not resume:
+        # A run stopped before its first checkpoint left nothing to resume: start afresh.
+        shutil.rmtree(out)
     budget = []
     if recipe.minutes is not None:
         # The budget is the model's, not this process's: a resumed run gets what is left
