@@ -26,8 +26,16 @@ import pytest
 
 from pfnets.cli import _with_flag
 from pfnets.errors import ConfigError, LogFileError, ShapeError
-from pfnets.geometry import wrap_angle
-from pfnets.io import BagLog, read_bag, read_carmen, read_ros_map, write_pose_bag, write_tum
+from pfnets.geometry import compose, wrap_angle
+from pfnets.io import (
+    BagLog,
+    read_bag,
+    read_carmen,
+    read_robot_log,
+    read_ros_map,
+    write_pose_bag,
+    write_tum,
+)
 from pfnets.io.rosbag import (
     LASER_SCAN,
     POSE_STAMPED,
@@ -430,6 +438,18 @@ def test_the_pose_bag_holds_one_amcl_pose_per_scan(aces, tmp_path):
         "/amcl_pose": ("geometry_msgs/msg/PoseWithCovarianceStamped", 3)
     }
     assert sorted(p.name for p in tmp_path.iterdir()) == ["amcl.bag", "amcl2"]
+    # Laser poses (a mount 0.3 m ahead, turned 0.1 rad) are written as the base's.
+    mount = np.array([0.3, 0.0, 0.1])
+    path = write_pose_bag(
+        tmp_path / "base.bag", stamps[:3], poses[:3], cov[:3], clouds[:3], laser_pose=mount
+    )
+    with AnyReader([path]) as reader:
+        msgs = [(c.topic, reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages()]
+    base = [m.pose.pose for t, m in msgs if t == "/amcl_pose"][0]
+    yaw = 2 * math.atan2(base.orientation.z, base.orientation.w)
+    np.testing.assert_allclose(
+        compose(np.array([base.position.x, base.position.y, yaw]), mount), poses[0], atol=1e-9
+    )
     with pytest.raises(ShapeError, match=r"covariances: expected \(3, 3, 3\)"):
         write_pose_bag(tmp_path / "bad.bag", stamps[:3], poses[:3], cov[:2])
     with pytest.raises(ConfigError, match=r"path: a ROS 1 bag's name ends in \.bag"):
@@ -481,3 +501,16 @@ def test_the_conversion_script(aces, tmp_path):
         env=env,
     )
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no such log" in bad.stderr
+
+
+def test_read_robot_log_takes_a_log_or_a_bag(aces, aces_bag):
+    """What a command calls with its flags: ``--log`` or ``--bag`` and the bag's options."""
+    _same(read_robot_log(bag=aces_bag, truth_topic=TRUTH), read_robot_log(log=aces))
+    with pytest.raises(ConfigError, match=r"^log, bag: expected one of"):
+        read_robot_log(log=aces, bag=aces_bag)
+    with pytest.raises(ConfigError, match=r"^log, bag: expected one of"):
+        read_robot_log()
+    with pytest.raises(ConfigError, match=r"^truth_topic: a bag's options"):
+        read_robot_log(log=aces, truth_topic=TRUTH)
+    with pytest.raises(ConfigError, match=r"^skip_bad_lines: a CARMEN log's option"):
+        read_robot_log(bag=aces_bag, skip_bad_lines=True)

@@ -2,7 +2,7 @@
 trajectories."""
 
 from pfnets.io.carmen import CarmenLog, LaserScan, read_carmen
-from pfnets.io.rosbag import BagLog, carmen_to_bag, read_bag, write_pose_bag
+from pfnets.io.rosbag import BagLog, carmen_to_bag, read_bag, read_robot_log, write_pose_bag
 from pfnets.io.rosmap import OccupancyMap, read_ros_map, write_ros_map
 from pfnets.io.trajectory import write_tum
 
@@ -12,6 +12,7 @@ __all__ = [
     "read_carmen",
     "BagLog",
     "read_bag",
+    "read_robot_log",
     "write_pose_bag",
     "carmen_to_bag",
     "write_tum",

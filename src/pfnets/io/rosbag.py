@@ -64,6 +64,7 @@ from pfnets.io.trajectory import quaternion_yaw, yaw_quaternion
 __all__ = [
     "BagLog",
     "read_bag",
+    "read_robot_log",
     "bag_topics",
     "write_pose_bag",
     "carmen_to_bag",
@@ -438,6 +439,37 @@ def read_bag(
     return log
 
 
+def read_robot_log(
+    log: str | Path | None = None,
+    bag: str | Path | None = None,
+    *,
+    skip_bad_lines: bool = False,
+    scan_topic: str | None = None,
+    odom_topic: str | None = None,
+    truth_topic: str | None = None,
+    laser_pose: ArrayLike | None = None,
+) -> CarmenLog:
+    """A CARMEN ``log`` (:func:`~pfnets.io.carmen.read_carmen`) or a ROS ``bag``
+    (:func:`read_bag`, with the topics and the laser pose): exactly one of the two. The
+    bag's options with a CARMEN log, or ``skip_bad_lines`` with a bag, are refused."""
+    options = {
+        "scan_topic": scan_topic,
+        "odom_topic": odom_topic,
+        "truth_topic": truth_topic,
+        "laser_pose": laser_pose,
+    }
+    given = [k for k, v in options.items() if v is not None]
+    if log is not None and bag is None:
+        if given:
+            raise ConfigError(f"{', '.join(given)}: a bag's options; a CARMEN log has no topics")
+        return read_carmen(log, skip_bad_lines=skip_bad_lines)
+    if bag is not None and log is None:
+        if skip_bad_lines:
+            raise ConfigError("skip_bad_lines: a CARMEN log's option; a bag has no lines")
+        return read_bag(bag, scan_topic, odom_topic, truth_topic, laser_pose)
+    raise ConfigError("log, bag: expected one of a CARMEN log and a ROS bag")
+
+
 def _interpolate(track: _Track, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(poses (N, 3) of ``track`` at ``stamps``, linear in x, y and the yaw's shortest
     turn; (N,) whether each stamp lies in the track's span)."""
@@ -729,6 +761,7 @@ def write_pose_bag(
     ros2: bool = False,
     *,
     storage: str = "sqlite3",
+    laser_pose: ArrayLike | None = None,
 ) -> Path:
     """Write a run's estimates as ROS AMCL publishes them; returns the bag's path.
 
@@ -739,7 +772,10 @@ def write_pose_bag(
     (header and bag time) at ``stamps`` (N,) seconds, orientations the yaw about +z.
 
     ``ros2``: a ROS 2 bag folder (``storage`` ``sqlite3`` or ``mcap``) instead of a ROS 1
-    ``.bag`` file. Written atomically.
+    ``.bag`` file. ``laser_pose`` (x, y, yaw; :attr:`BagLog.laser_pose`): the poses and
+    particles are the laser's (as ``pfnets localize``'s estimates: a scan's pose is the
+    laser's) and are written as the base frame's, as AMCL's are (the covariances as they
+    are). Written atomically.
     """
     path = _bag_path(path, ros2, storage)
     p = np.asarray(poses, np.float64)
@@ -756,6 +792,10 @@ def write_pose_bag(
         raise ShapeError(
             f"particles: expected {len(p)} arrays (K, 3), got {[c.shape for c in clouds][:3]}..."
         )
+    if laser_pose is not None:  # laser pose (+) unmount = base pose
+        unmount = relative(_check_pose("laser_pose", laser_pose), np.zeros(3))
+        p = compose(p, np.broadcast_to(unmount, p.shape))
+        clouds = clouds and [compose(c, np.broadcast_to(unmount, c.shape)) for c in clouds]
     with _atomic_bag(path, ros2) as tmp, _Writer(tmp, ros2, storage) as w:
         for i, t in enumerate(ns):
             msg = w.types[POSE_WITH_COVARIANCE](
