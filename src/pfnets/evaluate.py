@@ -56,6 +56,7 @@ __all__ = [
     "method_name",
     "evaluate",
     "filter_trajectories",
+    "TrajectoryBatches",
 ]
 
 
@@ -248,7 +249,7 @@ def _initial_beliefs(
 
 
 @dataclass
-class _Batches:
+class TrajectoryBatches:
     """The batches of one evaluation as they are filtered: each method's estimates, the
     true poses (numpy, float64) and the seconds the model's filter took."""
 
@@ -345,7 +346,7 @@ def evaluate(
 
     example = {} if example is None else example
     start = time.perf_counter()
-    runs = _Batches(net, odometry_nf, ds, config, device)
+    runs = TrajectoryBatches(net, odometry_nf, ds, config, device)
     desc = f"{config.task} K={config.particles}"
     with tqdm(total=len(selected), disable=not progress, desc=desc, unit="traj") as bar:
         for first in range(0, len(selected), config.batch_size):

@@ -59,7 +59,7 @@ def bench_evaluation(
     """Per model: ``s_per_trajectory`` (the model and Odometry-NF, data reading included)
     and ``projected_820_s``; ``skipped`` when ``data`` has no such split."""
     from pfnets.data import open_dataset
-    from pfnets.evaluate import _Batches, task_config
+    from pfnets.evaluate import TrajectoryBatches, task_config
     from pfnets.localization import OdometryNF, open_model
 
     if not (Path(data) / split).is_dir():
@@ -71,7 +71,7 @@ def bench_evaluation(
         model = (source() if callable(source) else open_model(source)).eval()
         ds = open_dataset(data, split, sensors=model.sensors, map_channels=model.map_channels)
         count = min(trajectories, len(ds))
-        batches = _Batches(model, OdometryNF().to(device), ds, config, device)
+        batches = TrajectoryBatches(model, OdometryNF().to(device), ds, config, device)
         tick = time.perf_counter()
         for first in range(0, count, config.batch_size):
             batches.filter(list(range(first, min(count, first + config.batch_size))),

@@ -41,7 +41,7 @@ import numpy as np
 from pfnets.errors import LogFileError
 from pfnets.geometry import compose, relative, robot_to_world, wrap_angle
 
-__all__ = ["LaserScan", "CarmenLog", "read_carmen", "SKIPPED_MESSAGES"]
+__all__ = ["LaserScan", "CarmenLog", "read_carmen", "open_text", "SKIPPED_MESSAGES"]
 
 #: Messages that are recognised and skipped (any other unknown tag is skipped too).
 SKIPPED_MESSAGES = ("PARAM", "SYNC", "NEFF", "RLASER", "TRUEPOS", "RAWLASER1", "ROBOTLASER2")
@@ -207,7 +207,8 @@ class CarmenLog:
         return self.max_reading() - 1e-3
 
 
-def _open_text(path: Path) -> Iterator[str]:
+def open_text(path: Path) -> Iterator[str]:
+    """The lines of a text file, plain or gzip-compressed (told by its first two bytes)."""
     with path.open("rb") as probe:
         gz = probe.read(2) == b"\x1f\x8b"
     opener = gzip.open if gz else open
@@ -275,7 +276,7 @@ def read_carmen(path: str | Path, skip_bad_lines: bool = False) -> CarmenLog:
     after_scan: list[bool] = []
     skipped = 0
     last_was_scan = False
-    for number, text in enumerate(_open_text(path), 1):
+    for number, text in enumerate(open_text(path), 1):
         tokens = text.split()
         if not tokens or tokens[0].startswith("#"):
             continue

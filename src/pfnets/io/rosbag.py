@@ -58,7 +58,7 @@ from numpy.typing import ArrayLike
 from pfnets.atomic import atomic_path
 from pfnets.errors import ConfigError, LogFileError, ShapeError
 from pfnets.geometry import compose, relative, robot_to_world, wrap_angle
-from pfnets.io.carmen import CarmenLog, LaserScan, _open_text, read_carmen
+from pfnets.io.carmen import CarmenLog, LaserScan, open_text, read_carmen
 from pfnets.io.trajectory import quaternion_yaw, yaw_quaternion
 
 __all__ = [
@@ -820,7 +820,7 @@ def _carmen_extras(path: Path, odometry_lines: np.ndarray) -> tuple[float, np.nd
     wanted = {int(v): i for i, v in enumerate(odometry_lines)}
     stamps = np.zeros(len(odometry_lines))
     offset = 0.0
-    for number, text in enumerate(_open_text(path), 1):
+    for number, text in enumerate(open_text(path), 1):
         if number in wanted:
             stamps[wanted[number]] = float(text.split()[7])
         elif text.startswith("PARAM robot_frontlaser_offset"):
