@@ -43,6 +43,7 @@ bag is a folder).
 
 from __future__ import annotations
 
+import gzip
 import math
 import os
 import shutil
@@ -58,7 +59,7 @@ from numpy.typing import ArrayLike
 from pfnets.atomic import atomic_path
 from pfnets.errors import ConfigError, LogFileError, ShapeError
 from pfnets.geometry import compose, relative, robot_to_world, wrap_angle
-from pfnets.io.carmen import CarmenLog, LaserScan, _open_text, read_carmen
+from pfnets.io.carmen import CarmenLog, LaserScan, read_carmen
 from pfnets.io.trajectory import quaternion_yaw, yaw_quaternion
 
 __all__ = [
@@ -820,15 +821,18 @@ def _carmen_extras(path: Path, odometry_lines: np.ndarray) -> tuple[float, np.nd
     wanted = {int(v): i for i, v in enumerate(odometry_lines)}
     stamps = np.zeros(len(odometry_lines))
     offset = 0.0
-    for number, text in enumerate(_open_text(path), 1):
-        if number in wanted:
-            stamps[wanted[number]] = float(text.split()[7])
-        elif text.startswith("PARAM robot_frontlaser_offset"):
-            tokens = text.split()
-            try:
-                offset = float(tokens[2])
-            except (IndexError, ValueError):
-                raise LogFileError(f"{path}:{number}: bad PARAM robot_frontlaser_offset") from None
+    with path.open("rb") as probe:
+        opener = gzip.open if probe.read(2) == b"\x1f\x8b" else open
+    # Opened as read_carmen opens it, so that the lines are numbered the same.
+    with opener(path, "rt", encoding="ascii", errors="replace") as f:
+        for number, text in enumerate(f, 1):
+            if number in wanted:
+                stamps[wanted[number]] = float(text.split()[7])
+            elif text.startswith("PARAM robot_frontlaser_offset"):
+                try:
+                    offset = float(text.split()[2])
+                except (IndexError, ValueError):
+                    raise LogFileError(f"{path}:{number}: bad robot_frontlaser_offset") from None
     return offset, stamps
 
 
