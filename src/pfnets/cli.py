@@ -206,43 +206,23 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from pfnets.bench import run_bench
+    from pfnets.bench import run_bench, stage_lines
 
     result = run_bench(quick=args.quick, only=args.only, profile=args.profile)
-    stages = result.get("generation", {}).get("stages")
-    if stages and not args.json:
-        print(f"{'stage':<14}{'seconds':>9}{'ms/step':>9}{'share':>7}", file=sys.stderr)
-        for name, row in stages.items():
-            print(
-                f"{name:<14}{row['seconds']:>9.2f}{row['ms_per_step']:>9.3f}{row['share']:>7.1%}",
-                file=sys.stderr,
-            )
+    if stage_lines(result) and not args.json:
+        print("\n".join(stage_lines(result)), file=sys.stderr)
     print(json.dumps(result, indent=None if args.json else 1))
     return 0
 
 
 def _cmd_experiments(args: argparse.Namespace) -> int:
-    from pfnets.experiments import builtin_table, run_table, table_names, write_report
+    from pfnets.experiments import run_tables
 
-    names = {"all": table_names(), "report": ()}.get(args.table, (args.table,))
-    summary = {}
-    for name in names:
-        table = builtin_table(name, models=args.models, configs=args.configs,
-                              minutes=args.minutes)  # fmt: skip
-        result = run_table(
-            table, args.data, args.out, runs=args.runs, split=args.split, train=args.train,
-            max_trajectories=args.max_trajectories, rows=args.row, columns=args.column,
-            progress=not args.quiet, log=lambda line: print(line, file=sys.stderr),
-        )  # fmt: skip
-        summary[name] = result["run"]
-        if not args.json:
-            print(f"table ({name}): {args.out}/{name}.md; this run: " + ", ".join(
-                f"{len(v)} {k}" for k, v in result["run"].items()))  # fmt: skip
-    report = write_report(args.out)
-    if args.json:
-        print(json.dumps({**summary, "report": str(report)}))
-    else:
-        print(f"report: {report}")
+    summary = run_tables(args.table, args.data, args.out, rows=args.row, columns=args.column,
+                         progress=not args.quiet, log=lambda line: print(line, file=sys.stderr),
+                         **_given(args, "runs", "split", "train", "max_trajectories", "models",
+                                  "configs", "minutes"))  # fmt: skip
+    print(json.dumps(summary) if args.json else "\n".join(summary.pop("lines")))
     return 0
 
 
@@ -455,43 +435,36 @@ def _add_demo_bench_models(sub: Any) -> None:
             choices=BENCHMARKS)  # fmt: skip
     bench.set_defaults(func=_cmd_bench)
 
-    exp = sub.add_parser("experiments", help="the paper's tables (a) tracking, (b) one room, "
-                         "(c) success against K: train what is missing, evaluate, write "
-                         "results/experiments/TABLE.{json,md}; resumable")  # fmt: skip
-    exp.add_argument(
-        "table",
-        choices=["a", "b", "c", "all", "report"],
-        help="the table, all three, or only the report (results/REPORT.md)",
-    )
-    _option(exp, "--data", "dataset directory", "%(default)s", default="data/small")
-    _option(exp, "--out", "results directory", "%(default)s", default="results/experiments",
-            type=flags.output(directory=True))  # fmt: skip
-    _option(exp, "--runs", "training runs (checkpoints) of the baselines", "%(default)s",
-            default="runs/experiments", type=flags.output(directory=True))  # fmt: skip
-    _option(exp, "--models", "the baselines' model files", "%(default)s",
-            default="results/experiments/models")  # fmt: skip
-    _option(exp, "--configs", "the folder of experiments/*.yaml training recipes", "%(default)s",
-            default="configs")  # fmt: skip
-    _option(exp, "--minutes", "training budget per baseline model", "%(default)s",
-            default=45.0, type=flags.number("> 0"))  # fmt: skip
-    _option(exp, "--split", "the split evaluated", "%(default)s", default="test",
-            choices=["train", "valid", "test"])  # fmt: skip
-    _option(exp, "--max-trajectories", "per cell, evenly spread", "all",
-            type=flags.integer(1))  # fmt: skip
-    _option(exp, "--row", "only these rows (repeatable; e.g. hf-staged)", "all",
-            action="append")  # fmt: skip
-    _option(exp, "--column", "only these columns (repeatable; e.g. lidar_w, one-room)",
-            "all", action="append")  # fmt: skip
-    exp.add_argument(
-        "--no-train", dest="train", action="store_false", help="evaluate only the models that exist"
-    )
-    _common(exp, json="a JSON summary of what was run", quiet=True)
-    exp.set_defaults(func=_cmd_experiments)
-
     models = sub.add_parser("models", help="the shipped models: kind, sensor, generation, "
                             "figures from their model cards")  # fmt: skip
     _common(models, json="JSON instead of a table", quiet=False)
     models.set_defaults(func=_cmd_models)
+
+
+def _add_experiments(sub: Any) -> None:  # the ``experiments`` subcommand
+    exp = sub.add_parser("experiments", help="the paper's tables (a) tracking, (b) one room, "
+                         "(c) success against K: train what is missing, evaluate, write "
+                         "results/experiments/TABLE.{json,md}; resumable")  # fmt: skip
+    exp.add_argument("table", choices=["a", "b", "c", "all", "report"],
+                     help="a table, all three, or only results/REPORT.md")  # fmt: skip
+    folder = flags.output(directory=True)
+    for flag, what, default, kind in (
+        ("--data", "dataset directory", "data/small", None),
+        ("--out", "results directory", "results/experiments", folder),
+        ("--runs", "training runs (checkpoints) of the baselines", "runs/experiments", folder),
+        ("--models", "the baselines' model files", "results/experiments/models", None),
+        ("--configs", "the folder of experiments/*.yaml recipes", "configs", None),
+        ("--minutes", "training budget per baseline model", 45.0, flags.number("> 0")),
+    ):
+        typed: dict[str, Any] = {"type": kind} if kind else {}
+        _option(exp, flag, what, "%(default)s", default=default, **typed)
+    _option(exp, "--split", "the split", "%(default)s", names=flags.SPLITS, default="test")
+    _option(exp, "--max-trajectories", "per cell, evenly spread", "all", type=flags.integer(1))
+    for flag, what in (("--row", "rows (e.g. hf-staged)"), ("--column", "columns (e.g. lidar_w)")):
+        _option(exp, flag, f"only these {what}, repeatable", "all", action="append")
+    exp.add_argument("--no-train", dest="train", action="store_false", help="only existing models")
+    _common(exp, json="a JSON summary of what was run", quiet=True)
+    exp.set_defaults(func=_cmd_experiments)
 
 
 def _add_log_run(sub: Any, name: str, help: str, out: str) -> argparse.ArgumentParser:
@@ -601,8 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {pfnets.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_data, _add_train_and_evaluate, _add_demo_bench_models, _add_map,
-                _add_localize, _add_finetune_and_export):  # fmt: skip
+    for add in (_add_data, _add_train_and_evaluate, _add_demo_bench_models, _add_experiments,
+                _add_map, _add_localize, _add_finetune_and_export):  # fmt: skip
         add(sub)
     return parser
 

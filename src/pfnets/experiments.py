@@ -56,6 +56,7 @@ __all__ = [
     "model_digest",
     "orderings",
     "write_report",
+    "run_tables",
 ]
 
 #: The paper's five sensors, in its column order, and their titles.
@@ -216,77 +217,96 @@ def builtin_table(
     """The paper's table ``name`` (``a``, ``b`` or ``c``; see the module), its baselines'
     model files under ``models`` (trained there by the recipes of ``configs/experiments``,
     each within ``minutes``)."""
-    models, configs = Path(models), Path(configs)
     if name in ("a", "b"):
-        task, metric = ("tracking", "rmse_cm") if name == "a" else ("one-room", "success_rate")
-        rows = {
-            "pfnet": "PF-net (staged)",
-            "hf-e2e": "HF network (end to end)",
-            "hf-staged": "HF network (staged encoders)",
-            "lstm-e2e": "LSTM network (end to end)",
-            "lstm-staged": "LSTM network (staged encoders)",
-            "beam": "PF (beam model)",
-            "floorplan-depth": "floor-plan depth (ours, not in the paper)",
-            "odometry-nf": "Odometry-NF",
-        }
-        cells = []
-        for s in SENSORS:
-            methods = {
-                "pfnet": Method(_staged(s)),
-                "hf-e2e": _baseline("hf-net", "e2e", s, models, configs, minutes),
-                "hf-staged": _baseline("hf-net", "staged", s, models, configs, minutes),
-                "lstm-e2e": _baseline("lstm-net", "e2e", s, models, configs, minutes),
-                "lstm-staged": _baseline("lstm-net", "staged", s, models, configs, minutes),
-                "odometry-nf": Method("odometry-nf"),
-            }
-            if s in BEAM_SIGMA_HIT:
-                methods["beam"] = Method("beam", (f"sigma_hit={BEAM_SIGMA_HIT[s]}",), sensor=s)
-            if s in ("rgb", "depth"):
-                methods["floorplan-depth"] = Method(f"floorplan-depth-{s}")
-            for row in rows:
-                if row in methods:
-                    # The paper trained its baselines one way: its figure stands beside both.
-                    paper = PAPER[name].get(row.replace("-staged", "-e2e"), {}).get(s)
-                    cells.append(Cell(row, s, methods[row], task, metric, paper,
-                                      adopt=_report_of(methods[row], s, task)))  # fmt: skip
-        title = "tracking RMSE (cm)" if name == "a" else "one-room success (%)"
-        caption = (
-            "Tracking: 24 steps from the true pose's neighbourhood, K = 300, no resampling; "
-            "RMSE over all trajectories and steps, and its ratio to Odometry-NF's."
-            if name == "a"
-            else "One room: K = 1,000 particles uniform over the true pose's room, 100 steps, "
-            "success when the error stays below 1 m over the last 25 steps."
-        )
-        return Table(name, title, rows, dict(SENSOR_TITLES), tuple(cells), caption)
+        return _methods_table(name, Path(models), Path(configs), minutes)
     if name == "c":
-        tasks = {"one-room": "one room", "two-rooms": "two rooms", "all-rooms": "all rooms"}
-        rows = {f"k{k}": f"K = {k:,}" for k in (500, 1000, 2000, 3000)}
-        # Past the paper, each in its own row: more particles, resampling only where the
-        # ESS / K falls below a half, KLD-sampling (100 to 5,000 particles, from 1,000),
-        # random-particle injection.
-        rows["k5000"] = "K = 5,000 (past the paper)"
-        rows["k1000-ess"] = "K = 1,000, resampling at ESS < K/2 (past the paper)"
-        rows["k1000-kld"] = "K = 1,000, KLD-sampling up to 5,000 (past the paper)"
-        rows["k1000-inject"] = "K = 1,000, random-particle injection (past the paper)"
-        rows["rgb-k1000"] = "RGB, K = 1,000"
-        extra = {"k1000-ess": (("resample_ess", 0.5),), "k1000-kld": (("kld_max", 5000),),
-                 "k1000-inject": (("inject", True),)}  # fmt: skip
-        cells = []
-        for row in rows:
-            model = _staged("rgb") if row.startswith("rgb") else _staged("rgbd")
-            k = int(row.split("k", 1)[1].split("-")[0])
-            for task in tasks if not row.startswith("rgb") else ("one-room",):
-                paper = PAPER["c"].get(row, {}).get(task)
-                overrides = (("particles", k), *extra.get(row, ()))
-                # K = 1,000 one room is the table (b) cell of the same model: its report.
-                plain = row in ("k1000", "rgb-k1000") and task == "one-room"
-                adopt = _report_of(Method(model), "", task) if plain else None
-                cells.append(Cell(row, task, Method(model), task, "success_rate", paper,
-                                  overrides, adopt=adopt))  # fmt: skip
-        caption = ("PF-net RGB-D success for K particles uniform over one room, two rooms or "
-                   "every room; 100 steps.")  # fmt: skip
-        return Table("c", "PF-net success (%) against K", rows, tasks, tuple(cells), caption)
+        return _particles_table()
     raise ConfigError(f"table: expected one of {list(table_names())} or all, got {name!r}")
+
+
+#: Tables (a) and (b): their rows, in order.
+_METHOD_ROWS = {
+    "pfnet": "PF-net (staged)",
+    "hf-e2e": "HF network (end to end)",
+    "hf-staged": "HF network (staged encoders)",
+    "lstm-e2e": "LSTM network (end to end)",
+    "lstm-staged": "LSTM network (staged encoders)",
+    "beam": "PF (beam model)",
+    "floorplan-depth": "floor-plan depth (ours, not in the paper)",
+    "odometry-nf": "Odometry-NF",
+}
+
+
+def _sensor_methods(sensor: str, models: Path, configs: Path, minutes: float) -> dict[str, Method]:
+    """Each row's method for one sensor (the beam PF on scans only, floor-plan depth on
+    RGB and depth only)."""
+    methods = {
+        "pfnet": Method(_staged(sensor)),
+        "hf-e2e": _baseline("hf-net", "e2e", sensor, models, configs, minutes),
+        "hf-staged": _baseline("hf-net", "staged", sensor, models, configs, minutes),
+        "lstm-e2e": _baseline("lstm-net", "e2e", sensor, models, configs, minutes),
+        "lstm-staged": _baseline("lstm-net", "staged", sensor, models, configs, minutes),
+        "odometry-nf": Method("odometry-nf"),
+    }
+    if sensor in BEAM_SIGMA_HIT:
+        methods["beam"] = Method("beam", (f"sigma_hit={BEAM_SIGMA_HIT[sensor]}",), sensor=sensor)
+    if sensor in ("rgb", "depth"):
+        methods["floorplan-depth"] = Method(f"floorplan-depth-{sensor}")
+    return methods
+
+
+def _methods_table(name: str, models: Path, configs: Path, minutes: float) -> Table:
+    """Table (a) (tracking RMSE) or (b) (one-room success): methods x sensors."""
+    task, metric = ("tracking", "rmse_cm") if name == "a" else ("one-room", "success_rate")
+    cells = []
+    for s in SENSORS:
+        methods = _sensor_methods(s, models, configs, minutes)
+        for row in _METHOD_ROWS:
+            if row in methods:
+                # The paper trained its baselines one way: its figure stands beside both.
+                paper = PAPER[name].get(row.replace("-staged", "-e2e"), {}).get(s)
+                cells.append(Cell(row, s, methods[row], task, metric, paper,
+                                  adopt=_report_of(methods[row], s, task)))  # fmt: skip
+    title = "tracking RMSE (cm)" if name == "a" else "one-room success (%)"
+    caption = (
+        "Tracking: 24 steps from the true pose's neighbourhood, K = 300, no resampling; "
+        "RMSE over all trajectories and steps, and its ratio to Odometry-NF's."
+        if name == "a"
+        else "One room: K = 1,000 particles uniform over the true pose's room, 100 steps, "
+        "success when the error stays below 1 m over the last 25 steps."
+    )
+    return Table(name, title, dict(_METHOD_ROWS), dict(SENSOR_TITLES), tuple(cells), caption)
+
+
+def _particles_table() -> Table:
+    """Table (c): PF-net RGB-D success against K, one room, two rooms, all rooms."""
+    tasks = {"one-room": "one room", "two-rooms": "two rooms", "all-rooms": "all rooms"}
+    rows = {f"k{k}": f"K = {k:,}" for k in (500, 1000, 2000, 3000)}
+    # Past the paper, each in its own row: more particles, resampling only where the
+    # ESS / K falls below a half, KLD-sampling (100 to 5,000 particles, from 1,000),
+    # random-particle injection.
+    rows["k5000"] = "K = 5,000 (past the paper)"
+    rows["k1000-ess"] = "K = 1,000, resampling at ESS < K/2 (past the paper)"
+    rows["k1000-kld"] = "K = 1,000, KLD-sampling up to 5,000 (past the paper)"
+    rows["k1000-inject"] = "K = 1,000, random-particle injection (past the paper)"
+    rows["rgb-k1000"] = "RGB, K = 1,000"
+    extra = {"k1000-ess": (("resample_ess", 0.5),), "k1000-kld": (("kld_max", 5000),),
+             "k1000-inject": (("inject", True),)}  # fmt: skip
+    cells = []
+    for row in rows:
+        model = _staged("rgb") if row.startswith("rgb") else _staged("rgbd")
+        k = int(row.split("k", 1)[1].split("-")[0])
+        for task in tasks if not row.startswith("rgb") else ("one-room",):
+            paper = PAPER["c"].get(row, {}).get(task)
+            overrides = (("particles", k), *extra.get(row, ()))
+            # K = 1,000 one room is the table (b) cell of the same model: its report.
+            plain = row in ("k1000", "rgb-k1000") and task == "one-room"
+            adopt = _report_of(Method(model), "", task) if plain else None
+            cells.append(Cell(row, task, Method(model), task, "success_rate", paper,
+                              overrides, adopt=adopt))  # fmt: skip
+    caption = ("PF-net RGB-D success for K particles uniform over one room, two rooms or "
+               "every room; 100 steps.")  # fmt: skip
+    return Table("c", "PF-net success (%) against K", rows, tasks, tuple(cells), caption)
 
 
 def table_names() -> tuple[str, ...]:
@@ -626,107 +646,81 @@ def _check(claim: str, pairs: Sequence[tuple[str, float | None, float | None]],
             "measured": len(measured), "pairs": len(pairs)}  # fmt: skip
 
 
+def _lower(x: float, y: float) -> bool:
+    return x <= y
+
+
+def _higher(x: float, y: float) -> bool:
+    return x >= y
+
+
+def _strictly_higher(x: float, y: float) -> bool:
+    return x > y
+
+
+#: A claim: its statement, its (label, ours, other) pairs, the comparison, the unit.
+_Claim = tuple[
+    str, list[tuple[str, float | None, float | None]], Callable[[float, float], bool], str
+]
+
+
+def _method_claims(a: dict[str, Any] | None, b: dict[str, Any] | None) -> list[_Claim]:
+    """PF-net against the learned baselines, the beam PF, and RGB-D against RGB and depth."""
+    claims: list[_Claim] = []
+    for base in ("hf", "lstm"):
+        for recipe in ("e2e", "staged"):
+            row, net = f"{base}-{recipe}", f"the {base.upper()} net ({recipe})"
+            claims.append((f"PF-net below {net} in tracking RMSE, all sensors",
+                           [(s, _value(a, "pfnet", s), _value(a, row, s)) for s in SENSORS],
+                           _lower, "cm"))  # fmt: skip
+            claims.append((f"PF-net above {net} one-room success, all sensors",
+                           [(s, _value(b, "pfnet", s), _value(b, row, s)) for s in SENSORS],
+                           _higher, "%"))  # fmt: skip
+    lidar = [("lidar", _value(b, "pfnet", "lidar"), _value(b, "beam", "lidar"))]
+    lidar_w = [("lidar_w", _value(b, "pfnet", "lidar_w"), _value(b, "beam", "lidar_w"))]
+    fused = ("rgb", "depth")
+    claims += [
+        ("PF-net above the beam PF on LIDAR (one-room success)", lidar, _strictly_higher, "%"),
+        ("PF-net at least the beam PF on LIDAR-W (one-room success)", lidar_w, _higher, "%"),
+        ("RGB-D at least RGB and depth (one-room success)",
+         [(s, _value(b, "pfnet", "rgbd"), _value(b, "pfnet", s)) for s in fused], _higher, "%"),
+        ("RGB-D at least RGB and depth (tracking RMSE)",
+         [(s, _value(a, "pfnet", "rgbd"), _value(a, "pfnet", s)) for s in fused], _lower, "cm"),
+    ]  # fmt: skip
+    return claims
+
+
+def _paper_claims(
+    a: dict[str, Any] | None, b: dict[str, Any] | None, c: dict[str, Any] | None
+) -> list[_Claim]:
+    """Success growing with K, and PF-net's cells at least the paper's."""
+    ks = ("k500", "k1000", "k2000", "k3000")
+    tasks = ("one-room", "two-rooms", "all-rooms")
+    claims: list[_Claim] = [
+        (f"success grows with K ({task})",
+         [(f"{ks[i + 1]} vs {ks[i]}", _value(c, ks[i + 1], task), _value(c, ks[i], task))
+          for i in range(len(ks) - 1)], _higher, "%")
+        for task in tasks
+    ]  # fmt: skip
+    odometry = PAPER["a"]["odometry-nf"]["rgb"]
+    claims += [
+        ("PF-net at least the paper's, tracking (x Odometry-NF)",
+         [(s, _ratio(a, "pfnet", s), PAPER["a"]["pfnet"][s] / odometry) for s in SENSORS],
+         _lower, "x"),
+        ("PF-net at least the paper's, one-room success",
+         [(s, _value(b, "pfnet", s), PAPER["b"]["pfnet"][s]) for s in SENSORS], _higher, "%"),
+        ("PF-net at least the paper's at K = 3,000",
+         [(t, _value(c, "k3000", t), PAPER["c"]["k3000"][t]) for t in tasks], _higher, "%"),
+    ]  # fmt: skip
+    return claims
+
+
 def orderings(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """The paper's orderings checked on the tables' results (``a``, ``b``, ``c``; any may be
     missing): each claim ``holds``, ``fails`` (the pairs that break it, by how much) or is
     ``open`` (pairs not measured yet)."""
     a, b, c = results.get("a"), results.get("b"), results.get("c")
-    lower = lambda x, y: x <= y  # noqa: E731 (a comparison, named)
-    higher = lambda x, y: x >= y  # noqa: E731
-    out = []
-    for base in ("hf", "lstm"):
-        for recipe in ("e2e", "staged"):
-            row = f"{base}-{recipe}"
-            out.append(
-                _check(
-                    f"PF-net below the {base.upper()} net ({recipe}) in tracking RMSE, all sensors",
-                    [(s, _value(a, "pfnet", s), _value(a, row, s)) for s in SENSORS],
-                    lower,
-                    "cm",
-                )
-            )
-            out.append(
-                _check(
-                    f"PF-net above the {base.upper()} net ({recipe}) one-room success, all sensors",
-                    [(s, _value(b, "pfnet", s), _value(b, row, s)) for s in SENSORS],
-                    higher,
-                    "%",
-                )
-            )
-    out.append(
-        _check(
-            "PF-net above the beam PF on LIDAR (one-room success)",
-            [("lidar", _value(b, "pfnet", "lidar"), _value(b, "beam", "lidar"))],
-            lambda x, y: x > y,
-            "%",
-        )
-    )
-    out.append(
-        _check(
-            "PF-net at least the beam PF on LIDAR-W (one-room success)",
-            [("lidar_w", _value(b, "pfnet", "lidar_w"), _value(b, "beam", "lidar_w"))],
-            higher,
-            "%",
-        )
-    )
-    out.append(
-        _check(
-            "RGB-D at least RGB and depth (one-room success)",
-            [(s, _value(b, "pfnet", "rgbd"), _value(b, "pfnet", s)) for s in ("rgb", "depth")],
-            higher,
-            "%",
-        )
-    )
-    out.append(
-        _check(
-            "RGB-D at least RGB and depth (tracking RMSE)",
-            [(s, _value(a, "pfnet", "rgbd"), _value(a, "pfnet", s)) for s in ("rgb", "depth")],
-            lower,
-            "cm",
-        )
-    )
-    ks = ("k500", "k1000", "k2000", "k3000")
-    for task in ("one-room", "two-rooms", "all-rooms"):
-        out.append(
-            _check(
-                f"success grows with K ({task})",
-                [
-                    (f"{ks[i + 1]} vs {ks[i]}", _value(c, ks[i + 1], task), _value(c, ks[i], task))
-                    for i in range(len(ks) - 1)
-                ],
-                higher,
-                "%",
-            )
-        )
-    odometry = PAPER["a"]["odometry-nf"]["rgb"]
-    out.append(
-        _check(
-            "PF-net at least the paper's, tracking (x Odometry-NF)",
-            [(s, _ratio(a, "pfnet", s), PAPER["a"]["pfnet"][s] / odometry) for s in SENSORS],
-            lower,
-            "x",
-        )
-    )
-    out.append(
-        _check(
-            "PF-net at least the paper's, one-room success",
-            [(s, _value(b, "pfnet", s), PAPER["b"]["pfnet"][s]) for s in SENSORS],
-            higher,
-            "%",
-        )
-    )
-    out.append(
-        _check(
-            "PF-net at least the paper's at K = 3,000",
-            [
-                (t, _value(c, "k3000", t), PAPER["c"]["k3000"][t])
-                for t in ("one-room", "two-rooms", "all-rooms")
-            ],
-            higher,
-            "%",
-        )
-    )
-    return out
+    return [_check(*claim) for claim in (*_method_claims(a, b), *_paper_claims(a, b, c))]
 
 
 def _plot_errors(result: dict[str, Any], out: Path, column: str, path: Path) -> Path | None:
@@ -841,3 +835,32 @@ def write_report(out: str | Path = "results/experiments", report: str | Path | N
                              f"[{rel(examples)}]({rel(examples)})")  # fmt: skip
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path
+
+
+def run_tables(
+    table: str,
+    data: str | Path,
+    out: str | Path = "results/experiments",
+    *,
+    models: str | Path = "results/experiments/models",
+    configs: str | Path = "configs",
+    minutes: float = 45.0,
+    log: Callable[[str], None] = print,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """``pfnets experiments TABLE``: :func:`run_table` on the built-in table ``table``
+    (``a``, ``b``, ``c``; ``all``: the three; ``report``: none), then :func:`write_report`.
+    ``kwargs`` go to :func:`run_table`. Returns what each table's run did, the report's
+    path and ``lines`` (a summary to print)."""
+    names = {"all": table_names(), "report": ()}.get(table, (table,))
+    summary: dict[str, Any] = {}
+    lines = []
+    for name in names:
+        result = run_table(builtin_table(name, models, configs, minutes), data, out, log=log,
+                           **kwargs)  # fmt: skip
+        summary[name] = result["run"]
+        done = ", ".join(f"{len(v)} {k}" for k, v in result["run"].items())
+        lines.append(f"table ({name}): {Path(out) / name}.md; this run: {done}")
+    report = write_report(out)
+    lines.append(f"report: {report}")
+    return {**summary, "report": str(report), "lines": lines}

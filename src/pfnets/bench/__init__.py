@@ -30,7 +30,7 @@ from collections.abc import Callable
 
 from pfnets.bench.common import machine_info, time_call
 
-__all__ = ["machine_info", "time_call", "run_bench", "BENCHMARKS"]
+__all__ = ["machine_info", "time_call", "run_bench", "stage_lines", "BENCHMARKS"]
 
 BENCHMARKS: tuple[str, ...] = (
     "pfnet",
@@ -56,6 +56,20 @@ def run_bench(quick: bool = False, only: list[str] | None = None, profile: bool 
         if name in names:
             out.update(bench(quick, profile))
     return out
+
+
+def stage_lines(result: dict) -> list[str]:
+    """The generation benchmark's per-stage times (``--profile``) as a table's lines, or
+    none when the result has none."""
+    stages = result.get("generation", {}).get("stages")
+    if not stages:
+        return []
+    lines = [f"{'stage':<14}{'seconds':>9}{'ms/step':>9}{'share':>7}"]
+    for name, row in stages.items():
+        lines.append(
+            f"{name:<14}{row['seconds']:>9.2f}{row['ms_per_step']:>9.3f}{row['share']:>7.1%}"
+        )
+    return lines
 
 
 # Each benchmark's entries of the result: its headline figures at the top level, then
