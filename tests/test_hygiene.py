@@ -117,7 +117,8 @@ def test_the_command_line_uses_only_public_names():
         "m._f",
         "probe._index (line 1)",
     ]
-    assert private_uses((SRC / "cli.py").read_text()) == []
+    for name in ("cli.py", "cli_base.py", "cli_robot.py"):
+        assert private_uses((SRC / name).read_text()) == [], name
 
 
 def test_a_forgotten_scene_still_releases_its_pybullet_client(room_plan):
@@ -143,7 +144,7 @@ def test_a_forgotten_scene_still_releases_its_pybullet_client(room_plan):
 #: The longest a function's body may be (its docstring not counted), lines.
 MAX_FUNCTION_LINES = 60
 #: The longest the command line and the log localization may be, lines (issue 30).
-MAX_MODULE_LINES = {"cli.py": 600, "robot/log_localization.py": 400}
+MAX_MODULE_LINES = {"cli.py": 600, "cli_robot.py": 400, "robot/log_localization.py": 400}
 
 
 def _body_lines(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:

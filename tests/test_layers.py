@@ -36,7 +36,7 @@ LAYERS: list[set[str]] = [
     {"training"},
     {"robot", "export"},
     {"bench", "demo", "experiments"},
-    {"cli", "cli_flags"},
+    {"cli", "cli_base", "cli_flags", "cli_robot"},
 ]
 LAYER_OF = {unit: i for i, units in enumerate(LAYERS) for unit in units}
 

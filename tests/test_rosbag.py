@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pfnets.cli import _with_flag
+from pfnets.cli_base import with_flag
 from pfnets.errors import ConfigError, LogFileError, ShapeError
 from pfnets.geometry import compose, wrap_angle
 from pfnets.io import (
@@ -290,7 +290,7 @@ def test_default_topics_and_their_errors(aces, aces_bag, tmp_path):
         r"LaserScan topics \['/scan', '/scan2'\]",
     ) as e:
         read_bag(two, truth_topic=TRUTH)
-    assert _with_flag(str(e.value), {"scan_topic": "--scan-topic"}).startswith(
+    assert with_flag(str(e.value), {"scan_topic": "--scan-topic"}).startswith(
         "argument --scan-topic: "
     )
     _same(read_bag(two, scan_topic="/scan2", truth_topic=TRUTH), log)
