@@ -1,5 +1,5 @@
 """The ``pfnets`` commands over real robot logs: ``map build``, ``localize`` and
-``finetune`` (a ROS map_server map and a CARMEN log), each a thin layer over
+``finetune`` (a ROS map_server map and a CARMEN log or a ROS bag), each a thin layer over
 :mod:`pfnets.robot` as the rest of :mod:`pfnets.cli`."""
 
 from __future__ import annotations
@@ -12,16 +12,17 @@ from typing import Any
 
 from pfnets import cli_flags as flags
 from pfnets.cli_base import common, given, model_flag, option
+from pfnets.errors import ConfigError
 
 __all__ = ["add_map", "add_localize", "add_finetune"]
 
 
 def _cmd_map_build(args: argparse.Namespace) -> int:
-    from pfnets.io import read_carmen, write_ros_map
+    from pfnets.io import write_ros_map
     from pfnets.robot.log_mapping import MappingConfig, build_map, scan_indices
 
     config = MappingConfig(**given(args, *flags.fields_of(MappingConfig)))
-    log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
+    log = _read_log(args)
     grid = build_map(log, config)
     image = write_ros_map(grid, args.out, **given(args, "image_format"))
     h, w = grid.shape
@@ -37,13 +38,13 @@ def _cmd_map_build(args: argparse.Namespace) -> int:
         skipped = f" ({log.skipped_lines} bad lines skipped)" if log.skipped_lines else ""
         print(
             f"wrote {args.out} and {image}: {w} x {h} pixels at {grid.resolution} m, from "
-            f"the {summary['scans_used']} {config.scans} scans of {args.log}{skipped}"
+            f"the {summary['scans_used']} {config.scans} scans of {args.log or args.bag}{skipped}"
         )
     return 0
 
 
 def _cmd_finetune(args: argparse.Namespace) -> int:
-    from pfnets.io import read_carmen, read_ros_map
+    from pfnets.io import read_ros_map
     from pfnets.localization import save_model
     from pfnets.robot.log_finetune import FinetuneConfig, finetune_log, write_card
     from pfnets.robot.log_localization import LocalizeConfig
@@ -52,7 +53,7 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
     config = FinetuneConfig(**given(args, *flags.fields_of(FinetuneConfig)))
     localize = LocalizeConfig(**given(args, "sectors", "seed"))
     grid = read_ros_map(args.map)
-    log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
+    log = _read_log(args)
     model, record = finetune_log(args.model, log, grid, config, localize,
                                  **given(args, "scales"), progress=not args.quiet)  # fmt: skip
     Path(args.out).mkdir(parents=True, exist_ok=True)
@@ -62,12 +63,12 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
         print(json.dumps({"model": str(path), "card": str(card)} | record))
         return 0
     print("\n".join(finetune_lines(record, len(log.scans), path, card)))
-    print(f"score it on the rest: pfnets localize --model {path} --map {args.map} --log {args.log}")
+    print(f"score it on the rest: pfnets localize --model {path} --map {args.map} {_source(args)}")
     return 0
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    from pfnets.io import read_carmen, read_ros_map
+    from pfnets.io import read_ros_map, write_pose_bag
     from pfnets.localization import ClassicalConfig
     from pfnets.robot.log_localization import LocalizeConfig, localize_log, write_outputs
     from pfnets.robot.report import localize_lines, localize_summary
@@ -77,14 +78,22 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     recovery: dict[str, Any] = {"recovery": rates} if args.amcl_recovery else {}
     config = LocalizeConfig(**given(args, *flags.fields_of(LocalizeConfig)), **recovery)
     grid = read_ros_map(args.map)
-    log = read_carmen(args.log, skip_bad_lines=args.skip_bad_lines)
-    result = localize_log(log, grid, config, progress=not args.quiet)
+    log = _read_log(args)
+    if args.cloud is not None and not args.pose_bag:
+        raise ConfigError("argument --cloud: the particle cloud is written with --pose-bag")
+    cloud = (200 if args.cloud is None else args.cloud) if args.pose_bag else 0
+    result = localize_log(log, grid, config, progress=not args.quiet, cloud=cloud)
     scored_from = result.metrics["config"]["score_from"]
     if config.score_from is None and scored_from:  # on stderr with --json: one JSON line
         print(f"{config.model} was fine-tuned on this log's first {scored_from} scans: "
               f"scoring from scan {scored_from} on",
               file=sys.stderr if args.json else sys.stdout)  # fmt: skip
     paths = write_outputs(result, grid, args.out)
+    if args.pose_bag:  # ROS AMCL's /amcl_pose, the robot's (base frame's) poses
+        paths["bag"] = write_pose_bag(args.pose_bag, result.timestamps, result.estimates,
+                                      result.covariances, result.particles,
+                                      ros2=not args.pose_bag.endswith(".bag"),
+                                      laser_pose=getattr(log, "laser_pose", None))  # fmt: skip
     if args.json:
         print(json.dumps(localize_summary(result.metrics, paths)))
     else:
@@ -92,14 +101,46 @@ def _cmd_localize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_log(args: argparse.Namespace) -> Any:
+    """The log of ``--log`` (CARMEN) or ``--bag`` (a ROS bag, with its topic flags)."""
+    from pfnets.io import read_robot_log
+
+    bag = ("log", "bag", "scan_topic", "odom_topic", "truth_topic", "laser_pose")
+    return read_robot_log(**given(args, *bag), skip_bad_lines=args.skip_bad_lines)
+
+
+def _source(args: argparse.Namespace) -> str:
+    """The flags that name the log again (``--log``, or ``--bag`` and its topics)."""
+    if args.log:
+        return f"--log {args.log}"
+    topics = [f"--{k.replace('_', '-')} {getattr(args, k)}"
+              for k in ("scan_topic", "odom_topic", "truth_topic") if getattr(args, k)]  # fmt: skip
+    return " ".join([f"--bag {args.bag}", *topics])
+
+
 # ------------------------------------------------------------------------- the parsers
 
 
+def _log_source(parser: argparse.ArgumentParser) -> None:
+    """``--log`` or ``--bag`` (one of them, required) and the bag's flags."""
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--log", help="a CARMEN log (plain or .gz)")
+    source.add_argument("--bag", help="a ROS bag: a ROS 1 .bag file or a ROS 2 bag folder")
+    parser.flags.update(log="--log", bag="--bag")  # type: ignore[attr-defined]
+    for kind, what, shown in (("scan", "LaserScan", "its only one"),
+                              ("odom", "Odometry", "its only one, else /tf"),
+                              ("truth", "ground-truth pose", "none")):  # fmt: skip
+        option(parser, f"--{kind}-topic", f"the bag's {what} topic", shown)
+    option(parser, "--laser-pose", "the laser's mounting pose on the robot, m m rad",
+           "the bag's /tf_static", nargs=3, type=float, metavar=("X", "Y", "YAW"))  # fmt: skip
+
+
 def _add_log_run(sub: Any, name: str, help: str, out: str) -> argparse.ArgumentParser:
-    """A command over a ROS map and a CARMEN log that writes into ``out`` (its default)."""
+    """A command over a ROS map and a robot log (CARMEN or ROS bag) that writes into
+    ``out`` (its default)."""
     parser: argparse.ArgumentParser = sub.add_parser(name, help=help)
     option(parser, "--map", "a ROS map_server YAML", required=True)
-    option(parser, "--log", "a CARMEN log (plain or .gz)", required=True)
+    _log_source(parser)
     option(parser, "--out", "output directory", "%(default)s",
             type=flags.output(directory=True), default=out)  # fmt: skip
     parser.add_argument("--skip-bad-lines", action="store_true",
@@ -111,8 +152,8 @@ def add_map(sub: Any) -> None:
     """The ``map build`` subcommand."""
     mp = sub.add_parser("map", help="occupancy maps (ROS map_server format) from robot logs")
     msub = mp.add_subparsers(dest="map_command", required=True)
-    build = msub.add_parser("build", help="map a CARMEN log's scans at their (corrected) poses")
-    option(build, "--log", "a CARMEN log (plain or .gz)", required=True)
+    build = msub.add_parser("build", help="map a log's scans at their (corrected) poses")
+    _log_source(build)
     option(build, "--out", "the map's YAML file (the image goes beside)",
             type=flags.output(directory=False), required=True)  # fmt: skip
     option(build, "--resolution", "metres per pixel", flags.resolutions(),
@@ -130,7 +171,7 @@ def add_map(sub: Any) -> None:
 
 def add_localize(sub: Any) -> None:
     """The ``localize`` subcommand."""
-    loc = _add_log_run(sub, "localize", "run a filter over a CARMEN log on a ROS map",
+    loc = _add_log_run(sub, "localize", "run a filter over a CARMEN log or ROS bag on a ROS map",
                        "runs/localize")  # fmt: skip
     model_flag(loc, "a laser filter (%(built)s), a LIDAR model file or shipped name",
                 flags.LASER_MODELS, flags.SCAN_FILTERS, shown=flags.LOCALIZE("model"))  # fmt: skip
@@ -160,6 +201,10 @@ def add_localize(sub: Any) -> None:
         loc, "--score-from", "score from this scan on", flags.score_start(), type=flags.integer(0)
     )
     option(loc, "--seed", "seeds every draw", flags.LOCALIZE("seed"), type=flags.integer(0))
+    option(loc, "--pose-bag", "also write the estimates as ROS AMCL's /amcl_pose: a .bag file, "
+           "or a ROS 2 bag folder", type=flags.output(directory=False))  # fmt: skip
+    option(loc, "--cloud", "particles per scan the --pose-bag shows on /particlecloud, drawn "
+           "by weight (0: no cloud)", "200", type=flags.integer(0))  # fmt: skip
     common(loc, "classical model settings, e.g. z_rand=0.1")
     loc.set_defaults(func=_cmd_localize)
 

@@ -220,8 +220,13 @@ def localize_log(
     grid: OccupancyMap,
     config: LocalizeConfig = LocalizeConfig(),  # noqa: B008 (immutable)
     progress: bool = True,
+    cloud: int = 0,
 ) -> LocalizeResult:
-    """Filter ``log`` on ``grid`` with ``config``; returns the estimates and metrics."""
+    """Filter ``log`` on ``grid`` with ``config``; returns the estimates and metrics.
+
+    ``cloud``: also keep up to this many particles of each scan's belief (drawn by their
+    weights, systematically, so that no random draw of the filter's changes) in the
+    result's ``particles``, as AMCL's ``/particlecloud`` shows them."""
     if len(log.scans) < 2:
         raise LogFileError(f"{log.path}: needs at least 2 scans, got {len(log.scans)}")
     if config.score_from is not None and config.score_from >= len(log.scans):
@@ -246,10 +251,12 @@ def localize_log(
     )
     # The model a due narrowing switches to (none is due without a narrowed one).
     narrow_to = setup.narrowed or setup.model
-    narrowed_at, relocalized = None, []
+    narrowed_at, relocalized, clouds = None, [], []
     for t in tqdm(range(n), desc=f"localize {log.path.name}", disable=not progress, leave=False):
         e = loc.update(motions[t] if t else None, {sensor: setup.ranges[t]})
         est[t], cov[t], ess[t], secs[t] = e.pose, e.covariance, e.ess, e.seconds
+        if cloud:
+            clouds.append(particle_cloud(loc, cloud))
         spread = math.sqrt(e.covariance[0, 0] + e.covariance[1, 1])
         decision = policy.step(spread, loc.log_evidence)
         if decision is Decision.NARROW:
@@ -268,6 +275,7 @@ def localize_log(
         log.odometry_at_scans(),
         log.poses() if log.corrected else None,
         np.array([s.timestamp for s in log.scans]),
+        particles=clouds if cloud else None,
     )
     result.metrics = run_metrics(result, config, log)
     result.metrics["relocalized_at_scans"] = relocalized
@@ -275,6 +283,21 @@ def localize_log(
         result.metrics["narrowed_at_scan"] = narrowed_at
         result.metrics["particles_after_narrowing"] = loc.particles
     return result
+
+
+def particle_cloud(loc: Localizer, count: int) -> np.ndarray:
+    """Up to ``count`` particles of ``loc``'s belief, (count, 3) x m, y m, theta rad: drawn
+    by weight at evenly spaced points of the weights' cumulative sum (no random draw),
+    all of them when the belief has no more."""
+    states, log_w = loc.states, loc.log_weights
+    if states is None or log_w is None:
+        raise RuntimeError("particle_cloud: the localizer is not initialized")
+    if len(states) <= count:
+        return states.astype(np.float64)
+    w = np.exp(log_w - log_w.max())
+    edges = np.cumsum(w / w.sum())
+    picks = np.searchsorted(edges, (np.arange(count) + 0.5) / count)
+    return states[np.minimum(picks, len(states) - 1)].astype(np.float64)
 
 
 def _localizer(setup: LogModel, config: LocalizeConfig, start: ArrayLike) -> Localizer:

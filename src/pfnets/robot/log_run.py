@@ -167,3 +167,5 @@ class LocalizeResult:
     truth: np.ndarray | None  # (N, 3) corrected poses, if the log has them
     timestamps: np.ndarray  # (N,)
     metrics: dict[str, Any] = field(default_factory=dict)
+    #: Per scan, a sample of its particles (K', 3) (``localize_log(cloud=)``); else None.
+    particles: list[np.ndarray] | None = None

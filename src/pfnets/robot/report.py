@@ -32,9 +32,10 @@ SUMMARY_KEYS = (
 
 
 def localize_summary(metrics: Mapping[str, Any], paths: Mapping[str, Path]) -> dict[str, Any]:
-    """The run's headline metrics (:data:`SUMMARY_KEYS`, None where absent) and its JSON
-    report's path."""
-    return {k: metrics.get(k) for k in SUMMARY_KEYS} | {"report": str(paths["json"])}
+    """The run's headline metrics (:data:`SUMMARY_KEYS`, None where absent), its JSON
+    report's path and, where one was written, the pose bag's."""
+    summary = {k: metrics.get(k) for k in SUMMARY_KEYS} | {"report": str(paths["json"])}
+    return summary | ({"pose_bag": str(paths["bag"])} if "bag" in paths else {})
 
 
 def localize_lines(
