@@ -146,6 +146,7 @@ def defaults_of(module: str, owner: str) -> Callable[..., Shown]:
 EVAL = defaults_of("pfnets.evaluate", "EvalConfig")
 LOCALIZE = defaults_of("pfnets.robot.log_localization", "LocalizeConfig")
 FINETUNE = defaults_of("pfnets.robot.log_finetune", "FinetuneConfig")
+TEACHER = defaults_of("pfnets.robot.log_teacher", "TeacherConfig")
 MAPPING = defaults_of("pfnets.robot.log_mapping", "MappingConfig")
 GENERATE = defaults_of("pfnets.data.generate", "generate_dataset")
 DEMO = defaults_of("pfnets.demo", "run_demo")

@@ -52,10 +52,18 @@ def _cmd_finetune(args: argparse.Namespace) -> int:
 
     config = FinetuneConfig(**given(args, *flags.fields_of(FinetuneConfig)))
     localize = LocalizeConfig(**given(args, "sectors", "seed"))
+    teacher = None
+    if args.teacher is not None:
+        from pfnets.robot.log_teacher import TeacherConfig
+
+        teacher = TeacherConfig(args.teacher, **given(args, "max_spread"))
+    elif args.max_spread is not None:
+        raise ConfigError("argument --teacher-spread: it sets the --teacher's spread")
     grid = read_ros_map(args.map)
     log = _read_log(args)
     model, record = finetune_log(args.model, log, grid, config, localize,
-                                 **given(args, "scales"), progress=not args.quiet)  # fmt: skip
+                                 **given(args, "scales"), progress=not args.quiet,
+                                 teacher=teacher)  # fmt: skip
     Path(args.out).mkdir(parents=True, exist_ok=True)
     path = save_model(Path(args.out) / "model.pt", model, {"finetune": record})
     card = write_card(Path(args.out) / "README.md", record)
@@ -212,7 +220,7 @@ def add_localize(sub: Any) -> None:
 def add_finetune(sub: Any) -> None:
     """The ``finetune`` subcommand."""
     ft = _add_log_run(sub, "finetune", "fine-tune a LIDAR PF-net on the first part of a "
-                      "CARMEN log with corrected poses", "runs/finetune")  # fmt: skip
+                      "log, at its corrected poses or a --teacher's", "runs/finetune")  # fmt: skip
     model_flag(ft, "a LIDAR PF-net file or shipped name", flags.LASER_MODELS,
                 shown="%(default)s", default="staged-lidar-w")  # fmt: skip
     option(ft, "--train-share", "the first share of the scans trained on; `pfnets localize` "
@@ -222,6 +230,12 @@ def add_finetune(sub: Any) -> None:
             "auto", type=flags.views)  # fmt: skip
     option(ft, "--scales", "observation_scale candidates, chosen on the trained scans",
             flags.FINETUNE_LOG("scales"), type=flags.numbers)  # fmt: skip
+    option(ft, "--teacher", "self-training: the labels are this classical filter's poses "
+           "(global start), no corrected pose read (none: the log's corrected poses)",
+           names=flags.SCAN_FILTERS)  # fmt: skip
+    option(ft, "--teacher-spread", "metres: scans where the teacher's position spread is "
+           "above are not trained on", flags.TEACHER("max_spread"), dest="max_spread",
+           type=flags.number("> 0"))  # fmt: skip
     option(ft, "--seed", "seeds the batches and the candidates", flags.FINETUNE("seed"),
             type=flags.integer(0))  # fmt: skip
     common(ft)

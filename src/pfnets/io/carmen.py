@@ -33,7 +33,7 @@ from __future__ import annotations
 import gzip
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +87,8 @@ class CarmenLog:
         odometry_after_scan: (M,) True where the ``ODOM`` line comes right after a
             scan (only messages that are skipped in between).
         skipped_lines: malformed lines skipped (with ``skip_bad_lines``).
+        relabelled: None as read; set by :meth:`with_poses`, whether the scan poses it
+            put in count as the truth (:attr:`corrected`).
     """
 
     path: Path
@@ -96,6 +98,7 @@ class CarmenLog:
     odometry_after_scan: np.ndarray
     skipped_lines: int = 0
     _anchors: np.ndarray | None = field(default=None, repr=False)
+    relabelled: bool | None = None
 
     # ------------------------------------------------------------------ odometry
     def _before(self, line: int) -> int:
@@ -124,7 +127,9 @@ class CarmenLog:
     @property
     def corrected(self) -> bool:
         """Whether the log's scan poses are corrected (SLAM) poses: most scans are
-        followed by a re-anchoring ``ODOM`` line."""
+        followed by a re-anchoring ``ODOM`` line (or :meth:`with_poses` says so)."""
+        if self.relabelled is not None:
+            return self.relabelled
         return len(self.scans) > 1 and self.anchors.sum() >= 0.5 * (len(self.scans) - 1)
 
     def odometry_at_scans(self) -> np.ndarray:
@@ -177,7 +182,21 @@ class CarmenLog:
             self.odometry_lines[:end],
             self.odometry_after_scan[:end],
             self.skipped_lines,
+            relabelled=self.relabelled,
         )
+
+    def with_poses(self, poses: np.ndarray | None) -> CarmenLog:
+        """A copy of the log (its own type) whose scan poses are ``poses`` (N, 3) x m,
+        y m, theta rad, taken as the truth (:attr:`corrected`): labels from another
+        source, such as a filter's estimates. ``None``: NaN poses, no truth (a copy
+        whose corrected poses cannot be read, not even by mistake). The odometry,
+        its re-anchoring lines included, stays as read."""
+        n = len(self.scans)
+        given = np.full((n, 3), np.nan) if poses is None else np.asarray(poses, np.float64)
+        if given.shape != (n, 3):
+            raise LogFileError(f"{self.path}: with_poses: expected ({n}, 3), got {given.shape}")
+        scans = [replace(s, pose=p.copy()) for s, p in zip(self.scans, given, strict=True)]
+        return replace(self, scans=scans, relabelled=poses is not None)
 
     # --------------------------------------------------------------------- scans
     def poses(self) -> np.ndarray:

@@ -123,7 +123,10 @@ class BagLog(CarmenLog):
 
     @property
     def corrected(self) -> bool:
-        """Whether the scans' poses are ground truth (a truth topic was read)."""
+        """Whether the scans' poses are ground truth (a truth topic was read, or
+        :meth:`~pfnets.io.carmen.CarmenLog.with_poses` says so)."""
+        if self.relabelled is not None:
+            return self.relabelled
         return self.truth_topic is not None and len(self.scans) > 1
 
     def head(self, n: int) -> BagLog:

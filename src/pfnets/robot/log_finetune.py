@@ -59,6 +59,7 @@ from pfnets.robot.log_localization import (
     model_scans,
     scan_ranges,
 )
+from pfnets.robot.log_teacher import TeacherConfig, teach
 from pfnets.training.checkpoints import RunState
 from pfnets.training.engine import EpochPlan, run_epochs
 from pfnets.training.objectives import nce_top1
@@ -133,6 +134,7 @@ def finetune_on_log(
     config: FinetuneConfig = FinetuneConfig(),  # noqa: B008 (immutable)
     offsets_deg: tuple[float, ...] = (0.0,),
     progress: bool = True,
+    keep: np.ndarray | None = None,
 ) -> tuple[PFNetBase, dict[str, Any]]:
     """Fine-tune a fast LIDAR PF-net on the first ``config.train_share`` of a log.
 
@@ -141,11 +143,13 @@ def finetune_on_log(
             copy is returned).
         ranges: (N, S * b) float32 the log's scans as S views of the model's b beams
             (:func:`~pfnets.localization.sectors.sector_scans`), metres.
-        poses: (N, 3) the scans' corrected poses.
+        poses: (N, 3) the scans' corrected poses (or a teacher's: only those of the
+            trained scans are read).
         grid: the map at the model's resolution.
         offsets_deg: the S views' heading offsets: each (scan, view) pair is one training
             frame, at the scan's pose turned by the view's offset
             (:class:`~pfnets.localization.sectors.SectorView`).
+        keep: (N,) bool, the scans that may be trained on (None: all of the first part).
 
     The per-frame NCE loss of the staged recipe
     (:func:`~pfnets.training.scoring.nce_frame_loss`) in the epoch engine
@@ -165,7 +169,10 @@ def finetune_on_log(
     optimizer = torch.optim.AdamW(freeze_layers(tuned, frozen), lr=config.lr, weight_decay=0.0)
     tuned.train()
     frozen_to_eval(tuned, frozen)
-    frames = _log_frames(ranges[:train], poses[:train], offsets_deg, tuned.sensors[0])
+    used = np.arange(train) if keep is None else np.flatnonzero(np.asarray(keep)[:train])
+    if not len(used) or not np.isfinite(poses[used]).all():
+        raise ConfigError(f"poses: the {len(used)} scans trained on need finite poses")
+    frames = _log_frames(ranges[used], poses[used], offsets_deg, tuned.sensors[0])
     maps = MapBatch.from_grid(grid.walls, grid.resolution, grid.origin)
     start = time.perf_counter()
     scorer = HouseScorer(tuned, lambda _house: maps, torch.device("cpu"))
@@ -194,6 +201,7 @@ def finetune_on_log(
     summary = {
         "config": asdict(config),
         "training_scans": train,
+        "trained_scans": len(used),
         "views_deg": list(offsets_deg),
         "score_from": train,
         "loss_first": float(np.mean(losses[:tenth])),
@@ -258,32 +266,48 @@ def finetune_log(
     localize: LocalizeConfig = LocalizeConfig(),  # noqa: B008 (immutable)
     scales: tuple[float, ...] = SCALES,
     progress: bool = True,
+    teacher: TeacherConfig | None = None,
 ) -> tuple[PFNetBase, dict[str, Any]]:
     """Fine-tune ``model_name`` (a fast LIDAR PF-net file or shipped name) on the first
     ``config.train_share`` of ``log`` (corrected poses needed) and choose its
     ``observation_scale`` among ``scales`` by tracking that same part with ``localize``'s
     settings (K = 1,000 unless ``localize.particles`` says otherwise).
 
+    With ``teacher`` (self-training, :mod:`~pfnets.robot.log_teacher`) no corrected pose
+    is read: the log is read through a copy with NaN poses, the labels and the scale
+    choice's reference are the teacher's poses, and only the scans it settled on are
+    trained on.
+
     Returns (the model at the chosen scale, the record that goes into its file's
     ``extra["finetune"]``: :func:`finetune_on_log`'s summary, the log's file name, the
     source model, the views and each scale's mean error on the training part).
     """
-    if not log.corrected:
-        raise ConfigError(f"log: {log.path} has no corrected poses to fine-tune on")
+    if teacher is None and not log.corrected:
+        raise ConfigError(
+            f"log: {log.path} has no corrected poses to fine-tune on (self-training reads "
+            f"none: teacher=likelihood-field, `pfnets finetune --teacher`)"
+        )
     if not scales or min(scales) <= 0:
         raise ConfigError(f"scales: expected observation scales > 0, got {list(scales)}")
+    if teacher is not None:  # from here on, the log's own poses are NaN: none is read
+        log = log.with_poses(None)
     source = open_model(model_name)
     extra = source.file_extra
     if not isinstance(source, PFNetBase) or not reads_one_scan(source.sensors):
         raise ConfigError(f"model: {model_name} is not a LIDAR PF-net ({source.kind})")
     trained = (extra.get("finetune") or {}).get("views_deg")
     offsets = learned_views(localize, log, source, None if trained is None else tuple(trained))
+    train = training_scans(len(log.scans), config.train_share)
+    if teacher is not None:
+        head, keep, taught = teach(log, grid, train, teacher, progress)
+        poses = np.concatenate([head.poses(), log.poses()[train:]])
+    else:
+        head, keep, taught, poses = log.head(train), None, None, log.poses()
     ranges = model_scans(scan_ranges(log, localize), log, source, offsets)
     tuned, summary = finetune_on_log(
-        source, ranges, log.poses(), grid.resampled(MapConfig.resolution), config, offsets,
-        progress,
+        source, ranges, poses, grid.resampled(MapConfig.resolution), config, offsets,
+        progress, keep,
     )  # fmt: skip
-    head = log.head(summary["training_scans"])
     track = replace(
         localize, init="tracking", score="all", score_from=0, sectors=offsets,
         particles=localize.particles or 1000,
@@ -301,8 +325,24 @@ def finetune_log(
         "source": model_name,
         "scale_choice": choice,
         "observation_scale": best,
+        "teacher": taught,
     }
     return with_scale(tuned, best), record
+
+
+def _labels(record: dict[str, Any]) -> str:
+    """Where a fine-tune's labels came from, in a sentence of its card."""
+    taught = record.get("teacher")
+    if not taught:
+        return "the log's corrected (SLAM) poses."
+    return (
+        f"self-trained: the {taught['model']} filter's poses (a global start, "
+        f"K = {taught['particles_at_start']:,}, seed {taught['seed']}), no corrected pose "
+        f"read; {record.get('trained_scans', taught['settled_scans'])} of the "
+        f"{taught['scans']} scans trained on, those where its position spread was at most "
+        f"{taught['max_spread']:g} m (median {taught['median_spread_m']:.3f} m; settled from "
+        f"scan {taught['first_settled_scan']})."
+    )
 
 
 def write_card(path: str | Path, record: dict[str, Any]) -> Path:
@@ -324,8 +364,9 @@ def write_card(path: str | Path, record: dict[str, Any]) -> Path:
   among its candidates {record["top1_first"]:.0%} -> {record["top1_last"]:.0%} of the frames.
 - **Never trained on**: scans {record["score_from"]} to the end. `pfnets localize` with
   this model on this log scores from scan {record["score_from"]} on.
+- **Labels**: {_labels(record)}
 - **observation_scale** {record["observation_scale"]:g}, the lowest mean error tracking the
-  trained scans (K = 1,000):
+  trained scans (K = 1,000) against those labels:
 
 | observation_scale | mean error on the trained scans (m) |
 |---|---|

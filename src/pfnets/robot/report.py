@@ -99,7 +99,13 @@ def finetune_lines(record: Mapping[str, Any], scans: int, model: Path, card: Pat
     return [
         f"fine-tuned {r['source']} on the first {r['training_scans']} of {scans} scans of "
         f"{r['log']} ({r['seconds']:.0f} s; loss {r['loss_first']:.3f} -> {r['loss_last']:.3f}); "
-        f"observation_scale {r['observation_scale']:g} chosen on those scans",
+        f"observation_scale {r['observation_scale']:g} chosen on those scans"
+        + (
+            f"; labels: the {r['teacher']['model']} filter's poses on {r['trained_scans']} "
+            f"settled scans"
+            if r.get("teacher")
+            else ""
+        ),  # fmt: skip
         f"model: {model}",
         f"card: {card}",
     ]
