@@ -103,6 +103,8 @@ def _cmd_localize(args: argparse.Namespace) -> int:
                                       ros2=not args.pose_bag.endswith(".bag"),
                                       laser_pose=getattr(log, "laser_pose", None))  # fmt: skip
     if args.json:
+        for w in result.metrics["warnings"]:  # the JSON line on stdout, the warnings beside
+            print(f"pfnets localize: warning: {w}", file=sys.stderr)
         print(json.dumps(localize_summary(result.metrics, paths)))
     else:
         print("\n".join(localize_lines(result.metrics, config, paths)))

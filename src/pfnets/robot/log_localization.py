@@ -34,6 +34,7 @@ from pfnets.io.rosmap import OccupancyMap
 from pfnets.localization import LocalizationModel, open_model, reads_one_scan, scan_filter_kinds
 from pfnets.localization.sectors import SectorView, sector_offsets, sector_scans
 from pfnets.robot.localizer import Localizer
+from pfnets.robot.log_fit import fit_warnings, scan_fit
 from pfnets.robot.log_metrics import check_odometry, run_metrics
 from pfnets.robot.log_run import LocalizeConfig, LocalizeResult
 from pfnets.robot.relocalization import Decision, Relocalization
@@ -278,6 +279,8 @@ def localize_log(
         particles=clouds if cloud else None,
     )
     result.metrics = run_metrics(result, config, log)
+    fit = scan_fit(log, grid, est)  # the run's own evidence: warns where scoring cannot
+    result.metrics.update(fit=fit, warnings=fit_warnings(fit, "the map"))
     result.metrics["relocalized_at_scans"] = relocalized
     if config.init == "global":
         result.metrics["narrowed_at_scan"] = narrowed_at

@@ -28,6 +28,7 @@ SUMMARY_KEYS = (
     "scans",
     "particles",
     "skipped_lines",
+    "warnings",
 )
 
 
@@ -62,6 +63,7 @@ def localize_lines(
         lines.append(f"lost and localized afresh at scans {m['relocalized_at_scans']}")
     if m["skipped_lines"]:
         lines.append(f"{m['skipped_lines']} bad lines skipped")
+    lines.extend(f"warning: {w}" for w in m.get("warnings", ()))
     lines.extend(f"{kind}: {path}" for kind, path in paths.items())
     return lines
 
