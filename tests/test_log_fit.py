@@ -71,3 +71,22 @@ def test_localize_warns_on_another_buildings_map(aces, tmp_path, capsys):
     coarse = ["--map", str(tmp_path / "coarse.yaml"), "--out", str(tmp_path / "c")]
     assert main([*args, *coarse]) == 0
     assert "warning: the scans do not fit the map" in capsys.readouterr().out
+
+
+def test_settings_the_model_does_not_read_are_refused(aces, tmp_path, capsys):
+    """As `evaluate` refuses them: a learned model's own beams, likelihood and motion noise
+    leave the classical settings unread, the classical filters read no views."""
+    base = ["localize", "--map", str(EXAMPLES / "aces.yaml"), "--log", str(aces),
+            "--out", str(tmp_path / "run"), "--quiet"]  # fmt: skip
+    cases = [
+        (["--model", "staged-lidar-w", "--sigma-hit", "0.2"], "argument --sigma-hit: staged"),
+        (["--model", "staged-lidar-w", "--beams", "30"], "argument --beams: staged-lidar-w"),
+        (["--model", "staged-lidar-w", "z_rand=0.1"], "overrides: staged-lidar-w does not"),
+        (["--sectors", "0"], "argument --sectors: likelihood-field does not read them"),
+        (["--model", "beam", "--sectors", "ahead"], "argument --sectors: beam does not"),
+    ]
+    for flags, words in cases:
+        assert main([*base, *flags]) == 2, flags
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and words in err, err
+    assert not (tmp_path / "run").exists()

@@ -139,11 +139,14 @@ def localize_model(config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap) -
     (a LIDAR PF-net trained in simulation): its own beam layout (:func:`model_scans`)
     on ``grid`` at its training resolution, with ``LEARNED_NOISE``.
     """
+    classical = config.model in scan_filter_kinds()
+    if unused := config.unused(classical):  # refused, as `evaluate` refuses them
+        raise ConfigError(f"{', '.join(unused)}: {config.model} does not read them")
     ranges = scan_ranges(log, config)
     n_beams = ranges.shape[1]
     # The one place the model's name is read: a scan filter used as built (the classical
     # filters) or a model file.
-    if config.model in scan_filter_kinds():
+    if classical:
         model = _classical_for_log(config, log, n_beams)
         narrow = config.init == "global" and config.sigma_hit is None
         tracking = replace(config, init="tracking")

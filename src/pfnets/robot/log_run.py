@@ -8,7 +8,7 @@ and what it gives back (:class:`LocalizeResult`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -138,6 +138,20 @@ class LocalizeConfig:
                 f"beams, max_range, sigma_hit: expected >= 1, > 0, > 0, got {self.beams}, "
                 f"{self.max_range}, {self.sigma_hit}"
             )
+
+    def unused(self, classical: bool) -> list[str]:
+        """The settings away from their defaults that the model does not read: a learned
+        model (``classical`` False) its own beams, likelihood and motion noise, so none
+        of the classical filters' (``beams``, ``z_hit``, ``z_rand``, ``sigma_hit``,
+        ``combine``, ``alphas``, ``overrides``); the classical filters read no
+        ``sectors``, and the beam model no ``z_hit`` / ``z_rand`` (its mixture is
+        ``ClassicalConfig``'s, set by ``overrides``)."""
+        if classical:
+            names = ["sectors"] + (["z_hit", "z_rand"] if self.model == "beam" else [])
+        else:
+            names = ["beams", "z_hit", "z_rand", "sigma_hit", "combine", "alphas", "overrides"]
+        defaults = {f.name: f.default for f in fields(self)}
+        return [n for n in names if getattr(self, n) != defaults[n]]
 
     @property
     def particle_count(self) -> int:
