@@ -130,6 +130,37 @@ def test_ros_map_round_trip_keeps_origin_rows_and_values(tmp_path):
     assert pixels[-6, 5] == 205  # unknown, map_saver's grey
 
 
+def test_a_rotated_map_reads_into_the_world_aligned_grid(tmp_path):
+    """map_server's origin yaw (counter-clockwise): a 40 x 20 pixel map (0.1 m) with a
+    wall along its local x axis at local y = 1.05 m and one pixel at local (3.05, 0.55),
+    turned by 90 degrees at origin (5, 0) and by 30 degrees at (1, 2): each wall pixel
+    reads where the turn puts it (within a pixel), and yaw 0 reads as before."""
+    occ = np.zeros((20, 40), np.int8)
+    occ[10, :] = 100
+    occ[5, 30] = 100
+    write_ros_map(OccupancyMap(occ, 0.1), tmp_path / "m.yaml")
+    for yaw, origin in ((math.pi / 2, (5.0, 0.0)), (math.radians(30), (1.0, 2.0))):
+        text = (tmp_path / "m.yaml").read_text().replace(
+            "origin: [0.0, 0.0, 0.0]", f"origin: [{origin[0]}, {origin[1]}, {yaw}]"
+        )
+        (tmp_path / "turned.yaml").write_text(text)
+        got = read_ros_map(tmp_path / "turned.yaml")
+        c, s = math.cos(yaw), math.sin(yaw)
+        v, u = np.nonzero(got.walls)
+        world = np.stack([got.origin[0] + (u + 0.5) * 0.1, got.origin[1] + (v + 0.5) * 0.1], 1)
+        local = (world - origin) @ np.array([[c, -s], [s, c]])  # back into the map's frame
+        on_wall = np.abs(local[:, 1] - 1.05) < 0.1
+        assert on_wall.sum() >= 38 and (local[on_wall, 0] > -0.1).all()
+        assert (local[on_wall, 0] < 4.1).all()
+        dot = np.hypot(local[:, 0] - 3.05, local[:, 1] - 0.55) < 0.1
+        assert dot.sum() >= 1 and (on_wall | dot).all()
+        corners = np.array([[0, 0], [4, 0], [0, 2], [4, 2]]) @ np.array([[c, s], [-s, c]])
+        assert got.origin == pytest.approx(tuple((corners + origin).min(0)))
+        # A quarter turn fills its box; 30 degrees leaves corners outside: unknown.
+        assert (got.occupancy == -1).any() == (yaw < 1)
+    assert read_ros_map(tmp_path / "m.yaml").occupancy.shape == (20, 40)
+
+
 def test_ros_map_reads_negate_and_the_three_modes(tmp_path):
     from PIL import Image
 
@@ -167,9 +198,9 @@ def test_ros_map_reads_negate_and_the_three_modes(tmp_path):
             "field 'origin': expected [x, y, yaw]",
         ),
         (
-            "image: m.pgm\nresolution: 0.1\norigin: [0,0,0.5]\nnegate: 0\noccupied_thresh: 0.65\n"
-            "free_thresh: 0.2\n",
-            "rotated map",
+            "image: m.pgm\nresolution: 0.1\norigin: [0,.nan,0.5]\nnegate: 0\n"
+            "occupied_thresh: 0.65\nfree_thresh: 0.2\n",
+            "field 'origin': expected a finite number, got nan",
         ),
         (
             "image: m.pgm\nresolution: 0.1\norigin: [0,0,0]\nnegate: 2\noccupied_thresh: 0.65\n"

@@ -2,8 +2,9 @@
 
 The YAML fields (all required but ``mode``, as map_server reads them):
 ``image`` (path, relative to the YAML's folder), ``resolution`` (metres per pixel),
-``origin`` ([x, y, yaw]: the world pose of the image's lower-left pixel; yaw must be
-0 here), ``negate`` (0 or 1), ``occupied_thresh`` and ``free_thresh`` (occupancy
+``origin`` ([x, y, yaw]: the world pose of the image's lower-left pixel, yaw
+counter-clockwise; a rotated map is read into the axis-aligned grid that holds it,
+:func:`axis_aligned`), ``negate`` (0 or 1), ``occupied_thresh`` and ``free_thresh`` (occupancy
 probabilities) and ``mode`` (``trinary``, the default, ``scale`` or ``raw``).
 
 A pixel value v (0..255, colour images averaged over their channels) reads as the
@@ -34,7 +35,15 @@ from PIL import Image, UnidentifiedImageError
 from pfnets.atomic import atomic_write_bytes, atomic_write_text
 from pfnets.errors import ConfigError, MapFileError, ShapeError
 
-__all__ = ["OccupancyMap", "read_ros_map", "write_ros_map", "OCCUPIED", "FREE", "UNKNOWN"]
+__all__ = [
+    "OccupancyMap",
+    "axis_aligned",
+    "read_ros_map",
+    "write_ros_map",
+    "OCCUPIED",
+    "FREE",
+    "UNKNOWN",
+]
 
 OCCUPIED, FREE, UNKNOWN = 100, 0, -1
 _MODES = ("trinary", "scale", "raw")
@@ -182,10 +191,6 @@ def read_ros_map(path: str | Path) -> OccupancyMap:
     if not (isinstance(origin, list) and len(origin) == 3):
         raise MapFileError(f"{path}: field 'origin': expected [x, y, yaw], got {origin!r}")
     ox, oy, yaw = (_field({"origin": v}, "origin", path, float) for v in origin)
-    if abs(yaw) > 1e-9:
-        raise MapFileError(
-            f"{path}: field 'origin': a rotated map (yaw {yaw}) is not supported; expected yaw 0"
-        )
     negate = _field(doc, "negate", path, int)
     if negate not in (0, 1):
         raise MapFileError(f"{path}: field 'negate': expected 0 or 1, got {doc['negate']!r}")
@@ -218,9 +223,35 @@ def read_ros_map(path: str | Path) -> OccupancyMap:
         p = v / 255.0 if negate else (255.0 - v) / 255.0
         middle = UNKNOWN if mode == "trinary" else np.rint(99 * (p - free) / (occ - free))
         grid = np.where(p > occ, OCCUPIED, np.where(p < free, FREE, middle))
-    return OccupancyMap(
-        np.ascontiguousarray(np.flipud(grid).astype(np.int8)), resolution, (ox, oy), occ, free
-    )
+    rows_up = np.flipud(grid).astype(np.int8)
+    if abs(yaw) > 1e-9:
+        rows_up, (ox, oy) = axis_aligned(rows_up, resolution, (ox, oy), yaw)
+    return OccupancyMap(np.ascontiguousarray(rows_up), resolution, (ox, oy), occ, free)
+
+
+def axis_aligned(
+    occupancy: np.ndarray, resolution: float, origin: tuple[float, float], yaw: float
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """A grid turned by ``yaw`` (rad, counter-clockwise) about its lower-left corner at
+    ``origin`` (x, y metres), resampled into the world-aligned grid of the same
+    resolution that covers it (nearest pixel: each new pixel takes the turned pixel under
+    its centre; unknown outside it). Returns (that grid (H', W') int8 rows bottom-up,
+    its origin)."""
+    h, w = occupancy.shape
+    c, s = math.cos(yaw), math.sin(yaw)
+    corners = np.array([[0, 0], [w, 0], [0, h], [w, h]], np.float64) * resolution
+    world = corners @ np.array([[c, s], [-s, c]]) + np.asarray(origin)
+    lo, hi = world.min(0), world.max(0)
+    cols, rows = np.maximum(np.ceil((hi - lo) / resolution - 1e-9).astype(int), 1)
+    x = lo[0] + (np.arange(cols) + 0.5) * resolution - origin[0]
+    y = lo[1] + (np.arange(rows) + 0.5) * resolution - origin[1]
+    # Each new centre in the turned grid's own frame (the inverse rotation).
+    u = np.floor((c * x[None, :] + s * y[:, None]) / resolution).astype(np.int64)
+    v = np.floor((-s * x[None, :] + c * y[:, None]) / resolution).astype(np.int64)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.full((rows, cols), UNKNOWN, np.int8)
+    out[inside] = occupancy[v[inside], u[inside]]
+    return out, (float(lo[0]), float(lo[1]))
 
 
 def write_ros_map(grid: OccupancyMap, path: str | Path, image_format: str = "pgm") -> Path:
