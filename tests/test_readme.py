@@ -2,7 +2,8 @@
 
 Every Python code block of ``README.md`` and ``docs/*.md`` runs, as a user would
 paste it: each in a fresh namespace, in a temporary working directory where
-``data/small`` is the tiny test dataset (the examples read that path). The
+``data/small`` is the tiny test dataset and ``examples`` the repository's (the examples
+read those paths). The
 README stays a front page (at most 250 lines, the two set-up commands), every
 file it or a docs page names exists in the repository, and the repository
 stands on its own (no citation of documents a user does not have) and numbers
@@ -43,6 +44,7 @@ def test_the_readme_and_the_docs_have_python_examples():
 def test_python_block_runs(page, index, code, tiny_dataset, tmp_path, monkeypatch):
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "small").symlink_to(tiny_dataset, target_is_directory=True)
+    (tmp_path / "examples").symlink_to(ROOT / "examples", target_is_directory=True)
     monkeypatch.chdir(tmp_path)
     # Run as a user runs it: a module of its own (dataclasses look their module up),
     # without this file's __future__ imports.
