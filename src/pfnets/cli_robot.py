@@ -200,6 +200,10 @@ def add_localize(sub: Any) -> None:
     option(loc, "--relocalize", "DROP,SCANS: the likelihood field localizes globally afresh "
             "after SCANS scans in a row DROP below its running log evidence (a kidnap; off)",
             flags.LOCALIZE("relocalize"), type=flags.off_or(flags.drop_scans))  # fmt: skip
+    option(loc, "--relocalize-learned", "SPREADS,SCANS: the same for a learned model, DROP in "
+           "running standard deviations of its evidence; it localizes afresh with the "
+           "likelihood field, then takes over again (off)", flags.LOCALIZE("relocalize_learned"),
+           type=flags.off_or(flags.drop_scans))  # fmt: skip
     recovery = loc.add_argument("--recovery", dest="amcl_recovery", action="store_true",
                                 help="AMCL's random-particle injection at ClassicalConfig's "
                                 "alpha_slow, alpha_fast (%(rates)s)")  # fmt: skip

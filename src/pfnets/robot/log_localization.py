@@ -16,18 +16,15 @@ its likelihood or a lost belief starts afresh. Where the log carries corrected p
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 from tqdm import tqdm
 
-from pfnets.atomic import atomic_write_csv, atomic_write_text
 from pfnets.errors import ConfigError, LogFileError
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
@@ -36,6 +33,7 @@ from pfnets.localization.sectors import SectorView, sector_offsets, sector_scans
 from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_fit import fit_warnings, scan_fit
 from pfnets.robot.log_metrics import check_odometry, run_metrics
+from pfnets.robot.log_outputs import particle_cloud, write_outputs
 from pfnets.robot.log_run import LocalizeConfig, LocalizeResult
 from pfnets.robot.relocalization import Decision, Relocalization
 from pfnets.world.house_maps import MapConfig
@@ -225,12 +223,17 @@ def localize_log(
     config: LocalizeConfig = LocalizeConfig(),  # noqa: B008 (immutable)
     progress: bool = True,
     cloud: int = 0,
+    kidnap: tuple[int, tuple[float, float, float]] | None = None,
 ) -> LocalizeResult:
     """Filter ``log`` on ``grid`` with ``config``; returns the estimates and metrics.
 
     ``cloud``: also keep up to this many particles of each scan's belief (drawn by their
     weights, systematically, so that no random draw of the filter's changes) in the
-    result's ``particles``, as AMCL's ``/particlecloud`` shows them."""
+    result's ``particles``, as AMCL's ``/particlecloud`` shows them.
+
+    ``kidnap``: (scan, (dx m, dy m, dtheta rad)): just before that scan every particle
+    is moved by the offset in the world frame, as if the robot had been carried off
+    (the belief is now wrong, the scans go on): a test of relocalization."""
     if len(log.scans) < 2:
         raise LogFileError(f"{log.path}: needs at least 2 scans, got {len(log.scans)}")
     if config.score_from is not None and config.score_from >= len(log.scans):
@@ -240,37 +243,22 @@ def localize_log(
     setup = localize_model(config, log, grid)
     if config.score_from is None:  # a model fine-tuned on this log is scored on the rest
         config = replace(config, score_from=setup.trained_scans)
-    sensor = setup.model.sensors[0]
     motions = log.motions()
     loc = _localizer(setup, config, log.scans[0].pose)
     n = len(log.scans)
     est, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
     ess, secs = np.zeros(n), np.zeros(n)
-    # The drop is in the likelihood field's nats (60 beams): the beam model's and a learned
-    # model's evidence swing on other scales (the beam model relocalized 20 times on
-    # freiburg-079 with no kidnap), so only the likelihood field is watched.
-    policy = Relocalization(
-        config.relocalize if config.model == "likelihood-field" else None,
-        narrowing=setup.narrowed is not None,
-    )
-    # The model a due narrowing switches to (none is due without a narrowed one).
-    narrow_to = setup.narrowed or setup.model
-    narrowed_at, relocalized, clouds = None, [], []
+    switch = _Switching(config, log, grid, setup, loc)
+    clouds: list[np.ndarray] = []
     for t in tqdm(range(n), desc=f"localize {log.path.name}", disable=not progress, leave=False):
-        e = loc.update(motions[t] if t else None, {sensor: setup.ranges[t]})
+        scan = {switch.reading.model.sensors[0]: switch.reading.ranges[t]}
+        if kidnap is not None and t == kidnap[0] and loc.states is not None:
+            loc.states = loc.states + np.asarray(kidnap[1], np.float32)
+        e = loc.update(motions[t] if t else None, scan)
         est[t], cov[t], ess[t], secs[t] = e.pose, e.covariance, e.ess, e.seconds
         if cloud:
             clouds.append(particle_cloud(loc, cloud))
-        spread = math.sqrt(e.covariance[0, 0] + e.covariance[1, 1])
-        decision = policy.step(spread, loc.log_evidence)
-        if decision is Decision.NARROW:
-            loc.set_model(narrow_to)
-            if config.shrink_to is not None and config.shrink_to < loc.particles:
-                loc.resample(config.shrink_to)
-            narrowed_at = t
-        elif decision is Decision.RELOCALIZE:
-            narrow_to = _start_global(loc, config, log, grid) or setup.model
-            relocalized.append(t)
+        switch.after(t, math.sqrt(e.covariance[0, 0] + e.covariance[1, 1]))
     result = LocalizeResult(
         est,
         cov,
@@ -284,26 +272,13 @@ def localize_log(
     result.metrics = run_metrics(result, config, log)
     fit = scan_fit(log, grid, est)  # the run's own evidence: warns where scoring cannot
     result.metrics.update(fit=fit, warnings=fit_warnings(fit, "the map"))
-    result.metrics["relocalized_at_scans"] = relocalized
+    result.metrics["relocalized_at_scans"] = switch.relocalized
+    if switch.handed_back:
+        result.metrics["handed_back_at_scans"] = switch.handed_back
     if config.init == "global":
-        result.metrics["narrowed_at_scan"] = narrowed_at
+        result.metrics["narrowed_at_scan"] = switch.narrowed_at
         result.metrics["particles_after_narrowing"] = loc.particles
     return result
-
-
-def particle_cloud(loc: Localizer, count: int) -> np.ndarray:
-    """Up to ``count`` particles of ``loc``'s belief, (count, 3) x m, y m, theta rad: drawn
-    by weight at evenly spaced points of the weights' cumulative sum (no random draw),
-    all of them when the belief has no more."""
-    states, log_w = loc.states, loc.log_weights
-    if states is None or log_w is None:
-        raise RuntimeError("particle_cloud: the localizer is not initialized")
-    if len(states) <= count:
-        return states.astype(np.float64)
-    w = np.exp(log_w - log_w.max())
-    edges = np.cumsum(w / w.sum())
-    picks = np.searchsorted(edges, (np.arange(count) + 0.5) / count)
-    return states[np.minimum(picks, len(states) - 1)].astype(np.float64)
 
 
 def _localizer(setup: LogModel, config: LocalizeConfig, start: ArrayLike) -> Localizer:
@@ -328,65 +303,85 @@ def _localizer(setup: LogModel, config: LocalizeConfig, start: ArrayLike) -> Loc
     return loc
 
 
+#: Scans a learned run, relocalized by the likelihood field, tracks with the narrowed
+#: likelihood field (not relocalizing again) before the learned model takes over again.
+HAND_BACK = 20
+
+
+class _Switching:
+    """The models a run over a log switches between, after each scan (``after``).
+
+    A classical run: a global start narrows its likelihood once gathered; a lost
+    likelihood field (evidence in nats) localizes afresh. A learned run is watched on its
+    evidence's running spread; lost, it localizes afresh with the likelihood field
+    (K = 100,000), which narrows, is watched as a classical run is (so a look-alike place
+    it settled on is left again) and, after :data:`HAND_BACK` steady scans, hands the
+    belief back to the learned model, thinned to its K."""
+
+    def __init__(
+        self, config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap, setup: LogModel,
+        loc: Localizer,
+    ) -> None:  # fmt: skip
+        self.config, self.log, self.grid, self.setup, self.loc = config, log, grid, setup, loc
+        self.learned = config.model not in scan_filter_kinds()
+        # The beam model's evidence swings too much to watch (it relocalized 20 times on
+        # freiburg-079 with no kidnap).
+        self.policy = Relocalization(
+            config.relocalize_learned if self.learned else
+            config.relocalize if config.model == "likelihood-field" else None,
+            narrowing=setup.narrowed is not None, in_spreads=self.learned,
+        )  # fmt: skip
+        # The setup whose scans are read; the model (and setup) a narrowing switches to.
+        self.reading, self.narrow_setup = setup, setup
+        self.narrow_to = setup.narrowed or setup.model
+        self.narrowed_at: int | None = None
+        self.relocalized: list[int] = []
+        self.handed_back: list[int] = []
+        self.steady: int | None = None  # a learned run's scans in the narrowed field
+
+    def after(self, t: int, spread: float) -> None:
+        """Act on scan ``t``'s belief (its position spread, metres) and evidence."""
+        decision = self.policy.step(spread, self.loc.log_evidence)
+        if decision is Decision.NARROW:
+            self.loc.set_model(self.narrow_to, self.narrow_setup.grid)
+            self.reading = self.narrow_setup
+            self._thin(self.config.shrink_to)
+            self.narrowed_at = t
+            if self.steady is not None:
+                self.steady = 0
+        elif decision is Decision.RELOCALIZE:
+            self.reading = fresh = _start_global(self.loc, self.config, self.log, self.grid)
+            self.narrow_to, self.narrow_setup = fresh.narrowed or fresh.model, fresh
+            if self.learned:  # watched as a likelihood-field run until handed back
+                self.policy = Relocalization(LocalizeConfig().relocalize, narrowing=True)
+                self.steady = -1  # counting starts at the narrowing
+            self.relocalized.append(t)
+        elif self.steady is not None and self.steady >= 0:
+            self.steady += 1
+            if self.steady >= HAND_BACK:
+                self.loc.set_model(self.setup.model, self.setup.grid)
+                self.reading, self.steady = self.setup, None
+                self._thin(self.config.particle_count)
+                self.policy = Relocalization(self.config.relocalize_learned, in_spreads=True)
+                self.handed_back.append(t)
+
+    def _thin(self, keep: int | None) -> None:
+        if keep is not None and keep < self.loc.particles:
+            self.loc.resample(keep)
+
+
 def _start_global(
     loc: Localizer, config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap
-) -> LocalizationModel | None:
+) -> LogModel:
     """Start ``loc`` on a global localization afresh, as ``init`` global does (its K, its
-    model, a uniform belief); returns the model that run narrows to (None: none)."""
+    model, a uniform belief; for a learned model, the likelihood field's); returns that
+    run's setup."""
     start = replace(config, init="global", particles=None)
+    if config.model not in scan_filter_kinds():  # the classical settings at their defaults
+        default = LocalizeConfig()
+        start = replace(default, init="global", seed=config.seed, keep_on_map=config.keep_on_map)
     fresh = localize_model(start, log, grid)
     loc.particles = start.particle_count
-    loc.set_model(fresh.model)
+    loc.set_model(fresh.model, fresh.grid)
     loc.initialize_global()
-    return fresh.narrowed
-
-
-def write_outputs(
-    result: LocalizeResult, grid: OccupancyMap, out: str | Path, stem: str = "localize"
-) -> dict[str, Path]:
-    """Write ``<stem>.csv`` (one row per scan), ``<stem>.png`` (the map with the corrected
-    path, the odometry and the estimate; beside it the position error of the estimate
-    and of the odometry over the scans, the unscored ones before ``score_from`` shaded:
-    :func:`~pfnets.viz.plot_log_localization`) and ``<stem>.json`` (the metrics) into
-    ``out``."""
-    # Lazily: matplotlib is loaded only where a figure is drawn.
-    from pfnets.viz import plot_log_localization
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {k: out / f"{stem}.{k}" for k in ("csv", "png", "json")}
-    atomic_write_csv(paths["csv"], _trajectory_rows(result))
-    plot_log_localization(
-        grid, result.estimates, result.odometry, result.truth, result.metrics, paths["png"]
-    )
-    atomic_write_text(paths["json"], json.dumps(result.metrics, indent=2) + "\n")
-    return paths
-
-
-def _trajectory_rows(result: LocalizeResult) -> list[dict[str, Any]]:
-    """The CSV rows of ``result``, one per scan: the estimate (m, m, rad), its variances,
-    ESS, the update's ms, and with corrected poses the truth and the position error (m)."""
-    rows = []
-    for t, (e, c) in enumerate(zip(result.estimates, result.covariances, strict=True)):
-        row: dict[str, Any] = {
-            "scan": t,
-            "timestamp": result.timestamps[t],
-            "x": e[0],
-            "y": e[1],
-            "theta": e[2],
-            "var_x": c[0, 0],
-            "var_y": c[1, 1],
-            "var_theta": c[2, 2],
-            "ess": result.ess[t],
-            "ms": result.seconds[t] * 1e3,
-        }
-        if result.truth is not None:
-            g = result.truth[t]
-            row.update(
-                truth_x=g[0],
-                truth_y=g[1],
-                truth_theta=g[2],
-                error_m=float(np.hypot(e[0] - g[0], e[1] - g[1])),
-            )
-        rows.append(row)
-    return rows
+    return fresh

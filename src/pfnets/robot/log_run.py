@@ -77,6 +77,11 @@ class LocalizeConfig:
             drop is in the likelihood field's log-likelihood units; the beam model and
             learned models never relocalize.) Tuned on the shipped logs: (60, 5) came
             back 6-10 scans after a 5 m kidnap on each and never fired without one.
+        relocalize_learned: (drop, scans) the same for a learned model, whose evidence
+            has no fixed scale (its ``observation_scale`` stretches it): ``drop`` in
+            running standard deviations of its evidence. It localizes afresh with the
+            likelihood field (K = 100,000, fast), and once that has gathered the learned
+            model takes the belief over again, thinned to its K. None: off.
         recovery: (alpha_slow, alpha_fast) of AMCL's random-particle injection, or None
             (off by default: on freiburg-079 with a global start it injected at a
             look-alike place in 2 of 5 seeds and lost the robot for 1,500 scans).
@@ -107,12 +112,14 @@ class LocalizeConfig:
     outlier_std: tuple[float, float, float] = (0.05, 0.05, 0.05)
     recovery: tuple[float, float] | None = None
     relocalize: tuple[float, int] | None = (60.0, 5)
+    relocalize_learned: tuple[float, int] | None = (3.0, 3)
     max_speed: float = 2.0
     max_turn_rate: float = 3.0
     overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         check_relocalize(self.relocalize)
+        check_relocalize(self.relocalize_learned, "relocalize_learned")
         if not (self.max_speed > 0 and self.max_turn_rate > 0):
             raise ConfigError(
                 f"max_speed, max_turn_rate: expected > 0, got {self.max_speed}, "
@@ -147,9 +154,11 @@ class LocalizeConfig:
         ``sectors``, and the beam model no ``z_hit`` / ``z_rand`` (its mixture is
         ``ClassicalConfig``'s, set by ``overrides``)."""
         if classical:
-            names = ["sectors"] + (["z_hit", "z_rand"] if self.model == "beam" else [])
+            names = ["sectors", "relocalize_learned"]
+            names += ["z_hit", "z_rand", "relocalize"] if self.model == "beam" else []
         else:
             names = ["beams", "z_hit", "z_rand", "sigma_hit", "combine", "alphas", "overrides"]
+            names += ["relocalize"]
         defaults = {f.name: f.default for f in fields(self)}
         return [n for n in names if getattr(self, n) != defaults[n]]
 
