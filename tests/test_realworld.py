@@ -821,3 +821,24 @@ def test_a_robot_kidnapped_on_a_real_log_is_found_again(monkeypatch):
     assert np.hypot(*(lost.estimates[300:, :2] - lost.truth[300:, :2]).T).mean() > 2.0
     with pytest.raises(ConfigError, match="relocalize"):
         LocalizeConfig(relocalize=(60.0, 0))
+
+
+def test_a_kidnapped_learned_filter_is_found_again_with_the_likelihood_fields_help():
+    """ACES's first 300 scans, the learned filter (K = 1,000), its belief moved 5 m at
+    scan 200 (``kidnap=``): its evidence falls more than 3 running spreads for 3 scans,
+    the likelihood field localizes afresh (relocalizing again if it settles on one of
+    ACES's look-alike blocks), and 20 steady scans later the learned model takes over
+    again. Measured: relocalized at 202 and 220, back within 0.5 m 21 scans after the
+    kidnap, handed back at 241; no relocalization before the kidnap."""
+    log = read_carmen(EXAMPLES / "aces-corrected.log.gz").head(300)
+    grid = read_ros_map(EXAMPLES / "aces.yaml")
+    config = LocalizeConfig(model="staged-lidar-w", particles=1000)
+    r = localize_log(log, grid, config, progress=False, kidnap=(200, (5.0, 0.0, 0.0)))
+    error = np.hypot(*(r.estimates[:, :2] - r.truth[:, :2]).T)
+    assert error[199] < 0.3 and error[200] > 4.0
+    fired = r.metrics["relocalized_at_scans"]
+    assert fired and min(fired) >= 200 and fired[0] <= 205
+    back = next(t for t in range(200, 290) if (error[t : t + 10] < 0.5).all())
+    assert back - 200 <= 25
+    (handed,) = r.metrics["handed_back_at_scans"]
+    assert handed < 260 and error[handed:].mean() < 0.15  # the learned model tracks again

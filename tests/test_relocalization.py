@@ -92,3 +92,27 @@ def test_bad_settings_are_one_line_errors_here_and_in_the_config(bad):
         Relocalization(bad)
     with pytest.raises(ConfigError, match="relocalize"):
         LocalizeConfig(relocalize=bad)
+
+
+def _fires(policy: Relocalization, evidence) -> list[int]:
+    return [t for t, e in enumerate(evidence) if policy.step(0.1, e) is Decision.RELOCALIZE]
+
+
+def test_a_drop_in_spreads_is_judged_on_the_evidences_own_scale():
+    """A learned model's evidence (ACES: mean -4.9, sd 1.2; a 5 m kidnap: -13 to -15)
+    stretched 10 times (a larger observation_scale) fires at the same scan: the drop is
+    counted in the evidence's running standard deviations, after WARM_UP scans."""
+    from pfnets.robot.relocalization import WARM_UP
+
+    rng = np.random.default_rng(0)
+    steady = rng.normal(-4.9, 1.2, 200)
+    kidnapped = np.concatenate([steady, np.full(10, -14.0), rng.normal(-4.9, 1.2, 50)])
+    for stretch in (1.0, 10.0):
+        assert _fires(Relocalization((3.0, 3), in_spreads=True), steady * stretch) == []
+        fired = _fires(Relocalization((3.0, 3), in_spreads=True), kidnapped * stretch)
+        assert fired == [202]
+    # In nats (the likelihood field's rule) the same 60-nat drop sees nothing here.
+    assert _fires(Relocalization((60.0, 3)), kidnapped) == []
+    # Nothing is judged before WARM_UP scans (the spread is not known yet).
+    early = np.concatenate([steady[: WARM_UP - 5], np.full(10, -14.0)])
+    assert _fires(Relocalization((3.0, 3), in_spreads=True), early) == []
