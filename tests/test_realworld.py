@@ -825,7 +825,7 @@ def test_a_robot_kidnapped_on_a_real_log_is_found_again(monkeypatch):
 
 def test_a_kidnapped_learned_filter_is_found_again_with_the_likelihood_fields_help():
     """ACES's first 300 scans, the learned filter (K = 1,000), its belief moved 5 m at
-    scan 200 (``kidnap=``): its evidence falls more than 3 running spreads for 3 scans,
+    scan 200 (``kidnap=``): its evidence falls more than 4 running spreads for 3 scans,
     the likelihood field localizes afresh (relocalizing again if it settles on one of
     ACES's look-alike blocks), and 20 steady scans later the learned model takes over
     again. Measured: relocalized at 202 and 220, back within 0.5 m 21 scans after the

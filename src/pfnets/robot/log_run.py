@@ -81,7 +81,9 @@ class LocalizeConfig:
             has no fixed scale (its ``observation_scale`` stretches it): ``drop`` in
             running standard deviations of its evidence. It localizes afresh with the
             likelihood field (K = 100,000, fast), and once that has gathered the learned
-            model takes the belief over again, thinned to its K. None: off.
+            model takes the belief over again, thinned to its K. None: off. (4, 3): on
+            the shipped model's evidence over the three shared logs, 3 spreads fired
+            falsely on freiburg-079 (scans 60 and 413) and 4 never did.
         recovery: (alpha_slow, alpha_fast) of AMCL's random-particle injection, or None
             (off by default: on freiburg-079 with a global start it injected at a
             look-alike place in 2 of 5 seeds and lost the robot for 1,500 scans).
@@ -112,7 +114,7 @@ class LocalizeConfig:
     outlier_std: tuple[float, float, float] = (0.05, 0.05, 0.05)
     recovery: tuple[float, float] | None = None
     relocalize: tuple[float, int] | None = (60.0, 5)
-    relocalize_learned: tuple[float, int] | None = (3.0, 3)
+    relocalize_learned: tuple[float, int] | None = (4.0, 3)
     max_speed: float = 2.0
     max_turn_rate: float = 3.0
     overrides: tuple[str, ...] = ()
