@@ -93,6 +93,11 @@ def table(rows: list[dict]) -> str:
             f"{r['observation_scale']:g} | {r['mean_error_m']:.3f} | {r['p95_error_m']:.3f} | "
             f"{r['ms_per_scan']:.1f} |"
         )
+    lines += [
+        "",
+        "The ms per scan are as run, on 2 cores shared with trainings and other runs: not",
+        "the machine's alone (`pfnets bench --only realworld` times an update by itself).",
+    ]
     return "\n".join(lines) + "\n"
 
 
