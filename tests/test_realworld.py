@@ -140,8 +140,10 @@ def test_a_rotated_map_reads_into_the_world_aligned_grid(tmp_path):
     occ[5, 30] = 100
     write_ros_map(OccupancyMap(occ, 0.1), tmp_path / "m.yaml")
     for yaw, origin in ((math.pi / 2, (5.0, 0.0)), (math.radians(30), (1.0, 2.0))):
-        text = (tmp_path / "m.yaml").read_text().replace(
-            "origin: [0.0, 0.0, 0.0]", f"origin: [{origin[0]}, {origin[1]}, {yaw}]"
+        text = (
+            (tmp_path / "m.yaml")
+            .read_text()
+            .replace("origin: [0.0, 0.0, 0.0]", f"origin: [{origin[0]}, {origin[1]}, {yaw}]")
         )
         (tmp_path / "turned.yaml").write_text(text)
         got = read_ros_map(tmp_path / "turned.yaml")
