@@ -134,8 +134,9 @@ def _source(args: argparse.Namespace) -> str:
 def _log_source(parser: argparse.ArgumentParser) -> None:
     """``--log`` or ``--bag`` (one of them, required) and the bag's flags."""
     source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--log", help="a CARMEN log (plain or .gz)")
-    source.add_argument("--bag", help="a ROS bag: a ROS 1 .bag file or a ROS 2 bag folder")
+    source.add_argument("--log", help="a CARMEN log, plain or .gz (default none: this or --bag)")
+    source.add_argument("--bag", help="a ROS bag: a ROS 1 .bag file or a ROS 2 bag folder "
+                        "(default none: this or --log)")  # fmt: skip
     parser.flags.update(log="--log", bag="--bag")  # type: ignore[attr-defined]
     for kind, what, shown in (("scan", "LaserScan", "its only one"),
                               ("odom", "Odometry", "its only one, else /tf"),
@@ -216,7 +217,7 @@ def add_localize(sub: Any) -> None:
     )
     option(loc, "--seed", "seeds every draw", flags.LOCALIZE("seed"), type=flags.integer(0))
     option(loc, "--pose-bag", "also write the estimates as ROS AMCL's /amcl_pose: a .bag file, "
-           "or a ROS 2 bag folder", type=flags.output(directory=False))  # fmt: skip
+           "or a ROS 2 bag folder", "none", type=flags.output(directory=False))  # fmt: skip
     option(loc, "--cloud", "particles per scan the --pose-bag shows on /particlecloud, drawn "
            "by weight (0: no cloud)", "200", type=flags.integer(0))  # fmt: skip
     common(loc, "classical model settings, e.g. z_rand=0.1")
@@ -237,7 +238,7 @@ def add_finetune(sub: Any) -> None:
     option(ft, "--scales", "observation_scale candidates, chosen on the trained scans",
             flags.FINETUNE_LOG("scales"), type=flags.numbers)  # fmt: skip
     option(ft, "--teacher", "self-training: the labels are this classical filter's poses "
-           "(global start), no corrected pose read (none: the log's corrected poses)",
+           "(global start), no corrected pose read", "none: the log's corrected poses",
            names=flags.SCAN_FILTERS)  # fmt: skip
     option(ft, "--teacher-spread", "metres: scans where the teacher's position spread is "
            "above are not trained on", flags.TEACHER("max_spread"), dest="max_spread",
