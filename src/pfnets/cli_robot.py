@@ -216,6 +216,9 @@ def add_localize(sub: Any) -> None:
         loc, "--score-from", "score from this scan on", flags.score_start(), type=flags.integer(0)
     )
     option(loc, "--seed", "seeds every draw", flags.LOCALIZE("seed"), type=flags.integer(0))
+    option(loc, "--odometry", "the motion between scans: the log's, or laser odometry by "
+           "matching each scan to the one before (scans)", flags.LOCALIZE("odometry"),
+           choices=("log", "scans"))  # fmt: skip
     option(loc, "--pose-bag", "also write the estimates as ROS AMCL's /amcl_pose: a .bag file, "
            "or a ROS 2 bag folder", "none", type=flags.output(directory=False))  # fmt: skip
     option(loc, "--cloud", "particles per scan the --pose-bag shows on /particlecloud, drawn "

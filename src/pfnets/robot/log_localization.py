@@ -36,6 +36,7 @@ from pfnets.robot.log_metrics import check_odometry, run_metrics
 from pfnets.robot.log_outputs import particle_cloud, write_outputs
 from pfnets.robot.log_run import LocalizeConfig, LocalizeResult
 from pfnets.robot.relocalization import Decision, Relocalization
+from pfnets.robot.scan_matching import scan_odometry, still_odometry
 from pfnets.world.house_maps import MapConfig
 
 __all__ = [
@@ -243,7 +244,7 @@ def localize_log(
     setup = localize_model(config, log, grid)
     if config.score_from is None:  # a model fine-tuned on this log is scored on the rest
         config = replace(config, score_from=setup.trained_scans)
-    motions = log.motions()
+    motions = log.motions() if config.odometry == "log" else scan_odometry(log, config.max_range)
     loc = _localizer(setup, config, log.scans[0].pose)
     n = len(log.scans)
     est, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
@@ -272,6 +273,11 @@ def localize_log(
     result.metrics = run_metrics(result, config, log)
     fit = scan_fit(log, grid, est)  # the run's own evidence: warns where scoring cannot
     result.metrics.update(fit=fit, warnings=fit_warnings(fit, "the map"))
+    if config.odometry == "log" and still_odometry(motions):
+        result.metrics["warnings"].append(
+            "the log's odometry is still for most scans (no motion between them): try "
+            "--odometry scans (laser odometry by scan matching)"
+        )
     result.metrics["relocalized_at_scans"] = switch.relocalized
     if switch.handed_back:
         result.metrics["handed_back_at_scans"] = switch.handed_back

@@ -87,6 +87,10 @@ class LocalizeConfig:
         recovery: (alpha_slow, alpha_fast) of AMCL's random-particle injection, or None
             (off by default: on freiburg-079 with a global start it injected at a
             look-alike place in 2 of 5 seeds and lost the robot for 1,500 scans).
+        odometry: the motion between scans: ``log`` (the log's odometry) or ``scans``
+            (laser odometry: each scan matched to the one before it,
+            :mod:`~pfnets.robot.scan_matching`, for a log whose odometry is missing or
+            frozen; a run on the log's odometry warns when it is still for most scans).
         overrides: further ``key=value`` settings of the classical model
             (:class:`~pfnets.localization.classical.ClassicalConfig`), e.g. ``z_rand=0.1``.
     """
@@ -117,6 +121,7 @@ class LocalizeConfig:
     relocalize_learned: tuple[float, int] | None = (4.0, 3)
     max_speed: float = 2.0
     max_turn_rate: float = 3.0
+    odometry: str = "log"
     overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
@@ -127,6 +132,8 @@ class LocalizeConfig:
                 f"max_speed, max_turn_rate: expected > 0, got {self.max_speed}, "
                 f"{self.max_turn_rate}"
             )
+        if self.odometry not in ("log", "scans"):
+            raise ConfigError(f"odometry: expected log or scans, got {self.odometry!r}")
         if self.init not in ("tracking", "global"):
             raise ConfigError(f"init: expected tracking or global, got {self.init!r}")
         if self.score not in ("odd", "even", "all"):
