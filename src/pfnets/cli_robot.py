@@ -219,6 +219,12 @@ def add_localize(sub: Any) -> None:
     option(loc, "--odometry", "the motion between scans: the log's, or laser odometry by "
            "matching each scan to the one before (scans)", flags.LOCALIZE("odometry"),
            choices=("log", "scans"))  # fmt: skip
+    option(loc, "--scan-match", "share of the particles drawn, after each motion, around "
+           "where the scan fits the map best near the belief (0: off)",
+           flags.LOCALIZE("scan_match"), type=flags.share)  # fmt: skip
+    option(loc, "--global-start", "a global belief uniform on the free space, or around the "
+           "poses where the first scan fits the map best (search)",
+           flags.LOCALIZE("global_start"), choices=("uniform", "search"))  # fmt: skip
     option(loc, "--pose-bag", "also write the estimates as ROS AMCL's /amcl_pose: a .bag file, "
            "or a ROS 2 bag folder", "none", type=flags.output(directory=False))  # fmt: skip
     option(loc, "--cloud", "particles per scan the --pose-bag shows on /particlecloud, drawn "

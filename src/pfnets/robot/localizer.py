@@ -28,6 +28,11 @@ localize`` turns them on, :class:`~pfnets.robot.log_localization.LocalizeConfig`
   particle is replaced by a uniform pose on the free space with probability
   ``max(0, 1 - w_fast / w_slow)``, and after an injection both averages start over
   (as AMCL does), so one drop injects once.
+
+A ``proposal`` (off unless given) changes the moved particles before the scan weighs
+them: ``proposal(before, moved, log_weights, observation, rng)`` returns the particles
+(K, 3) to weigh, e.g. :class:`~pfnets.robot.map_matching.MatchedProposal`, which puts a
+share of them where the scan fits the map best near the belief.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -47,7 +52,22 @@ from pfnets.io.rosmap import OccupancyMap
 from pfnets.localization import FilterSettings, LocalizationModel, MapBatch
 from pfnets.sampling import gaussian_poses, uniform_free_poses
 
-__all__ = ["Estimate", "Localizer"]
+__all__ = ["Estimate", "Localizer", "Proposal"]
+
+
+class Proposal(Protocol):
+    """Redraws moved particles from the observation: ``before`` and ``moved`` (K, 3)
+    the particles before and after the motion, ``log_weights`` (K,) theirs (normalized),
+    ``observation`` the update's; returns (K, 3) the particles to weigh."""
+
+    def __call__(
+        self,
+        before: np.ndarray,
+        moved: np.ndarray,
+        log_weights: np.ndarray,
+        observation: Any,
+        rng: np.random.Generator,
+    ) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -67,7 +87,7 @@ class Localizer:
     ``transition_noise`` (sigma_t m, sigma_r rad): for a model that takes the task's noise
     (None: its own). ``seed`` seeds ``rng``, the one generator of every draw.
     ``keep_on_map``, ``motion_outliers`` / ``outlier_std`` and ``recovery``: the guards
-    of the module docs (None / 0: off)."""
+    of the module docs (None / 0: off); ``proposal``: the module docs' (None: off)."""
 
     def __init__(
         self,
@@ -81,6 +101,7 @@ class Localizer:
         motion_outliers: float = 0.0,
         outlier_std: tuple[float, float, float] = (0.05, 0.05, 0.05),
         recovery: tuple[float, float] | None = None,
+        proposal: Proposal | None = None,
     ) -> None:
         if not 0 < resample_ess <= 1:
             raise ConfigError(f"resample_ess: expected a share in (0, 1], got {resample_ess}")
@@ -97,7 +118,7 @@ class Localizer:
                 f"<= 1, got {recovery}"
             )
         self.particles, self.resample_ess = check_count("particles", particles), resample_ess
-        self.keep_on_map, self.recovery = keep_on_map, recovery
+        self.keep_on_map, self.recovery, self.proposal = keep_on_map, recovery, proposal
         self.motion_outliers, self.outlier_std = motion_outliers, tuple(outlier_std)
         self.grid = grid
         self.transition_noise, self.rng = transition_noise, np.random.default_rng(seed)
@@ -172,6 +193,15 @@ class Localizer:
         g = self.grid
         self._reset(uniform_free_poses(g.free, self.particles, self.rng, g.resolution, g.origin))
 
+    def initialize_poses(self, poses: ArrayLike) -> None:
+        """A belief of the given particles (K', 3) (x m, y m, theta rad), equally weighted;
+        K becomes K'."""
+        states = np.asarray(poses, np.float32)
+        if states.ndim != 2 or states.shape[1] != 3 or not len(states):
+            raise ConfigError(f"poses: expected (K, 3) with K >= 1, got {states.shape}")
+        self.particles = len(states)
+        self._reset(states)
+
     def update(self, odometry: ArrayLike | None, observation: Any) -> Estimate:
         """Move by ``odometry`` (dx m, dy m, dtheta rad, robot frame; None: no motion), weigh
         by ``observation`` (one reading, no batch: a scan (n,) metres or {sensor: frame};
@@ -183,6 +213,8 @@ class Localizer:
             states = self.motion(states, step)
             if self.motion_outliers > 0:
                 states = self._jump(states, step)
+            if self.proposal is not None and observation is not None:
+                states = self.proposal(self.states, states, log_w, observation, self.rng)
         if observation is not None:
             score = self.score(states, observation)
             self.log_evidence = _log_sum_exp(log_w + score)

@@ -22,7 +22,6 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
 from tqdm import tqdm
 
 from pfnets.errors import ConfigError, LogFileError
@@ -34,6 +33,7 @@ from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_fit import fit_warnings, scan_fit
 from pfnets.robot.log_metrics import check_odometry, run_metrics
 from pfnets.robot.log_outputs import particle_cloud, write_outputs
+from pfnets.robot.log_proposal import initialize_global, matched_proposal, set_scan
 from pfnets.robot.log_run import LocalizeConfig, LocalizeResult
 from pfnets.robot.relocalization import Decision, Relocalization
 from pfnets.robot.scan_matching import scan_odometry, still_odometry
@@ -245,7 +245,7 @@ def localize_log(
     if config.score_from is None:  # a model fine-tuned on this log is scored on the rest
         config = replace(config, score_from=setup.trained_scans)
     motions = log.motions() if config.odometry == "log" else scan_odometry(log, config.max_range)
-    loc = _localizer(setup, config, log.scans[0].pose)
+    loc = _localizer(setup, config, log)
     n = len(log.scans)
     est, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
     ess, secs = np.zeros(n), np.zeros(n)
@@ -255,21 +255,15 @@ def localize_log(
         scan = {switch.reading.model.sensors[0]: switch.reading.ranges[t]}
         if kidnap is not None and t == kidnap[0] and loc.states is not None:
             loc.states = loc.states + np.asarray(kidnap[1], np.float32)
+        set_scan(loc, log, config, t)
         e = loc.update(motions[t] if t else None, scan)
         est[t], cov[t], ess[t], secs[t] = e.pose, e.covariance, e.ess, e.seconds
         if cloud:
             clouds.append(particle_cloud(loc, cloud))
         switch.after(t, math.sqrt(e.covariance[0, 0] + e.covariance[1, 1]))
-    result = LocalizeResult(
-        est,
-        cov,
-        ess,
-        secs,
-        log.odometry_at_scans(),
-        log.poses() if log.corrected else None,
-        np.array([s.timestamp for s in log.scans]),
-        particles=clouds if cloud else None,
-    )
+    truth, stamps = log.poses() if log.corrected else None, [s.timestamp for s in log.scans]
+    result = LocalizeResult(est, cov, ess, secs, log.odometry_at_scans(), truth,
+                            np.array(stamps), particles=clouds if cloud else None)  # fmt: skip
     result.metrics = run_metrics(result, config, log)
     fit = scan_fit(log, grid, est)  # the run's own evidence: warns where scoring cannot
     result.metrics.update(fit=fit, warnings=fit_warnings(fit, "the map"))
@@ -287,9 +281,9 @@ def localize_log(
     return result
 
 
-def _localizer(setup: LogModel, config: LocalizeConfig, start: ArrayLike) -> Localizer:
-    """The localizer of ``setup`` with ``config``'s settings and initial belief
-    (``start``: the first scan's pose, x m, y m, theta rad, for ``init`` tracking)."""
+def _localizer(setup: LogModel, config: LocalizeConfig, log: CarmenLog) -> Localizer:
+    """The localizer of ``setup`` with ``config``'s settings and initial belief (for
+    ``init`` tracking around the first scan's pose)."""
     loc = Localizer(
         setup.model,
         setup.grid,
@@ -301,11 +295,12 @@ def _localizer(setup: LogModel, config: LocalizeConfig, start: ArrayLike) -> Loc
         motion_outliers=config.motion_outliers,
         outlier_std=config.outlier_std,
         recovery=config.recovery,
+        proposal=matched_proposal(config, log, setup.grid),
     )
     if config.init == "tracking":
-        loc.initialize(start, config.init_std)
+        loc.initialize(log.scans[0].pose, config.init_std)
     else:
-        loc.initialize_global()
+        initialize_global(loc, config, log, setup.grid)
     return loc
 
 
@@ -356,7 +351,7 @@ class _Switching:
             if self.steady is not None:
                 self.steady = 0
         elif decision is Decision.RELOCALIZE:
-            self.reading = fresh = _start_global(self.loc, self.config, self.log, self.grid)
+            self.reading = fresh = _start_global(self.loc, self.config, self.log, self.grid, t)
             self.narrow_to, self.narrow_setup = fresh.narrowed or fresh.model, fresh
             if self.learned:  # watched as a likelihood-field run until handed back
                 self.policy = Relocalization(LocalizeConfig().relocalize, narrowing=True)
@@ -377,17 +372,20 @@ class _Switching:
 
 
 def _start_global(
-    loc: Localizer, config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap
+    loc: Localizer, config: LocalizeConfig, log: CarmenLog, grid: OccupancyMap, scan: int
 ) -> LogModel:
     """Start ``loc`` on a global localization afresh, as ``init`` global does (its K, its
-    model, a uniform belief; for a learned model, the likelihood field's); returns that
-    run's setup."""
+    model, its global belief from scan ``scan``; for a learned model, the likelihood
+    field's); returns that run's setup."""
     start = replace(config, init="global", particles=None)
     if config.model not in scan_filter_kinds():  # the classical settings at their defaults
         default = LocalizeConfig()
-        start = replace(default, init="global", seed=config.seed, keep_on_map=config.keep_on_map)
+        start = replace(
+            default, init="global", seed=config.seed, keep_on_map=config.keep_on_map,
+            global_start=config.global_start,
+        )  # fmt: skip
     fresh = localize_model(start, log, grid)
     loc.particles = start.particle_count
     loc.set_model(fresh.model, fresh.grid)
-    loc.initialize_global()
+    initialize_global(loc, start, log, fresh.grid, scan)
     return fresh

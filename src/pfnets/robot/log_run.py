@@ -91,6 +91,13 @@ class LocalizeConfig:
             (laser odometry: each scan matched to the one before it,
             :mod:`~pfnets.robot.scan_matching`, for a log whose odometry is missing or
             frozen; a run on the log's odometry warns when it is still for most scans).
+        scan_match: a share of the particles drawn, after each motion, around the pose
+            where the scan fits the map best near the belief
+            (:class:`~pfnets.robot.map_matching.MatchedProposal`; 0: off): for motion the
+            odometry knows badly (Örebro's laser odometry).
+        global_start: a global belief ``uniform`` over the free space, or ``search``:
+            around the poses of the map where the first scan fits best
+            (:func:`~pfnets.robot.log_proposal.initialize_global`).
         overrides: further ``key=value`` settings of the classical model
             (:class:`~pfnets.localization.classical.ClassicalConfig`), e.g. ``z_rand=0.1``.
     """
@@ -122,6 +129,8 @@ class LocalizeConfig:
     max_speed: float = 2.0
     max_turn_rate: float = 3.0
     odometry: str = "log"
+    scan_match: float = 0.0
+    global_start: str = "uniform"
     overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
@@ -134,6 +143,12 @@ class LocalizeConfig:
             )
         if self.odometry not in ("log", "scans"):
             raise ConfigError(f"odometry: expected log or scans, got {self.odometry!r}")
+        if not 0 <= self.scan_match < 1:
+            raise ConfigError(f"scan_match: expected a share in [0, 1), got {self.scan_match}")
+        if self.global_start not in ("uniform", "search"):
+            raise ConfigError(
+                f"global_start: expected uniform or search, got {self.global_start!r}"
+            )
         if self.init not in ("tracking", "global"):
             raise ConfigError(f"init: expected tracking or global, got {self.init!r}")
         if self.score not in ("odd", "even", "all"):
