@@ -26,7 +26,7 @@ from radish_report import find_logs  # noqa: E402
 RUNS = [
     ("tracking", "tracking", {}),
     ("tracking, --scan-match 0.1", "tracking", {"scan_match": 0.1}),
-    ("global, uniform start", "global", {}),
+    ("global, uniform start", "global", {"global_start": "uniform"}),
     ("global, --global-start search", "global", {"global_start": "search"}),
     ("global, search start, --scan-match 0.1", "global",
      {"global_start": "search", "scan_match": 0.1}),
@@ -37,7 +37,9 @@ KEYS = ("mean_error_m", "p95_error_m", "converged_at_scan", "ms_per_scan")
 def _cell(rows: list[dict]) -> str:
     """mean error (m) / converged at, over the rows (one per seed)."""
     mean = sum(r["mean_error_m"] for r in rows) / len(rows)
-    conv = ["never" if r["converged_at_scan"] is None else str(r["converged_at_scan"]) for r in rows]
+    conv = [
+        "never" if r["converged_at_scan"] is None else str(r["converged_at_scan"]) for r in rows
+    ]
     return f"{mean:.3f} m; converged at {', '.join(conv)}"
 
 
@@ -66,7 +68,8 @@ def main() -> None:
         "",
         "Made by `python scripts/radish_matching.py`. The likelihood field (K = 2,000",
         "tracking, 100,000 global), mean error on the odd scans (global: from convergence",
-        f"on) and the scan from which the error stays under 0.5 m; global: seeds 0-{args.seeds - 1}.",
+        "on) and the scan from which the error stays under 0.5 m; global: seeds "
+        f"0-{args.seeds - 1}.",
         "Örebro on laser odometry (`--odometry scans`), the others on their own.",
         "",
         "| run | " + " | ".join(names) + " |",

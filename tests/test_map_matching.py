@@ -19,7 +19,7 @@ from pfnets.io import read_carmen, read_ros_map
 from pfnets.io.rosmap import OccupancyMap
 from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_localization import LocalizeConfig, localize_log
-from pfnets.robot.map_matching import MapMatcher, MatchedProposal, endpoints
+from pfnets.robot.map_matching import MapMatcher, MatchedProposal
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "radish"
 WALLS = [((0, 0), (8, 0)), ((8, 0), (8, 3)), ((8, 3), (3, 3)), ((3, 3), (3, 6)),
@@ -106,7 +106,7 @@ def test_the_localizer_calls_the_proposal_between_motion_and_scan():
     loc.initialize(TRUE, (0.01, 0.01, 0.01))
     start = loc.states.copy()
     loc.update((0.5, 0.0, 0.0), np.full(8, 2.0, np.float32))
-    (before, moved, obs), = seen
+    ((before, moved, obs),) = seen
     assert np.array_equal(before, start) and obs.shape == (8,)
     assert np.mean(moved[:, 0] - before[:, 0]) == pytest.approx(0.5 * math.cos(TRUE[2]), abs=0.05)
     assert np.allclose(loc.states, moved + 1.0)  # weighed where the proposal put them

@@ -207,14 +207,14 @@ class Localizer:
         by ``observation`` (one reading, no batch: a scan (n,) metres or {sensor: frame};
         None: none), resample if due; the :class:`Estimate` is of the weighted belief."""
         states, log_w = self._current()
-        start = time.perf_counter()
+        before, start = states, time.perf_counter()
         if odometry is not None:
             step = np.asarray(odometry, np.float64).reshape(3)
             states = self.motion(states, step)
             if self.motion_outliers > 0:
                 states = self._jump(states, step)
             if self.proposal is not None and observation is not None:
-                states = self.proposal(self.states, states, log_w, observation, self.rng)
+                states = self.proposal(before, states, log_w, observation, self.rng)
         if observation is not None:
             score = self.score(states, observation)
             self.log_evidence = _log_sum_exp(log_w + score)

@@ -56,7 +56,9 @@ def initialize_global(
         return
     matcher, step = MapMatcher(grid), math.radians(5.0)
     s = log.scans[scan]
-    points = endpoints(np.asarray(s.ranges, np.float64), np.asarray(s.angles), _no_return(log, config))
+    points = endpoints(
+        np.asarray(s.ranges, np.float64), np.asarray(s.angles), _no_return(log, config)
+    )
     poses, _ = matcher.global_poses(points, SEARCH_POSES, step)
     k = loc.particles
     picked = poses[np.arange(k) % len(poses)]

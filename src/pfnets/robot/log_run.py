@@ -97,7 +97,11 @@ class LocalizeConfig:
             odometry knows badly (Örebro's laser odometry).
         global_start: a global belief ``uniform`` over the free space, or ``search``:
             around the poses of the map where the first scan fits best
-            (:func:`~pfnets.robot.log_proposal.initialize_global`).
+            (:func:`~pfnets.robot.log_proposal.initialize_global`), also when a lost run
+            localizes afresh. ``search`` converged on the first scan on Örebro (5 of 5
+            seeds; uniform: never) and at scan 0 or 1 on the other shared logs, and a
+            kidnapped likelihood field on freiburg-079 was back after 7 scans (uniform:
+            654; ``scripts/radish_matching.py``, ``scripts/radish_kidnap.py``).
         overrides: further ``key=value`` settings of the classical model
             (:class:`~pfnets.localization.classical.ClassicalConfig`), e.g. ``z_rand=0.1``.
     """
@@ -130,7 +134,7 @@ class LocalizeConfig:
     max_turn_rate: float = 3.0
     odometry: str = "log"
     scan_match: float = 0.0
-    global_start: str = "uniform"
+    global_start: str = "search"
     overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:

@@ -234,15 +234,15 @@ class MatchedProposal:
         self,
         before: np.ndarray,
         moved: np.ndarray,
-        log_w: np.ndarray,
+        log_weights: np.ndarray,
         observation: Any,
         rng: np.random.Generator,
     ) -> np.ndarray:
         """The moved particles (K, 3) with a share redrawn around the match (the
         replaced particles' weights kept: they are a random choice); ``before`` (K, 3)
-        the particles before the motion, ``log_w`` (K,) their normalized log-weights."""
+        the particles before the motion, ``log_weights`` (K,) their normalized log-weights."""
         self.last = None
-        w = np.exp(log_w - log_w.max())
+        w = np.exp(log_weights - log_weights.max())
         w /= w.sum()
         centres = []
         for s in (before, moved):
@@ -250,7 +250,10 @@ class MatchedProposal:
             # The belief before the motion must be gathered; the moved one may not be
             # (a wrong turn of the odometry spreads it), its mean is searched near all
             # the same.
-            if s is before and math.sqrt(float(w @ ((s[:, :2] - mean) ** 2).sum(1))) > self.gathered:
+            if (
+                s is before
+                and math.sqrt(float(w @ ((s[:, :2] - mean) ** 2).sum(1))) > self.gathered
+            ):
                 return moved
             th = math.atan2(float(w @ np.sin(s[:, 2])), float(w @ np.cos(s[:, 2])))
             centres.append([mean[0], mean[1], th])
