@@ -17,9 +17,11 @@ from pfnets.errors import ConfigError
 from pfnets.geometry import wrap_angle
 from pfnets.io import read_carmen, read_ros_map
 from pfnets.io.rosmap import OccupancyMap
+from pfnets.localization import open_model
 from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_localization import LocalizeConfig, localize_log
-from pfnets.robot.map_matching import MapMatcher, MatchedProposal
+from pfnets.robot.log_proposal import SEARCH_POSES, initialize_global
+from pfnets.robot.map_matching import MapMatcher, MatchedProposal, endpoints
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "radish"
 WALLS = [((0, 0), (8, 0)), ((8, 0), (8, 3)), ((8, 3), (3, 3)), ((3, 3), (3, 6)),
@@ -100,8 +102,6 @@ def test_the_localizer_calls_the_proposal_between_motion_and_scan():
         seen.append((before.copy(), moved.copy(), observation))
         return moved + np.float32(1.0)
 
-    from pfnets.localization import open_model
-
     loc = Localizer(open_model("likelihood-field", beams=8), grid, particles=50, proposal=proposal)
     loc.initialize(TRUE, (0.01, 0.01, 0.01))
     start = loc.states.copy()
@@ -115,7 +115,7 @@ def test_the_localizer_calls_the_proposal_between_motion_and_scan():
 @pytest.fixture(scope="module")
 def orebro_head():
     log = read_carmen(EXAMPLES / "orebro-corrected.log.gz")
-    return replace(log, scans=log.scans[:60]), read_ros_map(EXAMPLES / "orebro.yaml")
+    return log.head(60), read_ros_map(EXAMPLES / "orebro.yaml")
 
 
 def test_on_orebro_the_matched_proposal_keeps_the_robot(orebro_head):
@@ -126,3 +126,21 @@ def test_on_orebro_the_matched_proposal_keeps_the_robot(orebro_head):
     err = [np.hypot(*(r.estimates[:, :2] - r.truth[:, :2]).T) for r in (lost, kept)]
     assert err[0].max() > 2.0  # the laser odometry's wrong turn at scan 24
     assert err[1].max() < 0.3 and kept.metrics["mean_error_m"] < 0.1
+
+
+def test_on_orebro_a_global_start_converges_on_the_first_scan(orebro_head):
+    """From the poses where the first scan fits the map best (``global_start`` search,
+    the default; K = 20,000 here) the belief is on the robot from the first scans, and
+    every particle of the start lies at one of the search's best poses."""
+    log, grid = orebro_head
+    base = LocalizeConfig(init="global", odometry="scans", scan_match=0.1, particles=20000)
+    found = localize_log(log, grid, base, progress=False).metrics
+    assert found["converged_at_scan"] is not None and found["converged_at_scan"] <= 3
+    assert found["mean_error_m"] < 0.1
+    loc = Localizer(open_model("likelihood-field"), grid, particles=4000)
+    initialize_global(loc, base, log, grid)
+    assert loc.particles == 4000 and loc.states is not None
+    s = log.scans[0]
+    best, _ = MapMatcher(grid).global_poses(endpoints(s.ranges, s.angles, 30.0), SEARCH_POSES)
+    gap = np.abs(loc.states[:, None, :2] - best[None, :, :2]).max(2).min(1)
+    assert gap.max() <= 0.125 + 1e-4  # within each candidate's 0.25 m cell

@@ -6,6 +6,7 @@ from __future__ import annotations
 import gzip
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -828,10 +829,11 @@ def test_a_robot_kidnapped_on_a_real_log_is_found_again(monkeypatch):
 def test_a_kidnapped_learned_filter_is_found_again_with_the_likelihood_fields_help():
     """ACES's first 300 scans, the learned filter (K = 1,000), its belief moved 5 m at
     scan 200 (``kidnap=``): its evidence falls more than 4 running spreads for 3 scans,
-    the likelihood field localizes afresh (relocalizing again if it settles on one of
-    ACES's look-alike blocks), and 20 steady scans later the learned model takes over
-    again. Measured: relocalized at 202 and 220, back within 0.5 m 21 scans after the
-    kidnap, handed back at 241; no relocalization before the kidnap."""
+    the likelihood field localizes afresh from the poses where the scan fits the map
+    best (``global_start`` search), and 20 steady scans later the learned model takes
+    over again. Measured: relocalized at 202, back within 0.5 m 7 scans after the
+    kidnap, handed back at 228; no relocalization before the kidnap (a uniform fresh
+    start first settled in one of ACES's look-alike blocks: back after 21)."""
     log = read_carmen(EXAMPLES / "aces-corrected.log.gz").head(300)
     grid = read_ros_map(EXAMPLES / "aces.yaml")
     config = LocalizeConfig(model="staged-lidar-w", particles=1000)
@@ -841,6 +843,28 @@ def test_a_kidnapped_learned_filter_is_found_again_with_the_likelihood_fields_he
     fired = r.metrics["relocalized_at_scans"]
     assert fired and min(fired) >= 200 and fired[0] <= 205
     back = next(t for t in range(200, 290) if (error[t : t + 10] < 0.5).all())
-    assert back - 200 <= 25
+    assert back - 200 <= 12
     (handed,) = r.metrics["handed_back_at_scans"]
-    assert handed < 260 and error[handed:].mean() < 0.15  # the learned model tracks again
+    assert handed < 240 and error[handed:].mean() < 0.15  # the learned model tracks again
+
+
+def test_a_learned_filter_is_also_watched_on_the_likelihood_fields_evidence():
+    """The learned filter's own rule off (``relocalize_learned`` None): the likelihood
+    field's evidence of its belief (``relocalize_field``, 55 nats for 5 scans) still
+    catches the 5 m kidnap at scan 200 of ACES (recorded without acting: from about -45
+    to -100 nats; fires at 204) and not before; with both rules off the filter stays
+    lost."""
+    log = read_carmen(EXAMPLES / "aces-corrected.log.gz").head(300)
+    grid = read_ros_map(EXAMPLES / "aces.yaml")
+    config = LocalizeConfig(model="staged-lidar-w", particles=1000, relocalize_learned=None)
+    kidnap = (200, (5.0, 0.0, 0.0))
+    r = localize_log(log, grid, config, progress=False, kidnap=kidnap)
+    error = np.hypot(*(r.estimates[:, :2] - r.truth[:, :2]).T)
+    assert 203 <= r.metrics["relocalized_at_scans"][0] <= 206
+    assert (error[230:] < 0.5).all()
+    off = replace(config, relocalize_field=None)
+    lost = localize_log(log, grid, off, progress=False, kidnap=kidnap)
+    assert lost.metrics["relocalized_at_scans"] == []
+    assert np.hypot(*(lost.estimates[230:, :2] - lost.truth[230:, :2]).T).mean() > 2.0
+    with pytest.raises(ConfigError, match="relocalize_field"):
+        LocalizeConfig(relocalize_field=(0.0, 5))

@@ -205,6 +205,10 @@ def add_localize(sub: Any) -> None:
            "running standard deviations of its evidence; it localizes afresh with the "
            "likelihood field, then takes over again (off)", flags.LOCALIZE("relocalize_learned"),
            type=flags.off_or(flags.drop_scans))  # fmt: skip
+    option(loc, "--relocalize-field", "DROP,SCANS: a learned model also localizes afresh "
+           "when the likelihood field's evidence of its belief stays DROP nats below its "
+           "running average for SCANS scans (off)", flags.LOCALIZE("relocalize_field"),
+           type=flags.off_or(flags.drop_scans))  # fmt: skip
     recovery = loc.add_argument("--recovery", dest="amcl_recovery", action="store_true",
                                 help="AMCL's random-particle injection at ClassicalConfig's "
                                 "alpha_slow, alpha_fast (%(rates)s)")  # fmt: skip

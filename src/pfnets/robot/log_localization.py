@@ -25,7 +25,7 @@ from tqdm import tqdm
 from pfnets.errors import ConfigError, LogFileError
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
-from pfnets.localization import scan_filter_kinds
+from pfnets.localization import MapBatch, scan_filter_kinds
 from pfnets.robot.localizer import Localizer
 from pfnets.robot.log_fit import fit_warnings, scan_fit
 from pfnets.robot.log_metrics import check_odometry, run_metrics
@@ -157,7 +157,8 @@ class _Switching:
 
     A classical run: a global start narrows its likelihood once gathered; a lost
     likelihood field (evidence in nats) localizes afresh. A learned run is watched on its
-    evidence's running spread; lost, it localizes afresh with the likelihood field
+    evidence's running spread and (``relocalize_field``) on the likelihood field's
+    evidence of its belief, in nats; lost, it localizes afresh with the likelihood field
     (K = 100,000), which narrows, is watched as a classical run is (so a look-alike place
     it settled on is left again) and, after :data:`HAND_BACK` steady scans, hands the
     belief back to the learned model, thinned to its K."""
@@ -182,10 +183,30 @@ class _Switching:
         self.relocalized: list[int] = []
         self.handed_back: list[int] = []
         self.steady: int | None = None  # a learned run's scans in the narrowed field
+        self.field: LogModel | None = None
+        if self.learned and config.relocalize_field is not None:
+            self.field = localize_model(LocalizeConfig(), log, grid)
+            g = self.field.grid
+            self.field_score = self.field.model.online_scorer(
+                MapBatch.from_grid(g.walls, g.resolution, g.origin)
+            )
+            self.field_policy = Relocalization(config.relocalize_field)
+
+    def field_evidence(self, t: int) -> float | None:
+        """The likelihood field's log evidence of scan ``t`` under the belief (nats)."""
+        assert self.field is not None
+        states, log_w = self.loc.states, self.loc.log_weights
+        assert states is not None and log_w is not None
+        x = log_w + self.field_score(states, {self.field.model.sensors[0]: self.field.ranges[t]})
+        top = float(x.max())
+        return top + math.log(float(np.exp(x - top).sum())) if math.isfinite(top) else None
 
     def after(self, t: int, spread: float) -> None:
         """Act on scan ``t``'s belief (its position spread, metres) and evidence."""
         decision = self.policy.step(spread, self.loc.log_evidence)
+        if self.field is not None and self.steady is None:  # the learned model in charge
+            if self.field_policy.step(spread, self.field_evidence(t)) is Decision.RELOCALIZE:
+                decision = Decision.RELOCALIZE
         if decision is Decision.NARROW:
             self.loc.set_model(self.narrow_to, self.narrow_setup.grid)
             self.reading = self.narrow_setup
@@ -207,6 +228,8 @@ class _Switching:
                 self.reading, self.steady = self.setup, None
                 self._thin(self.config.particle_count)
                 self.policy = Relocalization(self.config.relocalize_learned, in_spreads=True)
+                if self.field is not None:
+                    self.field_policy = Relocalization(self.config.relocalize_field)
                 self.handed_back.append(t)
 
     def _thin(self, keep: int | None) -> None:

@@ -84,6 +84,14 @@ class LocalizeConfig:
             model takes the belief over again, thinned to its K. None: off. (4, 3): on
             the shipped model's evidence over the three shared logs, 3 spreads fired
             falsely on freiburg-079 (scans 60 and 413) and 4 never did.
+        relocalize_field: (drop, scans): a learned run also relocalizes (as
+            ``relocalize_learned`` does) when the likelihood field's log evidence of its
+            belief stays ``drop`` nats below its running average for ``scans`` scans (a
+            learned model's own evidence barely moved after a 5 m kidnap on freiburg-079:
+            2 spreads). None: off. (55, 5): on the evidence recorded along the three
+            shared logs, the lowest drop over 5 scans that fires on no run without a
+            kidnap (50 fired on freiburg-079 at scan 1,145, where the learned filter had
+            drifted 1.7 m off).
         recovery: (alpha_slow, alpha_fast) of AMCL's random-particle injection, or None
             (off by default: on freiburg-079 with a global start it injected at a
             look-alike place in 2 of 5 seeds and lost the robot for 1,500 scans).
@@ -130,6 +138,7 @@ class LocalizeConfig:
     recovery: tuple[float, float] | None = None
     relocalize: tuple[float, int] | None = (60.0, 5)
     relocalize_learned: tuple[float, int] | None = (4.0, 3)
+    relocalize_field: tuple[float, int] | None = (55.0, 5)
     max_speed: float = 2.0
     max_turn_rate: float = 3.0
     odometry: str = "log"
@@ -140,6 +149,7 @@ class LocalizeConfig:
     def __post_init__(self) -> None:
         check_relocalize(self.relocalize)
         check_relocalize(self.relocalize_learned, "relocalize_learned")
+        check_relocalize(self.relocalize_field, "relocalize_field")
         if not (self.max_speed > 0 and self.max_turn_rate > 0):
             raise ConfigError(
                 f"max_speed, max_turn_rate: expected > 0, got {self.max_speed}, "
@@ -182,7 +192,7 @@ class LocalizeConfig:
         ``sectors``, and the beam model no ``z_hit`` / ``z_rand`` (its mixture is
         ``ClassicalConfig``'s, set by ``overrides``)."""
         if classical:
-            names = ["sectors", "relocalize_learned"]
+            names = ["sectors", "relocalize_learned", "relocalize_field"]
             names += ["z_hit", "z_rand", "relocalize"] if self.model == "beam" else []
         else:
             names = ["beams", "z_hit", "z_rand", "sigma_hit", "combine", "alphas", "overrides"]
