@@ -850,9 +850,9 @@ def test_a_kidnapped_learned_filter_is_found_again_with_the_likelihood_fields_he
 
 def test_a_learned_filter_is_also_watched_on_the_likelihood_fields_evidence():
     """The learned filter's own rule off (``relocalize_learned`` None): the likelihood
-    field's evidence of its belief (``relocalize_field``, 55 nats for 5 scans) still
+    field's evidence of its belief (``relocalize_field``, 48 nats for 6 scans) still
     catches the 5 m kidnap at scan 200 of ACES (recorded without acting: from about -45
-    to -100 nats; fires at 204) and not before; with both rules off the filter stays
+    to -100 nats; fires at 205) and not before; with both rules off the filter stays
     lost."""
     log = read_carmen(EXAMPLES / "aces-corrected.log.gz").head(300)
     grid = read_ros_map(EXAMPLES / "aces.yaml")

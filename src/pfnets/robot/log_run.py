@@ -88,10 +88,12 @@ class LocalizeConfig:
             ``relocalize_learned`` does) when the likelihood field's log evidence of its
             belief stays ``drop`` nats below its running average for ``scans`` scans (a
             learned model's own evidence barely moved after a 5 m kidnap on freiburg-079:
-            2 spreads). None: off. (55, 5): on the evidence recorded along the three
-            shared logs, the lowest drop over 5 scans that fires on no run without a
-            kidnap (50 fired on freiburg-079 at scan 1,145, where the learned filter had
-            drifted 1.7 m off).
+            2 spreads). None: off. (48, 6): chosen on the evidence recorded along the
+            three shared logs (the runs are the same up to a first firing, so the record
+            says exactly where a rule fires): 44 or 45 over 5-6 scans fired on
+            freiburg-079 at scan 1,144 without a kidnap (where the learned filter drifted
+            1.7 m off), 46-48 over 6 scans fire 5-8 scans after its kidnap, 50-54 only
+            after 37 scans; tuned on those logs, not held out.
         recovery: (alpha_slow, alpha_fast) of AMCL's random-particle injection, or None
             (off by default: on freiburg-079 with a global start it injected at a
             look-alike place in 2 of 5 seeds and lost the robot for 1,500 scans).
@@ -138,7 +140,7 @@ class LocalizeConfig:
     recovery: tuple[float, float] | None = None
     relocalize: tuple[float, int] | None = (60.0, 5)
     relocalize_learned: tuple[float, int] | None = (4.0, 3)
-    relocalize_field: tuple[float, int] | None = (55.0, 5)
+    relocalize_field: tuple[float, int] | None = (48.0, 6)
     max_speed: float = 2.0
     max_turn_rate: float = 3.0
     odometry: str = "log"
