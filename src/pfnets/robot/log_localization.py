@@ -113,7 +113,8 @@ def localize_log(
     if config.odometry == "log" and still_odometry(motions):
         result.metrics["warnings"].append(
             "the log's odometry is still for most scans (no motion between them): try "
-            "--odometry scans (laser odometry by scan matching)"
+            "--odometry scans --scan-match 0.1 (laser odometry, and particles drawn where "
+            "each scan fits the map)"
         )
     result.metrics["relocalized_at_scans"] = switch.relocalized
     if switch.handed_back:
