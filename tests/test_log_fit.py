@@ -3,13 +3,13 @@ another building, a map read at the wrong resolution, scans with no valid range.
 
 from __future__ import annotations
 
-import gzip
 import json
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from tests_support import carmen_head
 
 from pfnets.cli import main
 from pfnets.io import read_carmen, read_ros_map, write_ros_map
@@ -21,16 +21,8 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "radish"
 @pytest.fixture(scope="module")
 def aces(tmp_path_factory) -> Path:
     """ACES up to its 120th scan."""
-    out, n = [], 0
-    for line in gzip.open(EXAMPLES / "aces-corrected.log.gz", "rt"):
-        if line.startswith("FLASER"):
-            n += 1
-            if n > 120:
-                break
-        out.append(line)
-    path = tmp_path_factory.mktemp("log") / "aces120.log"
-    path.write_text("".join(out))
-    return path
+    dst = tmp_path_factory.mktemp("log") / "aces120.log"
+    return carmen_head(EXAMPLES / "aces-corrected.log.gz", dst, 120)
 
 
 def test_the_fit_at_the_corrected_poses_and_on_wrong_maps(aces):

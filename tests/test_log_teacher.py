@@ -3,13 +3,13 @@ filter's labels, with no corrected pose read; ``CarmenLog.with_poses``."""
 
 from __future__ import annotations
 
-import gzip
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from tests_support import carmen_head
 
 from pfnets.cli import main
 from pfnets.errors import ConfigError, LogFileError
@@ -25,16 +25,8 @@ SCANS = 40
 @pytest.fixture(scope="module")
 def aces(tmp_path_factory) -> Path:
     """ACES up to its 40th scan (and the ODOM lines before the 41st)."""
-    out, n = [], 0
-    for line in gzip.open(EXAMPLES / "aces-corrected.log.gz", "rt"):
-        if line.startswith("FLASER"):
-            n += 1
-            if n > SCANS:
-                break
-        out.append(line)
-    path = tmp_path_factory.mktemp("log") / "aces40.log"
-    path.write_text("".join(out))
-    return path
+    dst = tmp_path_factory.mktemp("log") / "aces40.log"
+    return carmen_head(EXAMPLES / "aces-corrected.log.gz", dst, SCANS)
 
 
 @pytest.fixture(scope="module")

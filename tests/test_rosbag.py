@@ -14,7 +14,6 @@ ranges and float32 ``angle_min`` / ``angle_increment``, float64 poses):
 
 from __future__ import annotations
 
-import gzip
 import math
 import os
 import subprocess
@@ -23,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tests_support import carmen_head
 
 from pfnets.cli_base import with_flag
 from pfnets.errors import ConfigError, LogFileError, ShapeError
@@ -51,24 +51,9 @@ SCANS = 200
 TRUTH = "/ground_truth"
 
 
-def _head(src: Path, dst: Path, scans: int, offset: float | None = None) -> Path:
-    """The lines of ``src`` up to its ``scans``-th scan (and the ODOM lines after it)."""
-    out, n = [], 0
-    for line in gzip.open(src, "rt"):
-        if line.startswith("FLASER"):
-            n += 1
-            if n > scans:
-                break
-        if offset is not None and line.startswith("PARAM robot_frontlaser_offset"):
-            line = f"PARAM robot_frontlaser_offset {offset} nohost 0\n"
-        out.append(line)
-    dst.write_text("".join(out))
-    return dst
-
-
 @pytest.fixture(scope="module")
 def aces(tmp_path_factory) -> Path:
-    return _head(ACES, tmp_path_factory.mktemp("log") / "aces200.log", SCANS)
+    return carmen_head(ACES, tmp_path_factory.mktemp("log") / "aces200.log", SCANS)
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +135,7 @@ def test_coarse_timestamps_keep_the_logs_order(tmp_path):
     share one. The bag's stamps keep the file's order (1 ns steps where they tie), so the
     reader's "odometry at or before the scan" still finds the ODOM line before it."""
     lines = []
-    for line in _head(ACES, tmp_path / "aces40.log", 40).read_text().splitlines(True):
+    for line in carmen_head(ACES, tmp_path / "aces40.log", 40).read_text().splitlines(True):
         tokens = line.split()
         if tokens and tokens[0] in ("ODOM", "FLASER"):  # to whole 10 s
             tokens[-3] = tokens[-1] = f"{math.floor(float(tokens[-3]) / 10) * 10}"
@@ -242,7 +227,7 @@ def test_the_laser_offset_goes_into_tf_static_and_back(tmp_path):
     each scan's laser pose), and the reader composes them back to the laser poses."""
     from rosbags.highlevel import AnyReader
 
-    log_path = _head(ACES, tmp_path / "offset.log", 30, offset=0.25)
+    log_path = carmen_head(ACES, tmp_path / "offset.log", 30, offset=0.25)
     log = read_carmen(log_path)
     path = carmen_to_bag(log_path, tmp_path / "offset.bag")
     bag = read_bag(path, truth_topic=TRUTH)

@@ -9,13 +9,13 @@ estimates agree to 1e-4 m / rad rather than bit for bit (``tests/test_rosbag.py`
 
 from __future__ import annotations
 
-import gzip
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from tests_support import carmen_head
 
 from pfnets.cli import main
 from pfnets.io import read_ros_map
@@ -30,17 +30,8 @@ TRUTH = "/ground_truth"
 
 @pytest.fixture(scope="module")
 def aces(tmp_path_factory) -> Path:
-    """The ACES log up to its 120th scan (a shorter copy of test_rosbag's fixture)."""
-    out, n = [], 0
-    for line in gzip.open(ACES, "rt"):
-        if line.startswith("FLASER"):
-            n += 1
-            if n > SCANS:
-                break
-        out.append(line)
-    path = tmp_path_factory.mktemp("log") / "aces120.log"
-    path.write_text("".join(out))
-    return path
+    """The ACES log up to its 120th scan."""
+    return carmen_head(ACES, tmp_path_factory.mktemp("log") / "aces120.log", SCANS)
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,13 @@ log's scans give its motions to centimetres, and a log with still odometry warns
 
 from __future__ import annotations
 
-import gzip
 import math
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from tests_support import carmen_head
 
 from pfnets.errors import ConfigError
 from pfnets.geometry import relative, wrap_angle
@@ -53,15 +53,7 @@ def test_icp_recovers_a_known_motion(motion):
 
 
 def test_the_aces_scans_give_its_motions_and_still_odometry_is_caught(tmp_path):
-    out, n = [], 0
-    for line in gzip.open(EXAMPLES / "aces-corrected.log.gz", "rt"):
-        if line.startswith("FLASER"):
-            n += 1
-            if n > 80:
-                break
-        out.append(line)
-    (tmp_path / "aces80.log").write_text("".join(out))
-    log = read_carmen(tmp_path / "aces80.log")
+    log = read_carmen(carmen_head(EXAMPLES / "aces-corrected.log.gz", tmp_path / "a.log", 80))
     motions = scan_odometry(log)
     poses = log.poses()
     truth = relative(poses[:-1], poses[1:])
