@@ -195,9 +195,9 @@ class _Switching:
 
     def field_evidence(self, t: int) -> float | None:
         """The likelihood field's log evidence of scan ``t`` under the belief (nats)."""
-        assert self.field is not None
         states, log_w = self.loc.states, self.loc.log_weights
-        assert states is not None and log_w is not None
+        if self.field is None or states is None or log_w is None:
+            return None
         x = log_w + self.field_score(states, {self.field.model.sensors[0]: self.field.ranges[t]})
         top = float(x.max())
         return top + math.log(float(np.exp(x - top).sum())) if math.isfinite(top) else None
