@@ -35,7 +35,7 @@ from numba import njit
 from pfnets.errors import ConfigError, ShapeError, check_count
 from pfnets.filtering.belief import DegenerateBeliefError, angular_index
 
-__all__ = ["Summary", "normalize", "summarize", "systematic", "wrap", "warm_up"]
+__all__ = ["Summary", "log_sum_exp", "normalize", "summarize", "systematic", "wrap", "warm_up"]
 
 
 @njit(cache=True, inline="always")
@@ -132,6 +132,14 @@ def _checked(log_weights: np.ndarray) -> np.ndarray:
     if np.isnan(log_w).any() or np.isposinf(log_w).any():
         raise DegenerateBeliefError("log-weights contain NaN or +inf; check the observation model")
     return log_w
+
+
+def log_sum_exp(x: np.ndarray) -> float | None:
+    """log sum exp(x) of (K,) log-values; None when all are -inf."""
+    top = float(x.max())
+    if not math.isfinite(top):
+        return None
+    return top + math.log(float(np.exp(x - top).sum()))
 
 
 def normalize(log_weights: np.ndarray) -> np.ndarray:

@@ -217,7 +217,7 @@ class Localizer:
                 states = self.proposal(before, states, log_w, observation, self.rng)
         if observation is not None:
             score = self.score(states, observation)
-            self.log_evidence = _log_sum_exp(log_w + score)
+            self.log_evidence = numpy_belief.log_sum_exp(log_w + score)
             if self.recovery is not None:
                 self._track_evidence(*self.recovery)
             log_w = log_w + score
@@ -293,14 +293,6 @@ class Localizer:
         out[jump] += noise.astype(np.float32)
         out[jump, 2] = (out[jump, 2] + math.pi) % (2 * math.pi) - math.pi
         return out
-
-
-def _log_sum_exp(x: np.ndarray) -> float | None:
-    """log sum exp(x) of (K,) log-values; None when all are -inf."""
-    top = float(x.max())
-    if not math.isfinite(top):
-        return None
-    return top + math.log(float(np.exp(x - top).sum()))
 
 
 def _log_average(log_w: float, log_x: float, rate: float) -> float:

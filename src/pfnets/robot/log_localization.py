@@ -23,6 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pfnets.errors import ConfigError, LogFileError
+from pfnets.filtering import numpy_belief
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
 from pfnets.localization import MapBatch, scan_filter_kinds
@@ -98,7 +99,7 @@ def localize_log(
         scan = {switch.reading.model.sensors[0]: switch.reading.ranges[t]}
         if kidnap is not None and t == kidnap[0] and loc.states is not None:
             loc.states = loc.states + np.asarray(kidnap[1], np.float32)
-        set_scan(loc, log, config, t)
+        set_scan(loc, log, t)
         e = loc.update(motions[t] if t else None, scan)
         est[t], cov[t], ess[t], secs[t] = e.pose, e.covariance, e.ess, e.seconds
         if cloud:
@@ -198,9 +199,8 @@ class _Switching:
         states, log_w = self.loc.states, self.loc.log_weights
         if self.field is None or states is None or log_w is None:
             return None
-        x = log_w + self.field_score(states, {self.field.model.sensors[0]: self.field.ranges[t]})
-        top = float(x.max())
-        return top + math.log(float(np.exp(x - top).sum())) if math.isfinite(top) else None
+        scan = {self.field.model.sensors[0]: self.field.ranges[t]}
+        return numpy_belief.log_sum_exp(log_w + self.field_score(states, scan))
 
     def after(self, t: int, spread: float) -> None:
         """Act on scan ``t``'s belief (its position spread, metres) and evidence."""

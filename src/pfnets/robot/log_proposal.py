@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+from pfnets.geometry import wrap_angle
 from pfnets.io.carmen import CarmenLog
 from pfnets.io.rosmap import OccupancyMap
 from pfnets.robot.localizer import Localizer
@@ -35,13 +36,14 @@ def matched_proposal(
     return MatchedProposal(MapMatcher(grid), None, _no_return(log, config), config.scan_match)
 
 
-def set_scan(loc: Localizer, log: CarmenLog, config: LocalizeConfig, t: int) -> None:
+def set_scan(loc: Localizer, log: CarmenLog, t: int) -> None:
     """Give ``loc``'s matched proposal (if any) scan ``t``'s endpoints, before its update."""
     if isinstance(loc.proposal, MatchedProposal):
-        s = log.scans[t]
-        loc.proposal.points = endpoints(
-            np.asarray(s.ranges, np.float64), np.asarray(s.angles), _no_return(log, config)
-        )
+        s, proposal = log.scans[t], loc.proposal
+        # The proposal's own max_range: the log's "no return" is a maximum over every
+        # scan, too costly to take per scan.
+        ranges = np.asarray(s.ranges, np.float64)
+        proposal.points = endpoints(ranges, np.asarray(s.angles), proposal.max_range)
 
 
 def initialize_global(
@@ -65,5 +67,5 @@ def initialize_global(
     half = np.array([matcher.coarse / 2, matcher.coarse / 2, step / 2])
     jitter = loc.rng.uniform(-1.0, 1.0, (k, 3)) * half
     states = picked + jitter
-    states[:, 2] = (states[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    states[:, 2] = wrap_angle(states[:, 2])
     loc.initialize_poses(states)

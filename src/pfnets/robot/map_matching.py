@@ -32,7 +32,10 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt, maximum_filter
 
 from pfnets.errors import ConfigError
+from pfnets.filtering import numpy_belief
+from pfnets.geometry import wrap_angle
 from pfnets.io.rosmap import OccupancyMap
+from pfnets.robot.scan_matching import scan_points
 
 __all__ = ["MapMatcher", "MatchedProposal", "endpoints"]
 
@@ -41,12 +44,10 @@ def endpoints(
     ranges: np.ndarray, angles: np.ndarray, max_range: float, count: int = 90
 ) -> np.ndarray:
     """(M, 2) float32 endpoints (metres, the laser's frame) of about ``count`` evenly
-    chosen readings over 0.05 m and under ``max_range``."""
-    ok = (ranges > 0.05) & (ranges < max_range)
-    r, a = ranges[ok], angles[ok]
-    step = max(1, len(r) // count)
-    r, a = r[::step], a[::step]
-    return np.stack([r * np.cos(a), r * np.sin(a)], 1).astype(np.float32)
+    chosen readings over 0.05 m and under ``max_range``
+    (:func:`~pfnets.robot.scan_matching.scan_points`, thinned)."""
+    points = scan_points(ranges, angles, max_range)
+    return points[:: max(1, len(points) // count)].astype(np.float32)
 
 
 class MapMatcher:
@@ -61,17 +62,19 @@ class MapMatcher:
                 f"sigma, far, coarse: expected > 0 and coarse >= the map's resolution "
                 f"({grid.resolution} m), got {sigma}, {far}, {coarse}"
             )
-        self.grid, self.coarse = grid, coarse
-        gap = distance_transform_edt(~grid.walls) * grid.resolution if grid.walls.any() else None
-        if gap is None:
+        if not grid.walls.any():
             raise ConfigError("grid: the map has no occupied pixel to match a scan against")
+        self.grid, self.coarse = grid, coarse
+        gap = distance_transform_edt(~grid.walls) * grid.resolution
         self.field = (-0.5 * (np.minimum(gap, far) / sigma) ** 2).astype(np.float32)
-        self.floor = float(self.field.min())  # an endpoint off the map scores as far
+        self.floor = -0.5 * (far / sigma) ** 2  # an endpoint off the map scores as far
         k = max(1, int(round(coarse / grid.resolution)))
         # Centred on the pixel: a pose within half a coarse cell of a candidate moves
         # an endpoint by at most that much, so the maximum bounds its score.
         self.upper = maximum_filter(self.field, size=2 * (k // 2) + 1, mode="nearest")
-        self._reach, self._flat = -1, [self.field.ravel(), self.upper.ravel()]
+        # The padded, flattened copies (_padded), made for the first scan scored.
+        self._reach = -1
+        self._flat: list[np.ndarray] = []
 
     def _padded(self, reach: int) -> tuple[np.ndarray, np.ndarray, int]:
         """The field and its coarse bound, flattened, with ``reach`` pixels of ``floor``
@@ -158,7 +161,7 @@ class MapMatcher:
             if s[0] > best_score:
                 best, best_score = p[0], float(s[0])
         best = best.copy()
-        best[2] = math.atan2(math.sin(best[2]), math.cos(best[2]))
+        best[2] = wrap_angle(best[2])
         return best, best_score
 
     def global_poses(
@@ -242,21 +245,12 @@ class MatchedProposal:
         replaced particles' weights kept: they are a random choice); ``before`` (K, 3)
         the particles before the motion, ``log_weights`` (K,) their normalized log-weights."""
         self.last = None
-        w = np.exp(log_weights - log_weights.max())
-        w /= w.sum()
-        centres = []
-        for s in (before, moved):
-            mean = w @ s[:, :2]
-            # The belief before the motion must be gathered; the moved one may not be
-            # (a wrong turn of the odometry spreads it), its mean is searched near all
-            # the same.
-            if (
-                s is before
-                and math.sqrt(float(w @ ((s[:, :2] - mean) ** 2).sum(1))) > self.gathered
-            ):
-                return moved
-            th = math.atan2(float(w @ np.sin(s[:, 2])), float(w @ np.cos(s[:, 2])))
-            centres.append([mean[0], mean[1], th])
+        start = numpy_belief.summarize(before, log_weights, 2)
+        # The belief before the motion must be gathered; the moved one may not be (a
+        # wrong turn of the odometry spreads it), its mean is searched near all the same.
+        if math.sqrt(start.covariance[0, 0] + start.covariance[1, 1]) > self.gathered:
+            return moved
+        centres = [start.mean, numpy_belief.summarize(moved, log_weights, 2).mean]
         points = self._points(observation)
         if len(points) < 10:  # too few readings to place the scan
             return moved
@@ -265,6 +259,6 @@ class MatchedProposal:
         pick = rng.choice(len(moved), n, replace=False)
         out = moved.copy()
         drawn = self.last[0] + rng.standard_normal((n, 3)) * self.std
-        drawn[:, 2] = (drawn[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        drawn[:, 2] = wrap_angle(drawn[:, 2])
         out[pick] = drawn.astype(out.dtype)
         return out
