@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from pfnets.errors import ConfigError, InputTypeError, PfnetsError, ShapeError, check_shape
+from pfnets.filtering.numerics import exp_floor, exp_flushed, logsumexp
 from pfnets.geometry import wrap_angle
 
 __all__ = ["Belief", "DegenerateBeliefError", "OnDegenerate"]
@@ -84,7 +85,10 @@ def normalize_log_weights(log_weights: Tensor, on_degenerate: OnDegenerate = "ra
         log_weights = torch.where(dead, torch.zeros_like(log_weights), log_weights)
     # Shifting by the (constant) maximum first keeps float32 exact for large log-weights.
     shifted = log_weights - log_weights.detach().amax(-1, keepdim=True)
-    normalized = shifted - torch.logsumexp(shifted, -1, keepdim=True)
+    # The largest is 0 now: terms below exp_floor add nothing a float can show, and
+    # clamping them keeps exp off its slow path (pfnets.filtering.numerics).
+    floor = exp_floor(shifted.dtype)
+    normalized = shifted - torch.logsumexp(shifted.clamp(min=floor), -1, keepdim=True)
     if any_dead:
         normalized = torch.where(
             dead, torch.full_like(normalized, -math.log(num_particles)), normalized
@@ -157,7 +161,7 @@ class Belief:
 
     def weights(self) -> Tensor:
         """Normalized weights w (B, K): ``softmax(log_weights)``; differentiable."""
-        return torch.exp(normalize_log_weights(self.log_weights))
+        return exp_flushed(normalize_log_weights(self.log_weights))
 
     def ess(self) -> Tensor:
         """Effective sample size (B,): ``1 / sum_k w_k^2`` in [1, K], from normalized weights.
@@ -165,7 +169,7 @@ class Belief:
         Computed as ``exp(-logsumexp(2 log w))`` so tiny weights do not underflow.
         """
         log_w = normalize_log_weights(self.log_weights)
-        return torch.exp(-torch.logsumexp(2.0 * log_w, -1))
+        return torch.exp(-logsumexp(2.0 * log_w, -1))
 
     def mean(self, angular: int | Sequence[int] = ()) -> Tensor:
         """Weighted mean (B, D): ``sum_k w_k s_k`` (the paper's estimate, section 2).

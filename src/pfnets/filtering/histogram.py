@@ -78,6 +78,7 @@ from pfnets.filtering.belief import (
     normalize_log_weights,
 )
 from pfnets.filtering.filter import ObservationModel, ParticleFilter, RunOutput, Segment
+from pfnets.filtering.numerics import exp_flushed, logsumexp
 from pfnets.geometry import wrap_angle
 
 __all__ = [
@@ -223,7 +224,7 @@ class HistogramGrid:
         if log_weights is None:
             log_weights = states.new_zeros(states.shape[:2])
         check_shape("log_weights", log_weights, tuple(states.shape[:2]), "(B, K)")
-        weights = torch.exp(normalize_log_weights(log_weights, on_degenerate))
+        weights = exp_flushed(normalize_log_weights(log_weights, on_degenerate))
         x, y, theta = states.detach().to(self.origin.dtype).unbind(-1)
         col = torch.floor((x - self.origin[:, :1]) / self.cell)
         row = torch.floor((y - self.origin[:, 1:]) / self.cell)
@@ -274,7 +275,7 @@ def normalize(
     """
     b = log_belief.shape[0]
     flat = log_belief.reshape(b, -1)
-    total = torch.logsumexp(flat, -1, keepdim=True)  # (B, 1)
+    total = logsumexp(flat, -1, keepdim=True)  # (B, 1)
     # A finite total has no NaN, no +inf and some mass: the common case costs the
     # logsumexp alone; the checks below run only when it is not.
     if bool(torch.isfinite(total).all()):
@@ -409,7 +410,7 @@ def motion_update(
     """
     grid.check(log_belief)
     check_shape("control (odometry)", control, (grid.batch_size, 3), "(B, 3)")
-    p = torch.exp(log_belief)
+    p = exp_flushed(log_belief)
     control = control.to(p.dtype)
     dx, dy, dtheta = control[:, 0:1], control[:, 1:2], control[:, 2]
     heading = grid.headings().to(p.dtype)[None, :]  # (1, O)
@@ -469,7 +470,7 @@ def estimate(log_belief: Tensor, grid: HistogramGrid) -> Tensor:
     """The belief's mean pose (B, 3): the x and y means of the cell centres, the circular
     mean of the bins' headings, wrapped to [-pi, pi) (the mean of :meth:`HistogramGrid.belief`
     as :meth:`Belief.mean` takes it, from the marginals)."""
-    p = torch.exp(log_belief)
+    p = exp_flushed(log_belief)
     x, y = grid.axes()
     mean_x = (p.sum((1, 2)) * x.to(p.dtype)).sum(-1)
     mean_y = (p.sum((1, 3)) * y.to(p.dtype)).sum(-1)

@@ -29,6 +29,7 @@ from torch import Tensor
 
 from pfnets.errors import ConfigError, check_shape
 from pfnets.filtering.belief import angular_index, normalize_log_weights
+from pfnets.filtering.numerics import exp_flushed, logsumexp
 from pfnets.geometry import wrap_angle
 
 __all__ = ["weighted_mse", "pose_mse", "mixture_nll", "PAPER_BETA"]
@@ -81,7 +82,7 @@ def weighted_mse(
     ``scale`` is a number or one per dimension (D,).
     """
     log_w, errors = _normalized_errors(states, log_weights, target, angular)
-    mean_error = (torch.exp(log_w).unsqueeze(-1) * errors).sum(-2)
+    mean_error = (exp_flushed(log_w).unsqueeze(-1) * errors).sum(-2)
     return (_per_dim(scale, states.shape[-1], states, "scale") * mean_error.square()).sum(-1)
 
 
@@ -121,4 +122,4 @@ def mixture_nll(
     if not bool((sigma > 0).all()):
         raise ConfigError(f"bandwidth must be positive, got {sigma.tolist()}")
     log_kernel = -0.5 * (errors / sigma).square() - torch.log(sigma) - 0.5 * math.log(2 * math.pi)
-    return -torch.logsumexp(log_w + log_kernel.sum(-1), -1)
+    return -logsumexp(log_w + log_kernel.sum(-1), -1)
