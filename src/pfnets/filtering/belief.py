@@ -160,7 +160,8 @@ class Belief:
         return Belief(self.states, normalize_log_weights(self.log_weights, on_degenerate))
 
     def weights(self) -> Tensor:
-        """Normalized weights w (B, K): ``softmax(log_weights)``; differentiable."""
+        """Normalized weights w (B, K): ``softmax(log_weights)``, weights under 3.2e-38
+        as 0 (:func:`~pfnets.filtering.numerics.exp_flushed`); differentiable."""
         return exp_flushed(normalize_log_weights(self.log_weights))
 
     def ess(self) -> Tensor:
