@@ -247,3 +247,26 @@ def test_adaptive_resampling_kld_sampling_and_injection_are_evaluation_settings(
     for net in (fast, model):
         resampler = net.particle_filter(maps, inject).resampler
         assert isinstance(resampler, Injection), type(net).__name__
+
+
+def test_worker_processes_give_the_same_numbers(train_data, depth_model, monkeypatch):
+    # Four batches of one trajectory in jobs of one batch: two workers each filter two,
+    # and the gathered metrics equal one process's (each batch's random streams depend
+    # on its position only; one thread in both, so the same float sums).
+    import pfnets.evaluate as evaluation
+
+    monkeypatch.setattr(evaluation, "_JOB_BATCHES", 1)
+    config = task_config("one-room", particles=20, steps=8, split="valid", batch_size=1)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        one = evaluate(depth_model, train_data, config, progress=False)
+        two = evaluate(depth_model, train_data, config, progress=False, workers=2)
+    finally:
+        torch.set_num_threads(threads)
+    assert one["trajectories"] == two["trajectories"] == 4
+    for key in ("rmse_cm", "mean_rmse_cm", "success_rate", "error_per_step_cm"):
+        assert two[key] == one[key], key
+    assert two["odometry_nf"] == one["odometry_nf"]
+    with pytest.raises(ConfigError, match="^workers: expected an integer >= 1"):
+        evaluate(depth_model, train_data, config, progress=False, workers=0)

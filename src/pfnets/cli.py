@@ -111,7 +111,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             f"sensor it was trained on"
         )
     out = args.out or flags.writable_output(f"runs/eval-{config.task}", directory=True)
-    metrics = evaluate(model, args.data, config, out=out, progress=not args.quiet)
+    metrics = evaluate(model, args.data, config, out=out, progress=not args.quiet,
+                       workers=args.workers or 1)  # fmt: skip
     print(json.dumps(metrics) if args.json else metrics_markdown(metrics) + f"\nreport: {out}")
     return 0
 
@@ -141,7 +142,7 @@ def _cmd_experiments(args: argparse.Namespace) -> int:
     summary = run_tables(args.table, args.data, args.out, rows=args.row, columns=args.column,
                          progress=not args.quiet, log=lambda line: print(line, file=sys.stderr),
                          **given(args, "runs", "split", "train", "max_trajectories", "models",
-                                  "configs", "minutes"))  # fmt: skip
+                                  "configs", "minutes", "workers"))  # fmt: skip
     print(json.dumps(summary) if args.json else "\n".join(summary.pop("lines")))
     return 0
 
@@ -246,6 +247,8 @@ def _add_train_and_evaluate(sub: Any) -> None:
     option(ev, "--seed", "seeds the initial beliefs and the filter", flags.EVAL("seed"),
             type=flags.integer(0))  # fmt: skip
     option(ev, "--device", "where the filter runs", flags.EVAL("device"), names=flags.DEVICES)
+    option(ev, "--workers", "processes of one thread each that filter the batches (CPU; the "
+            "same numbers)", "1", type=flags.integer(1))  # fmt: skip
     option(ev, "--out", "report directory", "runs/eval-TASK", type=flags.output(directory=True))
     common(ev, "EvalConfig keys (e.g. particles=500 max_trajectories=20) and, for a "
             "classical filter, ClassicalConfig keys (e.g. sigma_hit=0.1 combine=amcl)",
@@ -304,6 +307,8 @@ def _add_experiments(sub: Any) -> None:  # the ``experiments`` subcommand
         option(exp, flag, what, "%(default)s", default=default, **typed)
     option(exp, "--split", "the split", "%(default)s", names=flags.SPLITS, default="test")
     option(exp, "--max-trajectories", "per cell, evenly spread", "all", type=flags.integer(1))
+    option(exp, "--workers", "processes that evaluate a cell (`pfnets evaluate --workers`)", "1",
+           type=flags.integer(1))  # fmt: skip
     for flag, what in (("--row", "rows (e.g. hf-staged)"), ("--column", "columns (e.g. lidar_w)")):
         option(exp, flag, f"only these {what}, repeatable", "all", action="append")
     exp.add_argument("--no-train", dest="train", action="store_false", help="only existing models")

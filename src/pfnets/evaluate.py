@@ -316,6 +316,77 @@ def _load(model: str | Path | LocalizationModel, device: torch.device) -> Locali
     return net.to(device).eval()
 
 
+#: Batches per job of a worker: consecutive batches (a house's trajectories follow one
+#: another) so that a worker's model reuses each house's prepared map.
+_JOB_BATCHES = 4
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_start(
+    model: str | Path | LocalizationModel, data: str | Path, config: EvalConfig
+) -> None:
+    """A worker process's model and dataset, loaded once; one thread (the workers share
+    the cores)."""
+    torch.set_num_threads(1)
+    net = _load(model, torch.device("cpu"))
+    ds = open_dataset(data, config.split, sensors=net.sensors, map_channels=net.map_channels)
+    _WORKER["batches"] = (net, ds, config)
+
+
+def _worker_filter(job: list[tuple[int, list[int]]]) -> dict[str, Any]:
+    """Filter a job's batches ``(first, indices)`` in a worker: what :class:`TrajectoryBatches`
+    gathers, and the example when the job holds the first batch."""
+    net, ds, config = _WORKER["batches"]
+    runs = TrajectoryBatches(net, OdometryNF(), ds, config, torch.device("cpu"))
+    example: dict[str, Any] = {}
+    for first, indices in job:
+        runs.filter(indices, first, example)
+    return {"estimates": runs.estimates, "odometry": runs.odometry, "truth": runs.truth,
+            "filter_seconds": runs.filter_seconds, "example": example}  # fmt: skip
+
+
+def _filter_in_workers(
+    runs: TrajectoryBatches,
+    model: str | Path | LocalizationModel,
+    data: str | Path,
+    plan: list[tuple[int, list[int]]],
+    workers: int,
+    example: dict[str, Any],
+    bar: Any,
+) -> None:
+    """``runs.filter`` of every batch of ``plan``, by ``workers`` processes of one thread
+    each, gathered in ``plan``'s order: the same numbers as one process (each batch's
+    random streams depend on its position only)."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [plan[i : i + _JOB_BATCHES] for i in range(0, len(plan), _JOB_BATCHES)]
+    # A spawned worker reads its thread counts from the environment when it imports
+    # numba and torch (a forked one would inherit the parent's OpenMP state).
+    saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")}
+    os.environ.update({k: "1" for k in saved})
+    try:
+        with ProcessPoolExecutor(
+            workers, multiprocessing.get_context("spawn"), _worker_start,
+            (model, data, runs.config),
+        ) as pool:  # fmt: skip
+            for job, done in zip(jobs, pool.map(_worker_filter, jobs), strict=True):
+                runs.estimates += done["estimates"]
+                runs.odometry += done["odometry"]
+                runs.truth += done["truth"]
+                runs.filter_seconds += done["filter_seconds"]
+                example.update(done["example"])
+                bar.update(sum(len(indices) for _, indices in job))
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def evaluate(
     model: str | Path | LocalizationModel,
     data: str | Path,
@@ -323,11 +394,13 @@ def evaluate(
     out: str | Path | None = None,
     progress: bool = True,
     example: dict[str, Any] | None = None,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Evaluate ``model`` (a path, a shipped name, or a model) and Odometry-NF on ``data``.
 
     ``example``, when given, is filled with the first trajectory's batch, particles
-    per step and estimates (what the Figure 5 plots draw).
+    per step and estimates (what the Figure 5 plots draw). ``workers`` > 1 filters the
+    batches in that many processes of one thread each (CPU only; the same numbers).
 
     Returns the metrics dict that ``metrics.json`` holds: ``task``, ``particles``,
     ``trajectories``, ``rmse_cm``, ``mean_rmse_cm``, ``success_rate``, per-step
@@ -335,7 +408,10 @@ def evaluate(
     trajectories' length filters them whole: the settings record the steps filtered,
     and ``steps_asked`` the number asked for.
     """
+    check_count("workers", workers)
     device = resolve_device(config.device)
+    if workers > 1 and device.type != "cpu":
+        raise ConfigError(f"workers: {workers} worker processes run on the CPU only, not {device}")
     net, odometry_nf = _load(model, device), OdometryNF().to(device)
     # House files or the authors' TFRecords, whichever the folder holds.
     ds = open_dataset(data, config.split, sensors=net.sensors, map_channels=net.map_channels)
@@ -348,9 +424,14 @@ def evaluate(
     start = time.perf_counter()
     runs = TrajectoryBatches(net, odometry_nf, ds, config, device)
     desc = f"{config.task} K={config.particles}"
+    plan = [
+        (first, selected[first : first + config.batch_size])
+        for first in range(0, len(selected), config.batch_size)
+    ]
     with tqdm(total=len(selected), disable=not progress, desc=desc, unit="traj") as bar:
-        for first in range(0, len(selected), config.batch_size):
-            indices = selected[first : first + config.batch_size]
+        if workers > 1:
+            _filter_in_workers(runs, model, data, plan, workers, example, bar)
+        for first, indices in plan if workers <= 1 else ():
             runs.filter(indices, first, example)
             bar.update(len(indices))
     poses = np.concatenate(runs.truth)

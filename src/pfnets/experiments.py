@@ -436,9 +436,12 @@ def run_table(
     columns: Sequence[str] | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Evaluate (and, with ``train``, make) every cell of ``table`` that has no up-to-date
     record under ``out/<table>/``; write ``out/<table>.json`` and ``out/<table>.md``.
+    ``workers``: processes per evaluation (:func:`~pfnets.evaluate.evaluate`; the same
+    figures, so not part of a cell's record).
 
     ``rows`` / ``columns`` limit the work to those cells (the files still show every
     cell that has a record). ``max_trajectories`` evaluates that many trajectories per
@@ -490,7 +493,8 @@ def run_table(
             log(f"{table.name} {name}: evaluating {method.model} on {cell.task} ({split})")
             from pfnets.evaluate import evaluate
 
-            metrics = evaluate(model, data, config, out=where, progress=progress)
+            metrics = evaluate(model, data, config, out=where, progress=progress,
+                               workers=workers)  # fmt: skip
         record = {"spec": spec, "value": _figure(metrics, cell.metric), "metrics": metrics,
                   "report": cell.adopt if metrics.get("adopted") else str(where)}  # fmt: skip
         where.mkdir(parents=True, exist_ok=True)
