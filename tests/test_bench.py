@@ -88,7 +88,7 @@ def test_every_benchmark_in_its_order(stubbed):
     ]
     assert out["one_room_s_per_trajectory"] == {"hf-net": 10.0}
     assert out["baselines"]["called_with"] == {"steps": 3}
-    assert out["evaluation"]["called_with"] == {"trajectories": 8}
+    assert out["evaluation"]["called_with"] == {"trajectories": 16}
 
 
 def test_only_the_named_benchmarks(stubbed):

@@ -18,9 +18,11 @@ from pfnets.data.records import write_tfrecord
 from pfnets.demo import run_demo
 from pfnets.errors import ConfigError
 from pfnets.evaluate import (
+    TrajectoryBatches,
     _initial_beliefs,
     eval_config_from,
     evaluate,
+    filter_batches,
     filter_trajectories,
     task_config,
 )
@@ -249,24 +251,28 @@ def test_adaptive_resampling_kld_sampling_and_injection_are_evaluation_settings(
         assert isinstance(resampler, Injection), type(net).__name__
 
 
-def test_worker_processes_give_the_same_numbers(train_data, depth_model, monkeypatch):
+def test_worker_processes_give_the_same_numbers(train_data, depth_model):
     # Four batches of one trajectory in jobs of one batch: two workers each filter two,
-    # and the gathered metrics equal one process's (each batch's random streams depend
-    # on its position only; one thread in both, so the same float sums).
-    import pfnets.evaluate as evaluation
-
-    monkeypatch.setattr(evaluation, "_JOB_BATCHES", 1)
+    # and what they gather equals one process's (each batch's random streams depend on
+    # its position only; one thread in both, so the same float sums).
     config = task_config("one-room", particles=20, steps=8, split="valid", batch_size=1)
+    net = open_model(depth_model).eval()
+    ds = open_dataset(train_data, "valid", sensors=net.sensors, map_channels=net.map_channels)
+    plan = [(i, [i]) for i in range(4)]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        one = evaluate(depth_model, train_data, config, progress=False)
-        two = evaluate(depth_model, train_data, config, progress=False, workers=2)
+        one = TrajectoryBatches(net, OdometryNF(), ds, config, torch.device("cpu"))
+        filter_batches(one, plan, first_example := {})
+        two = TrajectoryBatches(net, OdometryNF(), ds, config, torch.device("cpu"))
+        filter_batches(two, plan, example := {}, workers=2, model=depth_model,
+                       data=train_data, job_batches=1)  # fmt: skip
+        whole = evaluate(depth_model, train_data, config, progress=False, workers=2)
     finally:
         torch.set_num_threads(threads)
-    assert one["trajectories"] == two["trajectories"] == 4
-    for key in ("rmse_cm", "mean_rmse_cm", "success_rate", "error_per_step_cm"):
-        assert two[key] == one[key], key
-    assert two["odometry_nf"] == one["odometry_nf"]
+    for a, b in zip(one.estimates + one.odometry, two.estimates + two.odometry, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert len(two.estimates) == 4 and torch.equal(example["estimates"], first_example["estimates"])
+    assert whole["trajectories"] == 4  # one job of four batches: one worker does it all
     with pytest.raises(ConfigError, match="^workers: expected an integer >= 1"):
         evaluate(depth_model, train_data, config, progress=False, workers=0)

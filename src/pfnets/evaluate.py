@@ -56,6 +56,7 @@ __all__ = [
     "method_name",
     "evaluate",
     "filter_trajectories",
+    "filter_batches",
     "TrajectoryBatches",
 ]
 
@@ -316,10 +317,6 @@ def _load(model: str | Path | LocalizationModel, device: torch.device) -> Locali
     return net.to(device).eval()
 
 
-#: Batches per job of a worker: consecutive batches (a house's trajectories follow one
-#: another) so that a worker's model reuses each house's prepared map.
-_JOB_BATCHES = 4
-
 _WORKER: dict[str, Any] = {}
 
 
@@ -346,23 +343,38 @@ def _worker_filter(job: list[tuple[int, list[int]]]) -> dict[str, Any]:
             "filter_seconds": runs.filter_seconds, "example": example}  # fmt: skip
 
 
-def _filter_in_workers(
+def filter_batches(
     runs: TrajectoryBatches,
-    model: str | Path | LocalizationModel,
-    data: str | Path,
-    plan: list[tuple[int, list[int]]],
-    workers: int,
+    plan: Sequence[tuple[int, list[int]]],
     example: dict[str, Any],
-    bar: Any,
+    *,
+    workers: int = 1,
+    model: str | Path | LocalizationModel | None = None,
+    data: str | Path | None = None,
+    bar: Any = None,
+    job_batches: int = 4,
 ) -> None:
-    """``runs.filter`` of every batch of ``plan``, by ``workers`` processes of one thread
-    each, gathered in ``plan``'s order: the same numbers as one process (each batch's
-    random streams depend on its position only)."""
+    """``runs.filter`` of every batch ``(first, indices)`` of ``plan``, in order; with
+    ``workers`` > 1 by that many spawned processes of one thread each, each loading
+    ``model`` and ``data`` once (what ``runs`` was made from) and taking jobs of
+    ``job_batches`` consecutive batches (a house's trajectories follow one another, so a
+    worker's model reuses each house's prepared map), gathered in ``plan``'s order: the
+    same numbers as one process (a batch's random streams depend on its position only).
+    ``bar`` (tqdm) counts the trajectories done."""
+    if workers <= 1:
+        for first, indices in plan:
+            runs.filter(indices, first, example)
+            if bar is not None:
+                bar.update(len(indices))
+        return
+    if model is None or data is None:
+        raise ConfigError("workers: worker processes need the model and the data they load")
     import multiprocessing
     import os
     from concurrent.futures import ProcessPoolExecutor
 
-    jobs = [plan[i : i + _JOB_BATCHES] for i in range(0, len(plan), _JOB_BATCHES)]
+    check_count("job_batches", job_batches)
+    jobs = [list(plan[i : i + job_batches]) for i in range(0, len(plan), job_batches)]
     # A spawned worker reads its thread counts from the environment when it imports
     # numba and torch (a forked one would inherit the parent's OpenMP state).
     saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")}
@@ -378,7 +390,8 @@ def _filter_in_workers(
                 runs.truth += done["truth"]
                 runs.filter_seconds += done["filter_seconds"]
                 example.update(done["example"])
-                bar.update(sum(len(indices) for _, indices in job))
+                if bar is not None:
+                    bar.update(sum(len(indices) for _, indices in job))
     finally:
         for k, v in saved.items():
             if v is None:
@@ -429,11 +442,7 @@ def evaluate(
         for first in range(0, len(selected), config.batch_size)
     ]
     with tqdm(total=len(selected), disable=not progress, desc=desc, unit="traj") as bar:
-        if workers > 1:
-            _filter_in_workers(runs, model, data, plan, workers, example, bar)
-        for first, indices in plan if workers <= 1 else ():
-            runs.filter(indices, first, example)
-            bar.update(len(indices))
+        filter_batches(runs, plan, example, workers=workers, model=model, data=data, bar=bar)
     poses = np.concatenate(runs.truth)
     metrics = localization_metrics(np.concatenate(runs.estimates), poses)
     filtered = _clipped(config, poses.shape[1])

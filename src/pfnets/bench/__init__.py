@@ -137,7 +137,7 @@ def _bf16(quick: bool, profile: bool) -> dict:
 def _evaluation(quick: bool, profile: bool) -> dict:
     from pfnets.bench.evaluation import bench_evaluation
 
-    result = bench_evaluation(trajectories=8 if quick else 16)
+    result = bench_evaluation(trajectories=16 if quick else 32)
     return {"evaluation": result}
 
 

@@ -9,7 +9,8 @@ to the 820 trajectories of the ``small`` test split: the tables' aim is all 820 
 every shipped staged PF-net, the HF network on ``staged-lidar-w``'s encoders (untrained
 beyond them: its cost is set by how concentrated its belief is, which those encoders
 make realistic; ``prune`` 1e-4 as the experiments' recipes) or the experiments' trained
-one where it exists, and the LSTM network.
+one where it exists, and the LSTM network. Beside each, the same batches by ``workers``
+processes of one thread (``pfnets evaluate --workers``), their one-off start apart.
 """
 
 from __future__ import annotations
@@ -54,12 +55,17 @@ def _models() -> dict[str, Any]:
 
 
 def bench_evaluation(
-    data: str | Path = "data/small", split: str = "valid", trajectories: int = 16
-) -> dict[str, Any]:
+    data: str | Path = "data/small", split: str = "valid", trajectories: int = 16,
+    workers: int = 2,
+) -> dict[str, Any]:  # fmt: skip
     """Per model: ``s_per_trajectory`` (the model and Odometry-NF, data reading included)
-    and ``projected_820_s``; ``skipped`` when ``data`` has no such split."""
+    and ``projected_820_s`` in this process; with ``workers`` > 1 the same batches by
+    that many processes of one thread (``pfnets evaluate --workers``): ``workers_s``
+    their one-off start (spawning, loading the model and data) and
+    ``workers_projected_820_s`` (start plus 820 trajectories at their rate); ``skipped``
+    when ``data`` has no such split."""
     from pfnets.data import open_dataset
-    from pfnets.evaluate import TrajectoryBatches, task_config
+    from pfnets.evaluate import TrajectoryBatches, filter_batches, task_config
     from pfnets.localization import OdometryNF, open_model
 
     if not (Path(data) / split).is_dir():
@@ -71,11 +77,11 @@ def bench_evaluation(
         model = (source() if callable(source) else open_model(source)).eval()
         ds = open_dataset(data, split, sensors=model.sensors, map_channels=model.map_channels)
         count = min(trajectories, len(ds))
+        plan = [(first + 1, list(range(first, min(count, first + config.batch_size))))
+                for first in range(0, count, config.batch_size)]  # fmt: skip
         batches = TrajectoryBatches(model, OdometryNF().to(device), ds, config, device)
         tick = time.perf_counter()
-        for first in range(0, count, config.batch_size):
-            batches.filter(list(range(first, min(count, first + config.batch_size))),
-                           first + 1, {})  # fmt: skip
+        filter_batches(batches, plan, {})
         per = (time.perf_counter() - tick) / count
         rows[name] = {
             "s_per_trajectory": round(per, 3),
@@ -83,5 +89,31 @@ def bench_evaluation(
             "projected_820_s": round(per * TEST_TRAJECTORIES, 1),
             "within_budget": per <= ONE_ROOM_BUDGET_S,
         }
+        if workers > 1:
+            worker_source = model if callable(source) else source  # a model pickles
+            rows[name].update(_by_workers(model, worker_source, data, ds, config, plan, workers))
     return {"data": str(data), "split": split, "trajectories": trajectories,
-            "threads": torch.get_num_threads(), "one_room": rows}  # fmt: skip
+            "threads": torch.get_num_threads(), "workers": workers, "one_room": rows}  # fmt: skip
+
+
+def _by_workers(
+    net: Any, source: Any, data: str | Path, ds: Any, config: Any, plan: list[Any], workers: int
+) -> dict[str, Any]:
+    """``workers`` processes on ``plan`` (jobs of one batch): their start (a pool run on
+    one trajectory) and their rate on the rest of the time."""
+    from pfnets.evaluate import TrajectoryBatches, filter_batches
+    from pfnets.localization import OdometryNF
+
+    def timed(part: list[Any]) -> float:
+        runs = TrajectoryBatches(net, OdometryNF(), ds, config, torch.device("cpu"))
+        tick = time.perf_counter()
+        filter_batches(runs, part, {}, workers=workers, model=source, data=data, job_batches=1)
+        return time.perf_counter() - tick
+
+    start = timed([(plan[0][0], plan[0][1][:1])])
+    per = max(timed(plan) - start, 0.0) / sum(len(indices) for _, indices in plan)
+    projected = start + per * TEST_TRAJECTORIES
+    within = projected <= ONE_ROOM_BUDGET_S * TEST_TRAJECTORIES
+    return {"workers_start_s": round(start, 1), "workers_s_per_trajectory": round(per, 3),
+            "workers_projected_820_s": round(projected, 1),
+            "workers_within_budget": within}  # fmt: skip
