@@ -247,8 +247,8 @@ def _add_train_and_evaluate(sub: Any) -> None:
     option(ev, "--seed", "seeds the initial beliefs and the filter", flags.EVAL("seed"),
             type=flags.integer(0))  # fmt: skip
     option(ev, "--device", "where the filter runs", flags.EVAL("device"), names=flags.DEVICES)
-    option(ev, "--workers", "processes of one thread each that filter the batches (CPU; the "
-            "same numbers)", "1", type=flags.integer(1))  # fmt: skip
+    option(ev, "--workers", "processes of one thread each that filter the batches (CPU; "
+            "one thread's numbers)", "1", type=flags.integer(1))  # fmt: skip
     option(ev, "--out", "report directory", "runs/eval-TASK", type=flags.output(directory=True))
     common(ev, "EvalConfig keys (e.g. particles=500 max_trajectories=20) and, for a "
             "classical filter, ClassicalConfig keys (e.g. sigma_hit=0.1 combine=amcl)",

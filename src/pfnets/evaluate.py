@@ -359,7 +359,9 @@ def filter_batches(
     ``model`` and ``data`` once (what ``runs`` was made from) and taking jobs of
     ``job_batches`` consecutive batches (a house's trajectories follow one another, so a
     worker's model reuses each house's prepared map), gathered in ``plan``'s order: the
-    same numbers as one process (a batch's random streams depend on its position only).
+    same numbers as one process of one thread (a batch's random streams depend on its
+    position only; other thread counts round sums differently, which resampling can
+    turn into other particle sets).
     ``bar`` (tqdm) counts the trajectories done."""
     if workers <= 1:
         for first, indices in plan:
@@ -413,7 +415,8 @@ def evaluate(
 
     ``example``, when given, is filled with the first trajectory's batch, particles
     per step and estimates (what the Figure 5 plots draw). ``workers`` > 1 filters the
-    batches in that many processes of one thread each (CPU only; the same numbers).
+    batches in that many processes of one thread each (CPU only; the numbers of one
+    thread).
 
     Returns the metrics dict that ``metrics.json`` holds: ``task``, ``particles``,
     ``trajectories``, ``rmse_cm``, ``mean_rmse_cm``, ``success_rate``, per-step

@@ -440,8 +440,9 @@ def run_table(
 ) -> dict[str, Any]:
     """Evaluate (and, with ``train``, make) every cell of ``table`` that has no up-to-date
     record under ``out/<table>/``; write ``out/<table>.json`` and ``out/<table>.md``.
-    ``workers``: processes per evaluation (:func:`~pfnets.evaluate.evaluate`; the same
-    figures, so not part of a cell's record).
+    ``workers``: processes per evaluation (:func:`~pfnets.evaluate.evaluate`; not part of
+    a cell's record: a speed setting, whose figures differ from one process's only by
+    float rounding).
 
     ``rows`` / ``columns`` limit the work to those cells (the files still show every
     cell that has a record). ``max_trajectories`` evaluates that many trajectories per
