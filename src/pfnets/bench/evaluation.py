@@ -60,7 +60,7 @@ def bench_evaluation(
 ) -> dict[str, Any]:  # fmt: skip
     """Per model: ``s_per_trajectory`` (the model and Odometry-NF, data reading included)
     and ``projected_820_s`` in this process; with ``workers`` > 1 the same batches by
-    that many processes of one thread (``pfnets evaluate --workers``): ``workers_s``
+    that many processes of one thread (``pfnets evaluate --workers``): ``workers_start_s``
     their one-off start (spawning, loading the model and data) and
     ``workers_projected_820_s`` (start plus 820 trajectories at their rate); ``skipped``
     when ``data`` has no such split."""
