@@ -19,6 +19,7 @@ from pfnets.experiments import (
     Recipe,
     Table,
     builtin_table,
+    costs,
     orderings,
     run_table,
     write_report,
@@ -115,6 +116,30 @@ def test_a_cell_equals_a_direct_evaluation_of_its_model(tiny_dataset, tmp_path):
     assert cell["value"] == pytest.approx(direct["rmse_cm"], rel=1e-6)
     assert cell["odometry_nf"] == pytest.approx(direct["odometry_nf"]["rmse_cm"], rel=1e-6)
     assert cell["trajectories"] == direct["trajectories"] == 2  # the valid split: 2
+
+
+def test_the_cost_counts_each_evaluation_and_training_stage_once(tiny_dataset, tmp_path):
+    import copy
+
+    import torch
+
+    result = _run(_table(tmp_path), tiny_dataset, tmp_path)
+    model = tmp_path / "models" / "lstm.pt"
+    stages = torch.load(model, map_location="cpu", weights_only=False)["extra"]["stages"]
+    trained = sum(s["elapsed_s"] for s in stages)
+    evaluated = sum(c["seconds"] for c in result["cells"].values())
+    assert trained > 0 and evaluated > 0
+    # A second table of the same cells and one cell not measured: nothing counted twice.
+    again = copy.deepcopy(result)
+    again["cells"]["odometry-nf/lidar_w"]["value"] = None
+    cost = costs({"t": result, "u": again}, tmp_path / "results")
+    t, u, total = cost["tables"]["t"], cost["tables"]["u"], cost["total"]
+    assert (t["cells"], t["missing"], t["models"]) == (2, 0, 1)  # Odometry-NF: no training
+    assert t["evaluation_s"] == pytest.approx(evaluated)
+    assert t["training_s"] == pytest.approx(trained)
+    assert (u["cells"], u["missing"], u["evaluation_s"], u["training_s"]) == (1, 1, 0.0, 0.0)
+    assert (total["models"], total["missing"]) == (1, 1)
+    assert total["evaluation_s"] + total["training_s"] == pytest.approx(evaluated + trained)
 
 
 def test_a_changed_model_or_setting_is_evaluated_again(tiny_dataset, tmp_path):
@@ -263,3 +288,4 @@ def test_the_report_has_the_tables_the_orderings_and_the_plots(tiny_dataset, tmp
     assert "| PF-net at least the beam PF on LIDAR-W (one-room success) | open (0/1) |" in text
     assert (out / "figures" / "b-lidar_w-error.png").exists()
     assert "experiments/b/beam/lidar_w/examples.png" in text
+    assert "## What it cost" in text and "| b | 2 | 0 | 0 |" in text

@@ -55,6 +55,7 @@ __all__ = [
     "table_markdown",
     "model_digest",
     "orderings",
+    "costs",
     "write_report",
     "run_tables",
 ]
@@ -573,6 +574,7 @@ def _collect(table: Table, out: Path) -> dict[str, Any]:
                 model=record["spec"]["model"],
                 trajectories=m["trajectories"],
                 seconds=m.get("seconds"),
+                report=record.get("report"),
                 odometry_nf=_figure(m["odometry_nf"], cell.metric),
             )
         cells[f"{cell.row}/{cell.column}"] = entry
@@ -786,6 +788,95 @@ def _plot_success_k(result: dict[str, Any], path: Path) -> Path | None:
     return save_figure(fig, path)
 
 
+def _training_stages(model: str) -> list[dict[str, Any]]:
+    """The training stages a model file records (its ``extra["stages"]``: each stage's
+    trainer, parents and ``elapsed_s``; a one-stage model: its own ``elapsed_s``); none
+    for a model without a file (a classical filter, Odometry-NF) or without a record."""
+    path = _model_file(Method(model))
+    if path is None or not path.exists():
+        return []
+    import torch
+
+    extra = torch.load(path, map_location="cpu", weights_only=False).get("extra", {})
+    stages = [dict(s) for s in extra.get("stages") or ()]
+    if not stages and "elapsed_s" in extra:
+        stages = [{"model": str(path), "elapsed_s": extra["elapsed_s"]}]
+    return stages
+
+
+def costs(results: dict[str, dict[str, Any]], out: str | Path | None = None) -> dict[str, Any]:
+    """What the tables cost on the machine that made them, from their JSON (``results``:
+    table name -> :func:`run_table`'s result; ``out``: where the cells' records are, read
+    for a table JSON written before its entries named their report): per table, the
+    seconds of its cells' evaluations (a cell adopted from an earlier report counts that
+    report's seconds, once over all tables) and of training the models it evaluates
+    (every training stage recorded in a model file, once over all tables, so the staged
+    recipe's shared per-frame stages count once); the cells measured and still missing.
+    Wall-clock seconds as recorded, on whatever else the machine ran then. Returns
+    ``{"tables": {name: {...}}, "total": {...}}``, each with ``cells``, ``missing``,
+    ``models`` (trained ones), ``evaluation_s``, ``training_s``."""
+    reports: set[str] = set()
+    stages: set[str] = set()
+    trained: dict[str, list[dict[str, Any]]] = {}
+    tables: dict[str, dict[str, Any]] = {}
+    for name, result in results.items():
+        row = {"cells": 0, "missing": 0, "models": 0, "evaluation_s": 0.0, "training_s": 0.0}
+        models = set()
+        for key, entry in result["cells"].items():
+            if entry["value"] is None:
+                row["missing"] += 1
+                continue
+            row["cells"] += 1
+            models.add(entry["model"])
+            report = entry.get("report") or _record_report(out, name, key)
+            if report not in reports:
+                reports.add(report)
+                row["evaluation_s"] += float(entry.get("seconds") or 0.0)
+        for model in sorted(models):
+            if model not in trained:
+                trained[model] = _training_stages(model)
+            row["models"] += bool(trained[model])
+            for stage in trained[model]:
+                ident = json.dumps(stage, sort_keys=True, default=str)
+                if ident not in stages:
+                    stages.add(ident)
+                    row["training_s"] += float(stage.get("elapsed_s") or 0.0)
+        tables[name] = row
+    total = {k: sum(t[k] for t in tables.values())
+             for k in ("cells", "missing", "evaluation_s", "training_s")}  # fmt: skip
+    total["models"] = sum(bool(v) for v in trained.values())
+    return {"tables": tables, "total": total}
+
+
+def _record_report(out: str | Path | None, table: str, key: str) -> str:
+    """The report a cell's record names (its own folder when it has no record)."""
+    path = Path(out or ".") / table / key / "cell.json"
+    if out is not None and path.exists():
+        return str(json.loads(path.read_text()).get("report") or path.parent)
+    return f"{table}/{key}"
+
+
+def _cost_lines(cost: dict[str, Any]) -> list[str]:
+    """The report's section on what the tables cost (:func:`costs`), in hours."""
+    h = lambda s: f"{s / 3600:.1f}"  # noqa: E731
+    lines = ["## What it cost", "",
+             "Wall-clock hours on this 2-core CPU as recorded (most runs beside another "
+             "job), from the cells' reports and the training stages in the model files "
+             "(each counted once, a model's training in the first table that evaluates it; the "
+             "beam model's tuning not included):", "",
+             "| table | cells measured | cells missing | trained models | evaluation (h) "
+             "| training (h) |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for name, t in [*cost["tables"].items(), ("all", cost["total"])]:
+        lines.append(f"| {name} | {t['cells']} | {t['missing']} | {t['models']} | "
+                     f"{h(t['evaluation_s'])} | {h(t['training_s'])} |")  # fmt: skip
+    total = cost["total"]["evaluation_s"] + cost["total"]["training_s"]
+    lines += ["", f"Made from nothing, the cells measured took {h(total)} h. "
+              "`pfnets experiments all` on a clone with these records reuses every "
+              "up-to-date cell and trains and evaluates only the missing ones "
+              "(a baseline: at most 45 min of training, then its evaluations)."]  # fmt: skip
+    return lines
+
+
 def write_report(out: str | Path = "results/experiments", report: str | Path | None = None) -> Path:
     """``results/REPORT.md`` (``report``; for an ``out`` not named ``experiments``,
     ``out/REPORT.md``) from the tables' JSON under ``out``: every table,
@@ -810,6 +901,7 @@ def write_report(out: str | Path = "results/experiments", report: str | Path | N
         lines.append(f"| {o['claim']} | {o['status']} ({o['measured']}/{o['pairs']}) | "
                      f"{o['detail'] or '-'} |")  # fmt: skip
     notes = out / "notes.md"
+    cost = costs(results, out)
     if notes.exists():
         # The why, where it is known: written by people, kept beside the tables.
         lines += ["", f"Why, where known (`{rel(notes)}`):", "", notes.read_text().strip()]
@@ -826,6 +918,7 @@ def write_report(out: str | Path = "results/experiments", report: str | Path | N
             got = _plot_success_k(result, figures / "c-success-k.png")
             if got is not None:
                 lines += ["", f"![success against K]({rel(got)})"]
+    lines += ["", *_cost_lines(cost)]
     lines += ["", "## Example trajectories", "",
               "Each cell's report draws its first trajectory (the same trajectory and "
               "initial particles for every method of a column):", ""]  # fmt: skip
