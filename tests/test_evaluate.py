@@ -25,6 +25,7 @@ from pfnets.evaluate import (
     filter_batches,
     filter_trajectories,
     task_config,
+    worker_jobs,
 )
 from pfnets.geometry import compose
 from pfnets.localization import OdometryNF, PFNetConfig, build_pfnet, open_model, save_model
@@ -251,6 +252,16 @@ def test_adaptive_resampling_kld_sampling_and_injection_are_evaluation_settings(
         assert isinstance(resampler, Injection), type(net).__name__
 
 
+def test_worker_jobs_keep_the_order_and_end_in_single_batches():
+    plan = list(range(23))
+    jobs = worker_jobs(plan, 4, 2)
+    assert [b for job in jobs for b in job] == plan  # every batch once, in order
+    # 23 - 2 x 4 = 15 batches: three jobs of four, then 11 single-batch jobs.
+    assert [len(j) for j in jobs] == [4, 4, 4] + [1] * 11
+    assert worker_jobs(plan[:5], 4, 2) == [[b] for b in range(5)]
+    assert worker_jobs([], 4, 2) == []
+
+
 def test_worker_processes_give_the_same_numbers(train_data, depth_model):
     # Four batches of one trajectory in jobs of one batch: two workers each filter two,
     # and what they gather equals one process's (each batch's random streams depend on
@@ -273,6 +284,6 @@ def test_worker_processes_give_the_same_numbers(train_data, depth_model):
     for a, b in zip(one.estimates + one.odometry, two.estimates + two.odometry, strict=True):
         np.testing.assert_array_equal(a, b)
     assert len(two.estimates) == 4 and torch.equal(example["estimates"], first_example["estimates"])
-    assert whole["trajectories"] == 4  # one job of four batches: one worker does it all
+    assert whole["trajectories"] == 4  # fewer batches than workers x 4: jobs of one
     with pytest.raises(ConfigError, match="^workers: expected an integer >= 1"):
         evaluate(depth_model, train_data, config, progress=False, workers=0)

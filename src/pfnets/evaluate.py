@@ -57,6 +57,7 @@ __all__ = [
     "evaluate",
     "filter_trajectories",
     "filter_batches",
+    "worker_jobs",
     "TrajectoryBatches",
 ]
 
@@ -343,6 +344,17 @@ def _worker_filter(job: list[tuple[int, list[int]]]) -> dict[str, Any]:
             "filter_seconds": runs.filter_seconds, "example": example}  # fmt: skip
 
 
+def worker_jobs(plan: Sequence[Any], job_batches: int, workers: int) -> list[list[Any]]:
+    """``plan`` cut into consecutive jobs of ``job_batches`` items, the last
+    ``workers`` x ``job_batches`` items into jobs of one: the workers take jobs in
+    order as they finish, so the run ends when the last job does, and one-item jobs at
+    the end leave a worker idle for at most one batch rather than one whole job."""
+    tail = max(len(plan) - workers * job_batches, 0)
+    head = tail - tail % job_batches
+    jobs = [list(plan[i : i + job_batches]) for i in range(0, head, job_batches)]
+    return jobs + [[item] for item in plan[head:]]
+
+
 def filter_batches(
     runs: TrajectoryBatches,
     plan: Sequence[tuple[int, list[int]]],
@@ -358,7 +370,8 @@ def filter_batches(
     ``workers`` > 1 by that many spawned processes of one thread each, each loading
     ``model`` and ``data`` once (what ``runs`` was made from) and taking jobs of
     ``job_batches`` consecutive batches (a house's trajectories follow one another, so a
-    worker's model reuses each house's prepared map), gathered in ``plan``'s order: the
+    worker's model reuses each house's prepared map; the last ones one batch each:
+    :func:`worker_jobs`), gathered in ``plan``'s order: the
     same numbers as one process of one thread (a batch's random streams depend on its
     position only; other thread counts round sums differently, which resampling can
     turn into other particle sets).
@@ -376,7 +389,7 @@ def filter_batches(
     from concurrent.futures import ProcessPoolExecutor
 
     check_count("job_batches", job_batches)
-    jobs = [list(plan[i : i + job_batches]) for i in range(0, len(plan), job_batches)]
+    jobs = worker_jobs(plan, job_batches, workers)
     # A spawned worker reads its thread counts from the environment when it imports
     # numba and torch (a forked one would inherit the parent's OpenMP state).
     saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")}
