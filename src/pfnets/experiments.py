@@ -379,8 +379,9 @@ def _train(method: Method, data: str, runs: Path, progress: bool) -> dict[str, A
         f"`{' '.join(recipe.overrides)}` on `{data}` (training split; validation for the "
         f"selection), within {recipe.minutes} minutes of training.",
         "",
-        f"- kind: {kind}; trained to epoch {summary.get('epoch')}, "
-        f"{summary.get('global_step')} steps, {summary.get('elapsed_s', 0):.0f} s",
+        f"- kind: {kind}; trained {summary.get('global_step')} steps "
+        f"({summary.get('epoch')} whole epochs), {summary.get('elapsed_s', 0):.0f} s "
+        "(the budget is checked after each batch)",
         f"- run directory (checkpoints, logs): `{out}`",
     ]
     atomic_write_text(target.with_suffix(".md"), "\n".join(card) + "\n")
