@@ -132,7 +132,7 @@ def test_the_cost_counts_each_evaluation_and_training_stage_once(tiny_dataset, t
     # A second table of the same cells and one cell not measured: nothing counted twice.
     again = copy.deepcopy(result)
     again["cells"]["odometry-nf/lidar_w"]["value"] = None
-    cost = costs({"t": result, "u": again}, tmp_path / "results")
+    cost = costs({"t": result, "u": again})
     t, u, total = cost["tables"]["t"], cost["tables"]["u"], cost["total"]
     assert (t["cells"], t["missing"], t["models"]) == (2, 0, 1)  # Odometry-NF: no training
     assert t["evaluation_s"] == pytest.approx(evaluated)

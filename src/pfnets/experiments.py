@@ -796,21 +796,20 @@ def _training_stages(model: str) -> list[dict[str, Any]]:
     path = _model_file(Method(model))
     if path is None or not path.exists():
         return []
-    import torch
+    from pfnets.localization.model import load_model
 
-    extra = torch.load(path, map_location="cpu", weights_only=False).get("extra", {})
+    _, extra = load_model(path)
     stages = [dict(s) for s in extra.get("stages") or ()]
     if not stages and "elapsed_s" in extra:
         stages = [{"model": str(path), "elapsed_s": extra["elapsed_s"]}]
     return stages
 
 
-def costs(results: dict[str, dict[str, Any]], out: str | Path | None = None) -> dict[str, Any]:
+def costs(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """What the tables cost on the machine that made them, from their JSON (``results``:
-    table name -> :func:`run_table`'s result; ``out``: where the cells' records are, read
-    for a table JSON written before its entries named their report): per table, the
-    seconds of its cells' evaluations (a cell adopted from an earlier report counts that
-    report's seconds, once over all tables) and of training the models it evaluates
+    table name -> :func:`run_table`'s result): per table, the seconds of its cells'
+    evaluations (a cell adopted from an earlier report counts that report's seconds,
+    once over all tables) and of training the models it evaluates
     (every training stage recorded in a model file, once over all tables, so the staged
     recipe's shared per-frame stages count once); the cells measured and still missing.
     Wall-clock seconds as recorded, on whatever else the machine ran then. Returns
@@ -829,7 +828,7 @@ def costs(results: dict[str, dict[str, Any]], out: str | Path | None = None) -> 
                 continue
             row["cells"] += 1
             models.add(entry["model"])
-            report = entry.get("report") or _record_report(out, name, key)
+            report = entry.get("report") or f"{name}/{key}"
             if report not in reports:
                 reports.add(report)
                 row["evaluation_s"] += float(entry.get("seconds") or 0.0)
@@ -847,14 +846,6 @@ def costs(results: dict[str, dict[str, Any]], out: str | Path | None = None) -> 
              for k in ("cells", "missing", "evaluation_s", "training_s")}  # fmt: skip
     total["models"] = sum(bool(v) for v in trained.values())
     return {"tables": tables, "total": total}
-
-
-def _record_report(out: str | Path | None, table: str, key: str) -> str:
-    """The report a cell's record names (its own folder when it has no record)."""
-    path = Path(out or ".") / table / key / "cell.json"
-    if out is not None and path.exists():
-        return str(json.loads(path.read_text()).get("report") or path.parent)
-    return f"{table}/{key}"
 
 
 def _cost_lines(cost: dict[str, Any]) -> list[str]:
@@ -902,7 +893,6 @@ def write_report(out: str | Path = "results/experiments", report: str | Path | N
         lines.append(f"| {o['claim']} | {o['status']} ({o['measured']}/{o['pairs']}) | "
                      f"{o['detail'] or '-'} |")  # fmt: skip
     notes = out / "notes.md"
-    cost = costs(results, out)
     if notes.exists():
         # The why, where it is known: written by people, kept beside the tables.
         lines += ["", f"Why, where known (`{rel(notes)}`):", "", notes.read_text().strip()]
@@ -919,7 +909,7 @@ def write_report(out: str | Path = "results/experiments", report: str | Path | N
             got = _plot_success_k(result, figures / "c-success-k.png")
             if got is not None:
                 lines += ["", f"![success against K]({rel(got)})"]
-    lines += ["", *_cost_lines(cost)]
+    lines += ["", *_cost_lines(costs(results))]
     lines += ["", "## Example trajectories", "",
               "Each cell's report draws its first trajectory (the same trajectory and "
               "initial particles for every method of a column):", ""]  # fmt: skip
