@@ -110,6 +110,13 @@ class ParallelConv(nn.Module):
         return groups
 
     def forward(self, x: Tensor) -> Tensor:
+        outs = self.parts(x)
+        return outs[0] if len(outs) == 1 else torch.cat(outs, 1)
+
+    def parts(self, x: Tensor) -> list[Tensor]:
+        """The convolutions' outputs before concatenation, (N, F_g, H, W) per group of
+        branches run together, in order: a per-channel operation that follows (a
+        max-pool) can run on each before the concatenation, which then copies less."""
         outs = []
         for group in self._groups():
             kernel = max(self.specs[i][1] for i in group)
@@ -120,7 +127,7 @@ class ParallelConv(nn.Module):
             bias = torch.cat([self.biases[i] for i in group])
             pad = dilation * (kernel - 1) // 2
             outs.append(F.conv2d(x, weight, bias, padding=pad, dilation=dilation))
-        return outs[0] if len(outs) == 1 else torch.cat(outs, 1)
+        return outs
 
 
 class LayerNorm2d(nn.Module):

@@ -252,8 +252,11 @@ class ObservationBranch(nn.Module):
         self.norm2 = LayerNorm2d(OBS_FEATURE_CHANNELS, FEATURE_SIDE, FEATURE_SIDE)
 
     def forward(self, x: Tensor) -> Tensor:
-        x = self.norm1(max_pool_same(self.conv1(x)))
-        return self.norm2(max_pool_same(self.conv2(x)))
+        # The max-pool is per channel: pooling each convolution's output before the
+        # concatenation gives the same numbers and copies a quarter as much (on a
+        # channels-last batch the concatenation interleaves channels, pixel by pixel).
+        x = torch.cat([max_pool_same(part) for part in self.conv1.parts(x)], 1)
+        return self.norm2(max_pool_same(self.conv2(self.norm1(x))))
 
 
 class ObservationEncoder(nn.Module):
