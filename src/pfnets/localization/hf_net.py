@@ -169,8 +169,8 @@ class HFObservation(PFNetObservationBase):
         super().__init__(config, branch, {"joint1": joint}, pooled)
 
     def bind(self, maps: MapBatch) -> BoundHFObservation:
-        """This model with a map batch attached (prepared here, once)."""
-        return BoundHFObservation(self, self.prepare_map(maps), maps.size)
+        """This model with a map batch attached (prepared on first use, once)."""
+        return BoundHFObservation(self, maps)
 
     def feature_volume(self, prepared: PreparedMap, map_size: Tensor) -> FeatureVolume:
         """The map features at every heading bin (once per map; differentiable)."""

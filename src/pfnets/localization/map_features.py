@@ -44,6 +44,8 @@ metres, radians.
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -62,6 +64,7 @@ from pfnets.localization.layers import (
     max_pool_same,
 )
 from pfnets.localization.local_maps import PreparedMap, local_maps
+from pfnets.localization.maps import MapBatch
 from pfnets.localization.pfnet_core import (
     FEATURE_SIDE,
     LOCAL_MAP_SIZE,
@@ -81,6 +84,10 @@ __all__ = [
     "RECEPTIVE_MARGIN",
     "distinct_maps",
     "feature_volume",
+    "map_key",
+    "pad_volume",
+    "stack_volumes",
+    "VolumeCache",
     "sample_windows",
     "window_points",
 ]
@@ -259,18 +266,18 @@ def reference_windows(
     return maps.reshape(-1, *maps.shape[2:])
 
 
-def distinct_maps(prep: PreparedMap, size: Tensor) -> tuple[list[int], list[int]]:
+def distinct_maps(maps: MapBatch) -> tuple[list[int], list[int]]:
     """The first element of each distinct map of the batch, and each element's map
     number among them (runs of one house share a map)."""
     first: list[int] = []
     index: list[int] = []
-    for b in range(prep.batch_size):
+    for b in range(maps.map.shape[0]):
         for u, f in enumerate(first):
             if (
-                torch.equal(size[b], size[f])
-                and torch.equal(prep.origin[b], prep.origin[f])
-                and torch.equal(prep.resolution[b], prep.resolution[f])
-                and torch.equal(prep.maps[b], prep.maps[f])
+                torch.equal(maps.size[b], maps.size[f])
+                and torch.equal(maps.origin[b], maps.origin[f])
+                and torch.equal(maps.resolution[b], maps.resolution[f])
+                and torch.equal(maps.map[b], maps.map[f])
             ):
                 index.append(u)
                 break
@@ -280,37 +287,164 @@ def distinct_maps(prep: PreparedMap, size: Tensor) -> tuple[list[int], list[int]
     return first, index
 
 
+def cropped_map(maps: MapBatch, b: int) -> MapBatch:
+    """Element ``b`` of a map batch alone, without the batch's padding (what it would
+    be in a batch of its own)."""
+    height, width = (int(v) for v in maps.size[b])
+    return MapBatch(
+        maps.map[b : b + 1, :, :height, :width],
+        maps.size[b : b + 1],
+        maps.resolution[b : b + 1],
+        maps.origin[b : b + 1],
+    )
+
+
+def map_key(maps: MapBatch, b: int) -> bytes:
+    """A digest of element ``b``'s map (its valid pixels, size, resolution and origin,
+    dtypes included): equal for the same house in any batch, whatever its padding."""
+    one = cropped_map(maps, b)
+    digest = hashlib.blake2b(digest_size=20)
+    for t in (one.map, one.size, one.resolution, one.origin):
+        a = t.detach().cpu().contiguous().numpy()
+        digest.update(f"{a.dtype}{a.shape}".encode())
+        digest.update(a.tobytes())
+    return digest.digest()
+
+
+def pad_volume(volume: Tensor, pside: int, ring: int = core.RING) -> Tensor:
+    """A volume (U, F, bins + 1, P, P) on lattices of P' = ``pside`` features a side.
+
+    The lattices share their centre, so feature (p, q) of side P lies at (p + d, q + d)
+    of side P' with d = (P' - P) / 2 (P' - P even: sides are multiples of 4 cells,
+    :func:`~.pfnet_core.lattice_geometry`). Every feature further out than the map's
+    reach is the empty-space one; the volume's own ``ring`` outermost features (which
+    the convolutions' zero padding reaches, and which no read touches) and the new
+    border are filled with it, the feature at (ring, ring) of each bin and element: what
+    the larger lattice computes there, up to float rounding.
+    """
+    count, channels, depth, side = (int(n) for n in volume.shape[:3] + volume.shape[4:])
+    if pside == side:
+        return volume
+    if pside < side or (pside - side) % 2:
+        raise ValueError(f"pad_volume: cannot pad a side of {side} features to {pside}")
+    shift = (pside - side) // 2
+    empty = volume[:, :, :, ring, ring, None, None]
+    out = empty.expand(count, channels, depth, pside, pside).clone()
+    lo, hi = shift + ring, shift + side - ring
+    out[..., lo:hi, lo:hi] = volume[..., ring : side - ring, ring : side - ring]
+    return out
+
+
+def stack_volumes(volumes: list[FeatureVolume], index: Tensor | None = None) -> FeatureVolume:
+    """Volumes of one map each (or a few) as one: their rows padded to the largest side
+    (:func:`pad_volume`) and concatenated; ``index`` (B,) long, each batch element's row
+    (None: row b is element b)."""
+    pside = max(v.volume.shape[-1] for v in volumes)
+    first = volumes[0]
+    rows = torch.cat([pad_volume(v.volume, pside) for v in volumes])
+    centre = torch.cat([v.centre for v in volumes])
+    return FeatureVolume(rows, centre, first.cell, first.bins, index)
+
+
+class VolumeCache:
+    """Single maps' feature volumes kept across map batches, for evaluation.
+
+    An evaluation filters the trajectories of one house in several consecutive batches;
+    each batch would prepare the same map and compute the same volume again (0.5-1 s a
+    house for a camera PF-net). Keyed by :func:`map_key`; valid for one set of weights
+    (``weights``: any hashable that changes with them; another clears the cache); the
+    ``capacity`` most recently used entries are kept. Not copied or pickled with its
+    model (a copy starts empty).
+    """
+
+    def __init__(self, capacity: int = 16) -> None:
+        check_count("capacity", capacity)
+        self.capacity = capacity
+        self._entries: OrderedDict[bytes, FeatureVolume] = OrderedDict()
+        self._weights: Any = None
+        self.hits = 0
+        self.misses = 0
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> VolumeCache:
+        return VolumeCache(self.capacity)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (VolumeCache, (self.capacity,))
+
+    def get(self, key: bytes, weights: Any) -> FeatureVolume | None:
+        """The volume kept for ``key`` under ``weights``, or None."""
+        if weights != self._weights:
+            self._entries.clear()
+            self._weights = weights
+        volume = self._entries.get(key)
+        if volume is None:
+            self.misses += 1
+            return None
+        self.hits += 1
+        self._entries.move_to_end(key)
+        return volume
+
+    def put(self, key: bytes, weights: Any, volume: FeatureVolume) -> None:
+        """Keep ``volume`` (detached) for ``key`` under ``weights``."""
+        if weights != self._weights:
+            self._entries.clear()
+            self._weights = weights
+        self._entries[key] = FeatureVolume(
+            volume.volume.detach(), volume.centre.detach(), volume.cell, volume.bins
+        )
+        self._entries.move_to_end(key)
+        while len(self._entries) > self.capacity:
+            self._entries.popitem(last=False)
+
+
 class BoundVolumeObservation(nn.Module):
     """An observation model that reads a map feature volume (the fast PF-net's, the HF
-    network's), with a prepared map batch: ``(states, observation) -> (B, K)``, the
+    network's), with a map batch: ``(states, observation) -> (B, K)``, the
     :class:`~pfnets.filtering.ObservationModel` to give a filter. ``model`` has a
-    ``map_branch``, ``feature_volume(prepared, map_size)`` and is called as
-    ``model(states, observation, volume)``.
+    ``map_branch``, ``prepare_map(maps)``, ``feature_volume(prepared, map_size)`` and is
+    called as ``model(states, observation, volume)``.
 
     The feature volume is computed at the first call and reused until a backward
     pass goes through it (its graph is then freed) or the map branch's parameters
     change (an optimizer step updates them in place): each truncated-BPTT segment
     of training differentiates through a volume of the current weights. Without
-    gradients (evaluation) one volume serves every step.
+    gradients (evaluation) one volume serves every step, and each map's volume is
+    kept in the model's :class:`VolumeCache` for the next batches that hold the same
+    house (``cache=False``: computed for the batch as a whole, every time).
     """
 
     model: Any
 
-    def __init__(self, model: Any, prepared: PreparedMap, map_size: Tensor) -> None:
+    def __init__(self, model: Any, maps: MapBatch, cache: bool = True) -> None:
         super().__init__()
         self.model = model
-        self.prepared = prepared
-        self.map_size = map_size
+        self.maps = maps
+        self.cache = cache
+        self._prepared: PreparedMap | None = None
         self._volume: FeatureVolume | None = None
         self._key: tuple[Any, ...] | None = None
         # The bound maps never change: which elements share a map is found once here,
         # not at every recomputation of the volume (after each backward pass in training).
-        self._first, self._index = distinct_maps(prepared, map_size)
+        self._first, self._index = distinct_maps(maps)
+
+    @property
+    def map_size(self) -> Tensor:
+        """(B, 2) the maps' valid (H, W) pixels."""
+        return self.maps.size
+
+    @property
+    def prepared(self) -> PreparedMap:
+        """The prepared map batch (``model.prepare_map``, on first use)."""
+        if self._prepared is None:
+            self._prepared = self.model.prepare_map(self.maps)
+        return self._prepared
 
     def volume(self) -> FeatureVolume:
         """The feature volume of the current weights (cached, see the class)."""
-        params = list(self.model.map_branch.parameters())
-        key = (torch.is_grad_enabled(), *((id(p), p._version) for p in params))
+        key = (torch.is_grad_enabled(), *self._weights_key())
         if self._volume is None or key != self._key:
             volume = self.compute_volume()
             if volume.volume.requires_grad:
@@ -320,12 +454,21 @@ class BoundVolumeObservation(nn.Module):
             self._volume, self._key = volume, key
         return self._volume
 
+    def _weights_key(self) -> tuple[Any, ...]:
+        # dtype and device too: Module.to() converts parameters in place, version unchanged.
+        return tuple(
+            (id(p), p._version, p.dtype, p.device) for p in self.model.map_branch.parameters()
+        )
+
     def _forget(self, grad: Tensor) -> None:
         self._volume = None
 
     def compute_volume(self) -> FeatureVolume:
         """A new volume (not cached), computed once per distinct map of the batch (runs
-        of one house share it: :attr:`FeatureVolume.index`)."""
+        of one house share it: :attr:`FeatureVolume.index`); without gradients, read
+        from or kept in the model's :class:`VolumeCache` map by map."""
+        if self.cache and not torch.is_grad_enabled():
+            return self._cached_volume()
         prep, size, first, index = self.prepared, self.map_size, self._first, self._index
         if len(first) == prep.batch_size:
             return self.model.feature_volume(prep, size)
@@ -333,6 +476,27 @@ class BoundVolumeObservation(nn.Module):
         sub = PreparedMap(prep.maps[pick], prep.resolution[pick], prep.origin[pick], prep.cell)
         vol = self.model.feature_volume(sub, size[pick])
         return vol.reindexed(torch.tensor(index, device=size.device))
+
+    def _cached_volume(self) -> FeatureVolume:
+        cache = self.model.__dict__.get("volume_cache")
+        if not isinstance(cache, VolumeCache):
+            cache = VolumeCache()
+            self.model.volume_cache = cache
+        weights = self._weights_key()
+        parts = []
+        for b in self._first:
+            key = map_key(self.maps, b)
+            got = cache.get(key, weights)
+            if got is None:
+                one = cropped_map(self.maps, b)
+                got = self.model.feature_volume(self.model.prepare_map(one), one.size)
+                cache.put(key, weights, got)
+            parts.append(got)
+        size = self.map_size
+        index = None
+        if len(self._first) < size.shape[0]:
+            index = torch.tensor(self._index, device=size.device)
+        return stack_volumes(parts, index)
 
     def forward(self, states: Tensor, observation: Tensor | Mapping[str, Tensor]) -> Tensor:
         """states (B, K, 3), one step's observation -> log-likelihoods (B, K)."""

@@ -286,20 +286,23 @@ def lattice_geometry(
     margin: int = RECEPTIVE_MARGIN,
     ring: int = RING,
 ) -> tuple[Tensor, int]:
-    """The fast lattices' centre (B, 2) and side S (even, cells) covering every map.
+    """The fast lattices' centre (B, 2) and side S (cells, a multiple of 4) covering every map.
 
     The lattice of any heading holds the whole map plus the features' receptive
     ``margin`` (features anchored further out see only empty space, which reads 0,
     and are all equal) plus a ring of ``ring`` features that the second
     convolution's zero padding reaches. Anchors beyond that read the empty-space
-    feature (:func:`sample_windows` clamps to inside the ring).
+    feature (:func:`sample_windows` clamps to inside the ring). S is rounded up to a
+    multiple of 4 cells (an even number of features) so that the volume of one map
+    alone pads to a larger batch's side by whole features on each side, keeping its
+    anchors' positions (:func:`~pfnets.localization.map_features.pad_volume`).
     """
     res = map_resolution
     extent = map_size.flip(-1).to(res.dtype) * res[:, None]  # (B, 2) metres (x, y)
     centre = map_origin + extent / 2
     half = float(torch.linalg.vector_norm(extent, 2.0, [-1]).max()) / 2
     half = half + (margin + 2 * ring + 2) * cell
-    side = 2 * int(math.ceil(half / cell))
+    side = 4 * int(math.ceil(half / (2 * cell)))
     return centre, side
 
 

@@ -95,10 +95,11 @@ class FastPFNetObservation(PFNetObservationBase):
     def bind(self, maps: MapBatch) -> BoundFastObservation:
         """This model with a map batch attached: ``bound(states, observation) -> (B, K)``.
 
-        The map is prepared here, once; the feature volume is computed on first use
-        (see :class:`BoundFastObservation`).
+        The map is prepared and the feature volume computed on first use, once (see
+        :class:`BoundFastObservation`; without gradients, kept per house for later
+        batches).
         """
-        return BoundFastObservation(self, self.prepare_map(maps), maps.size)
+        return BoundFastObservation(self, maps)
 
     def feature_volume(self, prepared: PreparedMap, map_size: Tensor) -> FeatureVolume:
         """The map features at every heading bin (once per map; differentiable)."""
