@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from pfnets.bench.pfnet import random_map, random_observation
+from pfnets.errors import ShapeError
 from pfnets.localization import PFNetConfig, build_pfnet
 from pfnets.localization.layers import ParallelConv, max_pool_same
 from pfnets.localization.local_maps import LOCAL_MAP_CELL
@@ -90,7 +91,7 @@ def test_padded_volume_equals_the_larger_batchs(net, maps) -> None:
     assert torch.allclose(padded[inner], direct.volume[:1][inner], atol=1e-4)
     assert not torch.allclose(padded, direct.volume[:1], atol=1e-2)  # the ring differs
     assert torch.allclose(alone.centre, direct.centre[:1])
-    with pytest.raises(ValueError, match="cannot pad"):
+    with pytest.raises(ShapeError, match="cannot pad"):
         pad_volume(alone.volume, p + 1)
 
 

@@ -55,7 +55,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from pfnets.errors import ConfigError, check_count, check_shape
+from pfnets.errors import ConfigError, ShapeError, check_count, check_shape
 from pfnets.localization import pfnet_core as core
 from pfnets.localization.layers import (
     LocallyConnected2d,
@@ -326,7 +326,7 @@ def pad_volume(volume: Tensor, pside: int, ring: int = core.RING) -> Tensor:
     if pside == side:
         return volume
     if pside < side or (pside - side) % 2:
-        raise ValueError(f"pad_volume: cannot pad a side of {side} features to {pside}")
+        raise ShapeError(f"pad_volume: cannot pad a side of {side} features to {pside}")
     shift = (pside - side) // 2
     empty = volume[:, :, :, ring, ring, None, None]
     out = empty.expand(count, channels, depth, pside, pside).clone()
