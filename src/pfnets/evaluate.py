@@ -370,8 +370,9 @@ def filter_batches(
     ``workers`` > 1 by that many spawned processes of one thread each, each loading
     ``model`` and ``data`` once (what ``runs`` was made from) and taking jobs of
     ``job_batches`` consecutive batches (a house's trajectories follow one another, so a
-    worker's model reuses each house's prepared map; the last ones one batch each:
-    :func:`worker_jobs`), gathered in ``plan``'s order: the
+    worker's model keeps each house's map features across them:
+    :class:`~pfnets.localization.map_features.VolumeCache`; the last ones one batch
+    each: :func:`worker_jobs`), gathered in ``plan``'s order: the
     same numbers as one process of one thread (a batch's random streams depend on its
     position only; other thread counts round sums differently, which resampling can
     turn into other particle sets).
