@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 from pfnets.atomic import atomic_write_text
 from pfnets.evaluate import evaluate, task_config
 from pfnets.localization import open_model
+from pfnets.robot.log_finetune import with_scale
 
 OUT = Path(__file__).resolve().parents[1] / "results/levers"
 
@@ -43,14 +43,9 @@ def main() -> None:
     record = json.loads(path.read_text()) if path.exists() else {"valid": {}}
     record.update({"model": args.model, "shipped": shipped, "data": str(args.data)})
 
-    def variant(value: float):
-        net = type(base)(replace(base.config, observation_scale=value))
-        net.load_state_dict(base.state_dict())
-        return net.eval()
-
     def run(value: float, split: str, count: int | None) -> dict:
         config = task_config("one-room", split=split, max_trajectories=count)
-        m = evaluate(variant(value), args.data, config, workers=args.workers)
+        m = evaluate(with_scale(base, value), args.data, config, workers=args.workers)
         return {"success_rate": m["success_rate"], "rmse_cm": m["rmse_cm"],
                 "trajectories": m["trajectories"], "seconds": m["seconds"]}  # fmt: skip
 

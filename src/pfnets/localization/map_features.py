@@ -339,8 +339,10 @@ def stack_volumes(volumes: list[FeatureVolume], index: Tensor | None = None) -> 
     """Volumes of one map each (or a few) as one: their rows padded to the largest side
     (:func:`pad_volume`) and concatenated; ``index`` (B,) long, each batch element's row
     (None: row b is element b)."""
-    pside = max(v.volume.shape[-1] for v in volumes)
     first = volumes[0]
+    if len(volumes) == 1:  # a batch of one house: no copy
+        return FeatureVolume(first.volume, first.centre, first.cell, first.bins, index)
+    pside = max(v.volume.shape[-1] for v in volumes)
     rows = torch.cat([pad_volume(v.volume, pside) for v in volumes])
     centre = torch.cat([v.centre for v in volumes])
     return FeatureVolume(rows, centre, first.cell, first.bins, index)
@@ -374,11 +376,15 @@ class VolumeCache:
     def __reduce__(self) -> tuple[Any, ...]:
         return (VolumeCache, (self.capacity,))
 
-    def get(self, key: bytes, weights: Any) -> FeatureVolume | None:
-        """The volume kept for ``key`` under ``weights``, or None."""
+    def _follow(self, weights: Any) -> None:
+        """Drop every entry if ``weights`` are not the ones they were computed with."""
         if weights != self._weights:
             self._entries.clear()
             self._weights = weights
+
+    def get(self, key: bytes, weights: Any) -> FeatureVolume | None:
+        """The volume kept for ``key`` under ``weights``, or None."""
+        self._follow(weights)
         volume = self._entries.get(key)
         if volume is None:
             self.misses += 1
@@ -389,9 +395,7 @@ class VolumeCache:
 
     def put(self, key: bytes, weights: Any, volume: FeatureVolume) -> None:
         """Keep ``volume`` (detached) for ``key`` under ``weights``."""
-        if weights != self._weights:
-            self._entries.clear()
-            self._weights = weights
+        self._follow(weights)
         self._entries[key] = FeatureVolume(
             volume.volume.detach(), volume.centre.detach(), volume.cell, volume.bins
         )
@@ -478,8 +482,8 @@ class BoundVolumeObservation(nn.Module):
         return vol.reindexed(torch.tensor(index, device=size.device))
 
     def _cached_volume(self) -> FeatureVolume:
-        cache = self.model.__dict__.get("volume_cache")
-        if not isinstance(cache, VolumeCache):
+        cache = getattr(self.model, "volume_cache", None)
+        if cache is None:
             cache = VolumeCache()
             self.model.volume_cache = cache
         weights = self._weights_key()
